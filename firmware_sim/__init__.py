@@ -1,0 +1,1 @@
+"""Simulated CAN node of a piezo amplifier and encoder."""

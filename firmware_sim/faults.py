@@ -1,0 +1,87 @@
+"""Fault injection on the node's transmitted frames and its encoder (all off by default).
+
+- ``drop``: fraction of frames lost;
+- ``delay`` [s] and ``jitter`` [s, uniform 0..jitter]: extra latency of each frame;
+- ``corrupt``: fraction of frames with one bit flipped (the CRC then fails);
+- ``freeze_at`` [s]: the encoder firmware hangs and repeats its last frame (same counter);
+- ``silent_at`` [s]: the node stops transmitting;
+- ``amp_fault_at`` [s]: the amplifier reports a fault and drops its output to 0 V.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+@dataclass
+class FaultConfig:
+    drop: float = 0.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    corrupt: float = 0.0
+    freeze_at: float | None = None
+    silent_at: float | None = None
+    amp_fault_at: float | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("drop", "corrupt"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"fault {name} must be a fraction in [0, 1], got {v!r}")
+        if self.delay < 0 or self.jitter < 0:
+            raise ValueError("fault delay and jitter must be >= 0")
+
+    @classmethod
+    def parse(cls, text: str) -> FaultConfig:
+        """From ``"drop=0.1,delay=0.002"`` (the ``--fault`` option)."""
+        kw: dict = {}
+        names = {f.name for f in fields(cls)}
+        for item in filter(None, (s.strip() for s in text.split(","))):
+            key, _, value = item.partition("=")
+            if key not in names or not value:
+                raise ValueError(f"bad fault {item!r}; known: {', '.join(sorted(names))}")
+            kw[key] = int(value) if key == "seed" else float(value)
+        return cls(**kw)
+
+    @property
+    def active(self) -> bool:
+        return any(
+            (self.drop, self.delay, self.jitter, self.corrupt)
+        ) or any(x is not None for x in (self.freeze_at, self.silent_at, self.amp_fault_at))
+
+
+class FaultInjector:
+    """Decides, per outgoing frame, whether and when it reaches the bus and with what bytes."""
+
+    def __init__(self, cfg: FaultConfig):
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        self.dropped = 0
+        self.corrupted = 0
+
+    def silent(self, t: float) -> bool:
+        return self.cfg.silent_at is not None and t >= self.cfg.silent_at
+
+    def frozen(self, t: float) -> bool:
+        return self.cfg.freeze_at is not None and t >= self.cfg.freeze_at
+
+    def amp_fault(self, t: float) -> bool:
+        return self.cfg.amp_fault_at is not None and t >= self.cfg.amp_fault_at
+
+    def outgoing(self, t: float, data: bytes) -> tuple[float, bytes] | None:
+        """``(release_time, data)`` for a frame sent at ``t``, or ``None`` when it is lost."""
+        c = self.cfg
+        if c.drop and self.rng.random() < c.drop:
+            self.dropped += 1
+            return None
+        if c.corrupt and self.rng.random() < c.corrupt:
+            bit = int(self.rng.integers(len(data) * 8))
+            b = bytearray(data)
+            b[bit // 8] ^= 1 << (bit % 8)
+            data = bytes(b)
+            self.corrupted += 1
+        delay = c.delay + (self.rng.random() * c.jitter if c.jitter else 0.0)
+        return t + delay, data

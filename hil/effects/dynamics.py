@@ -1,0 +1,66 @@
+"""Actuator dynamics: a lightly damped resonance (or a bandwidth limit) on the position.
+
+``H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2)`` with ``w_n = 2 pi f_n``; ``f_n`` [Hz], ``zeta`` [-].
+Discretised with the bilinear transform (prewarped at ``f_n``), unit gain at DC.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import cont2discrete, lfilter, lfilter_zi
+
+from hil.effects.base import Effect, sample_time
+
+
+class Dynamics(Effect):
+    name = "dynamics"
+    stage = "output"
+    defaults = {"f_n": 150.0, "zeta": 0.1}
+
+    def validate(self) -> None:
+        if self.params["f_n"] <= 0 or self.params["zeta"] <= 0:
+            raise ValueError("f_n and zeta must be positive")
+
+    def coeffs(self, dt: float):
+        wn = 2 * np.pi * self.params["f_n"]
+        if wn * dt >= np.pi:  # above Nyquist: the resonance is not seen at this rate
+            return np.array([1.0]), np.array([1.0])
+        z = self.params["zeta"]
+        b, a, _ = cont2discrete(([wn**2], [1.0, 2 * z * wn, wn**2]), dt, method="bilinear", alpha=wn)
+        return np.ravel(b), np.ravel(a)
+
+    def apply(self, t, u, y):
+        b, a = self.coeffs(sample_time(t))
+        if y.size == 0 or a.size == 1:
+            return y.copy()
+        zi = lfilter_zi(b, a) * y[0]
+        return lfilter(b, a, y, zi=zi)[0]
+
+    def stepper(self, dt):
+        return _IIRStep(*self.coeffs(dt))
+
+
+class _IIRStep:
+    """Direct form II transposed, started at rest on the first sample."""
+
+    def __init__(self, b, a):
+        self.b = [float(x) / a[0] for x in b]
+        self.a = [float(x) / a[0] for x in a]
+        n = max(len(self.a), len(self.b))
+        self.b += [0.0] * (n - len(self.b))
+        self.a += [0.0] * (n - len(self.a))
+        self.z = None
+
+    def step(self, u, y, t):
+        b, a = self.b, self.a
+        n = len(b)
+        if n == 1:
+            return y
+        if self.z is None:
+            self.z = list(lfilter_zi(b, a) * y)
+        z = self.z
+        out = b[0] * y + z[0]
+        for i in range(1, n - 1):
+            z[i - 1] = b[i] * y + z[i] - a[i] * out
+        z[n - 2] = b[n - 1] * y - a[n - 1] * out
+        return out

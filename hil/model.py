@@ -1,0 +1,214 @@
+"""The actuator model file (TOML, SI units): one source of truth for the actuator.
+
+Required sections are ``[hysteresis]`` (thresholds [V], weights [m/V]), ``[amplifier]``
+(``v_min``, ``v_max`` [V]) and ``[encoder]`` (``signal_period`` [m], ``interpolation`` counts per
+period). Optional: more amplifier and encoder fields, ``[controller]`` and ``[effects.NAME]``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.hysteresis import check_thresholds
+
+DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class Amplifier:
+    """Piezo amplifier: output range [V], slew limit [V/s], DAC step [V], bandwidth [Hz]."""
+
+    v_min: float = -250.0
+    v_max: float = 250.0
+    slew_rate: float = math.inf
+    dac_resolution: float = 0.0
+    bandwidth: float = 0.0  # 0: none
+
+
+@dataclass
+class Encoder:
+    """Interpolated sin/cos encoder: signal period [m], counts per period, noise [m rms]."""
+
+    signal_period: float = 0.5e-6
+    interpolation: int = 4096
+    noise: float = 0.0
+    interpolation_error: float = 0.0  # amplitude [m] of the cyclic error, one per signal period
+
+    @property
+    def resolution(self) -> float:
+        """Position per count [m]."""
+        return self.signal_period / self.interpolation
+
+
+@dataclass
+class Controller:
+    """Feedback ``K(s) = beta / (s + alpha)`` [V/m, 1/s] and the loop rate [Hz]."""
+
+    alpha: float = 10.0
+    beta: float = 5.0e9
+    rate: float = 1000.0
+    kind: str = "lowpass"  # or "pi": kp [V/m], ki [V/(m s)]
+    kp: float = 0.0
+    ki: float = 0.0
+
+
+@dataclass
+class Model:
+    """Everything the model file says about one actuator."""
+
+    thresholds: list[float]
+    weights: list[float]
+    amplifier: Amplifier = field(default_factory=Amplifier)
+    encoder: Encoder = field(default_factory=Encoder)
+    controller: Controller = field(default_factory=Controller)
+    effects: dict[str, dict[str, Any]] = field(default_factory=dict)
+    source: str = "<memory>"
+
+    def to_toml(self) -> str:
+        """The model as a TOML model file."""
+        lines = ["[hysteresis]"]
+        lines.append(f"thresholds = {_toml_list(self.thresholds)}")
+        lines.append(f"weights = {_toml_list(self.weights)}")
+        for name, obj in (("amplifier", self.amplifier), ("encoder", self.encoder)):
+            lines.append(f"\n[{name}]")
+            for k, v in asdict(obj).items():
+                if isinstance(v, float) and math.isinf(v):
+                    continue
+                lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("\n[controller]")
+        for k, v in asdict(self.controller).items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        for name, params in self.effects.items():
+            lines.append(f"\n[effects.{name}]")
+            for k, v in params.items():
+                lines.append(f"{k} = {_toml_value(v)}")
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | Path) -> Path:
+        p = Path(path)
+        p.write_text(self.to_toml())
+        return p
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple | np.ndarray):
+        return _toml_list(v)
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    return repr(float(v))
+
+
+def _toml_list(values) -> str:
+    return "[" + ", ".join(_toml_value(v) for v in values) + "]"
+
+
+def _section(doc: dict, name: str, src: str, required: bool) -> dict:
+    if name not in doc:
+        if required:
+            raise ModelFileError(f"{src}: missing required section [{name}]")
+        return {}
+    sec = doc[name]
+    if not isinstance(sec, dict):
+        raise ModelFileError(f"{src}: [{name}] must be a table")
+    return sec
+
+
+def _fill(cls, sec: dict, name: str, src: str, required: tuple[str, ...] = ()):
+    known = set(cls.__dataclass_fields__)
+    unknown = set(sec) - known
+    if unknown:
+        raise ModelFileError(f"{src}: unknown key(s) in [{name}]: {', '.join(sorted(unknown))}")
+    for key in required:
+        if key not in sec:
+            raise ModelFileError(f"{src}: [{name}] needs '{key}'")
+    kwargs = {}
+    for key, value in sec.items():
+        default = cls.__dataclass_fields__[key].default
+        if isinstance(default, str):
+            if not isinstance(value, str):
+                raise ModelFileError(f"{src}: [{name}] {key} must be a string, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise ModelFileError(f"{src}: [{name}] {key} must be a number, got {value!r}")
+        elif not math.isfinite(value) and not (key == "slew_rate" and value == math.inf):
+            raise ModelFileError(f"{src}: [{name}] {key} must be finite, got {value!r}")
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
+    """Validate a parsed model document; raise ``ModelFileError`` naming the problem."""
+    from hil.effects import EFFECTS  # effect names are owned by their modules
+
+    hyst = _section(doc, "hysteresis", src, True)
+    for key in ("thresholds", "weights"):
+        if key not in hyst:
+            raise ModelFileError(f"{src}: [hysteresis] needs '{key}'")
+        if not isinstance(hyst[key], list) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in hyst[key]
+        ):
+            raise ModelFileError(f"{src}: [hysteresis] {key} must be a list of numbers")
+    try:
+        r, w = check_thresholds(hyst["thresholds"], hyst["weights"])
+    except ValueError as exc:
+        raise ModelFileError(f"{src}: [hysteresis] {exc}") from None
+    amp = _fill(Amplifier, _section(doc, "amplifier", src, True), "amplifier", src, ("v_min", "v_max"))
+    if not amp.v_min < amp.v_max:
+        raise ModelFileError(f"{src}: [amplifier] needs v_min < v_max, got {amp.v_min}, {amp.v_max}")
+    if amp.slew_rate <= 0 or amp.dac_resolution < 0 or amp.bandwidth < 0:
+        raise ModelFileError(f"{src}: [amplifier] slew_rate must be > 0, dac_resolution and bandwidth >= 0")
+    enc = _fill(Encoder, _section(doc, "encoder", src, True), "encoder", src, ("signal_period", "interpolation"))
+    if enc.signal_period <= 0 or enc.interpolation < 1 or int(enc.interpolation) != enc.interpolation:
+        raise ModelFileError(f"{src}: [encoder] needs signal_period > 0 and a positive integer interpolation")
+    enc.interpolation = int(enc.interpolation)
+    if enc.noise < 0 or enc.interpolation_error < 0:
+        raise ModelFileError(f"{src}: [encoder] noise and interpolation_error must be >= 0")
+    ctl = _fill(Controller, _section(doc, "controller", src, False), "controller", src)
+    if ctl.kind not in ("lowpass", "pi"):
+        raise ModelFileError(f"{src}: [controller] kind must be 'lowpass' or 'pi', got {ctl.kind!r}")
+    if ctl.rate <= 0 or ctl.alpha < 0:
+        raise ModelFileError(f"{src}: [controller] needs rate > 0 and alpha >= 0")
+    effects = _section(doc, "effects", src, False)
+    for name, params in effects.items():
+        if name not in EFFECTS:
+            raise ModelFileError(f"{src}: unknown effect [effects.{name}]; known: {', '.join(sorted(EFFECTS))}")
+        try:
+            EFFECTS[name].from_params(params)
+        except (TypeError, ValueError) as exc:
+            raise ModelFileError(f"{src}: [effects.{name}] {exc}") from None
+    return Model(
+        thresholds=r.tolist(),
+        weights=w.tolist(),
+        amplifier=amp,
+        encoder=enc,
+        controller=ctl,
+        effects={k: dict(v) for k, v in effects.items()},
+        source=src,
+    )
+
+
+def load_model(path: str | Path | None = None) -> Model:
+    """Read a model file (default: the packaged default model)."""
+    p = DEFAULT_MODEL if path is None else Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ModelFileError(f"{p}: cannot read model file ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(f"{p}: not valid TOML ({exc})") from None
+    return model_from_dict(doc, str(p))

@@ -1,0 +1,275 @@
+"""The CAN contract: the DBC database, a codec in physical units, a fast path, and E2E checks.
+
+The DBC in ``dbc/`` is the one definition of the frames. ``Codec`` encodes and decodes by message
+name through cantools; ``Codec.fast_encoder``/``fast_decoder`` are generated at start-up from the
+cantools signal layouts (little-endian signals, one 64-bit integer per frame) for the loop's hot
+path. Every frame carries a 4-bit rolling counter and a CRC-8 (SAE J1850, poly 0x1D) over its
+CAN id (2 bytes, little-endian) and the payload bytes other than the CRC byte.
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+from collections import Counter as _Tally
+from collections.abc import Callable
+from pathlib import Path
+
+import cantools
+
+REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
+LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
+
+# value tables of the DBC, mirrored as constants for readable code (checked against the DBC in tests)
+STATE_DISABLED, STATE_ENABLED, STATE_FAULT = 0, 1, 2
+FAULT_NONE, FAULT_NOT_ENABLED, FAULT_WATCHDOG, FAULT_OUT_OF_RANGE = 0, 1, 2, 3
+FAULT_BAD_CRC, FAULT_BAD_COUNTER, FAULT_BAD_DLC, FAULT_AMPLIFIER = 4, 5, 6, 7
+
+
+class ProtocolError(ValueError):
+    """A frame or database that breaks the CAN contract."""
+
+
+def dbc_path() -> Path:
+    """The DBC: ``$PIEZO_HIL_DBC`` if set, else the repository's ``dbc/piezo_hil.dbc``."""
+    env = os.environ.get("PIEZO_HIL_DBC")
+    return Path(env) if env else REPO_DBC
+
+
+def load_database(path: str | Path | None = None) -> cantools.database.can.Database:
+    """Load and check the DBC strictly with cantools."""
+    p = dbc_path() if path is None else Path(path)
+    try:
+        db = cantools.database.load_file(str(p), strict=True)
+    except FileNotFoundError:
+        raise ProtocolError(f"{p}: DBC file not found") from None
+    except Exception as exc:  # cantools raises several parser error types
+        raise ProtocolError(f"{p}: cannot load DBC ({exc})") from None
+    for name in LOOP_FRAMES:
+        try:
+            db.get_message_by_name(name)
+        except KeyError:
+            raise ProtocolError(f"{p}: DBC lacks the frame {name}") from None
+    return db
+
+
+def layout_hash(db) -> int:
+    """CRC-32 of the frame layouts (ids, lengths, signal positions and scalings)."""
+    parts = []
+    for m in sorted(db.messages, key=lambda m: m.frame_id):
+        parts.append(f"{m.frame_id}:{m.name}:{m.length}")
+        for s in sorted(m.signals, key=lambda s: s.start):
+            parts.append(
+                f"{s.name}:{s.start}:{s.length}:{s.byte_order}:{s.is_signed}:{s.scale!r}:{s.offset!r}"
+            )
+    return zlib.crc32(";".join(parts).encode())
+
+
+def protocol_version(db) -> int:
+    """The ``ProtocolVersion`` attribute of the database."""
+    attr = db.dbc.attributes.get("ProtocolVersion") if db.dbc else None
+    return int(attr.value) if attr is not None else 0
+
+
+def cycle_time(db, name: str) -> float:
+    """``GenMsgCycleTime`` of a message [s]."""
+    ms = db.get_message_by_name(name).cycle_time
+    return (ms or 0) / 1000.0
+
+
+# --------------------------------------------------------------------------- CRC-8 SAE J1850
+
+
+def _crc8_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return table
+
+
+CRC8_TABLE = _crc8_table()
+
+
+def crc8(data: bytes | bytearray, init: int = 0xFF) -> int:
+    """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, final xor 0xFF)."""
+    crc = init
+    t = CRC8_TABLE
+    for b in data:
+        crc = t[crc ^ b]
+    return crc ^ 0xFF
+
+
+# --------------------------------------------------------------------------- codec
+
+
+class Codec:
+    """Encode and decode the DBC's messages by name, in physical units."""
+
+    def __init__(self, db=None):
+        self.db = load_database() if db is None else db
+        self.messages = {m.name: m for m in self.db.messages}
+        self.by_id = {m.frame_id: m for m in self.db.messages}
+        self.version = protocol_version(self.db)
+        self.layout_hash = layout_hash(self.db)
+
+    def message(self, name: str):
+        try:
+            return self.messages[name]
+        except KeyError:
+            raise ProtocolError(f"no message {name!r} in the DBC") from None
+
+    def encode(self, name: str, signals: dict) -> bytes:
+        """cantools encode, with the CRC signal computed (``CRC`` and ``Counter`` as given)."""
+        msg = self.message(name)
+        try:
+            data = bytearray(msg.encode({"CRC": 0, **signals}, strict=True))
+        except Exception as exc:
+            raise ProtocolError(f"{name}: cannot encode {signals!r} ({exc})") from None
+        _put_crc(msg, data)
+        return bytes(data)
+
+    def decode(self, name: str, data: bytes) -> dict:
+        """cantools decode into raw numbers (no value-table names)."""
+        msg = self.message(name)
+        if len(data) != msg.length:
+            raise ProtocolError(f"{name}: DLC {len(data)}, expected {msg.length}")
+        return msg.decode(bytes(data), decode_choices=False, scaling=True)
+
+    def fast_encoder(self, name: str) -> Callable[..., bytes]:
+        """``enc(**signals) -> bytes`` for one message, CRC filled in; generated from the layout."""
+        return _generate(self.message(name), encode=True)
+
+    def fast_decoder(self, name: str) -> Callable[[bytes], tuple]:
+        """``dec(data) -> tuple`` of the signals in ``signal_names(name)`` order, or ``None``
+        when the CRC does not match."""
+        return _generate(self.message(name), encode=False)
+
+    def signal_names(self, name: str) -> tuple[str, ...]:
+        return tuple(s.name for s in self.message(name).signals)
+
+
+def _crc_signal(msg):
+    for s in msg.signals:
+        if s.name == "CRC":
+            if s.length != 8 or s.start % 8 or s.byte_order != "little_endian":
+                raise ProtocolError(f"{msg.name}: CRC must be one byte-aligned byte")
+            return s.start // 8
+    raise ProtocolError(f"{msg.name}: no CRC signal")
+
+
+def _crc_prefix(frame_id: int) -> int:
+    """CRC state after the two CAN id bytes."""
+    crc = 0xFF
+    for b in frame_id.to_bytes(2, "little"):
+        crc = CRC8_TABLE[crc ^ b]
+    return crc
+
+
+def frame_crc(msg, data: bytes | bytearray) -> int:
+    """The CRC-8 that ``data`` of message ``msg`` must carry."""
+    pos = _crc_signal(msg)
+    body = bytes(data[:pos]) + bytes(data[pos + 1 :])
+    return crc8(body, _crc_prefix(msg.frame_id))
+
+
+def _put_crc(msg, data: bytearray) -> None:
+    data[_crc_signal(msg)] = frame_crc(msg, data)
+
+
+def _generate(msg, encode: bool):
+    """Generate a specialised encoder or decoder from the cantools layout of ``msg``."""
+    for s in msg.signals:
+        if s.byte_order != "little_endian":
+            raise ProtocolError(f"{msg.name}.{s.name}: the fast path handles little-endian signals only")
+    n = msg.length
+    crc_pos = _crc_signal(msg)
+    names = [s.name for s in msg.signals]
+    g = {"T": CRC8_TABLE, "ProtocolError": ProtocolError, "_round": round}
+    pre = _crc_prefix(msg.frame_id)
+    body_idx = [i for i in range(n) if i != crc_pos]
+    if encode:
+        args = ", ".join(f"{nm}=0" for nm in names if nm != "CRC")
+        lines = [f"def enc({args}):", "    raw = 0"]
+        for s in msg.signals:
+            if s.name == "CRC":
+                continue
+            mask = (1 << s.length) - 1
+            lo = s.minimum if s.minimum is not None else None
+            hi = s.maximum if s.maximum is not None else None
+            v = s.name
+            if lo is not None and hi is not None:
+                lines.append(f"    if not ({lo!r} <= {v} <= {hi!r}):")
+                lines.append(
+                    f"        raise ProtocolError('{msg.name}.{v} = %r outside [{lo}, {hi}]' % ({v},))"
+                )
+            if s.scale == 1 and s.offset == 0 and not s.is_float:
+                expr = f"int({v})"
+            else:
+                expr = f"_round(({v} - {s.offset!r}) / {s.scale!r})"
+            lines.append(f"    raw |= ({expr} & {mask}) << {s.start}")
+        lines.append(f"    b = raw.to_bytes({n}, 'little')")
+        lines.append(f"    c = {pre}")
+        for i in body_idx:
+            lines.append(f"    c = T[c ^ b[{i}]]")
+        lines.append(f"    return b[:{crc_pos}] + bytes((c ^ 0xFF,)) + b[{crc_pos + 1}:]")
+    else:
+        lines = ["def dec(b):", f"    if len(b) != {n}:", "        return None"]
+        lines.append(f"    c = {pre}")
+        for i in body_idx:
+            lines.append(f"    c = T[c ^ b[{i}]]")
+        lines.append(f"    if (c ^ 0xFF) != b[{crc_pos}]:")
+        lines.append("        return None")
+        lines.append("    raw = int.from_bytes(b, 'little')")
+        outs = []
+        for s in msg.signals:
+            mask = (1 << s.length) - 1
+            v = f"v_{s.name}"
+            lines.append(f"    {v} = (raw >> {s.start}) & {mask}")
+            if s.is_signed:
+                lines.append(f"    if {v} & {1 << (s.length - 1)}:")
+                lines.append(f"        {v} -= {1 << s.length}")
+            if not (s.scale == 1 and s.offset == 0):
+                lines.append(f"    {v} = {v} * {s.scale!r} + {s.offset!r}")
+            outs.append(v)
+        lines.append("    return (" + ", ".join(outs) + ",)")
+    src = "\n".join(lines) + "\n"
+    exec(compile(src, f"<fast codec {msg.name}>", "exec"), g)  # noqa: S102 - generated from the DBC
+    fn = g["enc" if encode else "dec"]
+    fn.source = src
+    fn.signal_names = tuple(names)
+    return fn
+
+
+# --------------------------------------------------------------------------- E2E
+
+
+class E2EReceiver:
+    """Counter checks on received frames (the CRC is checked by the fast decoder).
+
+    A counter that does not step by one (mod 16) rejects the frame; the next frame is judged
+    against the rejected one, so a single loss costs one frame. Rejections are tallied by reason.
+    """
+
+    def __init__(self):
+        self.last: dict[int, int] = {}
+        self.rejected: _Tally = _Tally()
+        self.accepted = 0
+
+    def check_counter(self, frame_id: int, counter: int) -> bool:
+        prev = self.last.get(frame_id)
+        self.last[frame_id] = counter
+        if prev is not None and counter != (prev + 1) & 0xF:
+            self.rejected["counter"] += 1
+            return False
+        self.accepted += 1
+        return True
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] += 1
+
+    @property
+    def total_rejected(self) -> int:
+        return sum(self.rejected.values())
