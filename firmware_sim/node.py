@@ -217,7 +217,11 @@ class PiezoNode:
     # ------------------------------------------------------------------ real time
 
     def run_realtime(self, stop: threading.Event, duration: float | None = None) -> None:
-        """Tick on the wall clock with absolute deadlines until ``stop`` is set."""
+        """Tick on the wall clock with absolute deadlines until ``stop`` is set.
+
+        Sleeps without spinning, so that in one process it leaves the CPU (and the GIL) to the
+        host loop; late ticks are caught up so simulated time follows the wall clock.
+        """
         t0 = time.perf_counter()
         k = 0
         while not stop.is_set():
@@ -225,9 +229,7 @@ class PiezoNode:
             deadline = t0 + k * self.dt
             now = time.perf_counter()
             if deadline > now:
-                time.sleep(max(0.0, deadline - now - 2e-4))
-                while time.perf_counter() < deadline:
-                    pass
+                time.sleep(deadline - now)
             self.step()
             if duration is not None and self.t >= duration:
                 return

@@ -1,0 +1,115 @@
+"""One closed-loop experiment, wired up: bus, (simulated) node, feedforward, feedback, recording.
+
+This is where configuration meets the seams: the bus comes from ``BusConfig``; when it is the
+in-process virtual bus a simulated node (``firmware_sim``, public API only) is attached to it;
+the clock is lock-step with the simulator or real time otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hil.bus import BusConfig, open_bus
+from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
+from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
+from hil.model import Model
+from hil.protocol import Codec
+from hil.recording import CanLog, RecordingWriter
+from hil.trajectories import Trajectory
+
+
+@dataclass
+class Experiment:
+    """What to run: ``model`` is the host's model (feedforward, controller, encoder scale);
+    ``sim_model`` the simulated actuator (default: ``model``), used only on the virtual bus."""
+
+    model: Model
+    trajectory: Trajectory
+    rate: float = 1000.0
+    duration: float | None = None
+    feedforward: object | None = None  # default: hysteresis inverse of ``model``
+    use_feedforward: bool = True
+    bus: BusConfig = field(default_factory=BusConfig)
+    sim_model: Model | None = None
+    realtime: bool | None = None  # default: lock-step on the virtual bus, real time otherwise
+    record: str | Path | None = None
+    log: str | Path | None = None
+    faults: object | None = None
+    seed: int = 0
+    stale_ticks: int = 5
+    discretisation: str = "tustin"
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass
+class Result:
+    stats: LoopStats
+    record: Path | None
+    error: Exception | None
+    t: np.ndarray
+    y_ref: np.ndarray
+
+
+def make_feedforward(model: Model, method: str = "exact"):
+    a = model.amplifier
+    return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
+
+
+def run(exp: Experiment, raise_errors: bool = True) -> Result:
+    """Run one experiment; the output ends at 0 V and disabled whatever happens."""
+    from firmware_sim.faults import FaultConfig
+    from firmware_sim.node import PiezoNode
+
+    model = exp.model
+    dt = 1.0 / exp.rate
+    duration = exp.trajectory.duration if exp.duration is None else exp.duration
+    ref = exp.trajectory.sample(dt, duration)
+    cfg = exp.bus.resolved()
+    virtual = cfg.interface == "virtual"
+    codec = Codec()
+    host_bus = open_bus(cfg)
+    node_bus = node = None
+    realtime = (not virtual) if exp.realtime is None else exp.realtime
+    try:
+        if virtual:
+            node_bus = open_bus(cfg)
+            node = PiezoNode(exp.sim_model or model, node_bus, dt, codec=codec,
+                             faults=exp.faults or FaultConfig(), seed=exp.seed)
+            if realtime:
+                node.start()
+        clock = RealTimeClock(dt) if realtime else LockStepClock(dt, node.step)
+        ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
+        fb = Feedback.from_model(model.controller, dt, exp.discretisation)
+        recorder = None
+        if exp.record is not None:
+            recorder = RecordingWriter(exp.record, {
+                "model": model.to_toml(), "model_file": model.source,
+                "controller": model.controller.__dict__, "feedforward": ff.describe(),
+                "trajectory": exp.trajectory.describe(), "rate_hz": exp.rate,
+                "bus": cfg.as_dict(), "clock": "realtime" if realtime else "lockstep",
+                "simulated": virtual, **exp.meta,
+            })
+        loop = HilLoop(host_bus, clock, ref, ff, fb, v_min=model.amplifier.v_min,
+                       v_max=model.amplifier.v_max, resolution=model.encoder.resolution,
+                       codec=codec, recorder=recorder, canlog=CanLog(exp.log) if exp.log else None,
+                       stale_ticks=exp.stale_ticks, bitrate=cfg.bitrate or 1e6)
+        error = None
+        try:
+            loop.run()
+        except Exception as exc:  # noqa: BLE001 - reported to the caller with the stats
+            error = exc
+            if raise_errors:
+                raise
+        finally:
+            exp._node = node  # for tests: the node's final state
+        return Result(loop.stats, Path(exp.record) if exp.record else None, error,
+                      np.arange(ref.size) * dt, ref)
+    finally:
+        if node is not None:
+            node.stop()
+        host_bus.shutdown()
+        if node_bus is not None:
+            node_bus.shutdown()

@@ -1,0 +1,85 @@
+"""Figures (matplotlib, Agg backend): the paper's Fig. 4-6 for Example 2 and loop error traces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hil.hysteresis import PrandtlIshlinskii  # noqa: E402
+
+EXAMPLE2_THRESHOLDS = (0.0, 1.0, 2.0, 3.0)
+EXAMPLE2_WEIGHTS = (1.0, 1.5, 2.0, 2.5)
+EXAMPLE2_TURNS = (0.0, 5.0, -4.0, 3.0, -2.0, 1.0, 0.0)  # input at t0..t6, one unit of time apart
+
+
+def example2_input(samples_per_section: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """Triangular input of Example 2 (Fig. 4): six monotone sections."""
+    n = len(EXAMPLE2_TURNS) - 1
+    t = np.linspace(0.0, n, n * samples_per_section + 1)
+    return t, np.interp(t, np.arange(n + 1), EXAMPLE2_TURNS)
+
+
+def example2(out: str | Path) -> list[Path]:
+    """Draw Fig. 4 (input), Fig. 5 (output) and Fig. 6 (loop), threshold crossings marked."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t, u = example2_input()
+    pi = PrandtlIshlinskii(EXAMPLE2_THRESHOLDS, EXAMPLE2_WEIGHTS)
+    y = pi.simulate(u)
+    x = pi.plays(u)
+    # a threshold crossing: operator j starts being dragged (its output starts to move)
+    moving = np.vstack([np.zeros((1, x.shape[1]), bool), np.abs(np.diff(x, axis=0)) > 0])
+    starts = moving & ~np.vstack([np.zeros((1, x.shape[1]), bool), moving[:-1]])
+    cross = np.flatnonzero(starts[:, 1:].any(axis=1))
+    turns = np.arange(len(EXAMPLE2_TURNS))
+    colors = plt.cm.tab10(np.arange(len(turns) - 1))
+    sec = np.minimum(np.floor(t).astype(int), len(turns) - 2)
+    files = []
+    for name, xs, ys, xl, yl in (
+        ("fig4_input.png", t, u, "t", "u(t)"),
+        ("fig5_output.png", t, y, "t", "y(t)"),
+        ("fig6_loop.png", u, y, "u", "y"),
+    ):
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for i in range(len(turns) - 1):
+            m = sec == i
+            ax.plot(xs[m], ys[m], color=colors[i], label=f"[t{i}, t{i + 1})")
+        if name != "fig4_input.png":
+            ax.plot(xs[cross], ys[cross], "k.", label="threshold crossed")
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax.set_title("Example 2: N = 4, r = 0,1,2,3, w = 1,1.5,2,2.5", fontsize=8)
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        files.append(p)
+    return files
+
+
+def error_traces(path: str | Path, runs: dict[str, tuple[np.ndarray, np.ndarray]],
+                 reference: tuple[np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
+    """Error over time for several runs (Fig. 8 style); ``runs[label] = (t, e)`` in s and m."""
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    if reference is not None:
+        t, r = reference
+        scale = max(max(np.max(np.abs(e)) for _, e in runs.values()), 1e-12) / max(np.ptp(r), 1e-12)
+        ax.plot(t, (r - r.min()) * scale * 1e9, color="0.6", lw=1, label="reference (scaled)")
+    for label, (t, e) in runs.items():
+        ax.plot(t, e * 1e9, lw=1, label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("e [nm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
