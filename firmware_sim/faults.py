@@ -48,9 +48,9 @@ class FaultConfig:
 
     @property
     def active(self) -> bool:
-        return any(
-            (self.drop, self.delay, self.jitter, self.corrupt)
-        ) or any(x is not None for x in (self.freeze_at, self.silent_at, self.amp_fault_at))
+        return any((self.drop, self.delay, self.jitter, self.corrupt)) or any(
+            x is not None for x in (self.freeze_at, self.silent_at, self.amp_fault_at)
+        )
 
 
 class FaultInjector:

@@ -17,7 +17,9 @@ BAD_INPUT = (ModelFileError, RecordingError, ProtocolError, ValueError, FileNotF
 
 
 def _bus_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("CAN bus (default: your python-can configuration, else the in-process virtual bus)")
+    g = p.add_argument_group(
+        "CAN bus (default: your python-can configuration, else the in-process virtual bus)"
+    )
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
     g.add_argument("--bitrate", type=int, help="bit rate [bit/s]")
@@ -37,19 +39,29 @@ def cmd_run(a) -> int:
     rate = a.rate or model.controller.rate
     traj = trajectories.by_name(a.trajectory, model, a.duration)
     exp = Experiment(
-        model, traj, rate=rate, duration=a.duration, use_feedforward=not a.no_ff, bus=_bus(a),
-        sim_model=sim_model, record=a.record, log=a.log,
+        model,
+        traj,
+        rate=rate,
+        duration=a.duration,
+        use_feedforward=not a.no_ff,
+        bus=_bus(a),
+        sim_model=sim_model,
+        record=a.record,
+        log=a.log,
         faults=FaultConfig.parse(a.fault) if a.fault else None,
-        realtime=True if a.realtime else None, meta={"command": " ".join(sys.argv)},
+        realtime=True if a.realtime else None,
+        meta={"command": " ".join(sys.argv)},
     )
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     if a.json:
         print(json.dumps({**stats, "record": str(res.record) if res.record else None}, indent=2))
     else:
-        print(f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
-              f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
-              + (f"; recording {res.record}" if res.record else ""))
+        print(
+            f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
+            f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
+            + (f"; recording {res.record}" if res.record else "")
+        )
     if res.error is not None:
         print(f"hil run: stopped: {res.error}", file=sys.stderr)
         return 1

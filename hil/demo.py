@@ -36,19 +36,28 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
     rows, runs = [], {}
     for label, use_ff in (("feedback only", False), ("feedback + feedforward", True)):
         rec = out / ("fb_only.csv" if not use_ff else "fb_ff.csv")
-        res = run(Experiment(model, traj, duration=seconds, use_feedforward=use_ff, record=rec,
-                             realtime=True))
+        res = run(
+            Experiment(model, traj, duration=seconds, use_feedforward=use_ff, record=rec, realtime=True)
+        )
         s = res.stats
         r = load_recording(rec)
         runs[label] = (r.t, r["e"])
         rows.append((label, s.max_abs_error_m, s.rms_error_m, s.rate_hz, s.missed_pct, s.jitter_p99_us))
     ref = load_recording(out / "fb_ff.csv")
-    plots.error_traces(out / "fig8_tracking_error.png", runs, (ref.t, ref["y_ref"]),
-                       "triangle on the simulated node over CAN (real time, 1 kHz)")
-    print(f"[3] triangle reference over CAN, real time, {seconds:g} s each "
-          f"(encoder resolution {model.encoder.resolution * 1e9:.3f} nm):")
-    print(f"    {'case':24s} {'max |e| [nm]':>13s} {'rms e [nm]':>11s} {'rate [Hz]':>10s} "
-          f"{'missed %':>9s} {'jitter p99 [us]':>16s}")
+    plots.error_traces(
+        out / "fig8_tracking_error.png",
+        runs,
+        (ref.t, ref["y_ref"]),
+        "triangle on the simulated node over CAN (real time, 1 kHz)",
+    )
+    print(
+        f"[3] triangle reference over CAN, real time, {seconds:g} s each "
+        f"(encoder resolution {model.encoder.resolution * 1e9:.3f} nm):"
+    )
+    print(
+        f"    {'case':24s} {'max |e| [nm]':>13s} {'rms e [nm]':>11s} {'rate [Hz]':>10s} "
+        f"{'missed %':>9s} {'jitter p99 [us]':>16s}"
+    )
     for label, mx, rms, rate, missed, jit in rows:
         print(f"    {label:24s} {mx * 1e9:13.2f} {rms * 1e9:11.2f} {rate:10.1f} {missed:9.2f} {jit:16.1f}")
     print(f"    plot: {out / 'fig8_tracking_error.png'}")

@@ -41,6 +41,7 @@ class Experiment:
     seed: int = 0
     stale_ticks: int = 5
     discretisation: str = "tustin"
+    node_thread: bool = False  # real time on the virtual bus: node on its own thread and clock
     meta: dict = field(default_factory=dict)
 
 
@@ -76,26 +77,55 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     try:
         if virtual:
             node_bus = open_bus(cfg)
-            node = PiezoNode(exp.sim_model or model, node_bus, dt, codec=codec,
-                             faults=exp.faults or FaultConfig(), seed=exp.seed)
-            if realtime:
+            node = PiezoNode(
+                exp.sim_model or model,
+                node_bus,
+                dt,
+                codec=codec,
+                faults=exp.faults or FaultConfig(),
+                seed=exp.seed,
+            )
+            if exp.node_thread and realtime:
                 node.start()
-        clock = RealTimeClock(dt) if realtime else LockStepClock(dt, node.step)
+        if realtime:
+            on_tick = node.step if (node is not None and not exp.node_thread) else None
+            clock = RealTimeClock(dt, on_tick=on_tick)
+        else:
+            clock = LockStepClock(dt, node.step)
         ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
         fb = Feedback.from_model(model.controller, dt, exp.discretisation)
         recorder = None
         if exp.record is not None:
-            recorder = RecordingWriter(exp.record, {
-                "model": model.to_toml(), "model_file": model.source,
-                "controller": model.controller.__dict__, "feedforward": ff.describe(),
-                "trajectory": exp.trajectory.describe(), "rate_hz": exp.rate,
-                "bus": cfg.as_dict(), "clock": "realtime" if realtime else "lockstep",
-                "simulated": virtual, **exp.meta,
-            })
-        loop = HilLoop(host_bus, clock, ref, ff, fb, v_min=model.amplifier.v_min,
-                       v_max=model.amplifier.v_max, resolution=model.encoder.resolution,
-                       codec=codec, recorder=recorder, canlog=CanLog(exp.log) if exp.log else None,
-                       stale_ticks=exp.stale_ticks, bitrate=cfg.bitrate or 1e6)
+            recorder = RecordingWriter(
+                exp.record,
+                {
+                    "model": model.to_toml(),
+                    "model_file": model.source,
+                    "controller": model.controller.__dict__,
+                    "feedforward": ff.describe(),
+                    "trajectory": exp.trajectory.describe(),
+                    "rate_hz": exp.rate,
+                    "bus": cfg.as_dict(),
+                    "clock": "realtime" if realtime else "lockstep",
+                    "simulated": virtual,
+                    **exp.meta,
+                },
+            )
+        loop = HilLoop(
+            host_bus,
+            clock,
+            ref,
+            ff,
+            fb,
+            v_min=model.amplifier.v_min,
+            v_max=model.amplifier.v_max,
+            resolution=model.encoder.resolution,
+            codec=codec,
+            recorder=recorder,
+            canlog=CanLog(exp.log) if exp.log else None,
+            stale_ticks=exp.stale_ticks,
+            bitrate=cfg.bitrate or 1e6,
+        )
         error = None
         try:
             loop.run()
@@ -105,8 +135,9 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                 raise
         finally:
             exp._node = node  # for tests: the node's final state
-        return Result(loop.stats, Path(exp.record) if exp.record else None, error,
-                      np.arange(ref.size) * dt, ref)
+        return Result(
+            loop.stats, Path(exp.record) if exp.record else None, error, np.arange(ref.size) * dt, ref
+        )
     finally:
         if node is not None:
             node.stop()

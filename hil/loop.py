@@ -12,6 +12,7 @@ commanded to 0 V and disabled first.
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import time
@@ -63,6 +64,7 @@ class Clock:
     """Hands out tick indices at the loop rate ``1/dt``."""
 
     dt: float
+    t_tick: float = 0.0  # perf_counter when the tick was released (before any on_tick work)
 
     def start(self) -> None:
         raise NotImplementedError
@@ -80,10 +82,15 @@ class Clock:
 
 
 class RealTimeClock(Clock):
-    """Absolute deadlines ``t0 + k dt``: sleep to within ``spin`` seconds, then spin."""
+    """Absolute deadlines ``t0 + k dt``: sleep to within ``spin`` seconds, then spin.
 
-    def __init__(self, dt: float, spin: float = 2e-4):
+    ``on_tick`` (optional) runs once per elapsed tick right after the deadline, in this thread:
+    a simulated node stepped on the wall clock without a second thread competing for the GIL.
+    """
+
+    def __init__(self, dt: float, spin: float = 5e-4, on_tick: Callable[[], None] | None = None):
         self.dt, self.spin = float(dt), spin
+        self.on_tick = on_tick
         self.k = -1
         self.missed = 0
 
@@ -99,17 +106,24 @@ class RealTimeClock(Clock):
             k_now = int((now - self.t0) / self.dt)
             self.missed += k_now - k
             k = k_now
-            deadline = self.t0 + k * self.dt
         else:
             if deadline - now > self.spin:
                 time.sleep(deadline - now - self.spin)
             while time.perf_counter() < deadline:
                 pass
+        self.t_tick = time.perf_counter()
+        if self.on_tick is not None and self.k >= 0:
+            for _ in range(k - self.k):
+                self.on_tick()
         self.k = k
         return k
 
     def settle(self) -> None:
-        time.sleep(2 * self.dt)
+        if self.on_tick is not None:
+            self.on_tick()
+            self.on_tick()
+        else:
+            time.sleep(2 * self.dt)
 
 
 class LockStepClock(Clock):
@@ -127,6 +141,7 @@ class LockStepClock(Clock):
     def wait(self) -> int:
         if self.k >= 0:
             self.step_node()
+        self.t_tick = time.perf_counter()
         self.k += 1
         return self.k
 
@@ -371,11 +386,17 @@ class HilLoop:
         stale_limit = self.stale_ticks
         t_start = np.zeros(n)
         t_done = np.zeros(n)
+        t_begin = np.zeros(n)
         latency = np.zeros(n)
         executed = np.zeros(n, dtype=bool)
         err = np.zeros(n)
         perf, wall = time.perf_counter, time.time
         clock = self.clock
+        # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         clock.start()
         age = 0
         clipped = 0
@@ -414,8 +435,9 @@ class HilLoop:
                     clipped += 1
                 self._send(u, 1)
                 t1 = perf()
-                t_start[k] = t0
+                t_start[k] = clock.t_tick
                 t_done[k] = t1
+                t_begin[k] = t0
                 latency[k] = wall() - self.enc_time
                 executed[k] = True
                 err[k] = e
@@ -423,9 +445,12 @@ class HilLoop:
                 if rec is not None:
                     rec(k * dt, u, y, y_ref, e, u_ff, u_fb)
         finally:
-            self._finish_stats(t_start, t_done, latency, executed, err, clipped, frames0)
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
+            self._finish_stats(t_start, t_begin, t_done, latency, executed, err, clipped, frames0)
 
-    def _finish_stats(self, t_start, t_done, latency, executed, err, clipped, frames0) -> None:
+    def _finish_stats(self, t_start, t_begin, t_done, latency, executed, err, clipped, frames0) -> None:
         s = self.stats
         dt = self.clock.dt
         idx = np.flatnonzero(executed)
@@ -446,7 +471,7 @@ class HilLoop:
         jit = np.abs(np.diff(ts) - nominal) * 1e6
         s.jitter_p50_us, s.jitter_p99_us = _pct(jit, 50), _pct(jit, 99)
         s.jitter_max_us = float(jit.max())
-        comp = (t_done[idx] - ts) * 1e6
+        comp = (t_done[idx] - t_begin[idx]) * 1e6
         s.compute_p50_us, s.compute_p99_us = _pct(comp, 50), _pct(comp, 99)
         lat = latency[idx] * 1e6
         s.latency_p50_us, s.latency_p99_us = _pct(lat, 50), _pct(lat, 99)

@@ -170,7 +170,9 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         raise ModelFileError(f"{src}: [amplifier] needs v_min < v_max, got {amp.v_min}, {amp.v_max}")
     if amp.slew_rate <= 0 or amp.dac_resolution < 0 or amp.bandwidth < 0:
         raise ModelFileError(f"{src}: [amplifier] slew_rate must be > 0, dac_resolution and bandwidth >= 0")
-    enc = _fill(Encoder, _section(doc, "encoder", src, True), "encoder", src, ("signal_period", "interpolation"))
+    enc = _fill(
+        Encoder, _section(doc, "encoder", src, True), "encoder", src, ("signal_period", "interpolation")
+    )
     if enc.signal_period <= 0 or enc.interpolation < 1 or int(enc.interpolation) != enc.interpolation:
         raise ModelFileError(f"{src}: [encoder] needs signal_period > 0 and a positive integer interpolation")
     enc.interpolation = int(enc.interpolation)
@@ -184,7 +186,9 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
     effects = _section(doc, "effects", src, False)
     for name, params in effects.items():
         if name not in EFFECTS:
-            raise ModelFileError(f"{src}: unknown effect [effects.{name}]; known: {', '.join(sorted(EFFECTS))}")
+            raise ModelFileError(
+                f"{src}: unknown effect [effects.{name}]; known: {', '.join(sorted(EFFECTS))}"
+            )
         try:
             EFFECTS[name].from_params(params)
         except (TypeError, ValueError) as exc:

@@ -64,8 +64,12 @@ def example2(out: str | Path) -> list[Path]:
     return files
 
 
-def error_traces(path: str | Path, runs: dict[str, tuple[np.ndarray, np.ndarray]],
-                 reference: tuple[np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
+def error_traces(
+    path: str | Path,
+    runs: dict[str, tuple[np.ndarray, np.ndarray]],
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+    title: str = "",
+) -> Path:
     """Error over time for several runs (Fig. 8 style); ``runs[label] = (t, e)`` in s and m."""
     fig, ax = plt.subplots(figsize=(7, 3.8))
     if reference is not None:

@@ -51,8 +51,12 @@ class RecordingWriter:
         self._f = self.path.open("w", newline="")
         self._f.write(",".join(self.columns) + "\n")
         self._f.flush()
-        self.meta = {"columns": list(self.columns), "units": _units(self.columns),
-                     "versions": package_versions(), **(meta or {})}
+        self.meta = {
+            "columns": list(self.columns),
+            "units": _units(self.columns),
+            "versions": package_versions(),
+            **(meta or {}),
+        }
         self.rows = 0
         self.write_meta()
 
@@ -144,7 +148,9 @@ def load_recording(path: str | Path, require=REQUIRED) -> Recording:
     for c in require:
         bad = ~np.isfinite(rec.columns[c])
         if bad.any():
-            raise RecordingError(f"{p}: NaN or infinite value in column '{c}' at row {int(np.argmax(bad)) + 2}")
+            raise RecordingError(
+                f"{p}: NaN or infinite value in column '{c}' at row {int(np.argmax(bad)) + 2}"
+            )
     return rec
 
 

@@ -36,8 +36,12 @@ class Trajectory:
         return self.y[idx]
 
     def describe(self) -> dict:
-        return {"name": self.name, "duration": self.duration, "y_min": float(self.y.min()),
-                "y_max": float(self.y.max())}
+        return {
+            "name": self.name,
+            "duration": self.duration,
+            "y_min": float(self.y.min()),
+            "y_max": float(self.y.max()),
+        }
 
 
 def settle_time(alpha: float, beta: float, k: float, n_tau: float = 8.0) -> float:
@@ -64,8 +68,9 @@ def step(amplitude: float, duration: float = 1.0, t_step: float = 0.1) -> Trajec
     return Trajectory(t, np.array([0.0, amplitude, amplitude]), "step", [(t_step, duration)])
 
 
-def triangle(amplitude: float, period: float, duration: float, offset: float = 0.0,
-             dt: float = 1e-3) -> Trajectory:
+def triangle(
+    amplitude: float, period: float, duration: float, offset: float = 0.0, dt: float = 1e-3
+) -> Trajectory:
     """A triangle from ``offset`` up to ``offset + amplitude`` [m] and back, ``period`` [s]."""
     t = np.arange(0.0, duration + dt / 2, dt)
     phase = (t / period) % 1.0

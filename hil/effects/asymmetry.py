@@ -16,4 +16,3 @@ class Asymmetry(Effect):
     def stepper(self, dt):
         a = self.params["a"]
         return FnStep(lambda u, y, t: y + a * u * u)
-

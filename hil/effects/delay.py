@@ -6,7 +6,7 @@ from collections import deque
 
 import numpy as np
 
-from hil.effects.base import Effect, sample_time
+from hil.effects.base import Effect
 
 
 class Delay(Effect):

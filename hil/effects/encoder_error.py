@@ -30,4 +30,3 @@ class EncoderError(Effect):
         k = 2 * math.pi / p["period"]
         amp, ph = p["amplitude"], p["phase"]
         return FnStep(lambda u, y, t: y + amp * math.sin(k * y + ph))
-

@@ -1,0 +1,19 @@
+import os
+
+import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", max_examples=60, deadline=None)
+settings.register_profile("dev", max_examples=40, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get("PIEZO_HIL_INTERFACE"):
+        return
+    skip = pytest.mark.skip(
+        reason="needs a real CAN interface: set PIEZO_HIL_INTERFACE (and PIEZO_HIL_CHANNEL)"
+    )
+    for item in items:
+        if "hardware" in item.keywords:
+            item.add_marker(skip)
