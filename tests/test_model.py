@@ -1,0 +1,84 @@
+"""Model files: the default loads, bad ones are refused with errors that name the problem."""
+
+import numpy as np
+import pytest
+
+from hil.effects import EFFECTS, build_effects
+from hil.model import ModelFileError, load_model
+
+GOOD = """
+[hysteresis]
+thresholds = [0.0, 62.5, 125.0, 187.5]
+weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]
+[amplifier]
+v_min = -250.0
+v_max = 250.0
+[encoder]
+signal_period = 0.5e-6
+interpolation = 4096
+"""
+
+
+def test_default_model_is_the_design_contract():
+    m = load_model()
+    assert m.thresholds == [0.0, 62.5, 125.0, 187.5]
+    assert m.amplifier.v_min == -250.0 and m.amplifier.v_max == 250.0
+    assert m.encoder.resolution == pytest.approx(0.5e-6 / 4096)
+    assert m.effects == {}
+
+
+def test_round_trip_through_toml(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text(GOOD + "[effects.creep]\ngains = [1e-9]\ntaus = [0.3]\n")
+    m = load_model(p)
+    q = m.save(tmp_path / "again.toml")
+    m2 = load_model(q)
+    assert m2.thresholds == m.thresholds and m2.weights == m.weights
+    assert m2.effects == {"creep": {"gains": [1e-9], "taus": [0.3]}}
+
+
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("", r"missing required section \[hysteresis\]"),
+        ("[hysteresis", "not valid TOML"),
+        (GOOD.replace("thresholds = [0.0, 62.5, 125.0, 187.5]", "thresholds = [0.0, 62.5, 50.0, 187.5]"),
+         "strictly increasing"),
+        (GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", "weights = [3.0e-8]"), "lengths must match"),
+        (GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", 'weights = "heavy"'), "list of numbers"),
+        (GOOD.replace("v_max = 250.0", "v_max = -300.0"), "v_min < v_max"),
+        (GOOD.replace("v_max = 250.0\n", ""), "needs 'v_max'"),
+        (GOOD.replace("interpolation = 4096", "interpolation = 0"), "interpolation"),
+        (GOOD.replace("[encoder]", "[encoder]\nresolutoin = 3"), "unknown key"),
+        (GOOD + "[effects.gremlins]\nx = 1\n", "unknown effect"),
+        (GOOD + "[effects.creep]\ngains = [1e-9]\ntaus = [-1.0]\n", "taus must be positive"),
+        (GOOD + "[effects.dynamics]\nf_n = 'fast'\n", "finite number"),
+        (GOOD + "[controller]\nkind = 'bangbang'\n", "kind"),
+    ],
+)
+def test_bad_model_files_are_refused(tmp_path, text, msg):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ModelFileError, match=msg) as info:
+        load_model(p)
+    assert "bad.toml" in str(info.value)
+
+
+def test_missing_model_file_is_named(tmp_path):
+    with pytest.raises(ModelFileError, match="nothere.toml"):
+        load_model(tmp_path / "nothere.toml")
+
+
+@pytest.mark.parametrize("name", sorted(EFFECTS))
+def test_effect_streaming_equals_batch(name):
+    """Each effect's streaming form (the simulator's tick) equals its array form (the diagnosis)."""
+    eff = build_effects({name: {}})[0]
+    dt = 1e-3
+    t = np.arange(2000) * dt
+    u = 100 * np.sin(2 * np.pi * 2 * t) + 20 * (t > 0.5)
+    y = 3e-8 * u
+    batch = eff.apply(t, u, y)
+    st = eff.stepper(dt)
+    stream = np.array([st.step(uk, yk, tk) for uk, yk, tk in zip(u, y, t, strict=True)])
+    np.testing.assert_allclose(stream, batch, rtol=1e-9, atol=1e-15)
+    assert np.max(np.abs(batch - y)) > 1e-11, f"{name} with default parameters does nothing"

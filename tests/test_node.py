@@ -1,0 +1,250 @@
+"""The simulated actuator node on the virtual bus: commands, watchdog, rejections, fault injection."""
+
+import itertools
+
+import can
+import numpy as np
+import pytest
+
+from firmware_sim.faults import FaultConfig
+from firmware_sim.node import PiezoNode
+from hil import protocol as P
+from hil.bus import BusConfig, drain, open_bus
+from hil.hysteresis import PrandtlIshlinskii
+from hil.model import load_model
+
+CODEC = P.Codec()
+_chan = itertools.count()
+
+
+class Host:
+    """A minimal host: sends commands, decodes what the node sends."""
+
+    def __init__(self, model=None, faults=None, dt=1e-3, **node_kw):
+        ch = f"node-test-{next(_chan)}"
+        self.bus = open_bus(BusConfig("virtual", ch))
+        self.node_bus = open_bus(BusConfig("virtual", ch))
+        self.model = model or load_model()
+        self.node = PiezoNode(self.model, self.node_bus, dt, faults=faults, **node_kw)
+        self.counter = 0
+        self.enc = CODEC.fast_encoder("AmpCommand")
+        self.ids = {CODEC.message(n).frame_id: n for n in P.LOOP_FRAMES}
+
+    def send(self, volts=0.0, enable=1, counter=None, data=None):
+        if data is None:
+            c = self.counter if counter is None else counter
+            data = self.enc(VoltageSetpoint=volts, OutputEnable=enable, Counter=c)
+            self.counter = (c + 1) & 0xF
+        self.bus.send(can.Message(arbitration_id=0x100, data=data, is_extended_id=False))
+
+    def tick(self, n=1):
+        frames = []
+        for _ in range(n):
+            self.node.step()
+            frames += drain(self.bus)
+        return [(self.ids.get(m.arbitration_id), m) for m in frames]
+
+    def status(self):
+        self.node.send_status()
+        self.node._flush()
+        for name, m in self.tick(0) + [(self.ids.get(m.arbitration_id), m) for m in drain(self.bus)]:
+            if name == "AmpStatus":
+                return CODEC.decode("AmpStatus", m.data)
+        raise AssertionError("no status frame")
+
+    def close(self):
+        self.bus.shutdown()
+        self.node_bus.shutdown()
+
+
+@pytest.fixture
+def host():
+    h = Host()
+    yield h
+    h.close()
+
+
+def test_node_publishes_encoder_status_and_heartbeat(host):
+    frames = host.tick(20)
+    names = [n for n, _ in frames]
+    assert names.count("EncoderPosition") == 20
+    assert names.count("AmpStatus") == 2  # 10 ms cycle time at 1 ms ticks
+    hb = [m for n, m in frames if n == "Heartbeat"][0]
+    sig = CODEC.decode("Heartbeat", hb.data)
+    assert sig["ProtocolVersion"] == CODEC.version and sig["LayoutHash"] == CODEC.layout_hash
+
+
+def test_node_applies_commands_through_the_physics(host):
+    pi = PrandtlIshlinskii(host.model.thresholds, host.model.weights)
+    volts = [0.0, 50.0, 120.0, 200.0, 100.0, -30.0]
+    for v in volts:
+        host.send(v)
+        host.tick()
+    frames = [m for n, m in host.tick(0)]
+    expected = pi.simulate(np.array(volts))[-1]
+    assert host.node.v_out == pytest.approx(-30.0)
+    counts = round(expected / host.model.encoder.resolution)
+    host.send(-30.0)
+    last = [m for n, m in host.tick() if n == "EncoderPosition"][-1]
+    assert CODEC.decode("EncoderPosition", last.data)["PositionCounts"] == counts
+    assert frames == []
+
+
+def test_watchdog_disables_and_latches_until_enable_edge(host):
+    host.send(100.0)
+    host.tick()
+    assert host.node.state == P.STATE_ENABLED
+    host.tick(60)  # no command for 60 ms > 50 ms watchdog
+    st = host.status()
+    assert st["State"] == P.STATE_FAULT and st["FaultCode"] == P.FAULT_WATCHDOG
+    assert host.node.v_out == 0.0
+    host.send(100.0, enable=1)  # still enabled: no edge, stays latched
+    host.tick()
+    assert host.node.state == P.STATE_FAULT and host.node.v_out == 0.0
+    host.send(0.0, enable=0)
+    host.tick()
+    host.send(100.0, enable=1)  # the 0 -> 1 edge re-enables
+    host.tick()
+    assert host.node.state == P.STATE_ENABLED and host.node.v_out == pytest.approx(100.0)
+
+
+@pytest.mark.parametrize(
+    "make, code",
+    [
+        (lambda h: h.send(300.0, data=bytes(h.enc(VoltageSetpoint=0.0, Counter=0)[:7])), P.FAULT_BAD_DLC),
+        (lambda h: h.send(data=bytes([0, 0, 0, 1, 0, 0, 0, 0x55])), P.FAULT_BAD_CRC),
+        (lambda h: h.send(10.0, counter=9), P.FAULT_BAD_COUNTER),
+    ],
+)
+def test_bad_commands_rejected_and_shown_in_status(host, make, code):
+    host.send(20.0)
+    host.tick()
+    make(host)
+    host.tick()
+    st = host.status()
+    assert st["FaultCode"] == code
+    assert st["RejectedCount"] == 1
+    assert host.node.v_out == pytest.approx(20.0)  # the bad command was not applied
+
+
+def test_out_of_range_command_rejected():
+    model = load_model()
+    model.amplifier.v_max = 100.0  # a smaller amplifier than the DBC's range
+    h = Host(model)
+    try:
+        h.send(50.0)
+        h.tick()
+        h.send(150.0)
+        h.tick()
+        st = h.status()
+        assert st["FaultCode"] == P.FAULT_OUT_OF_RANGE
+        assert h.node.v_out == pytest.approx(50.0)
+    finally:
+        h.close()
+
+
+def test_amplifier_clip_slew_and_dac():
+    model = load_model()
+    model.amplifier.slew_rate = 10_000.0  # V/s: 10 V per 1 ms tick
+    model.amplifier.dac_resolution = 0.5
+    h = Host(model)
+    try:
+        outs = []
+        for _ in range(5):
+            h.send(33.3)
+            h.tick()
+            outs.append(h.node.v_out)
+        assert outs == pytest.approx([10.0, 20.0, 30.0, 33.5, 33.5])
+    finally:
+        h.close()
+
+
+def _encoder_frames(h, n, volts=10.0):
+    got = []
+    for _ in range(n):
+        h.send(volts)
+        got += [m for name, m in h.tick() if name == "EncoderPosition"]
+    return got
+
+
+def test_fault_drop():
+    h = Host(faults=FaultConfig(drop=0.3, seed=1))
+    try:
+        n = len(_encoder_frames(h, 400))
+        assert 220 < n < 340
+    finally:
+        h.close()
+
+
+def test_fault_delay_and_jitter():
+    h = Host(faults=FaultConfig(delay=0.003, jitter=0.002, seed=2))
+    try:
+        h.send(10.0)
+        frames = [m for name, m in h.tick(3) if name == "EncoderPosition"]
+        assert frames == []  # nothing arrives before 3 ms
+        h.send(10.0)
+        arrived = [m for name, m in h.tick(3) if name == "EncoderPosition"]
+        assert 1 <= len(arrived) <= 3  # the first frames arrive between 3 and 6 ms
+        assert len(_encoder_frames(h, 30)) >= 27
+    finally:
+        h.close()
+
+
+def test_fault_corrupt_frames_fail_crc():
+    h = Host(faults=FaultConfig(corrupt=0.5, seed=3))
+    dec = CODEC.fast_decoder("EncoderPosition")
+    try:
+        frames = _encoder_frames(h, 200)
+        bad = sum(dec(bytes(m.data)) is None for m in frames)
+        assert 60 < bad < 140
+        assert bad <= h.node.faults.corrupted  # status and heartbeat frames are corrupted too
+    finally:
+        h.close()
+
+
+def test_fault_freeze_repeats_the_same_frame():
+    h = Host(faults=FaultConfig(freeze_at=0.005))
+    try:
+        frames = _encoder_frames(h, 20, volts=100.0)
+        tail = {bytes(m.data) for m in frames[6:]}
+        assert len(tail) == 1
+    finally:
+        h.close()
+
+
+def test_fault_silent_and_amp_fault():
+    h = Host(faults=FaultConfig(silent_at=0.005))
+    try:
+        assert len(_encoder_frames(h, 20)) == 4
+    finally:
+        h.close()
+    h = Host(faults=FaultConfig(amp_fault_at=0.005))
+    try:
+        _encoder_frames(h, 10, volts=50.0)
+        st = h.status()
+        assert st["State"] == P.STATE_FAULT and st["FaultCode"] == P.FAULT_AMPLIFIER
+        assert h.node.v_out == 0.0
+    finally:
+        h.close()
+
+
+def test_fault_config_parse():
+    cfg = FaultConfig.parse("drop=0.1,delay=0.002,silent_at=3,seed=4")
+    assert cfg.drop == 0.1 and cfg.delay == 0.002 and cfg.silent_at == 3.0 and cfg.seed == 4
+    with pytest.raises(ValueError, match="bad fault"):
+        FaultConfig.parse("explode=1")
+    with pytest.raises(ValueError, match="fraction"):
+        FaultConfig.parse("drop=2")
+
+
+def test_node_realtime_clock_runs_on_its_own():
+    h = Host()
+    try:
+        import threading
+
+        stop = threading.Event()
+        h.node.run_realtime(stop, duration=0.05)
+        assert h.node.ticks == pytest.approx(50, abs=1)
+        assert len([m for m in drain(h.bus) if m.arbitration_id == 0x102]) >= 49
+    finally:
+        h.close()

@@ -1,0 +1,166 @@
+"""The DBC, the codec's fast path against cantools, E2E checks and the bus."""
+
+import logging
+
+import can
+import cantools
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hil import protocol as P
+from hil.bus import BusConfig, BusError, drain, open_bus
+
+CODEC = P.Codec()
+
+
+def test_dbc_loads_strictly_in_cantools_and_has_cycle_times():
+    db = cantools.database.load_file(str(P.REPO_DBC), strict=True)
+    for name in P.LOOP_FRAMES:
+        msg = db.get_message_by_name(name)
+        assert msg.cycle_time and msg.cycle_time > 0
+        assert msg.length == 8
+    assert P.protocol_version(db) == 1
+
+
+def test_dbc_loads_in_canmatrix_without_warnings(caplog):
+    canmatrix_formats = pytest.importorskip("canmatrix.formats")
+    with caplog.at_level(logging.WARNING):
+        matrix = canmatrix_formats.loadp_flat(str(P.REPO_DBC))
+    assert {f.name for f in matrix.frames} >= set(P.LOOP_FRAMES)
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_value_table_constants_match_dbc():
+    status = CODEC.message("AmpStatus")
+    states = {str(v): k for k, v in status.get_signal_by_name("State").choices.items()}
+    assert states == {"DISABLED": P.STATE_DISABLED, "ENABLED": P.STATE_ENABLED, "FAULT": P.STATE_FAULT}
+    faults = {str(v): k for k, v in status.get_signal_by_name("FaultCode").choices.items()}
+    assert faults["WATCHDOG"] == P.FAULT_WATCHDOG
+    assert faults["OUT_OF_RANGE"] == P.FAULT_OUT_OF_RANGE
+    assert faults["BAD_CRC"] == P.FAULT_BAD_CRC
+    assert faults["BAD_COUNTER"] == P.FAULT_BAD_COUNTER
+    assert faults["BAD_DLC"] == P.FAULT_BAD_DLC
+    assert faults["AMPLIFIER"] == P.FAULT_AMPLIFIER
+
+
+def test_command_resolution_and_encoder_range():
+    sp = CODEC.message("AmpCommand").get_signal_by_name("VoltageSetpoint")
+    assert sp.scale <= 0.01 and sp.minimum <= -250 and sp.maximum >= 250
+    pos = CODEC.message("EncoderPosition").get_signal_by_name("PositionCounts")
+    counts_200um = 200e-6 / (0.5e-6 / 4096)
+    assert pos.minimum <= -counts_200um and pos.maximum >= counts_200um
+
+
+def _signal_strategy(sig):
+    if sig.name == "CRC":
+        return st.just(0)
+    if sig.scale == 1 and sig.offset == 0:
+        return st.integers(int(sig.minimum), int(sig.maximum))
+    lo = round((sig.minimum - sig.offset) / sig.scale)
+    hi = round((sig.maximum - sig.offset) / sig.scale)
+    return st.integers(lo, hi).map(lambda raw: raw * sig.scale + sig.offset)
+
+
+def _frame_values(name):
+    msg = CODEC.message(name)
+    return st.fixed_dictionaries({s.name: _signal_strategy(s) for s in msg.signals if s.name != "CRC"})
+
+
+@pytest.mark.parametrize("name", P.LOOP_FRAMES)
+@given(data=st.data())
+def test_fast_path_equals_cantools(name, data):
+    values = data.draw(_frame_values(name))
+    fast = CODEC.fast_encoder(name)(**values)
+    slow = CODEC.encode(name, values)
+    assert fast == slow
+    decoded = CODEC.fast_decoder(name)(slow)
+    ref = CODEC.decode(name, slow)
+    for sig_name, value in zip(CODEC.signal_names(name), decoded, strict=True):
+        assert value == pytest.approx(ref[sig_name], abs=1e-9), sig_name
+    assert ref["CRC"] == P.frame_crc(CODEC.message(name), slow)
+
+
+def test_fast_decoder_rejects_bad_crc_and_dlc():
+    enc = CODEC.fast_encoder("EncoderPosition")
+    dec = CODEC.fast_decoder("EncoderPosition")
+    frame = bytearray(enc(PositionCounts=1234, Counter=3))
+    assert dec(bytes(frame))[0] == 1234
+    for bit in range(64):
+        bad = bytearray(frame)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        assert dec(bytes(bad)) is None, f"single bit flip {bit} not caught"
+    assert dec(bytes(frame[:7])) is None
+
+
+def test_crc_differs_between_frames_with_same_payload():
+    a = CODEC.fast_encoder("AmpStatus")(State=1, Counter=1)
+    cmd = CODEC.message("AmpCommand")
+    assert P.frame_crc(cmd, a) != a[7]
+
+
+def test_encoder_refuses_out_of_range_setpoint():
+    enc = CODEC.fast_encoder("AmpCommand")
+    with pytest.raises(P.ProtocolError, match="VoltageSetpoint"):
+        enc(VoltageSetpoint=300.0, OutputEnable=1, Counter=0)
+    with pytest.raises(P.ProtocolError, match="cannot encode"):
+        CODEC.encode("AmpCommand", {"VoltageSetpoint": 300.0, "OutputEnable": 1, "Counter": 0})
+    with pytest.raises(P.ProtocolError, match="no message"):
+        CODEC.message("Nope")
+
+
+def test_e2e_counter_rejects_skips_and_repeats_and_resyncs():
+    rx = P.E2EReceiver()
+    assert rx.check_counter(1, 14)
+    assert rx.check_counter(1, 15)
+    assert rx.check_counter(1, 0)  # wraps mod 16
+    assert not rx.check_counter(1, 2)  # one lost
+    assert rx.check_counter(1, 3)  # judged against the rejected one
+    assert not rx.check_counter(1, 3)  # a repeat
+    assert rx.rejected["counter"] == 2
+
+
+def test_bad_dbc_refused(tmp_path):
+    p = tmp_path / "bad.dbc"
+    p.write_text("this is not a dbc")
+    with pytest.raises(P.ProtocolError, match="bad.dbc"):
+        P.load_database(p)
+    with pytest.raises(P.ProtocolError, match="not found"):
+        P.load_database(tmp_path / "missing.dbc")
+
+
+def test_bus_defaults_to_virtual_and_round_trips_every_frame():
+    cfg = BusConfig(interface="virtual", channel="test-roundtrip")
+    a, b = open_bus(cfg), open_bus(cfg)
+    try:
+        for name in P.LOOP_FRAMES:
+            msg = CODEC.message(name)
+            data = CODEC.fast_encoder(name)(Counter=5)
+            a.send(can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False))
+            got = drain(b)
+            assert len(got) == 1 and got[0].arbitration_id == msg.frame_id
+            assert CODEC.decode(name, got[0].data)["Counter"] == 5
+        # error frames are filtered before decoding
+        a.send(can.Message(arbitration_id=0, is_error_frame=True))
+        assert drain(b) == []
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_bus_config_default(monkeypatch):
+    monkeypatch.setattr(can.util, "load_config", lambda *a, **k: {})
+    assert BusConfig().resolved() == BusConfig("virtual", "piezo-hil", None)
+    monkeypatch.setattr(can.util, "load_config", lambda *a, **k: {"interface": "socketcan", "channel": "can1"})
+    assert BusConfig().resolved() == BusConfig("socketcan", "can1", None)
+    assert BusConfig(channel="can7").resolved().channel == "can7"
+
+
+def test_unknown_interface_is_named():
+    with pytest.raises(BusError, match="warpdrive"):
+        open_bus(BusConfig(interface="warpdrive", channel="x"))
+
+
+def test_unopenable_interface_is_named():
+    with pytest.raises(BusError, match="socketcan:nosuchcan0"):
+        open_bus(BusConfig(interface="socketcan", channel="nosuchcan0"))
