@@ -5,6 +5,9 @@ amplifier range), send the command. The clock is a seam: ``RealTimeClock`` (abso
 sleep then a short spin, missed ticks skipped and counted, never sent in a burst) or
 ``LockStepClock`` (steps a simulated node synchronously: deterministic, as fast as the CPU allows).
 
+A tick without a fresh valid encoder frame (lost, late or rejected) holds the feedback output
+and goes on with the feedforward; more than ``stale_ticks`` in a row is a stale encoder.
+
 Safety: a stale encoder, an amplifier fault, a non-finite value, a bus error, a protocol mismatch,
 Ctrl-C or SIGTERM stop the loop with a typed ``LoopError``; on every exit path the output is
 commanded to 0 V and disabled first.
@@ -179,6 +182,7 @@ class LoopStats:
     bus_load_pct: float = 0.0
     bus_load_worst_pct: float = 0.0
     stop_reason: str = "completed"
+    stale_ticks: int = 0
     max_abs_error_m: float = 0.0
     rms_error_m: float = 0.0
 
@@ -389,6 +393,7 @@ class HilLoop:
         t_begin = np.zeros(n)
         latency = np.zeros(n)
         executed = np.zeros(n, dtype=bool)
+        fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
         perf, wall = time.perf_counter, time.time
         clock = self.clock
@@ -400,7 +405,6 @@ class HilLoop:
         clock.start()
         age = 0
         clipped = 0
-        sq = 0.0
         frames0 = self.frames
         try:
             while True:
@@ -410,18 +414,22 @@ class HilLoop:
                 t0 = perf()
                 if self._receive():
                     age = 0
-                else:
+                    y = self.counts * res
+                    e = ref[k] - y
+                    u_fb = fb_step(e)
+                    fresh[k] = True
+                else:  # no fresh measurement: feedback holds its output, feedforward goes on
                     age += 1
                     if age > stale_limit:
                         raise StaleEncoder(
                             f"no valid encoder frame for {age} ticks ({age * dt * 1e3:.1f} ms); "
                             f"rejected so far: {dict(self.e2e.rejected)}"
                         )
-                y = self.counts * res
+                    y = self.counts * res
+                    e = ref[k] - y
+                    u_fb = fb.u_prev
                 y_ref = ref[k]
                 u_ff = ff_step(ahead[k])
-                e = y_ref - y
-                u_fb = fb_step(e)
                 u = u_ff + u_fb
                 if not (u == u and abs(u) < math.inf):
                     raise NonFiniteValue(f"non-finite command at t={k * dt:.4f} s: u_ff={u_ff}, u_fb={u_fb}")
@@ -441,20 +449,22 @@ class HilLoop:
                 latency[k] = wall() - self.enc_time
                 executed[k] = True
                 err[k] = e
-                sq += e * e
                 if rec is not None:
                     rec(k * dt, u, y, y_ref, e, u_ff, u_fb)
         finally:
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
-            self._finish_stats(t_start, t_begin, t_done, latency, executed, err, clipped, frames0)
+            self._finish_stats(t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0)
 
-    def _finish_stats(self, t_start, t_begin, t_done, latency, executed, err, clipped, frames0) -> None:
+    def _finish_stats(
+        self, t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0
+    ) -> None:
         s = self.stats
         dt = self.clock.dt
         idx = np.flatnonzero(executed)
         s.ticks = int(idx.size)
+        s.stale_ticks = int(np.count_nonzero(executed & ~fresh))
         s.missed = int(getattr(self.clock, "missed", 0))
         s.clipped = clipped
         s.rejected = dict(self.e2e.rejected)
@@ -479,7 +489,10 @@ class HilLoop:
         s.frames_per_s = float((self.frames - frames0) / sim_time)
         s.bus_load_pct = 100.0 * s.frames_per_s * FRAME_BITS / self.bitrate
         s.bus_load_worst_pct = 100.0 * s.frames_per_s * FRAME_BITS_WORST / self.bitrate
-        e = err[idx]
+        # tracking error over the ticks with a fresh measurement (a held one is not a measurement)
+        e = err[executed & fresh]
+        if e.size == 0:
+            return
         s.max_abs_error_m = float(np.max(np.abs(e)))
         s.rms_error_m = float(np.sqrt(np.mean(e * e)))
 

@@ -42,9 +42,14 @@ def test_round_trip_through_toml(tmp_path):
     [
         ("", r"missing required section \[hysteresis\]"),
         ("[hysteresis", "not valid TOML"),
-        (GOOD.replace("thresholds = [0.0, 62.5, 125.0, 187.5]", "thresholds = [0.0, 62.5, 50.0, 187.5]"),
-         "strictly increasing"),
-        (GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", "weights = [3.0e-8]"), "lengths must match"),
+        (
+            GOOD.replace("thresholds = [0.0, 62.5, 125.0, 187.5]", "thresholds = [0.0, 62.5, 50.0, 187.5]"),
+            "strictly increasing",
+        ),
+        (
+            GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", "weights = [3.0e-8]"),
+            "lengths must match",
+        ),
         (GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", 'weights = "heavy"'), "list of numbers"),
         (GOOD.replace("v_max = 250.0", "v_max = -300.0"), "v_min < v_max"),
         (GOOD.replace("v_max = 250.0\n", ""), "needs 'v_max'"),

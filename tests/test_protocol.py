@@ -151,7 +151,9 @@ def test_bus_defaults_to_virtual_and_round_trips_every_frame():
 def test_bus_config_default(monkeypatch):
     monkeypatch.setattr(can.util, "load_config", lambda *a, **k: {})
     assert BusConfig().resolved() == BusConfig("virtual", "piezo-hil", None)
-    monkeypatch.setattr(can.util, "load_config", lambda *a, **k: {"interface": "socketcan", "channel": "can1"})
+    monkeypatch.setattr(
+        can.util, "load_config", lambda *a, **k: {"interface": "socketcan", "channel": "can1"}
+    )
     assert BusConfig().resolved() == BusConfig("socketcan", "can1", None)
     assert BusConfig(channel="can7").resolved().channel == "can7"
 

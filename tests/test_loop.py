@@ -1,0 +1,253 @@
+"""Closed loops over CAN on the simulated node: tracking, faults, safety, recording, CLI."""
+
+import json
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+
+from firmware_sim.faults import FaultConfig
+from hil import trajectories as T
+from hil.bus import BusConfig, BusError
+from hil.cli import main
+from hil.experiment import Experiment, run
+from hil.loop import AmplifierFault, Interrupted, NonFiniteValue, ProtocolMismatch, StaleEncoder
+from hil.model import load_model
+from hil.protocol import STATE_ENABLED
+from hil.recording import load_recording
+
+MODEL = load_model()
+RES = MODEL.encoder.resolution
+
+
+def _exp(tmp_path, duration=2.0, name="run", **kw):
+    kw.setdefault("bus", BusConfig("virtual", f"loop-{name}-{os.getpid()}"))
+    return Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, duration),
+        duration=duration,
+        record=tmp_path / f"{name}.csv",
+        **kw,
+    )
+
+
+def _assert_safe(exp, result):
+    node = exp._node
+    assert node.v_out == 0.0, "output not at 0 V after the stop"
+    assert node.state != STATE_ENABLED, "output still enabled after the stop"
+    rec = load_recording(result.record)
+    assert rec.t.size == result.stats.ticks
+    side = json.loads(result.record.with_suffix(".json").read_text())
+    assert side["rows"] == rec.t.size and "statistics" in side
+
+
+def test_feedforward_brings_error_to_encoder_resolution(tmp_path):
+    exp = _exp(tmp_path, name="ff")
+    ff = run(exp)
+    _assert_safe(exp, ff)
+    fb = run(_exp(tmp_path, name="fb", use_feedforward=False))
+    assert ff.stats.stop_reason == "completed" and ff.stats.ticks == 2000
+    assert ff.stats.max_abs_error_m <= 4 * RES
+    assert ff.stats.rms_error_m <= 1.5 * RES
+    assert fb.stats.max_abs_error_m > 500 * RES
+
+
+def test_lockstep_is_deterministic(tmp_path):
+    a = load_recording(run(_exp(tmp_path, 0.5, "a")).record)
+    b = load_recording(run(_exp(tmp_path, 0.5, "b")).record)
+    np.testing.assert_array_equal(a["u"], b["u"])
+    np.testing.assert_array_equal(a["y"], b["y"])
+
+
+def test_clipping_recorded_and_antiwindup(tmp_path):
+    big = T.triangle(30e-6, 1.0, 1.0)  # beyond the stroke at 250 V
+    exp = Experiment(MODEL, big, record=tmp_path / "clip.csv", bus=BusConfig("virtual", "clip"))
+    res = run(exp)
+    rec = load_recording(res.record)
+    assert res.stats.clipped > 0
+    assert rec.u.max() == pytest.approx(250.0)
+    assert np.all(rec.u <= 250.0)
+
+
+@pytest.mark.parametrize(
+    "fault, check",
+    [
+        ("drop=0.05", lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES),
+        ("corrupt=0.05", lambda s: s.rejected.get("crc", 0) > 20 and s.max_abs_error_m < 100 * RES),
+        ("delay=0.002", lambda s: s.max_abs_error_m > 4 * RES),
+    ],
+)
+def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
+    exp = _exp(tmp_path, 1.0, fault.split("=")[0], faults=FaultConfig.parse(fault))
+    res = run(exp)
+    assert res.stats.stop_reason == "completed"
+    assert check(res.stats), res.stats
+    _assert_safe(exp, res)
+
+
+@pytest.mark.parametrize(
+    "fault, exc, text",
+    [
+        ("freeze_at=0.3", StaleEncoder, "no valid encoder frame"),
+        ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
+        ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
+        ("drop=0.9,seed=3", StaleEncoder, "no valid encoder frame"),
+    ],
+)
+def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
+    exp = _exp(tmp_path, 1.0, "stop", faults=FaultConfig.parse(fault))
+    with pytest.raises(exc, match=text):
+        run(exp)
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, exc)
+    assert 0 < res.stats.ticks < 1000
+    _assert_safe(exp, res)
+
+
+class _Poison:
+    """Feedforward that misbehaves at a given tick."""
+
+    def __init__(self, at, what):
+        self.k, self.at, self.what = 0, at, what
+
+    def step(self, y):
+        self.k += 1
+        if self.k == self.at:
+            if self.what == "nan":
+                return float("nan")
+            raise KeyboardInterrupt
+        return 0.0
+
+    def describe(self):
+        return {"kind": "poison"}
+
+
+@pytest.mark.parametrize("what, exc", [("nan", NonFiniteValue), ("interrupt", Interrupted)])
+def test_nan_and_ctrl_c_stop_safely(tmp_path, what, exc):
+    exp = _exp(tmp_path, 1.0, what, feedforward=_Poison(300, what))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, exc)
+    assert res.stats.ticks == 299
+    _assert_safe(exp, res)
+
+
+def test_sigterm_stops_safely(tmp_path):
+    exp = _exp(tmp_path, 600.0, "term")
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    res = run(exp, raise_errors=False)
+    timer.join()
+    assert isinstance(res.error, Interrupted)
+    _assert_safe(exp, res)
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_protocol_mismatch_refused(tmp_path, monkeypatch):
+    import firmware_sim.node as node_mod
+
+    orig = node_mod.PiezoNode.__init__
+
+    def other_version(self, *a, **k):
+        orig(self, *a, **k)
+        self.version = 99
+
+    monkeypatch.setattr(node_mod.PiezoNode, "__init__", other_version)
+    exp = _exp(tmp_path, 0.5, "mismatch")
+    with pytest.raises(ProtocolMismatch, match="version 99"):
+        run(exp)
+    assert exp._node.v_out == 0.0
+
+
+def test_bus_error_mid_run_stops_with_clear_error(tmp_path, monkeypatch):
+    import can.interfaces.virtual as virtual
+
+    orig = virtual.VirtualBus.send
+    calls = {"n": 0}
+
+    def flaky(self, msg, timeout=None):
+        if msg.arbitration_id == 0x100:
+            calls["n"] += 1
+            if calls["n"] > 200:
+                raise can.CanOperationError("transmit buffer full")
+        return orig(self, msg, timeout)
+
+    import can
+
+    monkeypatch.setattr(virtual.VirtualBus, "send", flaky)
+    res = run(_exp(tmp_path, 1.0, "buserr"), raise_errors=False)
+    assert isinstance(res.error, BusError)
+    assert "transmit buffer full" in str(res.error)
+    assert load_recording(res.record).t.size == res.stats.ticks
+
+
+def test_realtime_clock_runs_the_same_loop(tmp_path):
+    exp = _exp(tmp_path, 0.3, "rt", realtime=True)
+    res = run(exp)
+    assert res.stats.ticks + res.stats.missed == 300
+    assert res.stats.max_abs_error_m < 200 * RES
+    _assert_safe(exp, res)
+
+
+def test_can_log_written_and_readable(tmp_path):
+    for suffix in (".log", ".asc", ".blf"):
+        exp = _exp(tmp_path, 0.2, "canlog" + suffix[1:], log=tmp_path / f"traffic{suffix}")
+        run(exp)
+        rec = load_recording(tmp_path / f"traffic{suffix}")
+        csv = load_recording(exp.record)
+        assert rec.t.size >= csv.t.size
+        assert np.max(np.abs(rec.y)) == pytest.approx(np.max(np.abs(csv.y)), rel=1e-6)
+
+
+def test_cli_run_json(tmp_path, capsys):
+    rec = tmp_path / "cli.csv"
+    code = main(["run", "--duration", "0.5", "--record", str(rec), "--json", "--channel", "cli-json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    for key in ("rate_hz", "missed_pct", "jitter_p99_us", "latency_p99_us", "rms_error_m"):
+        assert key in out
+    assert load_recording(rec).t.size == 500
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["--model", "nothere.toml"], "nothere.toml"),
+        (["--interface", "warpdrive"], "warpdrive"),
+        (["--trajectory", "zigzag"], "zigzag"),
+        (["--fault", "explode=1"], "explode"),
+    ],
+)
+def test_cli_bad_input_one_line_error(tmp_path, capsys, args, text):
+    code = main(["run", "--duration", "0.1", "--record", str(tmp_path / "x.csv"), *args])
+    err = capsys.readouterr().err.strip()
+    assert code != 0
+    assert text in err and len(err.splitlines()) == 1
+
+
+def test_cli_run_stopped_by_fault_exits_nonzero(tmp_path, capsys):
+    code = main(
+        [
+            "run",
+            "--duration",
+            "1",
+            "--record",
+            str(tmp_path / "f.csv"),
+            "--fault",
+            "silent_at=0.2",
+            "--channel",
+            "cli-fault",
+        ]
+    )
+    assert code == 1
+    assert "no valid encoder frame" in capsys.readouterr().err
+
+
+@pytest.mark.hardware
+def test_real_interface_round_trip(tmp_path):
+    """On a rig: a short run on the interface named by PIEZO_HIL_INTERFACE/PIEZO_HIL_CHANNEL."""
+    bus = BusConfig(os.environ["PIEZO_HIL_INTERFACE"], os.environ.get("PIEZO_HIL_CHANNEL"))
+    exp = Experiment(MODEL, T.step(1e-6, 0.5), bus=bus, record=tmp_path / "hw.csv")
+    res = run(exp)
+    assert res.stats.ticks > 0
