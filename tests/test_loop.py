@@ -135,13 +135,14 @@ def test_nan_and_ctrl_c_stop_safely(tmp_path, what, exc):
 
 def test_sigterm_stops_safely(tmp_path):
     exp = _exp(tmp_path, 600.0, "term")
+    before = signal.getsignal(signal.SIGTERM)
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
     timer.start()
     res = run(exp, raise_errors=False)
     timer.join()
     assert isinstance(res.error, Interrupted)
     _assert_safe(exp, res)
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) == before  # the loop restores the handler
 
 
 def test_protocol_mismatch_refused(tmp_path, monkeypatch):
