@@ -341,7 +341,8 @@ class HilLoop:
 
     def run(self) -> LoopStats:
         """Run the whole reference; always ends with 0 V and the output disabled."""
-        old_term = _install_sigterm()
+        self._stop = _StopRequest()
+        self._stop.install()
         try:
             try:
                 if self.require_heartbeat:
@@ -359,7 +360,7 @@ class HilLoop:
             finally:
                 self.safe_stop()
         finally:
-            _restore_sigterm(old_term)
+            self._stop.restore()
         return self.stats
 
     def safe_stop(self) -> None:
@@ -397,6 +398,7 @@ class HilLoop:
         err = np.zeros(n)
         perf, wall = time.perf_counter, time.time
         clock = self.clock
+        stop = self._stop
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
         gc.collect()
@@ -411,6 +413,8 @@ class HilLoop:
                 k = clock.wait()
                 if k >= n:
                     break
+                if stop.signum is not None:
+                    raise KeyboardInterrupt
                 t0 = perf()
                 if self._receive():
                     age = 0
@@ -503,20 +507,25 @@ def _fault_name(codec: P.Codec, code: int) -> str:
     return str(choices.get(code, "UNKNOWN"))
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+class _StopRequest:
+    """SIGINT and SIGTERM during a run set a flag that the loop reads at each tick boundary, so
+    a stop never lands between a command and its record."""
 
+    def __init__(self):
+        self.signum: int | None = None
+        self.old: dict = {}
 
-def _install_sigterm():
-    try:
-        return signal.signal(signal.SIGTERM, _raise_interrupt)
-    except ValueError:  # not the main thread
-        return None
+    def __call__(self, signum, frame):
+        self.signum = signum
 
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.old[sig] = signal.signal(sig, self)
+            except ValueError:  # not the main thread: Ctrl-C raises KeyboardInterrupt as usual
+                pass
 
-def _restore_sigterm(old) -> None:
-    if old is not None:
-        try:
-            signal.signal(signal.SIGTERM, old)
-        except ValueError:
-            pass
+    def restore(self) -> None:
+        for sig, old in self.old.items():
+            signal.signal(sig, old)
+        self.old = {}

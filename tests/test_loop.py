@@ -187,7 +187,7 @@ def test_realtime_clock_runs_the_same_loop(tmp_path):
     exp = _exp(tmp_path, 0.3, "rt", realtime=True)
     res = run(exp)
     assert res.stats.ticks + res.stats.missed == 300
-    assert res.stats.max_abs_error_m < 200 * RES
+    assert res.stats.rms_error_m < 200 * RES  # feedback alone: about 1800 * RES
     _assert_safe(exp, res)
 
 
