@@ -52,7 +52,11 @@ class PiezoNode:
         c = self.codec
         self._cmd_id = c.message("AmpCommand").frame_id
         self._dec_cmd = c.fast_decoder("AmpCommand")
-        self._cmd_fields = c.signal_names("AmpCommand")
+        names = c.signal_names("AmpCommand")
+        self._i_setpoint = names.index("VoltageSetpoint")
+        self._i_enable = names.index("OutputEnable")
+        self._i_counter = names.index("Counter")
+        self._faulty = (faults or FaultConfig()).active
         self._enc_pos = c.fast_encoder("EncoderPosition")
         self._enc_status = c.fast_encoder("AmpStatus")
         self._enc_hb = c.fast_encoder("Heartbeat")
@@ -90,18 +94,17 @@ class PiezoNode:
         if fields is None:
             self._reject(P.FAULT_BAD_CRC)
             return
-        sig = dict(zip(self._cmd_fields, fields, strict=True))
-        if not self.e2e.check_counter(self._cmd_id, sig["Counter"]):
+        if not self.e2e.check_counter(self._cmd_id, fields[self._i_counter]):
             self._reject(P.FAULT_BAD_COUNTER)
             return
-        v = sig["VoltageSetpoint"]
+        v = fields[self._i_setpoint]
         amp = self.model.amplifier
         if not amp.v_min <= v <= amp.v_max:
             self._reject(P.FAULT_OUT_OF_RANGE)
             return
         self._last_valid = self.t
         self.commands += 1
-        enable = int(sig["OutputEnable"])
+        enable = fields[self._i_enable]
         rising = enable and not self._enable_prev
         self._enable_prev = enable
         if not enable:
@@ -125,14 +128,13 @@ class PiezoNode:
     # ------------------------------------------------------------------ transmit
 
     def _queue(self, name: str, data: bytes) -> None:
-        f = self.faults
-        if f.cfg.active:
-            out = f.outgoing(self.t, data)
-            if out is None:
-                return
-            release, data = out
-        else:
-            release = self.t
+        if not self._faulty:  # straight to the bus
+            self.bus.send(can.Message(arbitration_id=self._ids[name], data=data, is_extended_id=False))
+            return
+        out = self.faults.outgoing(self.t, data)
+        if out is None:
+            return
+        release, data = out
         self._seq += 1
         heapq.heappush(self._pending, (release, self._seq, self._ids[name], data))
 
@@ -156,7 +158,8 @@ class PiezoNode:
             if msg.arbitration_id == self._cmd_id:
                 self._handle_command(bytes(msg.data))
         t = self.t
-        if self.faults.amp_fault(t) and self.state != P.STATE_FAULT:
+        faulty = self._faulty
+        if faulty and self.faults.amp_fault(t) and self.state != P.STATE_FAULT:
             self._trip(P.FAULT_AMPLIFIER)
         if (
             self.state == P.STATE_ENABLED
@@ -173,8 +176,8 @@ class PiezoNode:
         self.t = t = t + self.dt
         self.ticks += 1
         self.y = self.actuator.step(self.v_out, t)
-        if not self.faults.silent(t):
-            if self.faults.frozen(t):
+        if not (faulty and self.faults.silent(t)):
+            if faulty and self.faults.frozen(t):
                 if self._frozen_frame is None:
                     self._frozen_frame = self._position_frame()
                 self._queue("EncoderPosition", self._frozen_frame)
@@ -192,7 +195,8 @@ class PiezoNode:
                         Counter=self._counter("Heartbeat"),
                     ),
                 )
-        self._flush()
+        if faulty:
+            self._flush()
 
     def _position_frame(self) -> bytes:
         return self._enc_pos(
