@@ -1,0 +1,473 @@
+"""Direct closed-loop tuning of the feedforward (the paper's C3), run through the loop over CAN.
+
+- Procedure 1 (linear spring, ``F = c``): step ``c`` up from 0, read the asymptotic error at the
+  end of each constant segment (eq. (4)), stop when it grows again, keep the best ``c``.
+- Procedure 2 (hysteresis): thresholds equidistant over ``[0, v_max)`` or given; each weight starts
+  high and is stepped down; weight ``j`` is judged at the end of the staircase level where operators
+  ``1..j`` are dragged and ``j+1..N`` are not; weights are tuned in order ``j = 1..N``; optionally
+  ``N`` grows when the result is not good enough (step 6).
+- Beyond the paper, ``mode="auto"``: the asymptotic error is linear in the tuned parameter (eq. (4)
+  and Remark 7), so a secant search on its sign and size replaces the fixed steps.
+
+The levels of the Procedure 2 staircase are chosen in *input* terms: level ``k`` is the output that
+the current feedforward assigns to the input ``a_k`` half-way between ``r_k`` and ``r_{k+1}``, so the
+feedforward input sits in the band of exactly ``k`` active operators whatever the weights under test.
+
+The tuner only talks to the bus: on the in-process virtual bus the simulated actuator comes from
+``sim_model``, which the tuner passes to the node and never reads.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from hil.bus import BusConfig, BusError
+from hil.control import HysteresisFeedforward, SpringFeedforward
+from hil.experiment import Experiment, run
+from hil.hysteresis import PrandtlIshlinskii, check_inverse_model, check_thresholds
+from hil.loop import LoopError
+from hil.model import Controller, Model
+from hil.trajectories import Trajectory, piecewise_constant, settle_time
+
+
+class TuningError(RuntimeError):
+    """A tuning run that could not go on; the experiments already done are kept on disk."""
+
+
+@dataclass
+class TuningStep:
+    """One closed-loop experiment: the parameter under test, its value, the asymptotic errors."""
+
+    index: int
+    parameter: str
+    value: float
+    errors: list[float]
+    score: float  # the signed asymptotic error the procedure judges [m or -]
+    record: str | None = None
+
+
+@dataclass
+class TuningResult:
+    kind: str
+    mode: str
+    experiments: int
+    steps: list[TuningStep] = field(default_factory=list)
+    c: float | None = None
+    thresholds: list[float] | None = None
+    weights: list[float] | None = None
+    model_file: str | None = None
+    plot: str | None = None
+
+    def summary(self) -> dict:
+        out = {"kind": self.kind, "mode": self.mode, "experiments": self.experiments}
+        if self.c is not None:
+            out["c"] = self.c
+        if self.weights is not None:
+            out["weights"] = self.weights
+            out["thresholds"] = self.thresholds
+        out["model_file"] = self.model_file
+        out["plot"] = self.plot
+        return out
+
+
+def asymptotic_errors(e: np.ndarray, dt: float, segments, tail: float = 0.25) -> np.ndarray:
+    """Mean error over the last ``tail`` fraction of each constant segment ``(t_start, t_end)``."""
+    out = []
+    for t0, t1 in segments:
+        k1 = min(int(round(t1 / dt)), e.size)
+        k0 = max(int(round((t1 - tail * (t1 - t0)) / dt)), 0)
+        if k1 - k0 < 1:
+            raise TuningError(f"segment [{t0:.3f}, {t1:.3f}] s has no samples at dt = {dt} s")
+        out.append(float(np.mean(e[k0:k1])))
+    return np.array(out)
+
+
+def tuning_controller(model: Model, stiffness: float, gamma: float = 0.3) -> Controller:
+    """A softer feedback for tuning experiments so that eq. (4)'s ``gamma = alpha/(alpha + beta k)``
+    is about ``gamma``: the asymptotic error is then large enough to read at the encoder."""
+    ctl = model.controller
+    if ctl.kind != "lowpass" or ctl.alpha <= 0:
+        return ctl
+    beta = ctl.alpha * (1.0 / gamma - 1.0) / stiffness
+    return replace(ctl, beta=min(ctl.beta, beta))
+
+
+class Runner:
+    """Runs and records the experiments of one tuning run; writes ``tuning.json`` after each."""
+
+    def __init__(
+        self,
+        model: Model,
+        out_dir: str | Path,
+        *,
+        bus: BusConfig | None = None,
+        sim_model: Model | None = None,
+        rate: float | None = None,
+        log: bool = False,
+        progress: bool = True,
+        seed: int = 0,
+        kind: str = "tuning",
+    ):
+        self.model = model
+        self.out = Path(out_dir)
+        (self.out / "experiments").mkdir(parents=True, exist_ok=True)
+        self.bus = bus or BusConfig()
+        self.sim_model = sim_model
+        self.rate = rate or model.controller.rate
+        self.log = log
+        self.seed = seed
+        self.kind = kind
+        self.steps: list[TuningStep] = []
+        self.traces: list[tuple[str, np.ndarray]] = []
+        self._bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self._bar = tqdm(desc=f"{kind} experiments", unit="exp", leave=False)
+
+    def __call__(self, traj: Trajectory, ff, controller: Controller, parameter: str, value: float):
+        """One experiment; returns ``(dt, e)``."""
+        k = len(self.steps) + 1
+        name = f"{k:04d}_{parameter}"
+        rec = self.out / "experiments" / f"{name}.csv"
+        model = replace(self.model, controller=controller)
+        exp = Experiment(
+            model,
+            traj,
+            rate=self.rate,
+            feedforward=ff,
+            bus=self.bus,
+            sim_model=self.sim_model,
+            record=rec,
+            log=(self.out / "experiments" / f"{name}.blf") if self.log else None,
+            seed=self.seed + k,
+            meta={"tuning": self.kind, "parameter": parameter, "value": value},
+        )
+        try:
+            res = run(exp)
+        except (LoopError, BusError) as exc:
+            self.save()
+            raise TuningError(
+                f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
+                f"experiments already done are in {self.out}"
+            ) from exc
+        from hil.recording import load_recording
+
+        r = load_recording(rec)
+        if self._bar is not None:
+            self._bar.update(1)
+        return 1.0 / self.rate, r["e"], str(rec)
+
+    def record(self, step: TuningStep, e: np.ndarray) -> None:
+        self.steps.append(step)
+        self.traces.append((f"{step.parameter} = {step.value:.4g}", e))
+        self.save()
+
+    def save(self, **extra) -> None:
+        doc = {"kind": self.kind, "steps": [asdict(s) for s in self.steps], **extra}
+        (self.out / "tuning.json").write_text(json.dumps(doc, indent=2))
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+# --------------------------------------------------------------------------- searches
+
+
+def _manual(
+    evaluate: Callable[[float], float], start: float, step: float, lower: float, limit: int, refine: int = 2
+):
+    # ``lower``: values at or below it are never tried (weights stay positive)
+    """Fixed steps from ``start`` by ``step`` until ``|error|`` grows again; the best value wins.
+
+    With ``refine`` > 0 the engineer's usual next move follows: from the best value, step ten times
+    finer towards the sign change of the error, again until it grows; ``refine`` times.
+    """
+    seen: list[tuple[float, float]] = []  # (value, signed error)
+    v, n = start, 0
+    for level in range(refine + 1):
+        prev = math.inf
+        grew = False
+        while n < limit:
+            err = evaluate(v)
+            n += 1
+            seen.append((v, err))
+            if abs(err) > prev:
+                grew = True
+                break
+            prev = abs(err)
+            v_next = v + step
+            if v_next <= lower:
+                break
+            v = v_next
+        best_v, best_e = min(seen, key=lambda p: abs(p[1]))
+        if not grew and level == 0:
+            warnings.warn(
+                f"the error did not grow again within {limit} experiments or before the limit "
+                f"{lower:.4g}: the best value seen is kept; start further away or take larger steps",
+                stacklevel=3,
+            )
+        if level == refine or n >= limit or best_e == 0.0 or len(seen) < 2:
+            return best_v
+        (v0, e0), (v1, e1) = seen[-2], seen[-1]
+        slope = (e1 - e0) / (v1 - v0) if v1 != v0 else 0.0
+        if slope == 0.0:
+            return best_v
+        direction = -math.copysign(1.0, best_e) * math.copysign(1.0, slope)
+        step = direction * abs(step) / 10.0
+        v = best_v + step
+    return min(seen, key=lambda p: abs(p[1]))[0]
+
+
+def _secant(evaluate, v0: float, v1: float, tol: float, lo: float, hi: float, limit: int = 8):
+    """Secant search for the zero of the (linear) asymptotic error."""
+    e0 = evaluate(v0)
+    e1 = evaluate(v1)
+    seen = [(abs(e0), v0), (abs(e1), v1)]
+    for _ in range(limit):
+        if abs(e1) <= tol or e1 == e0:
+            break
+        v2 = v1 - e1 * (v1 - v0) / (e1 - e0)
+        v2 = min(max(v2, lo), hi)
+        if abs(v2 - v1) <= 1e-4 * abs(v1):
+            break
+        v0, e0, v1 = v1, e1, v2
+        e1 = evaluate(v1)
+        seen.append((abs(e1), v1))
+    return min(seen)[1]
+
+
+# --------------------------------------------------------------------------- Procedure 1
+
+
+def tune_spring(
+    runner: Runner,
+    *,
+    step: float,
+    amplitude: float,
+    mode: str = "manual",
+    c0: float = 0.0,
+    hold: float | None = None,
+    stiffness_guess: float | None = None,
+    max_experiments: int = 400,
+) -> TuningResult:
+    """Procedure 1: tune ``c`` of ``F = c`` [V/m] on a spring, by fixed ``step`` or the secant."""
+    model = runner.model
+    k_guess = stiffness_guess or float(np.sum(model.weights))
+    ctl = tuning_controller(model, k_guess)
+    min_hold = settle_time(ctl.alpha, ctl.beta, k_guess)
+    hold = hold or min_hold
+    _check_hold(hold, min_hold)
+    _check_reach(model, amplitude / k_guess * 1.0, "spring tuning amplitude")
+    traj = piecewise_constant([0.0, amplitude, 0.0, -amplitude, 0.0], hold, name="procedure1")
+    segs = [traj.segments[1], traj.segments[3]]
+    levels = np.array([amplitude, -amplitude])
+
+    def evaluate(c: float) -> float:
+        dt, e, rec = runner(traj, SpringFeedforward(c), ctl, "c", c)
+        errs = asymptotic_errors(e, dt, segs) / levels  # eq. (4): gamma (1 - k c)
+        score = float(np.mean(errs))
+        runner.record(TuningStep(len(runner.steps) + 1, "c", c, errs.tolist(), score, rec), e)
+        return score
+
+    if mode == "manual":
+        c = _manual(evaluate, c0, step, -math.inf, max_experiments)
+    elif mode == "auto":
+        tol = 0.5 * model.encoder.resolution / abs(amplitude)
+        c = _secant(evaluate, c0, c0 + step, tol, -math.inf, math.inf)
+    else:
+        raise ValueError(f"mode must be 'manual' or 'auto', got {mode!r}")
+    tuned = replace(model, thresholds=[0.0], weights=[1.0 / c] if c > 0 else model.weights)
+    res = TuningResult("spring", mode, len(runner.steps), list(runner.steps), c=c)
+    return _finish(runner, res, tuned if c > 0 else None, "Procedure 1: asymptotic error per value of c")
+
+
+# --------------------------------------------------------------------------- Procedure 2
+
+
+def band_inputs(thresholds: np.ndarray, v_max: float, margin: float = 0.5) -> np.ndarray:
+    """Inputs ``a_k`` between ``r_k`` and ``r_{k+1}`` (``v_max`` after the last): ``k`` operators
+    are dragged from rest at ``a_k`` and the others are not."""
+    r = np.asarray(thresholds, float)
+    nxt = np.append(r[1:], v_max)
+    return r + margin * (nxt - r)
+
+
+def equidistant_thresholds(n: int, v_max: float) -> list[float]:
+    """``r_j = (j - 1) v_max / N``: equidistant over ``[0, v_max)`` (Sec. VI.B)."""
+    if n < 1:
+        raise ValueError("need at least one play operator")
+    return [v_max * j / n for j in range(n)]
+
+
+def staircase_for(thresholds, weights, v_max: float, upto: int, hold: float, margin: float = 0.5):
+    """The Procedure 2 staircase up to level ``upto`` for the feedforward weights under test."""
+    r = np.asarray(thresholds, float)
+    a = band_inputs(r, v_max, margin)[:upto]
+    pi = PrandtlIshlinskii(r, weights)
+    levels = pi.simulate(np.concatenate([[0.0], a]), state=np.zeros(r.size))[1:]
+    return piecewise_constant(np.concatenate([[0.0], levels]), hold, name="procedure2")
+
+
+def tune_hysteresis(
+    runner: Runner,
+    *,
+    thresholds=None,
+    n_operators: int | None = None,
+    start=None,
+    mode: str = "manual",
+    step_fraction: float = 0.01,
+    hold: float | None = None,
+    margin: float = 0.5,
+    max_per_weight: int = 300,
+    grow_to: int | None = None,
+    target_rms: float | None = None,
+) -> TuningResult:
+    """Procedure 2. ``start``: the high starting weights [m/V] (default: 3x the model's weights,
+    interpolated onto the thresholds). ``grow_to``: step 6, double ``N`` up to this many operators
+    while the RMS of the asymptotic errors exceeds ``target_rms`` [m]."""
+    model = runner.model
+    v_max = model.amplifier.v_max
+    if thresholds is None:
+        thresholds = equidistant_thresholds(n_operators or len(model.thresholds), v_max)
+    r, _ = check_thresholds(thresholds, np.ones(len(thresholds)))
+    if r[0] != 0.0:
+        raise ValueError(
+            f"Assumption 5 broken: the first threshold must be 0, got {r[0]!r}: the feedforward "
+            "of Theorem 6 needs an operator without dead band"
+        )
+    if r[-1] >= v_max:
+        raise ValueError(
+            f"threshold {r[-1]} V is not below v_max = {v_max} V: the amplifier cannot reach "
+            "the section of that operator"
+        )
+    while True:
+        res = _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_weight)
+        if grow_to is None or target_rms is None or r.size * 2 > grow_to:
+            return res
+        last = [s for s in res.steps if s.parameter.startswith("w")]
+        rms = float(np.sqrt(np.mean(np.square(last[-1].errors)))) if last else 0.0
+        if rms <= target_rms:
+            return res
+        r = np.array(equidistant_thresholds(r.size * 2, v_max))
+        start = None
+
+
+def _start_weights(model: Model, r: np.ndarray) -> np.ndarray:
+    """3x the host model's weights, redistributed onto the thresholds ``r`` by slope."""
+    r0 = np.asarray(model.thresholds)
+    slope0 = np.cumsum(model.weights)  # branch slope in each band of the model
+    band = np.clip(np.searchsorted(r0, r, side="right") - 1, 0, r0.size - 1)
+    slope = slope0[band]
+    w = np.diff(np.concatenate([[0.0], slope]))
+    w[w <= 0] = 0.05 * slope[w <= 0]
+    return 3.0 * np.abs(w)
+
+
+def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_weight) -> TuningResult:
+    model = runner.model
+    v_max = model.amplifier.v_max
+    w = np.array(start, float) if start is not None else _start_weights(model, r)
+    if w.size != r.size:
+        raise ValueError(f"{w.size} start weights for {r.size} thresholds")
+    check_inverse_model(r, w)
+    k1 = float(w[0]) / 3.0  # the stiffness of the first band, as the start weights guess it
+    ctl = tuning_controller(model, k1)
+    min_hold = settle_time(ctl.alpha, ctl.beta, k1)
+    hold = hold or min_hold
+    _check_hold(hold, min_hold)
+    a = model.amplifier
+
+    def evaluate_factory(j: int):
+        def evaluate(wj: float) -> float:
+            trial = w.copy()
+            trial[j] = wj
+            traj = staircase_for(r, trial, v_max, j + 1, hold, margin)
+            ff = HysteresisFeedforward(r, trial, a.v_min, a.v_max)
+            dt, e, rec = runner(traj, ff, ctl, f"w{j + 1}", wj)
+            errs = asymptotic_errors(e, dt, traj.segments[1 : j + 2])
+            runner.record(TuningStep(len(runner.steps) + 1, f"w{j + 1}", wj, errs.tolist(), errs[-1], rec), e)
+            return float(errs[-1])
+
+        return evaluate
+
+    res_m = model.encoder.resolution
+    for j in range(r.size):
+        evaluate = evaluate_factory(j)
+        s = w[j]
+        if mode == "manual":
+            w[j] = _manual(evaluate, s, -step_fraction * s, 0.0, max_per_weight)
+        elif mode == "auto":
+            w[j] = _secant(evaluate, s, 0.6 * s, 0.5 * res_m, 1e-3 * s, 10 * s)
+        else:
+            raise ValueError(f"mode must be 'manual' or 'auto', got {mode!r}")
+    tuned = replace(model, thresholds=r.tolist(), weights=w.tolist())
+    res = TuningResult(
+        "hysteresis", mode, len(runner.steps), list(runner.steps), thresholds=r.tolist(), weights=w.tolist()
+    )
+    return _finish(runner, res, tuned, "Procedure 2: error of each tuning step (Fig. 7)")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _check_hold(hold: float, min_hold: float) -> None:
+    if hold < min_hold:
+        raise ValueError(
+            f"tuning section of {hold:.4g} s is too short to settle: the feedback needs "
+            f"{min_hold:.4g} s (8 time constants of 1/(alpha + beta k))"
+        )
+
+
+def _check_reach(model: Model, volts: float, what: str) -> None:
+    a = model.amplifier
+    if not a.v_min <= volts <= a.v_max:
+        raise ValueError(
+            f"{what} needs about {volts:.1f} V, outside the amplifier's [{a.v_min}, {a.v_max}] V"
+        )
+
+
+def _finish(runner: Runner, res: TuningResult, tuned: Model | None, title: str) -> TuningResult:
+    runner.close()
+    if tuned is not None:
+        res.model_file = str(tuned.save(runner.out / "tuned_model.toml"))
+    res.plot = str(_plot(runner, title))
+    runner.save(result=res.summary())
+    return res
+
+
+def _plot(runner: Runner, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    t0 = 0.0
+    dt = 1.0 / runner.rate
+    params = sorted({s.parameter for s in runner.steps}, key=lambda p: (len(p), p))
+    colors = {p: plt.cm.tab10(i % 10) for i, p in enumerate(params)}
+    for step, (_, e) in zip(runner.steps, runner.traces, strict=True):
+        t = t0 + np.arange(e.size) * dt
+        ax.plot(t, e * 1e9, color=colors[step.parameter], lw=0.8)
+        t0 = t[-1] + dt
+    for p in params:
+        ax.plot([], [], color=colors[p], label=f"tuning {p}")
+    ax.set_xlabel("experiments, one after another [s]")
+    ax.set_ylabel("e [nm]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = runner.out / "tuning_errors.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
