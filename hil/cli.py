@@ -1,4 +1,4 @@
-"""The ``hil`` command: ``demo``, ``run``, ``sim`` (see ``hil COMMAND --help``)."""
+"""The ``hil`` command: ``demo``, ``run``, ``sim``, ``tune``, ``identify``, ``convert``, ``diagnose``."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from hil.loop import LoopError
 from hil.model import ModelFileError, load_model
 from hil.protocol import ProtocolError
 from hil.recording import RecordingError
+from hil.tuning import TuningError
 
 BAD_INPUT = (ModelFileError, RecordingError, ProtocolError, ValueError, FileNotFoundError)
 
@@ -96,6 +97,113 @@ def cmd_demo(a) -> int:
     return 0
 
 
+def _floats(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        return [float(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def cmd_tune(a) -> int:
+    from hil.tuning import Runner, tune_hysteresis, tune_spring
+
+    model = load_model(a.model)
+    sim_model = load_model(a.sim_model) if a.sim_model else None
+    runner = Runner(
+        model,
+        a.out,
+        bus=_bus(a),
+        sim_model=sim_model,
+        rate=a.rate,
+        log=a.log,
+        progress=not a.no_progress,
+        kind=a.what,
+    )
+    try:
+        if a.what == "spring":
+            step = a.step if a.step is not None else 0.02 / float(sum(model.weights))
+            amp = a.amplitude or 0.3 * float(sum(model.weights)) * model.amplifier.v_max
+            res = tune_spring(runner, step=step, amplitude=amp, mode=a.mode, hold=a.hold)
+            out = {"c": res.c, "experiments": res.experiments}
+        else:
+            res = tune_hysteresis(
+                runner,
+                thresholds=_floats(a.thresholds),
+                n_operators=a.n,
+                start=_floats(a.start),
+                mode=a.mode,
+                step_fraction=a.step or 0.01,
+                hold=a.hold,
+                grow_to=a.grow_to,
+                target_rms=a.target_rms,
+            )
+            out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
+    finally:
+        runner.close()
+    out.update({"mode": res.mode, "model_file": res.model_file, "plot": res.plot, "out": str(a.out)})
+    if a.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(", ".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
+def cmd_identify(a) -> int:
+    from hil.datasets import FORMATS, load_dataset
+    from hil.identify import identify
+    from hil.model import Amplifier, Model
+    from hil.recording import load_recording
+
+    rec = (
+        load_dataset(a.recording, a.format)
+        if (a.format in FORMATS or str(a.recording).endswith(".dat"))
+        else load_recording(a.recording)
+    )
+    ident = identify(rec.u, rec.y, a.thresholds, train_fraction=a.train_fraction)
+    summary = ident.summary()
+    if a.out:
+        base = load_model(a.model) if a.model else None
+        amp = base.amplifier if base else Amplifier(float(min(0.0, rec.u.min())), float(rec.u.max()))
+        kw = {"encoder": base.encoder, "controller": base.controller} if base else {}
+        model = Model(
+            ident.thresholds,
+            ident.weights,
+            amplifier=amp,
+            **kw,
+            notes={
+                "identification": {
+                    "method": "nnls (Kuhnen)",
+                    "source": str(a.recording),
+                    "offset": ident.offset,
+                    "fit_rms": ident.fit_rms,
+                    "heldout_rms": ident.heldout_rms,
+                }
+            },
+        )
+        summary["model_file"] = str(model.save(a.out))
+    if a.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(
+            f"weights {summary['weights']} m/V at thresholds {summary['thresholds']} V, offset "
+            f"{ident.offset:.4g} m; fit rms {ident.fit_rms:.3g} m "
+            f"({summary['fit_rms_pct_of_span']:.2f} % of span), held-out rms "
+            f"{ident.heldout_rms if ident.heldout_rms is None else f'{ident.heldout_rms:.3g} m'}"
+        )
+    return 0
+
+
+def cmd_convert(a) -> int:
+    from hil.datasets import load_dataset, write_recording
+
+    rec = load_dataset(a.input, a.format)
+    path = write_recording(rec, a.output)
+    print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil", description="Hysteresis-compensated piezo actuators over CAN")
     sub = p.add_subparsers(dest="command", required=True)
@@ -127,6 +235,50 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
     _bus_args(s)
     s.set_defaults(fn=cmd_sim)
+
+    t = sub.add_parser("tune", help="tune the feedforward in closed-loop experiments (Procedures 1, 2)")
+    t.add_argument("what", choices=["spring", "hysteresis"])
+    t.add_argument(
+        "--mode",
+        choices=["manual", "auto"],
+        default="manual",
+        help="manual: the paper's fixed steps; auto: secant search on the asymptotic error",
+    )
+    t.add_argument("--model", help="host model file: controller, amplifier, encoder and the start guess")
+    t.add_argument("--sim-model", help="the simulated actuator on the virtual bus (default: default model)")
+    t.add_argument("--n", type=int, help="number of play operators (thresholds equidistant over [0, v_max))")
+    t.add_argument("--thresholds", help="comma-separated thresholds [V] (first must be 0)")
+    t.add_argument("--start", help="comma-separated start weights [m/V] (default: 3x the model's)")
+    t.add_argument(
+        "--step", type=float, help="manual step: fraction of the start weight (hysteresis) or V/m (spring)"
+    )
+    t.add_argument("--amplitude", type=float, help="spring: step amplitude [m]")
+    t.add_argument("--hold", type=float, help="length of each constant section [s] (default: settling time)")
+    t.add_argument("--rate", type=float, help="loop rate [Hz]")
+    t.add_argument("--grow-to", type=int, help="step 6: double N up to this many operators ...")
+    t.add_argument("--target-rms", type=float, help="... while the asymptotic errors' RMS exceeds this [m]")
+    t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
+    t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true")
+    _bus_args(t)
+    t.set_defaults(fn=cmd_tune)
+
+    i = sub.add_parser("identify", help="classical PI identification (non-negative least squares)")
+    i.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
+    i.add_argument("--thresholds", type=int, default=4, help="number of thresholds N")
+    i.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    i.add_argument("--train-fraction", type=float, default=0.7, help="the rest is held out")
+    i.add_argument("--model", help="model file to take amplifier, encoder and controller from")
+    i.add_argument("--out", help="write the identified model file")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(fn=cmd_identify)
+
+    c = sub.add_parser("convert", help="convert a real data set into a recording (CSV, SI units)")
+    c.add_argument("input")
+    c.add_argument("output")
+    c.add_argument("--format", help="smarthysteresis or dbo (default: guessed from the name)")
+    c.set_defaults(fn=cmd_convert)
     return p
 
 
@@ -138,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     except BAD_INPUT as exc:
         print(f"hil {a.command}: error: {exc}", file=sys.stderr)
         return 2
-    except (BusError, LoopError) as exc:
+    except (BusError, LoopError, TuningError) as exc:
         print(f"hil {a.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import plots, trajectories
-from hil.experiment import Experiment, run
+from hil import plots
+from hil.compare import compare, print_table
 from hil.hysteresis import InverseFeedforward, PrandtlIshlinskii
 from hil.model import load_model
-from hil.recording import load_recording
 
 
 def demo(out: Path, seconds: float = 4.0) -> dict:
@@ -31,34 +30,17 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
     err = np.max(np.abs(pi.simulate(u_ff) - y_d))
     print(f"[2] exact inverse feedforward on a random 5000-sample y_d: max |PI(u_ff) - y_d| = {err:.2e} m")
 
-    # 3. Fig. 8 story in real time on the simulated CAN node
-    traj = trajectories.by_name("triangle", model, seconds)
-    rows, runs = [], {}
-    for label, use_ff in (("feedback only", False), ("feedback + feedforward", True)):
-        rec = out / ("fb_only.csv" if not use_ff else "fb_ff.csv")
-        res = run(
-            Experiment(model, traj, duration=seconds, use_feedforward=use_ff, record=rec, realtime=True)
-        )
-        s = res.stats
-        r = load_recording(rec)
-        runs[label] = (r.t, r["e"])
-        rows.append((label, s.max_abs_error_m, s.rms_error_m, s.rate_hz, s.missed_pct, s.jitter_p99_us))
-    ref = load_recording(out / "fb_ff.csv")
-    plots.error_traces(
-        out / "fig8_tracking_error.png",
-        runs,
-        (ref.t, ref["y_ref"]),
-        "triangle on the simulated node over CAN (real time, 1 kHz)",
-    )
+    # 3. Fig. 8 story over CAN: identification vs Procedure 2 on a rig with unmodelled effects
+    print("[3] Fig. 8 on a simulated rig with creep, a 300 Hz resonance and 1 nm encoder noise:")
     print(
-        f"[3] triangle reference over CAN, real time, {seconds:g} s each "
-        f"(encoder resolution {model.encoder.resolution * 1e9:.3f} nm):"
+        "    identification experiment and Procedure 2 tuning (auto mode), lock-step over the "
+        "virtual CAN bus ..."
     )
+    result = compare(out / "fig8", period=seconds / 2, periods=2, realtime=True)
     print(
-        f"    {'case':24s} {'max |e| [nm]':>13s} {'rms e [nm]':>11s} {'rate [Hz]':>10s} "
-        f"{'missed %':>9s} {'jitter p99 [us]':>16s}"
+        f"    Procedure 2 took {result['tuning_experiments']} closed-loop experiments; final runs in real "
+        f"time at 1 kHz, {seconds:g} s each (encoder resolution {model.encoder.resolution * 1e9:.3f} nm):"
     )
-    for label, mx, rms, rate, missed, jit in rows:
-        print(f"    {label:24s} {mx * 1e9:13.2f} {rms * 1e9:11.2f} {rate:10.1f} {missed:9.2f} {jit:16.1f}")
-    print(f"    plot: {out / 'fig8_tracking_error.png'}")
-    return {label: {"max": mx, "rms": rms} for label, mx, rms, *_ in rows}
+    print_table(result)
+    print(f"    plot: {result['plot']}")
+    return result

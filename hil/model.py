@@ -20,6 +20,10 @@ from hil.hysteresis import check_thresholds
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 
 
+# [identification] and [meta] are free-form notes (fit figures, provenance), not read by the tools
+KNOWN_SECTIONS = {"hysteresis", "amplifier", "encoder", "controller", "effects", "identification", "meta"}
+
+
 class ModelFileError(ValueError):
     """A model file that cannot be used; the message names the file and the problem."""
 
@@ -73,6 +77,7 @@ class Model:
     controller: Controller = field(default_factory=Controller)
     effects: dict[str, dict[str, Any]] = field(default_factory=dict)
     source: str = "<memory>"
+    notes: dict[str, dict[str, Any]] = field(default_factory=dict)  # [identification], [meta]
 
     def to_toml(self) -> str:
         """The model as a TOML model file."""
@@ -92,6 +97,11 @@ class Model:
             lines.append(f"\n[effects.{name}]")
             for k, v in params.items():
                 lines.append(f"{k} = {_toml_value(v)}")
+        for name, table in self.notes.items():
+            lines.append(f"\n[{name}]")
+            for k, v in table.items():
+                if v is not None:
+                    lines.append(f"{k} = {_toml_value(v)}")
         return "\n".join(lines) + "\n"
 
     def save(self, path: str | Path) -> Path:
@@ -153,6 +163,12 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
     """Validate a parsed model document; raise ``ModelFileError`` naming the problem."""
     from hil.effects import EFFECTS  # effect names are owned by their modules
 
+    unknown = set(doc) - KNOWN_SECTIONS
+    if unknown:
+        raise ModelFileError(
+            f"{src}: unknown section(s) {', '.join(sorted(unknown))}; "
+            f"known: {', '.join(sorted(KNOWN_SECTIONS))}"
+        )
     hyst = _section(doc, "hysteresis", src, True)
     for key in ("thresholds", "weights"):
         if key not in hyst:
@@ -201,6 +217,7 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         controller=ctl,
         effects={k: dict(v) for k, v in effects.items()},
         source=src,
+        notes={k: dict(doc[k]) for k in ("identification", "meta") if isinstance(doc.get(k), dict)},
     )
 
 

@@ -151,7 +151,7 @@ class Runner:
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
         )
         try:
-            res = run(exp)
+            run(exp)
         except (LoopError, BusError) as exc:
             self.save()
             raise TuningError(

@@ -1,0 +1,85 @@
+"""Classical PI identification (Kuhnen, the paper's ref. [9]): the baseline Procedure 2 competes with.
+
+Non-negative least squares of the weights on a recording ``(u, y)``: ``y ~ X w + y_0`` with ``X``
+the play outputs of ``u`` for the thresholds, ``w >= 0`` and a free offset ``y_0`` [m] (a position
+offset of the sensor). Thresholds default to ``N`` equidistant over ``[0, (max u - min u) / 2)``,
+which is ``[0, v_max)`` for the paper's symmetric input; their first is 0 (Assumption 5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import nnls
+
+from hil.hysteresis import PrandtlIshlinskii, check_thresholds
+
+
+@dataclass
+class Identification:
+    thresholds: list[float]
+    weights: list[float]
+    offset: float  # [m]
+    fit_rms: float  # [m], on the training part
+    heldout_rms: float | None  # [m], on the held-out part (None without one)
+    train_samples: int
+    heldout_samples: int
+    y_span: float  # [m], peak-to-peak of the measured position
+
+    def summary(self) -> dict:
+        d = dict(self.__dict__)
+        d["fit_rms_pct_of_span"] = 100 * self.fit_rms / self.y_span if self.y_span else None
+        d["heldout_rms_pct_of_span"] = (
+            100 * self.heldout_rms / self.y_span if self.heldout_rms is not None and self.y_span else None
+        )
+        return d
+
+
+def default_thresholds(u: np.ndarray, n: int) -> list[float]:
+    """``N`` thresholds equidistant over ``[0, (max u - min u) / 2)``."""
+    if n < 1:
+        raise ValueError("need at least one threshold")
+    half = 0.5 * float(np.max(u) - np.min(u))
+    if half <= 0:
+        raise ValueError("the input is constant: nothing to identify")
+    return [half * j / n for j in range(n)]
+
+
+def identify(u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float = 0.7) -> Identification:
+    """Fit weights and offset on the first ``train_fraction`` of the record, score on the rest.
+
+    The play states run over the whole record (from the paper's initial condition), so the held-out
+    part continues the memory of the training part, as a feedforward in use would.
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    if u.shape != y.shape or u.ndim != 1 or u.size < 10:
+        raise ValueError("identification needs matching 1-D u and y with at least 10 samples")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise ValueError("u or y contains NaN or infinite samples")
+    if not 0 < train_fraction <= 1:
+        raise ValueError("train_fraction must be in (0, 1]")
+    r = default_thresholds(u, n_thresholds) if thresholds is None else list(thresholds)
+    r_arr, _ = check_thresholds(r, np.ones(len(r)))
+    X = PrandtlIshlinskii(r_arr, np.ones(r_arr.size)).plays(u)
+    n_train = max(int(round(train_fraction * u.size)), 2)
+    A = np.column_stack([X, np.ones(u.size), -np.ones(u.size)])  # offset = a+ - a-, both >= 0
+    sol, _ = nnls(A[:n_train], y[:n_train], maxiter=50 * A.shape[1])
+    w = sol[: r_arr.size]
+    offset = float(sol[-2] - sol[-1])
+    pred = X @ w + offset
+    fit = float(np.sqrt(np.mean((pred[:n_train] - y[:n_train]) ** 2)))
+    held = None
+    if n_train < u.size:
+        held = float(np.sqrt(np.mean((pred[n_train:] - y[n_train:]) ** 2)))
+    return Identification(
+        thresholds=r_arr.tolist(),
+        weights=w.tolist(),
+        offset=offset,
+        fit_rms=fit,
+        heldout_rms=held,
+        train_samples=n_train,
+        heldout_samples=u.size - n_train,
+        y_span=float(np.ptp(y)),
+    )
