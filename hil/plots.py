@@ -70,19 +70,28 @@ def error_traces(
     reference: tuple[np.ndarray, np.ndarray] | None = None,
     title: str = "",
 ) -> Path:
-    """Error over time for several runs (Fig. 8 style); ``runs[label] = (t, e)`` in s and m."""
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    if reference is not None:
-        t, r = reference
-        scale = max(max(np.max(np.abs(e)) for _, e in runs.values()), 1e-12) / max(np.ptp(r), 1e-12)
-        ax.plot(t, (r - r.min()) * scale * 1e9, color="0.6", lw=1, label="reference (scaled)")
-    for label, (t, e) in runs.items():
-        ax.plot(t, e * 1e9, lw=1, label=label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("e [nm]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=9)
+    """Error over time for several runs (Fig. 8 style); ``runs[label] = (t, e)`` in s and m.
+
+    With three or more runs a second panel zooms on all but the first (the feedback-only case).
+    """
+    labels = list(runs)
+    panels = [labels, labels[1:]] if len(labels) >= 3 else [labels]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 3.4 * len(panels)), squeeze=False)
+    colors = {lab: plt.cm.tab10(i) for i, lab in enumerate(labels)}
+    for ax, subset in zip(axes[:, 0], panels, strict=True):
+        if reference is not None:
+            t, r = reference
+            peak = max(max(np.max(np.abs(runs[lab][1])) for lab in subset), 1e-12)
+            scale = peak / max(np.ptp(r), 1e-12)
+            ax.plot(t, (r - r.min()) * scale * 1e9, color="0.6", lw=1, label="reference (scaled)")
+        for lab in subset:
+            t, e = runs[lab]
+            ax.plot(t, e * 1e9, lw=1, label=lab, color=colors[lab])
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("e [nm]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0, 0].set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

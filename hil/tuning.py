@@ -33,7 +33,7 @@ from hil.control import HysteresisFeedforward, SpringFeedforward
 from hil.experiment import Experiment, run
 from hil.hysteresis import PrandtlIshlinskii, check_inverse_model, check_thresholds
 from hil.loop import LoopError
-from hil.model import Controller, Model
+from hil.model import Controller, Model, load_model
 from hil.trajectories import Trajectory, piecewise_constant, settle_time
 
 
@@ -114,16 +114,20 @@ class Runner:
         progress: bool = True,
         seed: int = 0,
         kind: str = "tuning",
+        faults=None,
     ):
         self.model = model
         self.out = Path(out_dir)
         (self.out / "experiments").mkdir(parents=True, exist_ok=True)
         self.bus = bus or BusConfig()
-        self.sim_model = sim_model
+        # on the virtual bus the simulated actuator is the default model unless told otherwise,
+        # never the host's guess
+        self.sim_model = sim_model if sim_model is not None else load_model()
         self.rate = rate or model.controller.rate
         self.log = log
         self.seed = seed
         self.kind = kind
+        self.faults = faults  # fault injection on the simulated node (tests, rehearsals)
         self.steps: list[TuningStep] = []
         self.traces: list[tuple[str, np.ndarray]] = []
         self._bar = None
@@ -148,6 +152,7 @@ class Runner:
             record=rec,
             log=(self.out / "experiments" / f"{name}.blf") if self.log else None,
             seed=self.seed + k,
+            faults=self.faults,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
         )
         try:
@@ -351,14 +356,46 @@ def tune_hysteresis(
         )
     while True:
         res = _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_weight)
-        if grow_to is None or target_rms is None or r.size * 2 > grow_to:
+        if grow_to is None or target_rms is None:
             return res
-        last = [s for s in res.steps if s.parameter.startswith("w")]
-        rms = float(np.sqrt(np.mean(np.square(last[-1].errors)))) if last else 0.0
-        if rms <= target_rms:
+        rms = validate(runner, res, hold)
+        res.experiments = len(runner.steps)
+        res.steps = list(runner.steps)
+        runner.save(result=res.summary(), validation_rms=rms)
+        if rms <= target_rms or r.size * 2 > grow_to:
+            if rms > target_rms:
+                warnings.warn(
+                    f"validation RMS {rms:.3g} m still above {target_rms:.3g} m at N = {r.size} "
+                    f"(grow_to = {grow_to})",
+                    stacklevel=2,
+                )
             return res
         r = np.array(equidistant_thresholds(r.size * 2, v_max))
         start = None
+
+
+def validate(runner: Runner, res: TuningResult, hold: float | None = None) -> float:
+    """Step 6's judge: RMS asymptotic error [m] of staircases at inputs *between* the tuning points
+    (a quarter and three quarters into each band), which the tuning never saw."""
+    model = runner.model
+    a = model.amplifier
+    r, w = np.array(res.thresholds), np.array(res.weights)
+    ctl = tuning_controller(model, float(w[0]))
+    hold = hold or settle_time(ctl.alpha, ctl.beta, float(w[0]))
+    errs = []
+    for m in (0.25, 0.75):
+        traj = staircase_for(r, w, a.v_max, r.size, hold, m)
+        ff = HysteresisFeedforward(r, w, a.v_min, a.v_max)
+        dt, e, rec = runner(traj, ff, ctl, "validate", m)
+        errs_m = asymptotic_errors(e, dt, traj.segments[1:])
+        runner.record(
+            TuningStep(
+                len(runner.steps) + 1, "validate", m, errs_m.tolist(), float(np.sqrt(np.mean(errs_m**2))), rec
+            ),
+            e,
+        )
+        errs.extend(errs_m)
+    return float(np.sqrt(np.mean(np.square(errs))))
 
 
 def _start_weights(model: Model, r: np.ndarray) -> np.ndarray:

@@ -1,0 +1,195 @@
+"""Procedures 1 and 2 through the loop over CAN on the simulator, the auto mode, identification."""
+
+import copy
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from firmware_sim.faults import FaultConfig
+from hil.bus import BusConfig
+from hil.cli import main
+from hil.datasets import load_dataset
+from hil.identify import identify
+from hil.model import load_model
+from hil.physics import simulate_chain
+from hil.trajectories import staircase
+from hil.tuning import Runner, TuningError, band_inputs, staircase_for, tune_hysteresis, tune_spring
+
+MODEL = load_model()
+TRUE_W = np.array(MODEL.weights)
+REAL = "../shared/data/real"
+
+
+def _runner(tmp_path, name, host=None, sim=None, **kw):
+    return Runner(
+        host or MODEL,
+        tmp_path / name,
+        bus=BusConfig("virtual", f"tune-{name}"),
+        sim_model=sim,
+        progress=False,
+        **kw,
+    )
+
+
+def _guess():
+    """A host model whose weights are a rough guess, not the simulator's."""
+    return replace(MODEL, weights=(TRUE_W * np.array([1.4, 0.7, 1.3, 0.6])).tolist())
+
+
+def test_staircase_activates_one_more_operator_per_level():
+    r = np.array(MODEL.thresholds)
+    a = band_inputs(r, MODEL.amplifier.v_max)
+    assert np.all(a[:-1] > r[:-1]) and np.all(a[:-1] < r[1:]) and r[-1] < a[-1] < MODEL.amplifier.v_max
+    traj = staircase_for(r, TRUE_W, MODEL.amplifier.v_max, 4, 0.1)
+    levels = [traj.y[np.searchsorted(traj.t, s[0] + 0.05) - 1] for s in traj.segments[1:]]
+    assert np.all(np.diff(levels) > 0)
+    # Fig. 7 form (levels from guessed weights, back to zero between levels)
+    assert len(staircase(r, TRUE_W, 0.1).segments) == 4
+
+
+@pytest.mark.parametrize("mode", ["manual", "auto"])
+def test_procedure1_spring_lands_within_one_step(tmp_path, mode):
+    k = 3.7e-8  # m/V: a linear spring (one operator with r = 0)
+    spring = replace(MODEL, thresholds=[0.0], weights=[k])
+    host = replace(MODEL, thresholds=[0.0], weights=[2.5e-8])
+    step = 1.0e6
+    res = tune_spring(_runner(tmp_path, mode, host, spring), step=step, amplitude=2e-6, mode=mode)
+    assert abs(res.c - 1 / k) <= step
+    assert res.experiments == len(json.loads((tmp_path / mode / "tuning.json").read_text())["steps"])
+    if mode == "auto":
+        assert res.experiments <= 5
+
+
+def test_procedure2_manual_recovers_weights_within_2pct(tmp_path):
+    res = tune_hysteresis(_runner(tmp_path, "p2m", _guess()), mode="manual", step_fraction=0.02)
+    err = np.abs(np.array(res.weights) / TRUE_W - 1)
+    assert np.all(err < 0.02), err
+    assert res.thresholds == [0.0, 62.5, 125.0, 187.5]
+    assert (tmp_path / "p2m" / "tuned_model.toml").exists()
+    assert (tmp_path / "p2m" / "tuning_errors.png").exists()
+    assert len(list((tmp_path / "p2m" / "experiments").glob("*.csv"))) == res.experiments
+    auto = tune_hysteresis(_runner(tmp_path, "p2a", _guess()), mode="auto")
+    err_auto = np.abs(np.array(auto.weights) / TRUE_W - 1)
+    assert np.all(err_auto < 0.02), err_auto
+    assert auto.experiments * 3 <= res.experiments, (auto.experiments, res.experiments)
+
+
+def test_procedure2_with_encoder_noise_within_5pct(tmp_path):
+    noisy = copy.deepcopy(MODEL)
+    noisy.encoder.noise = 2e-9
+    res = tune_hysteresis(_runner(tmp_path, "noise", _guess(), noisy), mode="auto")
+    err = np.abs(np.array(res.weights) / TRUE_W - 1)
+    assert np.all(err < 0.05), err
+
+
+def test_procedure2_grows_n_when_not_good_enough(tmp_path):
+    # a rig with 8 operators; tuning starts with 2 and must grow (step 6)
+    rig = replace(MODEL, thresholds=[i * 31.25 for i in range(8)], weights=(np.ones(8) * 0.6e-8).tolist())
+    host = replace(MODEL, thresholds=[0.0, 125.0], weights=[1.5e-8, 1.0e-8])
+    res = tune_hysteresis(
+        _runner(tmp_path, "grow", host, rig), n_operators=2, mode="auto", grow_to=8, target_rms=1e-9
+    )
+    assert len(res.thresholds) > 2
+
+
+def test_tuning_bad_input(tmp_path):
+    r = _runner(tmp_path, "bad")
+    with pytest.raises(ValueError, match="Assumption 5"):
+        tune_hysteresis(r, thresholds=[10.0, 100.0])
+    with pytest.raises(ValueError, match="too short to settle"):
+        tune_hysteresis(r, hold=0.001)
+    with pytest.raises(ValueError, match="cannot reach"):
+        tune_hysteresis(r, thresholds=[0.0, 260.0])
+    with pytest.raises(ValueError, match="outside the amplifier"):
+        tune_spring(r, step=1e6, amplitude=1e-3)
+
+
+def test_faulted_node_during_tuning_keeps_done_experiments(tmp_path):
+    # each experiment's node falls silent after 1.3 s: the w1 experiments (two sections) finish,
+    # the first w2 experiment (three sections) does not
+    runner = _runner(tmp_path, "fault", faults=FaultConfig(silent_at=1.3))
+    with pytest.raises(TuningError, match="already done") as info:
+        tune_hysteresis(runner, mode="auto", hold=0.5)
+    assert "no valid encoder frame" in str(info.value)
+    doc = json.loads((tmp_path / "fault" / "tuning.json").read_text())
+    assert len(doc["steps"]) >= 2 and all(s["parameter"] == "w1" for s in doc["steps"])
+    assert len(list((tmp_path / "fault" / "experiments").glob("*.csv"))) == len(doc["steps"]) + 1
+
+
+def test_cli_tune_json(tmp_path, capsys):
+    code = main(
+        [
+            "tune",
+            "hysteresis",
+            "--mode",
+            "auto",
+            "--json",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "cli"),
+            "--channel",
+            "tune-cli",
+        ]
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert {"weights", "thresholds", "experiments"} <= set(out)
+    assert np.all(np.abs(np.array(out["weights"]) / TRUE_W - 1) < 0.02)
+    assert load_model(out["model_file"]).weights == out["weights"]
+    code = main(
+        [
+            "tune",
+            "spring",
+            "--mode",
+            "auto",
+            "--json",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "cli2"),
+            "--sim-model",
+            out["model_file"],
+            "--channel",
+            "tune-cli2",
+        ]
+    )
+    spring = json.loads(capsys.readouterr().out)
+    assert code == 0 and {"c", "experiments"} <= set(spring)
+
+
+def test_identify_recovers_weights_on_simulated_recording():
+    t = np.arange(20000) * 1e-3
+    u = 240 * np.sin(2 * np.pi * 0.5 * t) * np.minimum(1, t / 4)
+    y = simulate_chain(MODEL, t, u) + 3e-6  # with a sensor offset
+    ident = identify(u, y, thresholds=MODEL.thresholds)
+    np.testing.assert_allclose(ident.weights, TRUE_W, rtol=0.01)
+    assert ident.offset == pytest.approx(3e-6, abs=2e-9)
+    assert ident.heldout_rms < 2 * MODEL.encoder.resolution
+
+
+@pytest.mark.parametrize(
+    "name", ["dbo_piezo_Model_Vi_Do.dat", "dbo_piezo_Test_Vi_Do_Di.dat", "smarthysteresis_piezo_v150_1hz.csv"]
+)
+def test_identify_on_real_data(name):
+    rec = load_dataset(f"{REAL}/{name}")
+    ident = identify(rec.u, rec.y, 4)
+    s = ident.summary()
+    assert s["fit_rms_pct_of_span"] < 3 and s["heldout_rms_pct_of_span"] < 3
+    linear = np.polyfit(rec.u, rec.y, 1)
+    lin_rms = np.sqrt(np.mean((np.polyval(linear, rec.u) - rec.y) ** 2))
+    assert ident.fit_rms < 0.6 * lin_rms  # the hysteresis model beats a straight line
+
+
+def test_cli_identify_and_convert(tmp_path, capsys):
+    csv = tmp_path / "dbo.csv"
+    assert main(["convert", f"{REAL}/dbo_piezo_Model_Vi_Do.dat", str(csv)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "ident.toml"
+    assert main(["identify", str(csv), "--thresholds", "4", "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["heldout_rms"] > 0 and load_model(out).thresholds == doc["thresholds"]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,u\n0,1\n1,2\n")
+    assert main(["identify", str(bad)]) == 2
+    assert "missing column 'y'" in capsys.readouterr().err
