@@ -63,6 +63,13 @@ def cmd_run(a) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
         )
+    if stats["ff_saturated"] or stats["clipped"]:
+        print(
+            f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
+            f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "
+            f"command clipped in {stats['clipped']}",
+            file=sys.stderr,
+        )
     if res.error is not None:
         print(f"hil run: stopped: {res.error}", file=sys.stderr)
         return 1

@@ -135,6 +135,9 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                 raise
         finally:
             exp._node = node  # for tests: the node's final state
+            inv = getattr(ff, "inverse", None)
+            if inv is not None:
+                loop.stats.ff_saturated = inv.saturated
         return Result(
             loop.stats, Path(exp.record) if exp.record else None, error, np.arange(ref.size) * dt, ref
         )

@@ -183,6 +183,7 @@ class LoopStats:
     bus_load_worst_pct: float = 0.0
     stop_reason: str = "completed"
     stale_ticks: int = 0
+    ff_saturated: int = 0  # samples where the feedforward needed a voltage outside the amplifier
     max_abs_error_m: float = 0.0
     rms_error_m: float = 0.0
 

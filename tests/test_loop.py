@@ -66,7 +66,7 @@ def test_clipping_recorded_and_antiwindup(tmp_path):
     exp = Experiment(MODEL, big, record=tmp_path / "clip.csv", bus=BusConfig("virtual", "clip"))
     res = run(exp)
     rec = load_recording(res.record)
-    assert res.stats.clipped > 0
+    assert res.stats.clipped > 0 and res.stats.ff_saturated > 0
     assert rec.u.max() == pytest.approx(250.0)
     assert np.all(rec.u <= 250.0)
 
@@ -252,3 +252,23 @@ def test_real_interface_round_trip(tmp_path):
     exp = Experiment(MODEL, T.step(1e-6, 0.5), bus=bus, record=tmp_path / "hw.csv")
     res = run(exp)
     assert res.stats.ticks > 0
+
+
+def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
+    traj = tmp_path / "far.csv"
+    traj.write_text("t,y_ref\n0,0\n0.1,3e-5\n0.5,3e-5\n")
+    code = main(
+        [
+            "run",
+            "--trajectory",
+            str(traj),
+            "--duration",
+            "0.5",
+            "--record",
+            str(tmp_path / "r.csv"),
+            "--channel",
+            "cli-far",
+        ]
+    )
+    assert code == 0
+    assert "beyond the amplifier" in capsys.readouterr().err
