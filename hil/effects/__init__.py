@@ -27,11 +27,16 @@ EFFECTS: dict[str, type[Effect]] = {
     cls.name: cls for cls in (Creep, Dynamics, Delay, Drift, RateDependence, Asymmetry, EncoderError)
 }
 
-__all__ = ["EFFECTS", "Effect", "apply_effects", "build_effects"]
+__all__ = ["EFFECTS", "Effect", "apply_effects", "build_effects", "in_chain_order"]
+
+_STAGE_ORDER = {"input": 0, "output": 1, "sensor": 2}
+
+
+def in_chain_order(effects: list[Effect]) -> list[Effect]:
+    """Effects sorted into the order of the physical chain (stable within a stage)."""
+    return sorted(effects, key=lambda e: _STAGE_ORDER[e.stage])
 
 
 def build_effects(config: dict[str, dict]) -> list[Effect]:
     """Effects from a model's ``effects`` table, in the order of the physical chain."""
-    effects = [EFFECTS[name].from_params(params) for name, params in config.items()]
-    order = {"input": 0, "output": 1, "sensor": 2}
-    return sorted(effects, key=lambda e: order[e.stage])
+    return in_chain_order([EFFECTS[name].from_params(params) for name, params in config.items()])

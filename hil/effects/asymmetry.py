@@ -16,3 +16,11 @@ class Asymmetry(Effect):
     def stepper(self, dt):
         a = self.params["a"]
         return FnStep(lambda u, y, t: y + a * u * u)
+
+    @classmethod
+    def basis(cls, ctx):
+        return [cls(a=1.0)]
+
+    @classmethod
+    def from_coefficients(cls, coefs, ctx):
+        return cls(a=float(coefs[0]))

@@ -30,3 +30,13 @@ class EncoderError(Effect):
         k = 2 * math.pi / p["period"]
         amp, ph = p["amplitude"], p["phase"]
         return FnStep(lambda u, y, t: y + amp * math.sin(k * y + ph))
+
+    @classmethod
+    def basis(cls, ctx):
+        P = ctx["signal_period"]
+        return [cls(amplitude=1.0, period=P, phase=0.0), cls(amplitude=1.0, period=P, phase=math.pi / 2)]
+
+    @classmethod
+    def from_coefficients(cls, coefs, ctx):
+        a, b = float(coefs[0]), float(coefs[1])  # a sin + b cos = A sin(. + phase)
+        return cls(amplitude=math.hypot(a, b), period=ctx["signal_period"], phase=math.atan2(b, a))

@@ -1,36 +1,114 @@
-"""Rate dependence: a viscous term that widens the loop with the input rate.
+"""Rate dependence: play thresholds that widen with the input rate, so the loop widens with speed.
 
-``y += c du/dt``, ``c`` [m s/V]; the rate is the backward difference of the sampled voltage.
+``r_j(t) = r_j + widen_max |du/dt| / (|du/dt| + rate_scale)`` for every operator (the one with
+``r_1 = 0`` too): a widening that grows with the rate and saturates at ``widen_max`` [V] above
+``rate_scale`` [V/s]. The effect is the difference between this rate-dependent PI model and the rate-independent one, with
+the weights of the model it is bound to. Unlike a delay, the lag it builds up during a fast ramp
+persists into the dwell that follows (the widened dead band keeps its memory).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from hil.effects.base import Effect
+from hil.hysteresis import virgin_state
+
+
+@njit(cache=True, nogil=True)
+def _rate_plays(u, rate, r, w, widen_max, rate_scale, x, out):  # pragma: no cover - compiled
+    for k in range(u.shape[0]):
+        acc = 0.0
+        a = abs(rate[k])
+        widen = widen_max * a / (a + rate_scale)
+        for j in range(r.shape[0]):
+            rj = r[j] + widen
+            lo = u[k] - rj
+            hi = u[k] + rj
+            xj = x[j]
+            if xj < lo:
+                xj = lo
+            elif xj > hi:
+                xj = hi
+            x[j] = xj
+            acc += w[j] * xj
+        out[k] = acc
+
+
+def _rate(t, u):
+    rate = np.zeros_like(u)
+    if u.size > 1:
+        rate[1:] = np.diff(u) / np.diff(t)
+    return rate
 
 
 class RateDependence(Effect):
     name = "rate_dependence"
     stage = "input"
-    defaults = {"c": 1.0e-11}
+    defaults = {"widen_max": 2.0, "rate_scale": 500.0}
+
+    def validate(self) -> None:
+        if self.params["widen_max"] < 0 or self.params["rate_scale"] <= 0:
+            raise ValueError("widen_max must be >= 0 and rate_scale > 0")
+        self.r = np.array([0.0])
+        self.w = np.array([0.0])
+
+    def bind(self, thresholds, weights) -> RateDependence:
+        self.r = np.asarray(thresholds, float)
+        self.w = np.asarray(weights, float)
+        return self
+
+    def _pi(self, t, u, widen_max):
+        out = np.empty(u.size)
+        x = virgin_state(float(u[0]), self.r)
+        _rate_plays(
+            np.ascontiguousarray(u, float),
+            _rate(t, u),
+            self.r,
+            self.w,
+            float(widen_max),
+            float(self.params["rate_scale"]),
+            x,
+            out,
+        )
+        return out
 
     def apply(self, t, u, y):
-        if u.size < 2:
+        if u.size == 0:
             return y.copy()
-        rate = np.zeros_like(u)
-        rate[1:] = np.diff(u) / np.diff(t)
-        return y + self.params["c"] * rate
+        return y + self._pi(t, u, self.params["widen_max"]) - self._pi(t, u, 0.0)
 
     def stepper(self, dt):
-        return _RateStep(self.params["c"], dt)
+        return _RateStep(self, dt)
+
+    @classmethod
+    def nonlinear(cls, ctx):
+        rmax = ctx.get("rate_max") or 1.0
+        span = ctx.get("u_span") or 1.0
+        return {"widen_max": (0.01 * span, 0.0, 0.1 * span), "rate_scale": (rmax, 0.01 * rmax, 100.0 * rmax)}
 
 
 class _RateStep:
-    def __init__(self, c, dt):
-        self.c, self.dt, self.prev = c, dt, None
+    def __init__(self, eff: RateDependence, dt: float):
+        self.eff, self.dt = eff, dt
+        self.prev = None
+        self.x = self.x0 = None
+        self.buf_u, self.buf_rate, self.buf_out = np.empty(1), np.empty(1), np.empty(1)
 
     def step(self, u, y, t):
-        prev = u if self.prev is None else self.prev
+        e = self.eff
+        if self.prev is None:
+            self.x = virgin_state(float(u), e.r)
+            self.x0 = self.x.copy()
+        rate = 0.0 if self.prev is None else (u - self.prev) / self.dt
         self.prev = u
-        return y + self.c * (u - prev) / self.dt
+        self.buf_u[0] = u
+        self.buf_rate[0] = rate
+        p = e.params
+        _rate_plays(
+            self.buf_u, self.buf_rate, e.r, e.w, p["widen_max"], p["rate_scale"], self.x, self.buf_out
+        )
+        y_rd = self.buf_out[0]
+        _rate_plays(self.buf_u, self.buf_rate, e.r, e.w, 0.0, p["rate_scale"], self.x0, self.buf_out)
+        return y + y_rd - self.buf_out[0]

@@ -1,0 +1,159 @@
+"""Where the residual lies: regimes of the motion, the noise floor, spectrum and cross-correlation."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import correlate, welch
+
+
+def noise_floor(residual: np.ndarray, dt: float, resolution: float) -> float:
+    """RMS [m] of the part of a residual no model can explain: white sensor noise and quantisation.
+
+    The lower of two estimates, so a fast effect is not taken for noise: the robust spread of first
+    differences, and the spectrum's level in the top fifth of the band; never below the
+    quantisation floor ``resolution / sqrt(12)``.
+    """
+    r = residual - np.mean(residual)
+    d = np.diff(r)
+    mad = 1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0)
+    est = [mad]
+    if r.size >= 256:
+        f, p = welch(r, fs=1.0 / dt, nperseg=min(2048, r.size))
+        top = p[f >= 0.4 / dt]
+        if top.size:
+            est.append(float(np.sqrt(np.median(top) * 0.5 / dt)))
+    return float(max(min(est), resolution / np.sqrt(12.0)))
+
+
+def integrated_time(r: np.ndarray, max_lag: int = 2000) -> float:
+    """Integrated autocorrelation time [samples] of a residual (1 for white noise)."""
+    r = r - r.mean()
+    n = r.size
+    if n < 8 or not np.any(r):
+        return 1.0
+    f = np.fft.rfft(r, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: min(n, max_lag)]
+    ac = ac / ac[0]
+    below = np.flatnonzero(ac < 0.05)
+    cut = int(below[0]) if below.size else ac.size
+    return float(max(1.0, 1.0 + 2.0 * np.sum(ac[1:cut])))
+
+
+def regimes(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, str]]]:
+    """Label each sample's regime and cut the record into segments of one regime each.
+
+    Regimes: ``dwell`` (input at rest after a change), ``ramp up``, ``ramp down``, ``near reversal``
+    (around a turning point of the input). Segment labels add ``fast``/``slow`` (mean input rate
+    against the record's median when moving) and the amplitude band ``low``/``mid``/``high``.
+    """
+    n = u.size
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(0.005 / dt)))  # smooth the rate over about 5 ms
+    rate = np.gradient(np.convolve(u, np.ones(k) / k, mode="same"), dt)
+    moving_thr = 0.02 * np.percentile(np.abs(rate), 95) + 1e-12
+    label = np.where(np.abs(rate) < moving_thr, 0, np.where(rate > 0, 1, 2))  # dwell, up, down
+    # turning points: the sign of the rate flips between two moving stretches
+    moving = np.flatnonzero(label > 0)
+    near = np.zeros(n, bool)
+    if moving.size > 1:
+        flips = moving[1:][label[moving[1:]] != label[moving[:-1]]]
+        w = max(1, int(0.03 * n / max(flips.size + 1, 1)))
+        for f in flips:
+            near[max(0, f - w) : f + w] = True
+    label = np.where(near & (label > 0), 3, label)
+    names = {0: "dwell", 1: "ramp up", 2: "ramp down", 3: "near reversal"}
+    # contiguous runs, the short ones merged into their neighbour
+    min_len = max(3, n // 200)
+    edges = np.flatnonzero(np.diff(label)) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [n]])
+    segs: list[list[int]] = []
+    for s, e in zip(starts, ends, strict=True):
+        if segs and (e - s < min_len or label[s] == segs[-1][2]):
+            segs[-1][1] = e
+        else:
+            segs.append([int(s), int(e), int(label[s])])
+    speed_ref = np.median(np.abs(rate[label > 0])) if np.any(label > 0) else 0.0
+    lo, hi = np.min(u), np.max(u)
+    span = hi - lo if hi > lo else 1.0
+    out = []
+    for s, e, lab in segs:
+        name = names[lab]
+        if lab in (1, 2, 3):
+            name += ", fast" if np.mean(np.abs(rate[s:e])) > speed_ref else ", slow"
+        level = (np.mean(u[s:e]) - lo) / span
+        name += ", " + ("low" if level < 1 / 3 else "mid" if level < 2 / 3 else "high") + " amplitude"
+        out.append((s, e, name))
+    return label, out
+
+
+def where(t, u, residual, top: int = 8) -> list[dict]:
+    """Segments ranked by their share of the squared residual."""
+    _, segs = regimes(t, u)
+    total = float(np.sum(residual**2)) or 1.0
+    rows = []
+    for s, e, name in segs:
+        r = residual[s:e]
+        rows.append(
+            {
+                "t_start": float(t[s]),
+                "t_end": float(t[e - 1]),
+                "rms": float(np.sqrt(np.mean(r**2))),
+                "share": float(np.sum(r**2) / total),
+                "regime": name,
+                "_slice": (s, e),
+            }
+        )
+    rows.sort(key=lambda d: d["share"], reverse=True)
+    return rows[:top]
+
+
+def by_regime(t, u, residual) -> dict[str, dict]:
+    """Residual RMS and share per regime kind (dwell, ramp up, ...)."""
+    label, _ = regimes(t, u)
+    names = {0: "dwell", 1: "ramp up", 2: "ramp down", 3: "near reversal"}
+    total = float(np.sum(residual**2)) or 1.0
+    out = {}
+    for k, name in names.items():
+        m = label == k
+        if m.any():
+            out[name] = {
+                "rms": float(np.sqrt(np.mean(residual[m] ** 2))),
+                "share": float(np.sum(residual[m] ** 2) / total),
+                "fraction_of_time": float(m.mean()),
+            }
+    return out
+
+
+def spectrum(residual: np.ndarray, dt: float, floor_rms: float) -> dict:
+    """Welch spectrum of the residual against the white noise floor's level."""
+    f, p = welch(residual - residual.mean(), fs=1.0 / dt, nperseg=min(2048, residual.size))
+    floor_psd = floor_rms**2 * 2.0 * dt
+    i = int(np.argmax(p[1:])) + 1 if p.size > 1 else 0
+    above = f[p > 10 * floor_psd]
+    return {
+        "f": f,
+        "psd": p,
+        "floor_psd": floor_psd,
+        "peak_hz": float(f[i]),
+        "peak_over_floor": float(p[i] / floor_psd) if floor_psd > 0 else float("inf"),
+        "band_above_10x_floor_hz": [float(above.min()), float(above.max())] if above.size else None,
+    }
+
+
+def cross_correlation(residual, u, dt, max_lag_s: float = 0.5) -> dict:
+    """Normalised cross-correlation of the residual with the input and with its rate."""
+    rate = np.gradient(u, dt)
+    out = {}
+    n = residual.size
+    L = min(int(max_lag_s / dt), n // 4)
+    r = (residual - residual.mean()) / (residual.std() or 1.0)
+    for name, x in (("u", u), ("rate", rate)):
+        xs = (x - x.mean()) / (x.std() or 1.0)
+        full = correlate(r, xs, mode="full", method="fft") / n  # lag k: r[i + k] against x[i]
+        lags = np.arange(-(n - 1), n)
+        keep = np.abs(lags) <= L
+        c, lags = full[keep], lags[keep]
+        i = int(np.argmax(np.abs(c)))
+        out[name] = {"max_abs": float(abs(c[i])), "at_lag_s": float(lags[i] * dt), "value": float(c[i])}
+    return out
