@@ -77,7 +77,8 @@ def test_missing_model_file_is_named(tmp_path):
 @pytest.mark.parametrize("name", sorted(EFFECTS))
 def test_effect_streaming_equals_batch(name):
     """Each effect's streaming form (the simulator's tick) equals its array form (the diagnosis)."""
-    eff = build_effects({name: {}})[0]
+    m = load_model()
+    eff = build_effects({name: {}})[0].bind(m.thresholds, m.weights)
     dt = 1e-3
     t = np.arange(2000) * dt
     u = 100 * np.sin(2 * np.pi * 2 * t) + 20 * (t > 0.5)

@@ -107,7 +107,7 @@ def diagnose(
         sse = float(np.sum((y[train] - fit_pred[train]) ** 2)) + 1e-300
         return n_eff * math.log(sse / n_eff) + k * math.log(n_eff)
 
-    current, cur_pred, cur_held = nominal, pred0, held0
+    current, cur_pred = nominal, pred0
     rms_nominal_held = _rms(yv[held] - held0)
     cur_rms = rms_nominal_held
     accepted: list[dict] = []
@@ -141,9 +141,9 @@ def diagnose(
         ok = [(n_, f, r) for n_, f, r in scored if f is not None and r["accepted"]]
         if not ok:
             break
-        name, (fit, pred, pheld), row = max(ok, key=lambda x: x[2]["shrink"])
+        name, (fit, pred, _), row = max(ok, key=lambda x: x[2]["shrink"])
         accepted.append(row)
-        current, cur_pred, cur_held, cur_rms = fit, pred, pheld, row["rms_after"]
+        current, cur_pred, cur_rms = fit, pred, row["rms_after"]
         remaining.remove(name)
 
     if rms_nominal_held <= AT_FLOOR * floor:
