@@ -3,8 +3,9 @@
 ``r_j(t) = r_j + widen_max |du/dt| / (|du/dt| + rate_scale)`` for every operator (the one with
 ``r_1 = 0`` too): a widening that grows with the rate and saturates at ``widen_max`` [V] above
 ``rate_scale`` [V/s]. The effect is the difference between this rate-dependent PI model and the
-rate-independent one, with the weights of the model it is bound to. Unlike a delay, the lag it builds up during a fast ramp
-persists into the dwell that follows (the widened dead band keeps its memory).
+rate-independent one, with the weights of the model it is bound to. Unlike a delay, the lag it
+builds up during a fast ramp persists into the dwell that follows (the widened dead band keeps its
+memory).
 """
 
 from __future__ import annotations
