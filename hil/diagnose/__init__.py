@@ -7,7 +7,7 @@ shrinks once that effect is added, judged on data the fit never saw.
    compare the residual's spectrum to the noise floor, correlate it with ``u`` and its rate.
 3. Which: every candidate (``weights`` re-fitted, and each module of ``hil.effects``) is added alone
    to the nominal model, fitted on the training samples and scored on held-out samples (the
-   ``--validate`` recording, or the last ``holdout`` fraction of this one). A candidate is accepted
+   ``--validate`` recording, or ``holdout`` of this one in interleaved blocks the fit never sees). A candidate is accepted
    only when (a) the held-out RMS falls by at least ``min_shrink`` and (b) the Bayesian information
    criterion on the training part, counted with the effective number of independent samples of an
    autocorrelated residual, improves. Accepted effects are added greedily while they keep paying.
@@ -18,7 +18,7 @@ shrinks once that effect is added, judged on data the fit never saw.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +31,52 @@ from hil.recording import Recording
 __all__ = ["CANDIDATES", "diagnose", "DiagnosisError"]
 
 AT_FLOOR = 1.3  # a held-out RMS within this factor of the noise floor is "at the noise floor"
+BEAM = 3  # models kept per step of the search
+
+
+@dataclass
+class _State:
+    fit: Fit
+    pred: np.ndarray
+    rms: float  # held-out
+    path: list
+    names: frozenset
+
+
+def _refit(st: _State, chain: Chain, y, train, score, root) -> _State:
+    """Refit each accepted effect given the others (two passes): effects found one after the other
+    were each fitted with the later ones missing."""
+    fit = st.fit
+    order = [r["effect"] for r in st.path]
+    sse = float(np.sum((y[train] - st.pred[train]) ** 2))
+    for _ in range(2):
+        for name in order:
+            others = [e for e in fit.effects if e.name != name]
+            w = np.asarray(chain.actuator.pi.weights) if name == "weights" else fit.weights
+            try:
+                new = fit_candidate(name, chain, y, train, w, others)
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                continue
+            pred = new.predict(chain) + new.offset
+            new_sse = float(np.sum((y[train] - pred[train]) ** 2))
+            if new_sse < sse:
+                fit, sse = new, new_sse
+    if fit is st.fit:
+        return st
+    row, pred, rms = score(fit, root)
+    path = [
+        dict(
+            r,
+            params=_jsonable(
+                next(
+                    (e.params for e in fit.effects if e.name == r["effect"]),
+                    {"weights": fit.weights.tolist()},
+                )
+            ),
+        )
+        for r in st.path
+    ]
+    return _State(fit, pred, rms, path, st.names)
 
 
 class DiagnosisError(ValueError):
@@ -50,6 +96,19 @@ def _check(rec: Recording, model: Model) -> None:
         raise DiagnosisError(f"{rec.source}: {rec.t.size} samples are too few to diagnose (need 200)")
 
 
+def holdout_mask(n: int, fraction: float, blocks: int) -> np.ndarray:
+    """Training mask: ``blocks`` held-out blocks spread evenly over the record, ``fraction`` of it
+    in all, so that every part of the motion is both fitted and checked."""
+    if not 0 < fraction < 1:
+        raise DiagnosisError(f"holdout fraction must be in (0, 1), got {fraction}")
+    train = np.ones(n, bool)
+    length = int(round(fraction * n / blocks))
+    for b in range(blocks):
+        start = int(round((b + 0.5) * n / blocks - length / 2))
+        train[max(0, start) : start + length] = False
+    return train
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else 0.0
 
@@ -64,6 +123,7 @@ def diagnose(
     validate: Recording | None = None,
     *,
     holdout: float = 0.3,
+    blocks: int = 3,
     min_shrink: float = 0.05,
     candidates: tuple[str, ...] = CANDIDATES,
     lag: int | None = None,
@@ -79,11 +139,11 @@ def diagnose(
     n = y.size
     w0 = np.asarray(model.weights, float)
     if validate is None:
-        n_train = int(round((1 - holdout) * n))
-        train, held = slice(0, n_train), slice(n_train, n)
+        mask = holdout_mask(n, holdout, blocks)
+        train, held = np.flatnonzero(mask), np.flatnonzero(~mask)
         vchain, yv = chain, y
     else:
-        train, held = slice(0, n), slice(0, validate.y.size)
+        train, held = np.arange(n), np.arange(validate.y.size)
         vchain = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
         yv = validate.y
 
@@ -101,50 +161,62 @@ def diagnose(
     resid0 = y - pred0
     floor = noise_floor(resid0, chain.dt, model.encoder.resolution)
     tau = integrated_time(resid0[train])
-    n_eff = max((train.stop - train.start) / tau, 10.0)
+    n_eff = max(train.size / tau, 10.0)
 
     def bic(fit_pred: np.ndarray, k: int) -> float:
         sse = float(np.sum((y[train] - fit_pred[train]) ** 2)) + 1e-300
         return n_eff * math.log(sse / n_eff) + k * math.log(n_eff)
 
-    current, cur_pred = nominal, pred0
     rms_nominal_held = _rms(yv[held] - held0)
-    cur_rms = rms_nominal_held
-    accepted: list[dict] = []
-    first_round: list[dict] = []
-    rounds = 0
-    remaining = list(candidates)
-    while remaining and cur_rms > AT_FLOOR * floor:
-        rounds += 1
-        scored = []
-        for name in remaining:
-            try:
-                fit = fit_candidate(name, chain, y, train, current.weights, current.effects)
-            except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
-                scored.append((name, None, {"effect": name, "error": str(exc)}))
+
+    def score(fit: Fit, parent: _State) -> tuple[dict, np.ndarray, float]:
+        pred, pheld = evaluate(fit)
+        rms_after = _rms(yv[held] - pheld)
+        row = {
+            "effect": fit.name,
+            "params": _jsonable(fit.params),
+            "rms_before": parent.rms,
+            "rms_after": rms_after,
+            "shrink": 1.0 - rms_after / parent.rms if parent.rms > 0 else 0.0,
+            "delta_bic": bic(pred, fit.n_params + 1) - bic(parent.pred, 1),
+            "n_params": fit.n_params,
+        }
+        row["accepted"] = row["shrink"] >= min_shrink and row["delta_bic"] < 0
+        return row, pred, rms_after
+
+    # beam search over sets of effects: each step adds one candidate to one of the best few models,
+    # and only steps that pay (held-out shrink and information criterion) are kept
+    root = _State(nominal, pred0, rms_nominal_held, [], frozenset())
+    beam, best, first_round = [root], root, []
+    while beam:
+        grown: dict[frozenset, _State] = {}
+        for st in beam:
+            if st.rms <= AT_FLOOR * floor:
                 continue
-            pred, pheld = evaluate(fit)
-            rms_after = _rms(yv[held] - pheld)
-            row = {
-                "effect": name,
-                "params": _jsonable(fit.params),
-                "rms_before": cur_rms,
-                "rms_after": rms_after,
-                "shrink": 1.0 - rms_after / cur_rms if cur_rms > 0 else 0.0,
-                "delta_bic": bic(pred, fit.n_params + 1) - bic(cur_pred, 1),
-                "n_params": fit.n_params,
-            }
-            row["accepted"] = row["shrink"] >= min_shrink and row["delta_bic"] < 0
-            scored.append((name, (fit, pred, pheld), row))
-        if rounds == 1:
-            first_round = [r for _, _, r in scored]
-        ok = [(n_, f, r) for n_, f, r in scored if f is not None and r["accepted"]]
-        if not ok:
-            break
-        name, (fit, pred, _), row = max(ok, key=lambda x: x[2]["shrink"])
-        accepted.append(row)
-        current, cur_pred, cur_rms = fit, pred, row["rms_after"]
-        remaining.remove(name)
+            for name in candidates:
+                if name in st.names:
+                    continue
+                try:
+                    fit = fit_candidate(name, chain, y, train, st.fit.weights, st.fit.effects)
+                except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+                    if st is root:
+                        first_round.append({"effect": name, "error": str(exc)})
+                    continue
+                row, pred, rms = score(fit, st)
+                if st is root:
+                    first_round.append(row)
+                if row["accepted"]:
+                    key = st.names | {name}
+                    if key not in grown or rms < grown[key].rms:
+                        grown[key] = _State(fit, pred, rms, [*st.path, row], key)
+        beam = sorted(grown.values(), key=lambda x: x.rms)[:BEAM]
+        if beam and beam[0].rms < best.rms:
+            best = beam[0]
+    if len(best.names) > 1:
+        best = _refit(best, chain, y, train, score, root)
+    single = {r["effect"]: r.get("shrink", -1.0) for r in first_round}
+    accepted = sorted(best.path, key=lambda r: single.get(r["effect"], -1.0), reverse=True)
+    cur_pred, cur_rms, current = best.pred, best.rms, best.fit
 
     if rms_nominal_held <= AT_FLOOR * floor:
         verdict = "none"
@@ -158,7 +230,8 @@ def diagnose(
     for reg in regions:
         s, e = reg.pop("_slice")
         reg["rms_after"] = _rms(resid_after[s:e])
-        reg["held_out"] = validate is None and s >= train.stop
+        in_held = np.isin(np.arange(s, e), held).mean() if validate is None else 0.0
+        reg["held_out_fraction"] = float(in_held)
     gap_before, gap_after = _gap(rms_nominal_held, floor), _gap(cur_rms, floor)
     spec0 = spectrum(resid0, chain.dt, floor)
     spec1 = spectrum(resid_after, chain.dt, floor)
@@ -181,7 +254,7 @@ def diagnose(
             "remaining_over_floor": cur_rms / floor if floor > 0 else None,
             "held_out": "validation recording"
             if validate is not None
-            else f"last {holdout:.0%} of the recording",
+            else f"{holdout:.0%} of the recording in {blocks} interleaved blocks",
             "by_regime_after": by_regime(rec.t, rec.u, resid_after),
         },
         "spectrum": {k: v for k, v in spec0.items() if k not in ("f", "psd")},
@@ -201,7 +274,7 @@ def diagnose(
             "psd": spec0["psd"],
             "psd_after": spec1["psd"],
             "floor_psd": spec0["floor_psd"],
-            "train_end": train.stop if validate is None else n,
+            "held": held if validate is None else np.array([], int),
         },
         "_model": augmented,
     }

@@ -91,7 +91,9 @@ def fit_candidate(
         )
     cls = EFFECTS[name]
     ctx = dict(chain.ctx)
-    ctx["peak_hz"] = _spectral_peak(yt - chain.run(weights, fixed)[train], chain.dt)
+    y_cur = chain.run(weights, fixed)
+    ctx["peak_hz"] = _spectral_peak(yt - y_cur[train], chain.dt)
+    ctx["y_range"] = (float(np.min(y_cur)), float(np.max(y_cur)))
     basis = cls.basis(ctx)
     if basis:
         base = chain.run(weights, fixed)

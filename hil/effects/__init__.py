@@ -3,7 +3,7 @@
 Every effect is a small class with named parameters (SI units), built from a model file's
 ``[effects.NAME]`` table. It acts on the chain ``u -> PI -> y -> sensor`` in one of three stages:
 
-- ``input``: adds a term computed from the amplifier voltage ``u`` (creep, rate dependence, asymmetry);
+- ``input``: acts on the hysteresis and its output (creep, rate dependence, asymmetry);
 - ``output``: transforms the position ``y`` (dynamics, delay, drift);
 - ``sensor``: transforms the measured position (encoder interpolation error).
 
@@ -34,7 +34,7 @@ _STAGE_ORDER = {"input": 0, "output": 1, "sensor": 2}
 
 def in_chain_order(effects: list[Effect]) -> list[Effect]:
     """Effects sorted into the order of the physical chain (stable within a stage)."""
-    return sorted(effects, key=lambda e: _STAGE_ORDER[e.stage])
+    return sorted(effects, key=lambda e: (_STAGE_ORDER[e.stage], e.rank))
 
 
 def build_effects(config: dict[str, dict]) -> list[Effect]:

@@ -1,6 +1,14 @@
-"""Asymmetry: a loop that is not odd-symmetric, ``y += a u^2``, ``a`` [m/V^2]."""
+"""Asymmetry: a loop that is not point-symmetric, as Kuhnen's modified PI model writes it (the
+paper's ref. [9]): a superposition of one-sided dead-zone operators on the PI output,
+
+``y += sum_i gain_i max(y - level_i, 0)``, levels [m], gains [-].
+
+The output map stays monotone while ``1 + sum of the gains engaged`` is positive.
+"""
 
 from __future__ import annotations
+
+import numpy as np
 
 from hil.effects.base import Effect, FnStep
 
@@ -8,19 +16,41 @@ from hil.effects.base import Effect, FnStep
 class Asymmetry(Effect):
     name = "asymmetry"
     stage = "input"
-    defaults = {"a": 1.0e-11}
+    rank = 1  # after the additive input terms, on the hysteretic output
+    defaults = {"levels": [3.0e-6, 6.0e-6], "gains": [0.02, 0.02]}
+
+    def validate(self) -> None:
+        lv, g = self.params["levels"], self.params["gains"]
+        if not isinstance(lv, list) or not isinstance(g, list) or len(lv) != len(g) or not lv:
+            raise ValueError("levels and gains must be lists of the same, non-zero length")
 
     def apply(self, t, u, y):
-        return y + self.params["a"] * u * u
+        out = y.copy()
+        for d, g in zip(self.params["levels"], self.params["gains"], strict=True):
+            out += g * np.maximum(y - d, 0.0)
+        return out
 
     def stepper(self, dt):
-        a = self.params["a"]
-        return FnStep(lambda u, y, t: y + a * u * u)
+        pairs = list(zip(self.params["levels"], self.params["gains"], strict=True))
+
+        def step(u, y, t):
+            out = y
+            for d, g in pairs:
+                if y > d:
+                    out += g * (y - d)
+            return out
+
+        return FnStep(step)
+
+    @staticmethod
+    def _levels(ctx):
+        lo, hi = ctx.get("y_range", (0.0, 1e-5))
+        return [float(lo + f * (hi - lo)) for f in (0.25, 0.5, 0.75)]
 
     @classmethod
     def basis(cls, ctx):
-        return [cls(a=1.0)]
+        return [cls(levels=[d], gains=[1.0]) for d in cls._levels(ctx)]
 
     @classmethod
     def from_coefficients(cls, coefs, ctx):
-        return cls(a=float(coefs[0]))
+        return cls(levels=cls._levels(ctx), gains=[float(c) for c in coefs])

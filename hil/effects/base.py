@@ -13,6 +13,7 @@ class Effect:
 
     name: ClassVar[str] = ""
     stage: ClassVar[str] = "output"
+    rank: ClassVar[int] = 0  # order within the stage
     defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, **params: Any):
