@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from hil.bus import BusConfig, BusError
 from hil.loop import LoopError
 from hil.model import ModelFileError, load_model
@@ -113,6 +115,35 @@ def _floats(text: str | None) -> list[float] | None:
         raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _read(path, fmt: str | None):
+    """A recording (CSV or CAN log), or one of the real data sets (by ``--format`` or its name)."""
+    from hil.datasets import load_dataset
+    from hil.recording import load_recording
+
+    if fmt or str(path).endswith(".dat") or "smarthysteresis" in Path(path).name.lower():
+        return load_dataset(path, fmt)
+    return load_recording(path)
+
+
+def _trim(rec, a):
+    """The ``--t-start``/``--t-end`` window [s] of a recording (time restarts at 0)."""
+    t0 = a.t_start if a.t_start is not None else -np.inf
+    t1 = a.t_end if a.t_end is not None else np.inf
+    if t0 == -np.inf and t1 == np.inf:
+        return rec
+    idx = np.flatnonzero((rec.t >= t0) & (rec.t <= t1))
+    if idx.size < 10:
+        raise ValueError(f"{rec.source}: fewer than 10 samples between t = {t0} and {t1} s")
+    out = rec.slice(int(idx[0]), int(idx[-1]) + 1)
+    out.columns["t"] = out.columns["t"] - out.columns["t"][0]
+    return out
+
+
+def _window_args(p) -> None:
+    p.add_argument("--t-start", type=float, help="use the recording from this time [s]")
+    p.add_argument("--t-end", type=float, help="use the recording up to this time [s]")
+
+
 def cmd_tune(a) -> int:
     from hil.tuning import Runner, tune_hysteresis, tune_spring
 
@@ -158,16 +189,10 @@ def cmd_tune(a) -> int:
 
 
 def cmd_identify(a) -> int:
-    from hil.datasets import FORMATS, load_dataset
     from hil.identify import identify
     from hil.model import Amplifier, Model
-    from hil.recording import load_recording
 
-    rec = (
-        load_dataset(a.recording, a.format)
-        if (a.format in FORMATS or str(a.recording).endswith(".dat"))
-        else load_recording(a.recording)
-    )
+    rec = _trim(_read(a.recording, a.format), a)
     ident = identify(rec.u, rec.y, a.thresholds, train_fraction=a.train_fraction)
     summary = ident.summary()
     if a.out:
@@ -205,9 +230,49 @@ def cmd_identify(a) -> int:
 def cmd_convert(a) -> int:
     from hil.datasets import load_dataset, write_recording
 
-    rec = load_dataset(a.input, a.format)
+    rec = _trim(load_dataset(a.input, a.format), a)
     path = write_recording(rec, a.output)
     print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")
+    return 0
+
+
+def cmd_diagnose(a) -> int:
+    from hil.diagnose import DiagnosisError, diagnose, public, write_model
+
+    model = load_model(a.model)
+    rec = _trim(_read(a.recording, a.format), a)
+    val = _read(a.validate, a.format) if a.validate else None
+    try:
+        res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
+    except DiagnosisError as exc:
+        raise ValueError(str(exc)) from None
+    out_model = Path(
+        a.model_out
+        or (
+            Path(a.report) / "augmented_model.toml"
+            if a.report
+            else Path(a.recording).stem + "_augmented.toml"
+        )
+    )
+    out_model.parent.mkdir(parents=True, exist_ok=True)
+    doc = public(res)
+    doc["augmented_model"] = str(write_model(res, out_model))
+    if a.report:
+        from hil.diagnose.report import write_report
+
+        doc["report"] = [str(p) for p in write_report(res, a.report, Path(a.recording).name)]
+    text = json.dumps(doc, indent=2, default=float)
+    if a.json == "-":
+        print(text)
+    else:
+        if a.json:
+            Path(a.json).write_text(text)
+        hf = res["how_far"]
+        print(
+            f"verdict: {res['verdict']} (effects: {', '.join(res['effects']) or 'none'}); held-out rms "
+            f"{hf['rms_before']:.3g} m -> {hf['rms_after']:.3g} m (shrink {hf['shrink']:.0%}), noise floor "
+            f"{hf['noise_floor']:.3g} m; augmented model {out_model}"
+        )
     return 0
 
 
@@ -279,13 +344,37 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--model", help="model file to take amplifier, encoder and controller from")
     i.add_argument("--out", help="write the identified model file")
     i.add_argument("--json", action="store_true")
+    _window_args(i)
     i.set_defaults(fn=cmd_identify)
 
     c = sub.add_parser("convert", help="convert a real data set into a recording (CSV, SI units)")
     c.add_argument("input")
     c.add_argument("output")
     c.add_argument("--format", help="smarthysteresis or dbo (default: guessed from the name)")
+    _window_args(c)
     c.set_defaults(fn=cmd_convert)
+
+    g = sub.add_parser("diagnose", help="where and why a recording differs from the simulator")
+    g.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
+    g.add_argument("--model", required=True, help="the nominal model file")
+    g.add_argument("--validate", help="a second recording to score on (default: held-out blocks)")
+    g.add_argument(
+        "--json", nargs="?", const="-", help="write the result as JSON to this file ('-' or no value: stdout)"
+    )
+    g.add_argument("--report", help="folder for plots and a Markdown summary")
+    g.add_argument(
+        "--model-out", help="where to write the augmented model (default: RECORDING_augmented.toml)"
+    )
+    g.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    g.add_argument(
+        "--warmup",
+        type=float,
+        default=0.0,
+        help="seconds at the start that are simulated but not fitted or scored (unknown initial state)",
+    )
+    g.add_argument("--lag", type=int, help="samples by which y lags u (default: the sidecar's, else 0)")
+    _window_args(g)
+    g.set_defaults(fn=cmd_diagnose)
     return p
 
 

@@ -7,10 +7,12 @@ shrinks once that effect is added, judged on data the fit never saw.
    compare the residual's spectrum to the noise floor, correlate it with ``u`` and its rate.
 3. Which: every candidate (``weights`` re-fitted, and each module of ``hil.effects``) is added alone
    to the nominal model, fitted on the training samples and scored on held-out samples (the
-   ``--validate`` recording, or ``holdout`` of this one in interleaved blocks the fit never sees). A candidate is accepted
-   only when (a) the held-out RMS falls by at least ``min_shrink`` and (b) the Bayesian information
-   criterion on the training part, counted with the effective number of independent samples of an
-   autocorrelated residual, improves. Accepted effects are added greedily while they keep paying.
+   ``--validate`` recording, or ``holdout`` of this one in interleaved blocks the fit never sees).
+   A candidate is accepted only when (a) the held-out RMS falls by at least ``min_shrink`` and
+   (b) the Bayesian information criterion on the training part, counted with the effective number
+   of independent samples of an autocorrelated residual, improves. Effects are added while they
+   keep paying, by a small beam search (the best few models grow one effect at a time), and a
+   set of two or more is refitted effect by effect.
 4. How far: held-out RMS before and after, the fraction of the gap above the noise floor that is
    closed, overall and per region.
 """
@@ -124,12 +126,17 @@ def diagnose(
     *,
     holdout: float = 0.3,
     blocks: int = 3,
+    warmup: float = 0.0,
     min_shrink: float = 0.05,
     candidates: tuple[str, ...] = CANDIDATES,
     lag: int | None = None,
 ) -> dict:
     """Diagnose ``rec`` against ``model``; see the module docstring. Returns a JSON-able dict (plus
-    ``_arrays`` for plotting and ``_model`` for the augmented model)."""
+    ``_arrays`` for plotting and ``_model`` for the augmented model).
+
+    ``warmup`` [s]: the start of a recording whose initial hysteresis state is unknown; it is
+    simulated (the model's memory builds up) but neither fitted nor scored.
+    """
     _check(rec, model)
     if validate is not None:
         _check(validate, model)
@@ -140,10 +147,12 @@ def diagnose(
     w0 = np.asarray(model.weights, float)
     if validate is None:
         mask = holdout_mask(n, holdout, blocks)
-        train, held = np.flatnonzero(mask), np.flatnonzero(~mask)
+        live = rec.t - rec.t[0] >= warmup
+        train, held = np.flatnonzero(mask & live), np.flatnonzero(~mask & live)
         vchain, yv = chain, y
     else:
-        train, held = np.arange(n), np.arange(validate.y.size)
+        train = np.flatnonzero(rec.t - rec.t[0] >= warmup)
+        held = np.flatnonzero(validate.t - validate.t[0] >= warmup)
         vchain = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
         yv = validate.y
 
@@ -226,7 +235,11 @@ def diagnose(
         verdict = accepted[0]["effect"]
 
     resid_after = y - cur_pred
-    regions = where(rec.t, rec.u, resid0)
+    live = np.zeros(n, bool)
+    live[train] = True
+    if validate is None:
+        live[held] = True
+    regions = where(rec.t, rec.u, np.where(live, resid0, 0.0))
     for reg in regions:
         s, e = reg.pop("_slice")
         reg["rms_after"] = _rms(resid_after[s:e])
