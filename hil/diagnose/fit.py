@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar, nnls
+from scipy.optimize import least_squares, minimize_scalar
 
 from hil.effects import EFFECTS, Effect
 from hil.hysteresis import PrandtlIshlinskii
@@ -72,14 +72,23 @@ def fit_candidate(
     """Fit candidate ``name`` added to the current model (``weights``, ``fixed`` effects)."""
     yt = y[train]
     if name == "weights":
+        # the weights re-fitted as a deviation from the current ones, with a light ridge towards
+        # no change: a weight the training data never excites stays where it was
         base = chain.run(weights, fixed, y_pi=np.zeros_like(chain.v))
         cols = [chain.run(weights, fixed, y_pi=chain.plays[:, j]) - base for j in range(weights.size)]
-        A = np.column_stack([*cols, np.ones(y.size), -np.ones(y.size)])
-        sol, _ = nnls(A[train], yt - base[train], maxiter=50 * A.shape[1])
-        w = sol[: weights.size]
+        A = np.column_stack([*cols, np.ones(y.size)])
+        r = yt - chain.run(weights, fixed)[train]
+        At = A[train]
+        scale = np.linalg.norm(At, axis=0)
+        ridge = np.diag(np.sqrt(1e-3) * scale)
+        ridge[-1, -1] = 0.0  # no ridge on the offset
+        sol, *_ = np.linalg.lstsq(
+            np.vstack([At, ridge]), np.concatenate([r, np.zeros(A.shape[1])]), rcond=None
+        )
+        w = np.maximum(weights + sol[:-1], 0.0)
         if w[0] <= 0:  # keep Assumption 5 usable: a vanishing first weight is kept tiny, not zero
             w[0] = 1e-6 * max(float(np.max(w)), 1e-30)
-        off = float(sol[-2] - sol[-1])
+        off = float(np.mean(yt - chain.run(w, fixed)[train]))
         return Fit(
             "weights",
             {"weights": w.tolist()},
