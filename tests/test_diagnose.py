@@ -10,7 +10,7 @@ from firmware_sim.truth_rig import truth_record
 from hil.bus import BusConfig, open_bus
 from hil.cli import main
 from hil.diagnose import CANDIDATES, DiagnosisError, diagnose
-from hil.model import load_model
+from hil.model import DEFAULT_MODEL, load_model
 from hil.recording import Recording, RecordingError, load_recording
 
 MODEL = load_model()
@@ -125,19 +125,19 @@ def test_model_range_mismatch_is_refused(tmp_path, capsys):
         diagnose(rec, small)
     csv = tmp_path / "r.csv"
     csv.write_text("t,u,y\n" + "\n".join(f"{i * 1e-3},{400.0},{0.0}" for i in range(300)))
-    assert main(["diagnose", str(csv), "--model", "hil/data/default_model.toml"]) == 2
+    assert main(["diagnose", str(csv), "--model", str(DEFAULT_MODEL)]) == 2
     assert "outside the model's amplifier range" in capsys.readouterr().err
 
 
-def test_diagnose_reads_real_data_with_warmup():
+def test_diagnose_reads_real_data_with_warmup(real_data):
     from hil.datasets import load_dataset
     from hil.identify import identify
     from hil.model import Amplifier, Model
 
-    model_rec = load_dataset("../shared/data/real/dbo_piezo_Model_Vi_Do.dat")
+    model_rec = load_dataset(real_data / "dbo_piezo_Model_Vi_Do.dat")
     ident = identify(model_rec.u, model_rec.y, 4)
     m = Model(ident.thresholds, ident.weights, amplifier=Amplifier(0.0, 3.6))
-    d = diagnose(load_dataset("../shared/data/real/dbo_piezo_Test_Vi_Do_Di.dat"), m, warmup=1.0)
+    d = diagnose(load_dataset(real_data / "dbo_piezo_Test_Vi_Do_Di.dat"), m, warmup=1.0)
     assert d["verdict"] not in ("none",)
     assert d["how_far"]["rms_after"] <= d["how_far"]["rms_before"]
     assert np.isfinite(d["how_far"]["noise_floor"])

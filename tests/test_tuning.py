@@ -19,7 +19,6 @@ from hil.tuning import Runner, TuningError, band_inputs, staircase_for, tune_hys
 
 MODEL = load_model()
 TRUE_W = np.array(MODEL.weights)
-REAL = "../shared/data/real"
 
 
 def _runner(tmp_path, name, host=None, sim=None, **kw):
@@ -171,8 +170,8 @@ def test_identify_recovers_weights_on_simulated_recording():
 @pytest.mark.parametrize(
     "name", ["dbo_piezo_Model_Vi_Do.dat", "dbo_piezo_Test_Vi_Do_Di.dat", "smarthysteresis_piezo_v150_1hz.csv"]
 )
-def test_identify_on_real_data(name):
-    rec = load_dataset(f"{REAL}/{name}")
+def test_identify_on_real_data(name, real_data):
+    rec = load_dataset(real_data / name)
     ident = identify(rec.u, rec.y, 4)
     s = ident.summary()
     assert s["fit_rms_pct_of_span"] < 3 and s["heldout_rms_pct_of_span"] < 3
@@ -181,9 +180,9 @@ def test_identify_on_real_data(name):
     assert ident.fit_rms < 0.6 * lin_rms  # the hysteresis model beats a straight line
 
 
-def test_cli_identify_and_convert(tmp_path, capsys):
+def test_cli_identify_and_convert(tmp_path, capsys, real_data):
     csv = tmp_path / "dbo.csv"
-    assert main(["convert", f"{REAL}/dbo_piezo_Model_Vi_Do.dat", str(csv)]) == 0
+    assert main(["convert", str(real_data / "dbo_piezo_Model_Vi_Do.dat"), str(csv)]) == 0
     capsys.readouterr()
     out = tmp_path / "ident.toml"
     assert main(["identify", str(csv), "--thresholds", "4", "--out", str(out), "--json"]) == 0
