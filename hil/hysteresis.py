@@ -81,6 +81,16 @@ def virgin_state(u0: float, r: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- kernels
 
 
+@njit(cache=True, nogil=True, inline="always")
+def clamp(x, lo, hi):  # pragma: no cover - compiled
+    """The play operator's update ``max(lo, min(hi, x))`` with ``lo = u - r``, ``hi = u + r``."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
 @njit(cache=True, nogil=True)
 def _play_kernel(u, r, x, out):  # pragma: no cover - compiled
     """Play operators eq. (7) over samples; ``x`` (N,) is updated in place, ``out`` (n, N)."""
@@ -89,13 +99,7 @@ def _play_kernel(u, r, x, out):  # pragma: no cover - compiled
     for k in range(n):
         uk = u[k]
         for j in range(N):
-            lo = uk - r[j]
-            hi = uk + r[j]
-            xj = x[j]
-            if xj < lo:
-                xj = lo
-            elif xj > hi:
-                xj = hi
+            xj = clamp(x[j], uk - r[j], uk + r[j])
             x[j] = xj
             out[k, j] = xj
 
@@ -109,13 +113,7 @@ def _pi_kernel(u, r, w, x, out):  # pragma: no cover - compiled
         uk = u[k]
         acc = 0.0
         for j in range(N):
-            lo = uk - r[j]
-            hi = uk + r[j]
-            xj = x[j]
-            if xj < lo:
-                xj = lo
-            elif xj > hi:
-                xj = hi
+            xj = clamp(x[j], uk - r[j], uk + r[j])
             x[j] = xj
             acc += w[j] * xj
         out[k] = acc
@@ -181,14 +179,7 @@ def _inverse_kernel(yd, r, w, state, u_min, u_max, out):  # pragma: no cover - c
                 u = u_min
                 clipped += 1
         for j in range(N):
-            lo = u - r[j]
-            hi = u + r[j]
-            xj = state[1 + j]
-            if xj < lo:
-                xj = lo
-            elif xj > hi:
-                xj = hi
-            state[1 + j] = xj
+            state[1 + j] = clamp(state[1 + j], u - r[j], u + r[j])
         state[0] = u
         out[k] = u
     return clipped

@@ -272,3 +272,9 @@ def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
     )
     assert code == 0
     assert "beyond the amplifier" in capsys.readouterr().err
+
+
+def test_cli_sim_runs_the_node_on_its_own_clock(capsys):
+    assert main(["sim", "--duration", "0.05", "--channel", "cli-sim"]) == 0
+    assert "piezo node simulator on virtual:cli-sim" in capsys.readouterr().err
+    assert main(["sim", "--duration", "0.05", "--fault", "nonsense=1"]) == 2

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from hil.effects.base import Effect
-from hil.hysteresis import virgin_state
+from hil.hysteresis import clamp, virgin_state
 
 
 @njit(cache=True, nogil=True)
@@ -25,13 +25,7 @@ def _rate_plays(u, rate, r, w, widen_max, rate_scale, x, out):  # pragma: no cov
         widen = widen_max * a / (a + rate_scale)
         for j in range(r.shape[0]):
             rj = r[j] + widen
-            lo = u[k] - rj
-            hi = u[k] + rj
-            xj = x[j]
-            if xj < lo:
-                xj = lo
-            elif xj > hi:
-                xj = hi
+            xj = clamp(x[j], u[k] - rj, u[k] + rj)
             x[j] = xj
             acc += w[j] * xj
         out[k] = acc
