@@ -52,6 +52,7 @@ class Result:
     error: Exception | None
     t: np.ndarray
     y_ref: np.ndarray
+    node: object | None = None  # the simulated node after the run (None on a real bus)
 
 
 def make_feedforward(model: Model, method: str = "exact"):
@@ -134,12 +135,11 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             if raise_errors:
                 raise
         finally:
-            exp._node = node  # for tests: the node's final state
             inv = getattr(ff, "inverse", None)
             if inv is not None:
                 loop.stats.ff_saturated = inv.saturated
         return Result(
-            loop.stats, Path(exp.record) if exp.record else None, error, np.arange(ref.size) * dt, ref
+            loop.stats, Path(exp.record) if exp.record else None, error, np.arange(ref.size) * dt, ref, node
         )
     finally:
         if node is not None:

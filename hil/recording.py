@@ -11,7 +11,6 @@ import csv
 import json
 import math
 import platform
-import sys
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -240,7 +239,3 @@ class CanLog:
         if self.logger is not None:
             self.logger.stop()
             self.logger = None
-
-
-def argv() -> str:
-    return " ".join(sys.argv)

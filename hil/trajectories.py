@@ -78,34 +78,29 @@ def triangle(
     return Trajectory(t, offset + amplitude * tri, "triangle")
 
 
-def staircase(thresholds, weights_guess, hold: float, margin: float = 0.5) -> Trajectory:
-    """Procedure 2 staircase (Fig. 7): N increasing amplitudes, one more play operator active at
-    each level.
-
-    From rest, the input amplitude ``a_k`` lies between thresholds ``r_k`` and ``r_{k+1}`` (the
-    ``margin`` fraction of the way), so operators 1..k are dragged and k+1..N are not. Each level is
-    the output ``y = sum_{j<=k} w_j (a_k - r_j)`` of the guessed weights; the staircase goes up and
-    returns to zero after each level so every section starts from the same state.
-    """
+def band_inputs(thresholds, v_max: float, margin: float = 0.5) -> np.ndarray:
+    """Inputs ``a_k`` [V] a ``margin`` of the way from ``r_k`` to ``r_{k+1}`` (``v_max`` after the
+    last): from rest, operators ``1..k`` are dragged at ``a_k`` and the others are not."""
     r = np.asarray(thresholds, float)
-    w = np.asarray(weights_guess, float)
-    N = r.size
-    r_next = np.append(r[1:], 2 * r[-1] - r[-2] if N > 1 else r[0] + 1.0)
-    amps = r + margin * (r_next - r)
-    levels = [float(np.sum(w[: k + 1] * (a - r[: k + 1]))) for k, a in enumerate(amps)]
-    t, y, segs = [0.0], [0.0], []
-    now = hold
-    for lvl in levels:
-        t.append(now)
-        y.append(lvl)
-        segs.append((now, now + hold))
-        now += hold
-        t.append(now)
-        y.append(0.0)
-        now += hold
-    t.append(now)
-    y.append(0.0)
-    return Trajectory(np.array(t), np.array(y), "staircase", segs)
+    return r + margin * (np.append(r[1:], v_max) - r)
+
+
+def staircase(
+    thresholds, weights, v_max: float, hold: float, upto: int | None = None, margin: float = 0.5
+) -> Trajectory:
+    """The Procedure 2 staircase (Fig. 7): increasing levels, one more play operator active at each.
+
+    Level ``k`` is the output that the PI model ``(thresholds, weights)`` gives from rest at the
+    input ``a_k`` of ``band_inputs``, so a feedforward with these weights puts its input exactly in
+    the band of ``k`` active operators. Rest, then levels ``1..upto`` (default all), ``hold`` each.
+    """
+    from hil.hysteresis import PrandtlIshlinskii
+
+    r = np.asarray(thresholds, float)
+    a = band_inputs(r, v_max, margin)[: upto or r.size]
+    pi = PrandtlIshlinskii(r, weights)
+    levels = pi.simulate(np.concatenate([[0.0], a]), state=np.zeros(r.size))[1:]
+    return piecewise_constant(np.concatenate([[0.0], levels]), hold, name="staircase")
 
 
 def from_csv(path: str | Path) -> Trajectory:
@@ -145,7 +140,7 @@ def by_name(name: str, model, duration: float) -> Trajectory:
         return step(stroke / 2, duration)
     if name == "staircase":
         hold = max(duration / (2 * len(model.thresholds) + 1), 1e-3)
-        return staircase(model.thresholds, model.weights, hold)
+        return staircase(model.thresholds, model.weights, model.amplifier.v_max, hold)
     if name.endswith(".csv") or Path(name).exists():
         return from_csv(name)
     raise ValueError(f"unknown trajectory {name!r}: use triangle, staircase, step or a CSV file")

@@ -31,10 +31,10 @@ import numpy as np
 from hil.bus import BusConfig, BusError
 from hil.control import HysteresisFeedforward, SpringFeedforward
 from hil.experiment import Experiment, run
-from hil.hysteresis import PrandtlIshlinskii, check_inverse_model, check_thresholds
+from hil.hysteresis import check_inverse_model, check_thresholds
 from hil.loop import LoopError
 from hil.model import Controller, Model, load_model
-from hil.trajectories import Trajectory, piecewise_constant, settle_time
+from hil.trajectories import Trajectory, piecewise_constant, settle_time, staircase
 
 
 class TuningError(RuntimeError):
@@ -271,7 +271,7 @@ def tune_spring(
     min_hold = settle_time(ctl.alpha, ctl.beta, k_guess)
     hold = hold or min_hold
     _check_hold(hold, min_hold)
-    _check_reach(model, amplitude / k_guess * 1.0, "spring tuning amplitude")
+    _check_reach(model, amplitude / k_guess, "spring tuning amplitude")
     traj = piecewise_constant([0.0, amplitude, 0.0, -amplitude, 0.0], hold, name="procedure1")
     segs = [traj.segments[1], traj.segments[3]]
     levels = np.array([amplitude, -amplitude])
@@ -298,28 +298,11 @@ def tune_spring(
 # --------------------------------------------------------------------------- Procedure 2
 
 
-def band_inputs(thresholds: np.ndarray, v_max: float, margin: float = 0.5) -> np.ndarray:
-    """Inputs ``a_k`` between ``r_k`` and ``r_{k+1}`` (``v_max`` after the last): ``k`` operators
-    are dragged from rest at ``a_k`` and the others are not."""
-    r = np.asarray(thresholds, float)
-    nxt = np.append(r[1:], v_max)
-    return r + margin * (nxt - r)
-
-
 def equidistant_thresholds(n: int, v_max: float) -> list[float]:
     """``r_j = (j - 1) v_max / N``: equidistant over ``[0, v_max)`` (Sec. VI.B)."""
     if n < 1:
         raise ValueError("need at least one play operator")
     return [v_max * j / n for j in range(n)]
-
-
-def staircase_for(thresholds, weights, v_max: float, upto: int, hold: float, margin: float = 0.5):
-    """The Procedure 2 staircase up to level ``upto`` for the feedforward weights under test."""
-    r = np.asarray(thresholds, float)
-    a = band_inputs(r, v_max, margin)[:upto]
-    pi = PrandtlIshlinskii(r, weights)
-    levels = pi.simulate(np.concatenate([[0.0], a]), state=np.zeros(r.size))[1:]
-    return piecewise_constant(np.concatenate([[0.0], levels]), hold, name="procedure2")
 
 
 def tune_hysteresis(
@@ -384,7 +367,7 @@ def validate(runner: Runner, res: TuningResult, hold: float | None = None) -> fl
     hold = hold or settle_time(ctl.alpha, ctl.beta, float(w[0]))
     errs = []
     for m in (0.25, 0.75):
-        traj = staircase_for(r, w, a.v_max, r.size, hold, m)
+        traj = staircase(r, w, a.v_max, hold, r.size, m)
         ff = HysteresisFeedforward(r, w, a.v_min, a.v_max)
         dt, e, rec = runner(traj, ff, ctl, "validate", m)
         errs_m = asymptotic_errors(e, dt, traj.segments[1:])
@@ -427,7 +410,7 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
         def evaluate(wj: float) -> float:
             trial = w.copy()
             trial[j] = wj
-            traj = staircase_for(r, trial, v_max, j + 1, hold, margin)
+            traj = staircase(r, trial, v_max, hold, j + 1, margin)
             ff = HysteresisFeedforward(r, trial, a.v_min, a.v_max)
             dt, e, rec = runner(traj, ff, ctl, f"w{j + 1}", wj)
             errs = asymptotic_errors(e, dt, traj.segments[1 : j + 2])

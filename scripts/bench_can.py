@@ -17,7 +17,7 @@ import numpy as np
 
 from firmware_sim.node import PiezoNode
 from hil import protocol as P
-from hil.bus import BusConfig, drain, open_bus
+from hil.bus import BusConfig, open_bus
 from hil.model import load_model
 
 
@@ -106,7 +106,6 @@ def main() -> dict:
     th.join()
     host.shutdown()
     node_bus.shutdown()
-    drain  # noqa: B018 - imported for symmetry with the loop
     rtt_us = np.array(rtt) * 1e6
     res["roundtrip_us"] = {"p50": float(np.percentile(rtt_us, 50)), "p99": float(np.percentile(rtt_us, 99))}
     worst_fast = max(max(r["fast_encode_us"], r["fast_decode_us"]) for r in res["frames"].values())

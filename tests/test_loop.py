@@ -34,7 +34,7 @@ def _exp(tmp_path, duration=2.0, name="run", **kw):
 
 
 def _assert_safe(exp, result):
-    node = exp._node
+    node = result.node
     assert node.v_out == 0.0, "output not at 0 V after the stop"
     assert node.state != STATE_ENABLED, "output still enabled after the stop"
     rec = load_recording(result.record)
@@ -158,7 +158,9 @@ def test_protocol_mismatch_refused(tmp_path, monkeypatch):
     exp = _exp(tmp_path, 0.5, "mismatch")
     with pytest.raises(ProtocolMismatch, match="version 99"):
         run(exp)
-    assert exp._node.v_out == 0.0
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, ProtocolMismatch)
+    assert res.node.v_out == 0.0 and res.stats.ticks == 0
 
 
 def test_bus_error_mid_run_stops_with_clear_error(tmp_path, monkeypatch):

@@ -14,8 +14,8 @@ from hil.datasets import load_dataset
 from hil.identify import identify
 from hil.model import load_model
 from hil.physics import simulate_chain
-from hil.trajectories import staircase
-from hil.tuning import Runner, TuningError, band_inputs, staircase_for, tune_hysteresis, tune_spring
+from hil.trajectories import band_inputs, staircase
+from hil.tuning import Runner, TuningError, tune_hysteresis, tune_spring
 
 MODEL = load_model()
 TRUE_W = np.array(MODEL.weights)
@@ -41,11 +41,10 @@ def test_staircase_activates_one_more_operator_per_level():
     r = np.array(MODEL.thresholds)
     a = band_inputs(r, MODEL.amplifier.v_max)
     assert np.all(a[:-1] > r[:-1]) and np.all(a[:-1] < r[1:]) and r[-1] < a[-1] < MODEL.amplifier.v_max
-    traj = staircase_for(r, TRUE_W, MODEL.amplifier.v_max, 4, 0.1)
+    traj = staircase(r, TRUE_W, MODEL.amplifier.v_max, 0.1)
     levels = [traj.y[np.searchsorted(traj.t, s[0] + 0.05) - 1] for s in traj.segments[1:]]
     assert np.all(np.diff(levels) > 0)
-    # Fig. 7 form (levels from guessed weights, back to zero between levels)
-    assert len(staircase(r, TRUE_W, 0.1).segments) == 4
+    assert len(staircase(r, TRUE_W, MODEL.amplifier.v_max, 0.1, upto=2).segments) == 3  # rest + 2 levels
 
 
 @pytest.mark.parametrize("mode", ["manual", "auto"])
