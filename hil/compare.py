@@ -103,7 +103,11 @@ def compare(
         res = closed_loop(f"fig8_{name}", ff, use, rt=realtime)
         rr = load_recording(res.record)
         traces[label] = (rr.t, rr["e"])
-        table[label] = {"max_abs_error_m": res.stats.max_abs_error_m, "rms_error_m": res.stats.rms_error_m}
+        table[label] = {
+            "max_abs_error_m": res.stats.max_abs_error_m,
+            "rms_error_m": res.stats.rms_error_m,
+            "missed_pct": res.stats.missed_pct,
+        }
     ref = load_recording(out / "fig8_procedure.csv")
     plot = plots.error_traces(
         out / "fig8_comparison.png",
@@ -125,6 +129,9 @@ def compare(
 
 
 def print_table(result: dict) -> None:
-    print(f"    {'case':32s} {'max |e| [nm]':>13s} {'rms e [nm]':>11s}")
+    print(f"    {'case':32s} {'max |e| [nm]':>13s} {'rms e [nm]':>11s} {'missed ticks %':>15s}")
     for label, v in result["table"].items():
-        print(f"    {label:32s} {v['max_abs_error_m'] * 1e9:13.2f} {v['rms_error_m'] * 1e9:11.2f}")
+        print(
+            f"    {label:32s} {v['max_abs_error_m'] * 1e9:13.2f} {v['rms_error_m'] * 1e9:11.2f} "
+            f"{v['missed_pct']:15.2f}"
+        )

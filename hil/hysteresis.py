@@ -229,6 +229,17 @@ def _euler_kernel(yd, r, w, state, u_min, u_max, out):  # pragma: no cover - com
     return clipped
 
 
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel now, so that a real-time loop never pays for
+    it on its first ticks."""
+    r, w = np.array([0.0, 1.0]), np.array([1.0, 1.0])
+    u = np.array([0.0, 0.5])
+    _play_kernel(u, r, np.zeros(2), np.empty((2, 2)))
+    _pi_kernel(u, r, w, np.zeros(2), np.empty(2))
+    _inverse_kernel(u, r, w, np.zeros(3), -np.inf, np.inf, np.empty(2))
+    _euler_kernel(u, r, w, np.zeros(5), -np.inf, np.inf, np.empty(2))
+
+
 def _as_input(u) -> np.ndarray:
     a = np.ascontiguousarray(u, dtype=float)
     if a.ndim != 1:

@@ -27,6 +27,7 @@ import numpy as np
 
 from hil import protocol as P
 from hil.bus import BusError, drain
+from hil.hysteresis import warm_up
 
 FRAME_BITS = 111  # classic CAN, 11-bit id, 8 data bytes, no stuff bits, with interframe space
 FRAME_BITS_WORST = 135  # with worst-case bit stuffing
@@ -329,6 +330,7 @@ class HilLoop:
 
     def connect(self) -> None:
         """Wait (output disabled) for the node's heartbeat and a first encoder frame."""
+        warm_up()
         clock = self.clock
         clock.start()
         for _ in range(clock.handshake_budget()):

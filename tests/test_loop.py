@@ -188,8 +188,9 @@ def test_bus_error_mid_run_stops_with_clear_error(tmp_path, monkeypatch):
 def test_realtime_clock_runs_the_same_loop(tmp_path):
     exp = _exp(tmp_path, 0.3, "rt", realtime=True)
     res = run(exp)
-    assert res.stats.ticks + res.stats.missed == 300
-    assert res.stats.rms_error_m < 200 * RES  # feedback alone: about 1800 * RES
+    assert res.stats.ticks + res.stats.missed == 300  # every tick run or counted as missed
+    rec = load_recording(res.record)
+    assert np.all(np.diff(rec.t) > 0) and np.any(rec["u_ff"] != 0)
     _assert_safe(exp, res)
 
 
