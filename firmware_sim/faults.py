@@ -5,7 +5,8 @@
 - ``corrupt``: fraction of frames with one bit flipped (the CRC then fails);
 - ``freeze_at`` [s]: the encoder firmware hangs and repeats its last frame (same counter);
 - ``silent_at`` [s]: the node stops transmitting;
-- ``amp_fault_at`` [s]: the amplifier reports a fault and drops its output to 0 V.
+- ``amp_fault_at`` [s]: the amplifier reports a fault and drops its output to 0 V;
+- ``signal_lost_at`` [s]: the encoder's sin/cos signals vanish: frames carry ``SignalLost``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class FaultConfig:
     freeze_at: float | None = None
     silent_at: float | None = None
     amp_fault_at: float | None = None
+    signal_lost_at: float | None = None
     seed: int = 0
 
     def __post_init__(self):
@@ -49,7 +51,7 @@ class FaultConfig:
     @property
     def active(self) -> bool:
         return any((self.drop, self.delay, self.jitter, self.corrupt)) or any(
-            x is not None for x in (self.freeze_at, self.silent_at, self.amp_fault_at)
+            x is not None for x in (self.freeze_at, self.silent_at, self.amp_fault_at, self.signal_lost_at)
         )
 
 
@@ -67,6 +69,9 @@ class FaultInjector:
 
     def frozen(self, t: float) -> bool:
         return self.cfg.freeze_at is not None and t >= self.cfg.freeze_at
+
+    def signal_lost(self, t: float) -> bool:
+        return self.cfg.signal_lost_at is not None and t >= self.cfg.signal_lost_at
 
     def amp_fault(self, t: float) -> bool:
         return self.cfg.amp_fault_at is not None and t >= self.cfg.amp_fault_at

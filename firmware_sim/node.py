@@ -201,7 +201,7 @@ class PiezoNode:
     def _position_frame(self) -> bytes:
         return self._enc_pos(
             PositionCounts=self.encoder.counts(self.y),
-            SignalLost=0,
+            SignalLost=int(self._faulty and self.faults.signal_lost(self.t)),
             Overspeed=0,
             Counter=self._counter("EncoderPosition"),
         )

@@ -94,6 +94,7 @@ def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
         ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
         ("drop=0.9,seed=3", StaleEncoder, "no valid encoder frame"),
+        ("signal_lost_at=0.3", StaleEncoder, "encoder_flag"),
     ],
 )
 def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
