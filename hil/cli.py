@@ -176,6 +176,7 @@ def cmd_tune(a) -> int:
                 hold=a.hold,
                 grow_to=a.grow_to,
                 target_rms=a.target_rms,
+                demag_cycles=a.demag,
             )
             out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
     finally:
@@ -329,6 +330,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--rate", type=float, help="loop rate [Hz]")
     t.add_argument("--grow-to", type=int, help="step 6: double N up to this many operators ...")
     t.add_argument("--target-rms", type=float, help="... while the asymptotic errors' RMS exceeds this [m]")
+    t.add_argument(
+        "--demag",
+        type=int,
+        help="cycles of a decaying sine before each experiment (default: 10 on a rig, 0 simulated)",
+    )
     t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
     t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

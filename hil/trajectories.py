@@ -35,6 +35,14 @@ class Trajectory:
         idx = np.clip(np.searchsorted(self.t, tk + 1e-12, side="right") - 1, 0, self.t.size - 1)
         return self.y[idx]
 
+    def then(self, other: Trajectory) -> Trajectory:
+        """This reference followed by ``other`` (its times and segments shifted)."""
+        shift = self.duration
+        t = np.concatenate([self.t, other.t[1:] + shift])
+        y = np.concatenate([self.y, other.y[1:]])
+        segs = self.segments + [(a + shift, b + shift) for a, b in other.segments]
+        return Trajectory(t, y, f"{self.name}+{other.name}", segs)
+
     def describe(self) -> dict:
         return {
             "name": self.name,
@@ -101,6 +109,16 @@ def staircase(
     pi = PrandtlIshlinskii(r, weights)
     levels = pi.simulate(np.concatenate([[0.0], a]), state=np.zeros(r.size))[1:]
     return piecewise_constant(np.concatenate([[0.0], levels]), hold, name="staircase")
+
+
+def demagnetise(amplitude: float, cycles: int, period: float, dt: float = 1e-3) -> Trajectory:
+    """A sine of ``amplitude`` [m] decaying linearly to zero over ``cycles`` periods [s]: it wipes
+    the actuator's hysteresis memory down to about ``amplitude / cycles``, close to the virgin state,
+    so that an experiment starts where the feedforward's virgin initial state assumes."""
+    t = np.arange(0.0, cycles * period + dt / 2, dt)
+    y = amplitude * (1 - t / t[-1]) * np.sin(2 * np.pi * t / period)
+    y[-1] = 0.0
+    return Trajectory(t, y, "demagnetise")
 
 
 def from_csv(path: str | Path) -> Trajectory:

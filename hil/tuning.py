@@ -34,7 +34,7 @@ from hil.experiment import Experiment, run
 from hil.hysteresis import check_inverse_model, check_thresholds
 from hil.loop import LoopError
 from hil.model import Controller, Model, load_model
-from hil.trajectories import Trajectory, piecewise_constant, settle_time, staircase
+from hil.trajectories import Trajectory, demagnetise, piecewise_constant, settle_time, staircase
 
 
 class TuningError(RuntimeError):
@@ -318,10 +318,16 @@ def tune_hysteresis(
     max_per_weight: int = 300,
     grow_to: int | None = None,
     target_rms: float | None = None,
+    demag_cycles: int | None = None,
 ) -> TuningResult:
     """Procedure 2. ``start``: the high starting weights [m/V] (default: 3x the model's weights,
     interpolated onto the thresholds). ``grow_to``: step 6, double ``N`` up to this many operators
-    while the RMS of the asymptotic errors exceeds ``target_rms`` [m]."""
+    while the RMS of the asymptotic errors exceeds ``target_rms`` [m].
+
+    ``demag_cycles``: each experiment first runs a decaying sine of that many cycles, which brings
+    the actuator's memory (left by the previous experiment) back near the virgin state the
+    staircase assumes. Default: 10 on a real bus, 0 on the simulator (a new node starts virgin).
+    Needs a bipolar amplifier (``v_min < 0``)."""
     model = runner.model
     v_max = model.amplifier.v_max
     if thresholds is None:
@@ -337,6 +343,12 @@ def tune_hysteresis(
             f"threshold {r[-1]} V is not below v_max = {v_max} V: the amplifier cannot reach "
             "the section of that operator"
         )
+    if demag_cycles is None:
+        demag_cycles = 0 if runner.bus.resolved().interface == "virtual" else 10
+    if demag_cycles and model.amplifier.v_min >= 0:
+        warnings.warn("demagnetisation needs a bipolar amplifier (v_min < 0): skipped", stacklevel=2)
+        demag_cycles = 0
+    runner.demag_cycles = demag_cycles
     while True:
         res = _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_weight)
         if grow_to is None or target_rms is None:
@@ -367,10 +379,10 @@ def validate(runner: Runner, res: TuningResult, hold: float | None = None) -> fl
     hold = hold or settle_time(ctl.alpha, ctl.beta, float(w[0]))
     errs = []
     for m in (0.25, 0.75):
-        traj = staircase(r, w, a.v_max, hold, r.size, m)
+        traj = _with_demag(runner, staircase(r, w, a.v_max, hold, r.size, m), hold)
         ff = HysteresisFeedforward(r, w, a.v_min, a.v_max)
         dt, e, rec = runner(traj, ff, ctl, "validate", m)
-        errs_m = asymptotic_errors(e, dt, traj.segments[1:])
+        errs_m = asymptotic_errors(e, dt, traj.segments[-r.size :])
         runner.record(
             TuningStep(
                 len(runner.steps) + 1, "validate", m, errs_m.tolist(), float(np.sqrt(np.mean(errs_m**2))), rec
@@ -410,10 +422,10 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
         def evaluate(wj: float) -> float:
             trial = w.copy()
             trial[j] = wj
-            traj = staircase(r, trial, v_max, hold, j + 1, margin)
+            traj = _with_demag(runner, staircase(r, trial, v_max, hold, j + 1, margin), hold)
             ff = HysteresisFeedforward(r, trial, a.v_min, a.v_max)
             dt, e, rec = runner(traj, ff, ctl, f"w{j + 1}", wj)
-            errs = asymptotic_errors(e, dt, traj.segments[1 : j + 2])
+            errs = asymptotic_errors(e, dt, traj.segments[-(j + 1) :])
             runner.record(TuningStep(len(runner.steps) + 1, f"w{j + 1}", wj, errs.tolist(), errs[-1], rec), e)
             return float(errs[-1])
 
@@ -437,6 +449,14 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _with_demag(runner: Runner, traj: Trajectory, hold: float) -> Trajectory:
+    cycles = getattr(runner, "demag_cycles", 0)
+    if not cycles:
+        return traj
+    top = float(np.max(np.abs(traj.y)))
+    return demagnetise(top, cycles, max(hold, 0.05), 1.0 / runner.rate).then(traj)
 
 
 def _check_hold(hold: float, min_hold: float) -> None:

@@ -191,3 +191,12 @@ def test_cli_identify_and_convert(tmp_path, capsys, real_data):
     bad.write_text("t,u\n0,1\n1,2\n")
     assert main(["identify", str(bad)]) == 2
     assert "missing column 'y'" in capsys.readouterr().err
+
+
+def test_demagnetising_prefix_keeps_the_result(tmp_path):
+    """On a rig each experiment starts with a decaying sine that wipes the memory the previous one
+    left; on the simulator (a fresh, virgin node each time) it must not spoil the result."""
+    res = tune_hysteresis(_runner(tmp_path, "demag", _guess()), mode="auto", demag_cycles=10)
+    assert np.all(np.abs(np.array(res.weights) / TRUE_W - 1) < 0.02)
+    rec = np.loadtxt(next((tmp_path / "demag" / "experiments").glob("*.csv")), delimiter=",", skiprows=1)
+    assert rec[:, 3].min() < 0  # the prefix drives the reference negative
