@@ -109,6 +109,8 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                     "bus": cfg.as_dict(),
                     "clock": "realtime" if realtime else "lockstep",
                     "simulated": virtual,
+                    # y[k] is the encoder frame read at tick k, before u[k] is sent: it answers u[k-1]
+                    "y_lag_samples": 1,
                     **exp.meta,
                 },
             )

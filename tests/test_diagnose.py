@@ -141,3 +141,35 @@ def test_diagnose_reads_real_data_with_warmup(real_data):
     assert d["verdict"] not in ("none",)
     assert d["how_far"]["rms_after"] <= d["how_far"]["rms_before"]
     assert np.isfinite(d["how_far"]["noise_floor"])
+
+
+@pytest.mark.parametrize("hidden", [None, "creep"])
+def test_loop_recording_over_can_is_diagnosed(tmp_path, hidden):
+    """A closed-loop recording made through the loop over CAN (its sidecar says y lags u by one
+    tick) against the model the simulated rig departs from."""
+    import copy
+
+    from firmware_sim.truth_rig import excitation
+    from hil.experiment import Experiment, run
+    from hil.hysteresis import PrandtlIshlinskii
+    from hil.trajectories import Trajectory
+
+    t, u = excitation(10.0, 1e-3, 0)
+    traj = Trajectory(t, PrandtlIshlinskii(MODEL.thresholds, MODEL.weights).simulate(u), "excitation")
+    rig = copy.deepcopy(MODEL)
+    rig.encoder.noise = 1e-9
+    if hidden:
+        rig.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}}
+    res = run(
+        Experiment(
+            MODEL,
+            traj,
+            sim_model=rig,
+            bus=BusConfig("virtual", f"diag-loop-{hidden}"),
+            record=tmp_path / "loop.csv",
+        )
+    )
+    rec = load_recording(res.record)
+    assert rec.meta["y_lag_samples"] == 1
+    d = diagnose(rec, MODEL)
+    assert d["verdict"] == (hidden or "none")
