@@ -3,8 +3,9 @@
 The DBC in ``dbc/`` is the one definition of the frames. ``Codec`` encodes and decodes by message
 name through cantools; ``Codec.fast_encoder``/``fast_decoder`` are generated at start-up from the
 cantools signal layouts (little-endian signals, one 64-bit integer per frame) for the loop's hot
-path. Every frame carries a 4-bit rolling counter and a CRC-8 (SAE J1850, poly 0x1D) over its
-CAN id (2 bytes, little-endian) and the payload bytes other than the CRC byte.
+path (the CRC as an affine map of the 64-bit frame, four table lookups). Every frame carries a
+4-bit rolling counter and a CRC-8 (SAE J1850, poly 0x1D) over its CAN id (2 bytes, little-endian)
+and the payload bytes other than the CRC byte.
 """
 
 from __future__ import annotations
@@ -179,6 +180,51 @@ def _put_crc(msg, data: bytearray) -> None:
     data[_crc_signal(msg)] = frame_crc(msg, data)
 
 
+_CHUNK_TABLES: dict[tuple[int, int], list[list[int]]] = {}
+
+
+def _chunk_tables(n: int, crc_pos: int) -> list[list[int]]:
+    """CRC-8 as an affine map of the frame: ``crc(body) = c ^ XOR_k T_k[16-bit chunk k]``.
+
+    The CRC register update is linear over GF(2), so each byte position contributes a fixed table
+    of its value (the CRC byte itself contributes its value unchanged); pairs of positions are
+    merged into 65536-entry tables, four lookups per 8-byte frame. Shared by all frames of one
+    length and CRC position; ``c`` (which holds the CAN id) is per frame.
+    """
+    key = (n, crc_pos)
+    if key not in _CHUNK_TABLES:
+        body = [i for i in range(n) if i != crc_pos]
+        pos = []
+        for i in range(n):
+            if i == crc_pos:
+                pos.append(list(range(256)))
+                continue
+            after = len(body) - body.index(i) - 1
+            col = []
+            for b in range(256):
+                c = CRC8_TABLE[b]
+                for _ in range(after):
+                    c = CRC8_TABLE[c]
+                col.append(c)
+            pos.append(col)
+        if n % 2:
+            pos.append([0] * 256)
+        tables = []
+        for k in range(0, len(pos), 2):
+            lo, hi = pos[k], pos[k + 1]
+            tables.append([lo[v & 0xFF] ^ hi[v >> 8] for v in range(65536)])
+        _CHUNK_TABLES[key] = tables
+    return _CHUNK_TABLES[key]
+
+
+def _affine_constant(frame_id: int, n: int, crc_pos: int) -> int:
+    """The CRC of an all-zero payload of this frame (init, CAN id and final xor included)."""
+    c = _crc_prefix(frame_id)
+    for _ in range(n - 1):
+        c = CRC8_TABLE[c]
+    return c ^ 0xFF
+
+
 def _generate(msg, encode: bool):
     """Generate a specialised encoder or decoder from the cantools layout of ``msg``."""
     for s in msg.signals:
@@ -187,9 +233,11 @@ def _generate(msg, encode: bool):
     n = msg.length
     crc_pos = _crc_signal(msg)
     names = [s.name for s in msg.signals]
-    g = {"T": CRC8_TABLE, "ProtocolError": ProtocolError, "_round": round}
-    pre = _crc_prefix(msg.frame_id)
-    body_idx = [i for i in range(n) if i != crc_pos]
+    tables = _chunk_tables(n, crc_pos)
+    g = {f"T{k}": t for k, t in enumerate(tables)}
+    g.update({"ProtocolError": ProtocolError, "_round": round})
+    c0 = _affine_constant(msg.frame_id, n, crc_pos)
+    crc_expr = " ^ ".join(f"T{k}[(raw >> {16 * k}) & 65535]" for k in range(len(tables)))
     if encode:
         args = ", ".join(f"{nm}=0" for nm in names if nm != "CRC")
         lines = [f"def enc({args}):", "    raw = 0"]
@@ -210,19 +258,13 @@ def _generate(msg, encode: bool):
             else:
                 expr = f"_round(({v} - {s.offset!r}) / {s.scale!r})"
             lines.append(f"    raw |= ({expr} & {mask}) << {s.start}")
-        lines.append(f"    b = raw.to_bytes({n}, 'little')")
-        lines.append(f"    c = {pre}")
-        for i in body_idx:
-            lines.append(f"    c = T[c ^ b[{i}]]")
-        lines.append(f"    return b[:{crc_pos}] + bytes((c ^ 0xFF,)) + b[{crc_pos + 1}:]")
+        lines.append(f"    raw |= ({c0} ^ {crc_expr}) << {8 * crc_pos}")
+        lines.append(f"    return raw.to_bytes({n}, 'little')")
     else:
         lines = ["def dec(b):", f"    if len(b) != {n}:", "        return None"]
-        lines.append(f"    c = {pre}")
-        for i in body_idx:
-            lines.append(f"    c = T[c ^ b[{i}]]")
-        lines.append(f"    if (c ^ 0xFF) != b[{crc_pos}]:")
-        lines.append("        return None")
         lines.append("    raw = int.from_bytes(b, 'little')")
+        lines.append(f"    if ({crc_expr}) != {c0}:")
+        lines.append("        return None")
         outs = []
         for s in msg.signals:
             mask = (1 << s.length) - 1
