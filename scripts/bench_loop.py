@@ -64,7 +64,8 @@ def main() -> dict:
         }
     s, cpu, wall = measure(model, 1000, a.lockstep_seconds, False, "bench-lockstep")
     out["lockstep"] = {
-        "ticks_per_s": s.ticks / wall,
+        "ticks_per_s": s.rate_hz,  # the loop itself, from the ticks' own timestamps
+        "ticks_per_s_with_setup": s.ticks / wall,  # bus opening, handshake, kernel warm-up included
         "ticks": s.ticks,
         "wall_s": wall,
         "frames_per_tick": s.frames_per_s / 1000.0,
