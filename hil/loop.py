@@ -92,7 +92,7 @@ class RealTimeClock(Clock):
     a simulated node stepped on the wall clock without a second thread competing for the GIL.
     """
 
-    def __init__(self, dt: float, spin: float = 5e-4, on_tick: Callable[[], None] | None = None):
+    def __init__(self, dt: float, spin: float = 7e-4, on_tick: Callable[[], None] | None = None):
         self.dt, self.spin = float(dt), spin
         self.on_tick = on_tick
         self.k = -1
