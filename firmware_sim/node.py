@@ -79,6 +79,9 @@ class PiezoNode:
         self._seq = 0
         self._frozen_frame: bytes | None = None
         self.commands = 0
+        # frames carry the node's own (simulated) time on a wall-clock epoch; on the virtual bus
+        # the bus must be opened with preserve_timestamps=True for them to survive
+        self.wall0 = time.time()
 
     # ------------------------------------------------------------------ receive
 
@@ -129,7 +132,14 @@ class PiezoNode:
 
     def _queue(self, name: str, data: bytes) -> None:
         if not self._faulty:  # straight to the bus
-            self.bus.send(can.Message(arbitration_id=self._ids[name], data=data, is_extended_id=False))
+            self.bus.send(
+                can.Message(
+                    arbitration_id=self._ids[name],
+                    data=data,
+                    is_extended_id=False,
+                    timestamp=self.wall0 + self.t,
+                )
+            )
             return
         out = self.faults.outgoing(self.t, data)
         if out is None:
@@ -143,7 +153,11 @@ class PiezoNode:
         send = self.bus.send
         while pending and pending[0][0] <= self.t + 1e-12:
             _, _, fid, data = heapq.heappop(pending)
-            send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            send(
+                can.Message(
+                    arbitration_id=fid, data=data, is_extended_id=False, timestamp=self.wall0 + self.t
+                )
+            )
 
     def _counter(self, name: str) -> int:
         c = self._counters[name]

@@ -77,7 +77,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:
         if virtual:
-            node_bus = open_bus(cfg)
+            node_bus = open_bus(cfg, preserve_timestamps=True)
             node = PiezoNode(
                 exp.sim_model or model,
                 node_bus,

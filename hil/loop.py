@@ -77,6 +77,10 @@ class Clock:
         """Block until the next tick is due; return its index (ticks may be skipped)."""
         raise NotImplementedError
 
+    def stamp(self, answered: float) -> float:
+        """Timestamp [s, epoch] for a command answering a frame stamped ``answered``."""
+        return time.time()
+
     def settle(self) -> None:
         """Let the last command reach the node (used when stopping)."""
 
@@ -149,6 +153,10 @@ class LockStepClock(Clock):
         self.k += 1
         return self.k
 
+    def stamp(self, answered: float) -> float:
+        # simulated time: the command goes out just after the frame it answers
+        return answered + 1e-6
+
     def settle(self) -> None:
         self.step_node()
         self.step_node()
@@ -174,7 +182,7 @@ class LoopStats:
     jitter_max_us: float = 0.0
     compute_p50_us: float = 0.0
     compute_p99_us: float = 0.0
-    latency_p50_us: float = 0.0
+    latency_p50_us: float = 0.0  # from reading the encoder frame to sending the command
     latency_p99_us: float = 0.0
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
@@ -265,6 +273,7 @@ class HilLoop:
         self.heartbeat_seen = False
         self.counts: int | None = None
         self.enc_time = 0.0
+        self.enc_arrival = 0.0
         self.frames = 0
         self.stats = LoopStats()
         self.stopped_safely = False
@@ -274,7 +283,12 @@ class HilLoop:
     def _send(self, volts: float, enable: int) -> None:
         data = self._enc_cmd(VoltageSetpoint=volts, OutputEnable=enable, Counter=self._counter)
         self._counter = (self._counter + 1) & 0xF
-        msg = can.Message(arbitration_id=self._id_cmd, data=data, is_extended_id=False)
+        msg = can.Message(
+            arbitration_id=self._id_cmd,
+            data=data,
+            is_extended_id=False,
+            timestamp=self.clock.stamp(self.enc_time),  # the encoder-to-command latency's end
+        )
         try:
             self.bus.send(msg)
         except Exception as exc:
@@ -302,7 +316,8 @@ class HilLoop:
                     e2e.reject("encoder_flag")
                 else:
                     self.counts = f[self._i_counts]
-                    self.enc_time = msg.timestamp
+                    self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
+                    self.enc_arrival = time.perf_counter()
                     fresh = True
             elif fid == self._id_status:
                 f = self._dec_status(msg.data)
@@ -390,6 +405,7 @@ class HilLoop:
         ff_step, fb = self.ff.step, self.fb
         fb_step = fb.step
         v_min, v_max, res = self.v_min, self.v_max, self.res
+        q = self.codec.message("AmpCommand").get_signal_by_name("VoltageSetpoint").scale
         rec = self.recorder.write if self.recorder is not None else None
         stale_limit = self.stale_ticks
         t_start = np.zeros(n)
@@ -399,7 +415,7 @@ class HilLoop:
         executed = np.zeros(n, dtype=bool)
         fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
-        perf, wall = time.perf_counter, time.time
+        perf = time.perf_counter
         clock = self.clock
         stop = self._stop
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
@@ -449,11 +465,12 @@ class HilLoop:
                     fb.limit(u - u_ff)
                     clipped += 1
                 self._send(u, 1)
+                u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()
                 t_start[k] = clock.t_tick
                 t_done[k] = t1
                 t_begin[k] = t0
-                latency[k] = wall() - self.enc_time
+                latency[k] = t1 - self.enc_arrival
                 executed[k] = True
                 err[k] = e
                 if rec is not None:

@@ -173,3 +173,35 @@ def test_loop_recording_over_can_is_diagnosed(tmp_path, hidden):
     assert rec.meta["y_lag_samples"] == 1
     d = diagnose(rec, MODEL)
     assert d["verdict"] == (hidden or "none")
+
+
+def test_can_log_of_a_run_diagnoses_like_its_csv(tmp_path, capsys):
+    """A lock-step run's CAN log carries the node's simulated time; the command recorded is the one
+    on the wire (1 mV steps), so the exact model replays it to the noise floor."""
+    csv, blf = tmp_path / "r.csv", tmp_path / "r.blf"
+    assert (
+        main(["run", "--duration", "1.5", "--record", str(csv), "--log", str(blf), "--channel", "diag-log"])
+        == 0
+    )
+    log = load_recording(blf)
+    rec = load_recording(csv)
+    assert np.allclose(np.diff(log.t), 1e-3, atol=1e-5)
+    assert np.allclose(rec.u * 1000, np.round(rec.u * 1000), atol=1e-6)
+    capsys.readouterr()
+    for path in (csv, blf):
+        assert (
+            main(
+                [
+                    "diagnose",
+                    str(path),
+                    "--model",
+                    str(DEFAULT_MODEL),
+                    "--json",
+                    "-",
+                    "--model-out",
+                    str(tmp_path / "aug.toml"),
+                ]
+            )
+            == 0
+        )
+        assert json.loads(capsys.readouterr().out)["verdict"] == "none"
