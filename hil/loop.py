@@ -435,23 +435,19 @@ class HilLoop:
                 if stop.signum is not None:
                     raise KeyboardInterrupt
                 t0 = perf()
-                if self._receive():
-                    age = 0
-                    y = self.counts * res
-                    e = ref[k] - y
-                    u_fb = fb_step(e)
-                    fresh[k] = True
-                else:  # no fresh measurement: feedback holds its output, feedforward goes on
-                    age += 1
-                    if age > stale_limit:
-                        raise StaleEncoder(
-                            f"no valid encoder frame for {age} ticks ({age * dt * 1e3:.1f} ms); "
-                            f"rejected so far: {dict(self.e2e.rejected)}"
-                        )
-                    y = self.counts * res
-                    e = ref[k] - y
-                    u_fb = fb.u_prev
+                got = self._receive()
+                age = 0 if got else age + 1
+                if age > stale_limit:
+                    raise StaleEncoder(
+                        f"no valid encoder frame for {age} ticks ({age * dt * 1e3:.1f} ms); "
+                        f"rejected so far: {dict(self.e2e.rejected)}"
+                    )
+                y = self.counts * res
                 y_ref = ref[k]
+                e = y_ref - y
+                # without a fresh measurement the feedback holds its output; feedforward goes on
+                u_fb = fb_step(e) if got else fb.u_prev
+                fresh[k] = got
                 u_ff = ff_step(ahead[k])
                 u = u_ff + u_fb
                 if not (u == u and abs(u) < math.inf):
