@@ -65,20 +65,15 @@ def _refit(st: _State, chain: Chain, y, train, score, root) -> _State:
                 fit, sse = new, new_sse
     if fit is st.fit:
         return st
-    row, pred, rms = score(fit, root)
-    path = [
-        dict(
-            r,
-            params=_jsonable(
-                next(
-                    (e.params for e in fit.effects if e.name == r["effect"]),
-                    {"weights": fit.weights.tolist()},
-                )
-            ),
-        )
-        for r in st.path
-    ]
-    return _State(fit, pred, rms, path, st.names)
+    _, pred, rms = score(fit, root)
+    return _State(fit, pred, rms, st.path, st.names)
+
+
+def _final_params(fit: Fit, name: str) -> dict:
+    """The parameters of effect ``name`` in the final model (they may have been refitted)."""
+    if name == "weights":
+        return {"weights": [float(w) for w in fit.weights]}
+    return _jsonable(next(e.params for e in fit.effects if e.name == name))
 
 
 class DiagnosisError(ValueError):
@@ -224,7 +219,8 @@ def diagnose(
     if len(best.names) > 1:
         best = _refit(best, chain, y, train, score, root)
     single = {r["effect"]: r.get("shrink", -1.0) for r in first_round}
-    accepted = sorted(best.path, key=lambda r: single.get(r["effect"], -1.0), reverse=True)
+    accepted = [dict(r, params=_final_params(best.fit, r["effect"])) for r in best.path]
+    accepted.sort(key=lambda r: single.get(r["effect"], -1.0), reverse=True)
     cur_pred, cur_rms, current = best.pred, best.rms, best.fit
 
     if rms_nominal_held <= AT_FLOOR * floor:

@@ -105,19 +105,29 @@ def fit_candidate(
     ctx["y_range"] = (float(np.min(y_cur)), float(np.max(y_cur)))
     basis = cls.basis(ctx)
     if basis:
-        base = chain.run(weights, fixed)
-        cols = [chain.run(weights, [*fixed, b]) - base for b in basis]
+        # the linear effects already in the model are refitted jointly with the new one: effects
+        # found one after the other would otherwise keep what the first one wrongly absorbed
+        joint = [type(e) for e in fixed if type(e).basis(ctx)]
+        others = [e for e in fixed if not type(e).basis(ctx)]
+        groups = [(c, c.basis(ctx)) for c in joint] + [(cls, basis)]
+        base = chain.run(weights, others)
+        cols = [chain.run(weights, [*others, b]) - base for _, bs in groups for b in bs]
         A = np.column_stack([*cols, np.ones(y.size)])
         sol, *_ = np.linalg.lstsq(A[train], yt - base[train], rcond=None)
-        eff = cls.from_coefficients(sol[:-1], ctx)
+        rebuilt, i = [], 0
+        for c, bs in groups:
+            rebuilt.append(c.from_coefficients(sol[i : i + len(bs)], ctx))
+            i += len(bs)
+        eff = rebuilt[-1]
+        effects = [*others, *rebuilt]
         return Fit(
             name,
             eff.params,
-            [*fixed, eff],
+            effects,
             weights,
             float(sol[-1]),
             len(basis),
-            lambda ch, e=eff, w=weights, f=list(fixed): ch.run(w, [*f, e]),
+            lambda ch, es=effects, w=weights: ch.run(w, es),
         )
     space = cls.nonlinear(ctx)
     names = list(space)
