@@ -71,14 +71,6 @@ def open_bus(config: BusConfig | None = None, **kwargs) -> can.BusABC:
         raise BusError(f"cannot open CAN bus {cfg.describe()}: {exc}") from exc
 
 
-def send(bus: can.BusABC, arbitration_id: int, data: bytes) -> None:
-    """Send one classic data frame; raise ``BusError`` naming the bus on failure."""
-    try:
-        bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
-    except can.CanError as exc:
-        raise BusError(f"CAN send on {bus.channel_info} failed: {exc}") from exc
-
-
 def drain(bus: can.BusABC) -> list[can.Message]:
     """All frames waiting on ``bus`` now, error and remote frames filtered out."""
     out = []

@@ -7,8 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from hil.bus import BusConfig, BusError
 from hil.loop import LoopError
 from hil.model import ModelFileError, load_model
@@ -126,17 +124,8 @@ def _read(path, fmt: str | None):
 
 
 def _trim(rec, a):
-    """The ``--t-start``/``--t-end`` window [s] of a recording (time restarts at 0)."""
-    t0 = a.t_start if a.t_start is not None else -np.inf
-    t1 = a.t_end if a.t_end is not None else np.inf
-    if t0 == -np.inf and t1 == np.inf:
-        return rec
-    idx = np.flatnonzero((rec.t >= t0) & (rec.t <= t1))
-    if idx.size < 10:
-        raise ValueError(f"{rec.source}: fewer than 10 samples between t = {t0} and {t1} s")
-    out = rec.slice(int(idx[0]), int(idx[-1]) + 1)
-    out.columns["t"] = out.columns["t"] - out.columns["t"][0]
-    return out
+    """The ``--t-start``/``--t-end`` window of a recording."""
+    return rec.window(a.t_start, a.t_end)
 
 
 def _window_args(p) -> None:
@@ -191,7 +180,7 @@ def cmd_tune(a) -> int:
 
 def cmd_identify(a) -> int:
     from hil.identify import identify
-    from hil.model import Amplifier, Model
+    from hil.model import Amplifier
 
     rec = _trim(_read(a.recording, a.format), a)
     ident = identify(rec.u, rec.y, a.thresholds, train_fraction=a.train_fraction)
@@ -199,22 +188,7 @@ def cmd_identify(a) -> int:
     if a.out:
         base = load_model(a.model) if a.model else None
         amp = base.amplifier if base else Amplifier(float(min(0.0, rec.u.min())), float(rec.u.max()))
-        kw = {"encoder": base.encoder, "controller": base.controller} if base else {}
-        model = Model(
-            ident.thresholds,
-            ident.weights,
-            amplifier=amp,
-            **kw,
-            notes={
-                "identification": {
-                    "method": "nnls (Kuhnen)",
-                    "source": str(a.recording),
-                    "offset": ident.offset,
-                    "fit_rms": ident.fit_rms,
-                    "heldout_rms": ident.heldout_rms,
-                }
-            },
-        )
+        model = ident.to_model(amp, base, source=str(a.recording))
         summary["model_file"] = str(model.save(a.out))
     if a.json:
         print(json.dumps(summary, indent=2))

@@ -101,18 +101,16 @@ def compare(
     for label, (ff, use) in cases.items():
         name = label.split()[0].lower().replace("[9]", "")
         res = closed_loop(f"fig8_{name}", ff, use, rt=realtime)
-        rr = load_recording(res.record)
-        traces[label] = (rr.t, rr["e"])
+        traces[label] = (res.t, res.e)
         table[label] = {
             "max_abs_error_m": res.stats.max_abs_error_m,
             "rms_error_m": res.stats.rms_error_m,
             "missed_pct": res.stats.missed_pct,
         }
-    ref = load_recording(out / "fig8_procedure.csv")
     plot = plots.error_traces(
         out / "fig8_comparison.png",
         traces,
-        (ref.t, ref["y_ref"]),
+        (res.t, res.y_ref),
         "Fig. 8: triangle on a rig with creep, a resonance and encoder noise",
     )
     return {

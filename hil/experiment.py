@@ -53,6 +53,7 @@ class Result:
     t: np.ndarray
     y_ref: np.ndarray
     node: object | None = None  # the simulated node after the run (None on a real bus)
+    e: np.ndarray | None = None  # tracking error [m] per tick (NaN for missed ticks)
 
 
 def make_feedforward(model: Model, method: str = "exact"):
@@ -141,7 +142,13 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             if inv is not None:
                 loop.stats.ff_saturated = inv.saturated
         return Result(
-            loop.stats, Path(exp.record) if exp.record else None, error, np.arange(ref.size) * dt, ref, node
+            loop.stats,
+            Path(exp.record) if exp.record else None,
+            error,
+            np.arange(ref.size) * dt,
+            ref,
+            node,
+            loop.errors,
         )
     finally:
         if node is not None:

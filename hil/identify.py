@@ -27,6 +27,23 @@ class Identification:
     heldout_samples: int
     y_span: float  # [m], peak-to-peak of the measured position
 
+    def to_model(self, amplifier, base=None, source: str = ""):
+        """A model file for these weights: ``amplifier``, and encoder and controller from ``base``
+        (a ``Model``) if given; the fit figures go to its ``[identification]`` notes."""
+        from hil.model import Model
+
+        kw = {"encoder": base.encoder, "controller": base.controller} if base is not None else {}
+        notes = {
+            "identification": {
+                "method": "nnls (Kuhnen)",
+                "source": source,
+                "offset": self.offset,
+                "fit_rms": self.fit_rms,
+                "heldout_rms": self.heldout_rms,
+            }
+        }
+        return Model(self.thresholds, self.weights, amplifier=amplifier, notes=notes, source=source, **kw)
+
     def summary(self) -> dict:
         d = dict(self.__dict__)
         d["fit_rms_pct_of_span"] = 100 * self.fit_rms / self.y_span if self.y_span else None

@@ -276,6 +276,7 @@ class HilLoop:
         self.enc_arrival = 0.0
         self.frames = 0
         self.stats = LoopStats()
+        self.errors = np.empty(0)  # tracking error [m] per tick, after a run
         self.stopped_safely = False
 
     # ------------------------------------------------------------------ frames
@@ -475,6 +476,7 @@ class HilLoop:
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
+            self.errors = np.where(executed, err, np.nan)  # per tick; NaN where a tick was missed
             self._finish_stats(t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0)
 
     def _finish_stats(

@@ -81,7 +81,7 @@ def error_traces(
     for ax, subset in zip(axes[:, 0], panels, strict=True):
         if reference is not None:
             t, r = reference
-            peak = max(max(np.max(np.abs(runs[lab][1])) for lab in subset), 1e-12)
+            peak = max(max(np.nanmax(np.abs(runs[lab][1])) for lab in subset), 1e-12)
             scale = peak / max(np.ptp(r), 1e-12)
             ax.plot(t, (r - r.min()) * scale * 1e9, color="0.6", lw=1, label="reference (scaled)")
         for lab in subset:

@@ -126,6 +126,19 @@ class Recording:
     def slice(self, start: int, stop: int) -> Recording:
         return Recording({k: v[start:stop] for k, v in self.columns.items()}, self.meta, self.source)
 
+    def window(self, t_start: float | None = None, t_end: float | None = None) -> Recording:
+        """The samples with ``t_start <= t <= t_end`` [s], time restarting at 0."""
+        if t_start is None and t_end is None:
+            return self
+        lo = -np.inf if t_start is None else t_start
+        hi = np.inf if t_end is None else t_end
+        idx = np.flatnonzero((self.t >= lo) & (self.t <= hi))
+        if idx.size < 10:
+            raise RecordingError(f"{self.source}: fewer than 10 samples between t = {lo} and {hi} s")
+        out = self.slice(int(idx[0]), int(idx[-1]) + 1)
+        out.columns["t"] = out.columns["t"] - out.columns["t"][0]
+        return out
+
 
 def load_recording(path: str | Path, require=REQUIRED) -> Recording:
     """Read a CSV recording (or a python-can log); validate columns, time and values."""

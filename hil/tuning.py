@@ -78,14 +78,17 @@ class TuningResult:
 
 
 def asymptotic_errors(e: np.ndarray, dt: float, segments, tail: float = 0.25) -> np.ndarray:
-    """Mean error over the last ``tail`` fraction of each constant segment ``(t_start, t_end)``."""
+    """Mean error over the last ``tail`` fraction of each constant segment ``(t_start, t_end)``;
+    ``e`` is indexed by tick."""
     out = []
     for t0, t1 in segments:
         k1 = min(int(round(t1 / dt)), e.size)
         k0 = max(int(round((t1 - tail * (t1 - t0)) / dt)), 0)
-        if k1 - k0 < 1:
+        tail_e = e[k0:k1]
+        tail_e = tail_e[np.isfinite(tail_e)]  # missed ticks (real time) carry NaN
+        if tail_e.size < 1:
             raise TuningError(f"segment [{t0:.3f}, {t1:.3f}] s has no samples at dt = {dt} s")
-        out.append(float(np.mean(e[k0:k1])))
+        out.append(float(np.mean(tail_e)))
     return np.array(out)
 
 
@@ -156,19 +159,16 @@ class Runner:
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
         )
         try:
-            run(exp)
+            res = run(exp)
         except (LoopError, BusError) as exc:
             self.save()
             raise TuningError(
                 f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
                 f"experiments already done are in {self.out}"
             ) from exc
-        from hil.recording import load_recording
-
-        r = load_recording(rec)
         if self._bar is not None:
             self._bar.update(1)
-        return 1.0 / self.rate, r["e"], str(rec)
+        return 1.0 / self.rate, res.e, str(rec)
 
     def record(self, step: TuningStep, e: np.ndarray) -> None:
         self.steps.append(step)
@@ -485,10 +485,7 @@ def _finish(runner: Runner, res: TuningResult, tuned: Model | None, title: str) 
 
 
 def _plot(runner: Runner, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from hil.plots import plt
 
     fig, ax = plt.subplots(figsize=(8, 3.8))
     t0 = 0.0

@@ -16,29 +16,15 @@ from pathlib import Path
 from hil.datasets import load_dataset
 from hil.diagnose import diagnose, public
 from hil.identify import identify
-from hil.model import Amplifier, Model
+from hil.model import Amplifier
 
 REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "real"
-
-
-def window(rec, t0=None, t1=None):
-    import numpy as np
-
-    m = np.ones(rec.t.size, bool)
-    if t0 is not None:
-        m &= rec.t >= t0
-    if t1 is not None:
-        m &= rec.t <= t1
-    i = np.flatnonzero(m)
-    out = rec.slice(int(i[0]), int(i[-1]) + 1)
-    out.columns["t"] = out.columns["t"] - out.columns["t"][0]
-    return out
 
 
 def run(name, ident_rec, diag_rec, n, warmup, report=None):
     ident = identify(ident_rec.u, ident_rec.y, n)
     lo, hi = float(min(ident_rec.u.min(), diag_rec.u.min())), float(max(ident_rec.u.max(), diag_rec.u.max()))
-    model = Model(ident.thresholds, ident.weights, amplifier=Amplifier(min(0.0, lo), hi), source=name)
+    model = ident.to_model(Amplifier(min(0.0, lo), hi), source=name)
     d = diagnose(diag_rec, model, warmup=warmup)
     if report:
         from hil.diagnose.report import write_report
@@ -71,7 +57,7 @@ def main():
     out = {
         "dbo": run("dbo", dbo_model, dbo_test, a.thresholds, 1.0, a.report),
         "smarthysteresis": run(
-            "smarthysteresis", window(smart, None, 6.5), window(smart, 6.5, None), a.thresholds, 1.0, a.report
+            "smarthysteresis", smart.window(None, 6.5), smart.window(6.5, None), a.thresholds, 1.0, a.report
         ),
     }
     if a.json:

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from hil.plots import plt  # the Agg backend, set once there
 
 
 def write_report(result: dict, out: str | Path, title: str = "") -> list[Path]:
