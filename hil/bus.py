@@ -10,11 +10,9 @@ from dataclasses import dataclass
 
 import can
 
+from hil.errors import BusError
+
 VIRTUAL_CHANNEL = "piezo-hil"
-
-
-class BusError(RuntimeError):
-    """A CAN bus that cannot be opened or used; the message names the interface and channel."""
 
 
 @dataclass(frozen=True)

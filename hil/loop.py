@@ -17,194 +17,44 @@ from __future__ import annotations
 
 import gc
 import math
-import signal
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
 from hil import protocol as P
-from hil.bus import BusError, drain
+from hil.bus import drain
+from hil.clocks import Clock, LockStepClock, RealTimeClock
+from hil.errors import (
+    AmplifierFault,
+    BusError,
+    Interrupted,
+    LoopError,
+    NodeNotFound,
+    NonFiniteValue,
+    ProtocolMismatch,
+    StaleEncoder,
+)
 from hil.hysteresis import warm_up
+from hil.signals import StopRequest
+from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
-FRAME_BITS = 111  # classic CAN, 11-bit id, 8 data bytes, no stuff bits, with interframe space
-FRAME_BITS_WORST = 135  # with worst-case bit stuffing
-
-
-class LoopError(RuntimeError):
-    """The loop stopped on a fault; the output was driven to 0 V and disabled."""
-
-
-class StaleEncoder(LoopError):
-    pass
-
-
-class AmplifierFault(LoopError):
-    pass
-
-
-class NonFiniteValue(LoopError):
-    pass
-
-
-class ProtocolMismatch(LoopError):
-    pass
-
-
-class NodeNotFound(LoopError):
-    pass
-
-
-class Interrupted(LoopError):
-    pass
-
-
-# --------------------------------------------------------------------------- clocks
-
-
-class Clock:
-    """Hands out tick indices at the loop rate ``1/dt``."""
-
-    dt: float
-    t_tick: float = 0.0  # perf_counter when the tick was released (before any on_tick work)
-
-    def start(self) -> None:
-        raise NotImplementedError
-
-    def wait(self) -> int:
-        """Block until the next tick is due; return its index (ticks may be skipped)."""
-        raise NotImplementedError
-
-    def stamp(self, answered: float) -> float:
-        """Timestamp [s, epoch] for a command answering a frame stamped ``answered``."""
-        return time.time()
-
-    def settle(self) -> None:
-        """Let the last command reach the node (used when stopping)."""
-
-    def handshake_budget(self) -> int:
-        """How many waits to allow for the node's first heartbeat."""
-        return max(1, int(1.0 / self.dt))
-
-
-class RealTimeClock(Clock):
-    """Absolute deadlines ``t0 + k dt``: sleep to within ``spin`` seconds, then spin.
-
-    ``on_tick`` (optional) runs once per elapsed tick right after the deadline, in this thread:
-    a simulated node stepped on the wall clock without a second thread competing for the GIL.
-    """
-
-    def __init__(self, dt: float, spin: float = 7e-4, on_tick: Callable[[], None] | None = None):
-        self.dt, self.spin = float(dt), spin
-        self.on_tick = on_tick
-        self.k = -1
-        self.missed = 0
-
-    def start(self) -> None:
-        self.t0 = time.perf_counter()
-        self.k = -1
-
-    def wait(self) -> int:
-        k = self.k + 1
-        deadline = self.t0 + k * self.dt
-        now = time.perf_counter()
-        if now > deadline + self.dt:  # late by more than a period: skip, do not burst
-            k_now = int((now - self.t0) / self.dt)
-            self.missed += k_now - k
-            k = k_now
-        else:
-            if deadline - now > self.spin:
-                time.sleep(deadline - now - self.spin)
-            while time.perf_counter() < deadline:
-                pass
-        self.t_tick = time.perf_counter()
-        if self.on_tick is not None and self.k >= 0:
-            for _ in range(k - self.k):
-                self.on_tick()
-        self.k = k
-        return k
-
-    def settle(self) -> None:
-        if self.on_tick is not None:
-            self.on_tick()
-            self.on_tick()
-        else:
-            time.sleep(2 * self.dt)
-
-
-class LockStepClock(Clock):
-    """Simulated time: each wait steps the node once (``step_node``) and returns the next index."""
-
-    def __init__(self, dt: float, step_node: Callable[[], None]):
-        self.dt = float(dt)
-        self.step_node = step_node
-        self.k = -1
-        self.missed = 0
-
-    def start(self) -> None:
-        self.k = -1
-
-    def wait(self) -> int:
-        if self.k >= 0:
-            self.step_node()
-        self.t_tick = time.perf_counter()
-        self.k += 1
-        return self.k
-
-    def stamp(self, answered: float) -> float:
-        # simulated time: the command goes out just after the frame it answers
-        return answered + 1e-6
-
-    def settle(self) -> None:
-        self.step_node()
-        self.step_node()
-
-    def handshake_budget(self) -> int:
-        return 1000
-
-
-# --------------------------------------------------------------------------- statistics
-
-
-@dataclass
-class LoopStats:
-    """What a run measured; names as in ``hil run --json`` and ``scripts/bench_loop.py``."""
-
-    ticks: int = 0
-    duration_s: float = 0.0
-    rate_hz: float = 0.0
-    missed: int = 0
-    missed_pct: float = 0.0
-    jitter_p50_us: float = 0.0
-    jitter_p99_us: float = 0.0
-    jitter_max_us: float = 0.0
-    compute_p50_us: float = 0.0
-    compute_p99_us: float = 0.0
-    latency_p50_us: float = 0.0  # from reading the encoder frame to sending the command
-    latency_p99_us: float = 0.0
-    rejected: dict = field(default_factory=dict)
-    rejected_total: int = 0
-    clipped: int = 0
-    frames_per_s: float = 0.0
-    bus_load_pct: float = 0.0
-    bus_load_worst_pct: float = 0.0
-    stop_reason: str = "completed"
-    stale_ticks: int = 0
-    ff_saturated: int = 0  # samples where the feedforward needed a voltage outside the amplifier
-    max_abs_error_m: float = 0.0
-    rms_error_m: float = 0.0
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-def _pct(a: np.ndarray, q: float) -> float:
-    return float(np.percentile(a, q)) if a.size else 0.0
-
-
-# --------------------------------------------------------------------------- the loop
+__all__ = [
+    "HilLoop",
+    "Clock",
+    "LockStepClock",
+    "RealTimeClock",
+    "LoopStats",
+    "FRAME_BITS",
+    "FRAME_BITS_WORST",
+    "LoopError",
+    "StaleEncoder",
+    "AmplifierFault",
+    "NonFiniteValue",
+    "ProtocolMismatch",
+    "NodeNotFound",
+    "Interrupted",
+]
 
 
 class HilLoop:
@@ -360,7 +210,7 @@ class HilLoop:
 
     def run(self) -> LoopStats:
         """Run the whole reference; always ends with 0 V and the output disabled."""
-        self._stop = _StopRequest()
+        self._stop = StopRequest()
         self._stop.install()
         try:
             try:
@@ -487,7 +337,7 @@ class HilLoop:
         idx = np.flatnonzero(executed)
         s.ticks = int(idx.size)
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh))
-        s.missed = int(getattr(self.clock, "missed", 0))
+        s.missed = int(self.clock.missed)
         s.clipped = clipped
         s.rejected = dict(self.e2e.rejected)
         s.rejected_total = self.e2e.total_rejected
@@ -523,27 +373,3 @@ def _fault_name(codec: P.Codec, code: int) -> str:
     sig = codec.message("AmpStatus").get_signal_by_name("FaultCode")
     choices = sig.choices or {}
     return str(choices.get(code, "UNKNOWN"))
-
-
-class _StopRequest:
-    """SIGINT and SIGTERM during a run set a flag that the loop reads at each tick boundary, so
-    a stop never lands between a command and its record."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self.old: dict = {}
-
-    def __call__(self, signum, frame):
-        self.signum = signum
-
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self.old[sig] = signal.signal(sig, self)
-            except ValueError:  # not the main thread: Ctrl-C raises KeyboardInterrupt as usual
-                pass
-
-    def restore(self) -> None:
-        for sig, old in self.old.items():
-            signal.signal(sig, old)
-        self.old = {}

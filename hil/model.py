@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.errors import ModelFileError
 from hil.hysteresis import check_thresholds
 
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
@@ -22,10 +23,6 @@ DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 
 # [identification] and [meta] are free-form notes (fit figures, provenance), not read by the tools
 KNOWN_SECTIONS = {"hysteresis", "amplifier", "encoder", "controller", "effects", "identification", "meta"}
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be used; the message names the file and the problem."""
 
 
 @dataclass

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import cantools
 
+from hil.errors import ProtocolError
+
 REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
 LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
 
@@ -25,10 +27,6 @@ LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
 STATE_DISABLED, STATE_ENABLED, STATE_FAULT = 0, 1, 2
 FAULT_NONE, FAULT_NOT_ENABLED, FAULT_WATCHDOG, FAULT_OUT_OF_RANGE = 0, 1, 2, 3
 FAULT_BAD_CRC, FAULT_BAD_COUNTER, FAULT_BAD_DLC, FAULT_AMPLIFIER = 4, 5, 6, 7
-
-
-class ProtocolError(ValueError):
-    """A frame or database that breaks the CAN contract."""
 
 
 def dbc_path() -> Path:

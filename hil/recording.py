@@ -17,13 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.errors import RecordingError
+
 COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb")
 REQUIRED = ("t", "u", "y")
 CAN_LOG_SUFFIXES = (".blf", ".asc", ".log")
-
-
-class RecordingError(ValueError):
-    """A recording that cannot be used; the message names the file and the problem."""
 
 
 def package_versions() -> dict:

@@ -30,15 +30,12 @@ import numpy as np
 
 from hil.bus import BusConfig, BusError
 from hil.control import HysteresisFeedforward, SpringFeedforward
+from hil.errors import TuningError
 from hil.experiment import Experiment, run
 from hil.hysteresis import check_inverse_model, check_thresholds
 from hil.loop import LoopError
 from hil.model import Controller, Model, load_model
 from hil.trajectories import Trajectory, demagnetise, piecewise_constant, settle_time, staircase
-
-
-class TuningError(RuntimeError):
-    """A tuning run that could not go on; the experiments already done are kept on disk."""
 
 
 @dataclass

@@ -27,6 +27,7 @@ import numpy as np
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, fit_candidate
 from hil.diagnose.where import by_regime, cross_correlation, integrated_time, noise_floor, spectrum, where
+from hil.errors import DiagnosisError
 from hil.model import Model
 from hil.recording import Recording
 
@@ -74,10 +75,6 @@ def _final_params(fit: Fit, name: str) -> dict:
     if name == "weights":
         return {"weights": [float(w) for w in fit.weights]}
     return _jsonable(next(e.params for e in fit.effects if e.name == name))
-
-
-class DiagnosisError(ValueError):
-    """A recording and model that cannot be diagnosed together; the message names the problem."""
 
 
 def _check(rec: Recording, model: Model) -> None:

@@ -1,0 +1,72 @@
+"""``hil run``: feedforward plus feedback over CAN, recorded."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from hil.cli.common import bus_args, bus_config
+from hil.model import load_model
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
+    r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
+    r.add_argument("--trajectory", default="triangle", help="triangle, staircase, step or FILE.csv")
+    r.add_argument("--duration", type=float, default=4.0, help="[s]")
+    r.add_argument("--rate", type=float, help="loop rate [Hz] (default: the model's controller rate)")
+    r.add_argument("--no-ff", action="store_true", help="feedback only")
+    r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
+    r.add_argument("--log", help="raw CAN log (.blf, .asc or .log)")
+    r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
+    r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
+    r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
+    r.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    bus_args(r)
+    r.set_defaults(fn=main)
+
+
+def main(a) -> int:
+    from firmware_sim.faults import FaultConfig
+    from hil import trajectories
+    from hil.experiment import Experiment, run
+
+    model = load_model(a.model)
+    sim_model = load_model(a.sim_model) if a.sim_model else None
+    rate = a.rate or model.controller.rate
+    traj = trajectories.by_name(a.trajectory, model, a.duration)
+    exp = Experiment(
+        model,
+        traj,
+        rate=rate,
+        duration=a.duration,
+        use_feedforward=not a.no_ff,
+        bus=bus_config(a),
+        sim_model=sim_model,
+        record=a.record,
+        log=a.log,
+        faults=FaultConfig.parse(a.fault) if a.fault else None,
+        realtime=True if a.realtime else None,
+        meta={"command": " ".join(sys.argv)},
+    )
+    res = run(exp, raise_errors=False)
+    stats = res.stats.as_dict()
+    if a.json:
+        print(json.dumps({**stats, "record": str(res.record) if res.record else None}, indent=2))
+    else:
+        print(
+            f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
+            f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
+            + (f"; recording {res.record}" if res.record else "")
+        )
+    if stats["ff_saturated"] or stats["clipped"]:
+        print(
+            f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
+            f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "
+            f"command clipped in {stats['clipped']}",
+            file=sys.stderr,
+        )
+    if res.error is not None:
+        print(f"hil run: stopped: {res.error}", file=sys.stderr)
+        return 1
+    return 0

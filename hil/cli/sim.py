@@ -1,0 +1,39 @@
+"""``hil sim``: the simulated piezo node on a bus, on its own clock."""
+
+from __future__ import annotations
+
+import sys
+
+from hil.cli.common import bus_args, bus_config
+from hil.model import load_model
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, on its own clock")
+    s.add_argument("--model", help="actuator model file (TOML)")
+    s.add_argument("--rate", type=float, default=1000.0, help="node tick rate [Hz]")
+    s.add_argument("--duration", type=float, help="stop after this many seconds")
+    s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    bus_args(s)
+    s.set_defaults(fn=main)
+
+
+def main(a) -> int:
+    import threading
+
+    from firmware_sim.faults import FaultConfig
+    from firmware_sim.node import PiezoNode
+    from hil.bus import open_bus
+
+    model = load_model(a.model)
+    cfg = bus_config(a)
+    bus = open_bus(cfg)
+    node = PiezoNode(model, bus, 1.0 / a.rate, faults=FaultConfig.parse(a.fault) if a.fault else None)
+    print(f"piezo node simulator on {cfg.describe()} at {a.rate:g} Hz (Ctrl-C stops)", file=sys.stderr)
+    try:
+        node.run_realtime(threading.Event(), duration=a.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    return 0

@@ -1,0 +1,88 @@
+"""``hil tune spring|hysteresis``: the paper's Procedures 1 and 2 in closed loop."""
+
+from __future__ import annotations
+
+import json
+
+from hil.cli.common import bus_args, bus_config, floats
+from hil.model import load_model
+
+
+def add_parser(sub) -> None:
+    t = sub.add_parser("tune", help="tune the feedforward in closed-loop experiments (Procedures 1, 2)")
+    t.add_argument("what", choices=["spring", "hysteresis"])
+    t.add_argument(
+        "--mode",
+        choices=["manual", "auto"],
+        default="manual",
+        help="manual: the paper's fixed steps; auto: secant search on the asymptotic error",
+    )
+    t.add_argument("--model", help="host model file: controller, amplifier, encoder and the start guess")
+    t.add_argument("--sim-model", help="the simulated actuator on the virtual bus (default: default model)")
+    t.add_argument("--n", type=int, help="number of play operators (thresholds equidistant over [0, v_max))")
+    t.add_argument("--thresholds", help="comma-separated thresholds [V] (first must be 0)")
+    t.add_argument("--start", help="comma-separated start weights [m/V] (default: 3x the model's)")
+    t.add_argument(
+        "--step", type=float, help="manual step: fraction of the start weight (hysteresis) or V/m (spring)"
+    )
+    t.add_argument("--amplitude", type=float, help="spring: step amplitude [m]")
+    t.add_argument("--hold", type=float, help="length of each constant section [s] (default: settling time)")
+    t.add_argument("--rate", type=float, help="loop rate [Hz]")
+    t.add_argument("--grow-to", type=int, help="step 6: double N up to this many operators ...")
+    t.add_argument("--target-rms", type=float, help="... while the asymptotic errors' RMS exceeds this [m]")
+    t.add_argument(
+        "--demag",
+        type=int,
+        help="cycles of a decaying sine before each experiment (default: 10 on a rig, 0 simulated)",
+    )
+    t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
+    t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true")
+    bus_args(t)
+    t.set_defaults(fn=main)
+
+
+def main(a) -> int:
+    from hil.tuning import Runner, tune_hysteresis, tune_spring
+
+    model = load_model(a.model)
+    sim_model = load_model(a.sim_model) if a.sim_model else None
+    runner = Runner(
+        model,
+        a.out,
+        bus=bus_config(a),
+        sim_model=sim_model,
+        rate=a.rate,
+        log=a.log,
+        progress=not a.no_progress,
+        kind=a.what,
+    )
+    try:
+        if a.what == "spring":
+            step = a.step if a.step is not None else 0.02 / float(sum(model.weights))
+            amp = a.amplitude or 0.3 * float(sum(model.weights)) * model.amplifier.v_max
+            res = tune_spring(runner, step=step, amplitude=amp, mode=a.mode, hold=a.hold)
+            out = {"c": res.c, "experiments": res.experiments}
+        else:
+            res = tune_hysteresis(
+                runner,
+                thresholds=floats(a.thresholds),
+                n_operators=a.n,
+                start=floats(a.start),
+                mode=a.mode,
+                step_fraction=a.step or 0.01,
+                hold=a.hold,
+                grow_to=a.grow_to,
+                target_rms=a.target_rms,
+                demag_cycles=a.demag,
+            )
+            out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
+    finally:
+        runner.close()
+    out.update({"mode": res.mode, "model_file": res.model_file, "plot": res.plot, "out": str(a.out)})
+    if a.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(", ".join(f"{k}: {v}" for k, v in out.items()))
+    return 0

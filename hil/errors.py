@@ -1,0 +1,72 @@
+"""The package's exceptions: one root, ``HilError``, as python-can has ``CanError``.
+
+Errors a caller causes with a bad value (a model file, a recording, a frame, an option) also derive
+from ``ValueError``; errors of a run (the bus, the loop, a tuning) from ``RuntimeError``. The
+``hil`` command maps the first kind to exit code 2 and the second to 1.
+"""
+
+from __future__ import annotations
+
+
+class HilError(Exception):
+    """Root of every error piezo-hil raises on purpose."""
+
+
+class BadInput(HilError, ValueError):
+    """A value given by the caller (option, file, frame) that breaks a rule; exit code 2."""
+
+
+class RunError(HilError, RuntimeError):
+    """A run that could not go on (bus, node, loop, tuning); exit code 1."""
+
+
+class ModelFileError(BadInput):
+    """A model file that cannot be used; the message names the file and the problem."""
+
+
+class RecordingError(BadInput):
+    """A recording that cannot be used; the message names the file and the problem."""
+
+
+class ProtocolError(BadInput):
+    """A frame or database that breaks the CAN contract."""
+
+
+class DiagnosisError(BadInput):
+    """A recording and model that cannot be diagnosed together; the message names the problem."""
+
+
+class BusError(RunError):
+    """A CAN bus that cannot be opened or used; the message names the interface and channel."""
+
+
+class LoopError(RunError):
+    """The loop stopped on a fault; the output was driven to 0 V and disabled."""
+
+
+class StaleEncoder(LoopError):
+    """No valid encoder frame for more than the allowed number of ticks."""
+
+
+class AmplifierFault(LoopError):
+    """The node reports an amplifier fault."""
+
+
+class NonFiniteValue(LoopError):
+    """A command or measurement that is NaN or infinite."""
+
+
+class ProtocolMismatch(LoopError):
+    """The node speaks another protocol version or frame layout."""
+
+
+class NodeNotFound(LoopError):
+    """No heartbeat or encoder frame from the node at start-up."""
+
+
+class Interrupted(LoopError):
+    """Stopped by a signal (Ctrl-C, SIGTERM, SIGHUP)."""
+
+
+class TuningError(RunError):
+    """A tuning run that could not go on; the experiments already done are kept on disk."""
