@@ -10,6 +10,8 @@ range. Feedforward blocks: the hysteresis inverse (Theorem 6), a spring ``F = c`
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.signal import cont2discrete
@@ -20,7 +22,9 @@ from hil.hysteresis import InverseFeedforward
 class Feedback:
     """A first-order discrete controller ``u_k = -a1 u_{k-1} + b0 e_k + b1 e_{k-1}``."""
 
-    def __init__(self, num, den, dt: float, method: str = "tustin"):
+    def __init__(self, num: Sequence[float], den: Sequence[float], dt: float, method: str = "tustin") -> None:
+        self.num = [float(x) for x in np.ravel(num)]
+        self.den = [float(x) for x in np.ravel(den)]
         if method not in ("tustin", "zoh"):
             raise ValueError(f"discretisation must be 'tustin' or 'zoh', got {method!r}")
         b, a, _ = cont2discrete((num, den), dt, method="bilinear" if method == "tustin" else "zoh")
@@ -34,6 +38,10 @@ class Feedback:
         self.u_prev = 0.0
         self.e_prev = 0.0
 
+    def __repr__(self) -> str:
+        extra = "" if self.method == "tustin" else f", method={self.method!r}"
+        return f"Feedback({self.num!r}, {self.den!r}, dt={self.dt!r}{extra})"
+
     @classmethod
     def lowpass(cls, alpha: float, beta: float, dt: float, method: str = "tustin") -> Feedback:
         """The paper's ``K(s) = beta / (s + alpha)``."""
@@ -46,11 +54,13 @@ class Feedback:
 
     @classmethod
     def from_model(cls, ctl, dt: float, method: str = "tustin") -> Feedback:
+        """The controller of a model file's ``[controller]`` section."""
         if ctl.kind == "pi":
             return cls.pi(ctl.kp, ctl.ki, dt, method)
         return cls.lowpass(ctl.alpha, ctl.beta, dt, method)
 
     def step(self, e: float) -> float:
+        """One sample: error ``e`` [m] in, ``u_fb`` [V] out."""
         u = -self.a1 * self.u_prev + self.b0 * e + self.b1 * self.e_prev
         self.u_prev, self.e_prev = u, e
         return u
@@ -60,17 +70,45 @@ class Feedback:
         self.u_prev = u_fb
 
     def reset(self) -> None:
+        """Back to rest (zero input and output history)."""
         self.u_prev = self.e_prev = 0.0
 
 
 class HysteresisFeedforward:
-    """Theorem 6 inverse as a loop block: ``step(y_d) -> u_ff`` [V]."""
+    """Theorem 6 inverse as a loop block: ``step(y_d) -> u_ff`` [V], within ``[u_min, u_max]`` [V]
+    (the names of ``InverseFeedforward``; ``v_min``/``v_max`` are deprecated aliases)."""
 
-    def __init__(self, thresholds, weights, v_min=-math.inf, v_max=math.inf, method="exact"):
-        self.inverse = InverseFeedforward(thresholds, weights, method=method, u_min=v_min, u_max=v_max)
+    def __init__(
+        self,
+        thresholds: Sequence[float],
+        weights: Sequence[float],
+        u_min: float = -math.inf,
+        u_max: float = math.inf,
+        method: str = "exact",
+        *,
+        v_min: float | None = None,
+        v_max: float | None = None,
+    ) -> None:
+        if v_min is not None or v_max is not None:
+            warnings.warn(
+                "HysteresisFeedforward(v_min=, v_max=) is deprecated: use u_min=, u_max=",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            u_min = u_min if v_min is None else v_min
+            u_max = u_max if v_max is None else v_max
+        self.inverse = InverseFeedforward(thresholds, weights, method=method, u_min=u_min, u_max=u_max)
         self.step = self.inverse.step
 
+    def __repr__(self) -> str:
+        inv = self.inverse
+        return (
+            f"HysteresisFeedforward({inv.thresholds.tolist()!r}, {inv.weights.tolist()!r}, "
+            f"u_min={inv.u_min!r}, u_max={inv.u_max!r}, method={inv.method!r})"
+        )
+
     def describe(self) -> dict:
+        """What the recording's sidecar says about this feedforward."""
         inv = self.inverse
         return {
             "kind": "hysteresis",

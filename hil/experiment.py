@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil import loopstatus
 from hil.bus import BusConfig, open_bus
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
 from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
@@ -42,6 +43,7 @@ class Experiment:
     stale_ticks: int = 5
     discretisation: str = "tustin"
     node_thread: bool = False  # real time on the virtual bus: node on its own thread and clock
+    publish_status: bool | None = None  # LoopStatus frames for monitors; default: in real time only
     meta: dict = field(default_factory=dict)
 
 
@@ -115,6 +117,9 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                     **exp.meta,
                 },
             )
+        publish = realtime if exp.publish_status is None else exp.publish_status
+        if publish and loopstatus.available(codec):
+            recorder = loopstatus.LoopStatusPublisher(host_bus, codec, dt, recorder)
         loop = HilLoop(
             host_bus,
             clock,

@@ -12,10 +12,13 @@ hybrid-MEM element after a reset is ``p = u - x`` (eq. (16)), so either describe
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Literal, overload
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "play",
@@ -27,11 +30,13 @@ __all__ = [
     "virgin_state",
 ]
 
+FloatArray = NDArray[np.float64]
+
 
 # --------------------------------------------------------------------------- validation
 
 
-def check_thresholds(thresholds: Sequence[float], weights: Sequence[float]) -> tuple:
+def check_thresholds(thresholds: ArrayLike, weights: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Return thresholds and weights as float arrays, or raise ``ValueError`` naming the fault."""
     r = np.asarray(thresholds, dtype=float).ravel()
     w = np.asarray(weights, dtype=float).ravel()
@@ -50,7 +55,7 @@ def check_thresholds(thresholds: Sequence[float], weights: Sequence[float]) -> t
     return r, w
 
 
-def check_inverse_model(r: np.ndarray, w: np.ndarray) -> None:
+def check_inverse_model(r: FloatArray, w: FloatArray) -> None:
     """Refuse a model that Theorem 6 cannot invert uniquely.
 
     Assumption 5 asks ``r_1 = 0``; a unique inverse also needs every branch slope
@@ -73,16 +78,17 @@ def check_inverse_model(r: np.ndarray, w: np.ndarray) -> None:
         )
 
 
-def virgin_state(u0: float, r: np.ndarray) -> np.ndarray:
+def virgin_state(u0: float, r: FloatArray) -> FloatArray:
     """Play outputs at the paper's initial condition ``max(u0 - r, min(u0 + r, 0))``."""
-    return np.maximum(u0 - r, np.minimum(u0 + r, 0.0))
+    out: FloatArray = np.maximum(u0 - r, np.minimum(u0 + r, 0.0))
+    return out
 
 
 # --------------------------------------------------------------------------- kernels
 
 
 @njit(cache=True, nogil=True, inline="always")
-def clamp(x, lo, hi):  # pragma: no cover - compiled
+def clamp(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compiled
     """The play operator's update ``max(lo, min(hi, x))`` with ``lo = u - r``, ``hi = u + r``."""
     if x < lo:
         return lo
@@ -92,7 +98,9 @@ def clamp(x, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _play_kernel(u, r, x, out):  # pragma: no cover - compiled
+def _play_kernel(
+    u: FloatArray, r: FloatArray, x: FloatArray, out: FloatArray
+) -> None:  # pragma: no cover - compiled
     """Play operators eq. (7) over samples; ``x`` (N,) is updated in place, ``out`` (n, N)."""
     n = u.shape[0]
     N = r.shape[0]
@@ -105,7 +113,9 @@ def _play_kernel(u, r, x, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _pi_kernel(u, r, w, x, out):  # pragma: no cover - compiled
+def _pi_kernel(
+    u: FloatArray, r: FloatArray, w: FloatArray, x: FloatArray, out: FloatArray
+) -> None:  # pragma: no cover - compiled
     """PI model eq. (6): ``out[k] = sum_j w_j x_j``; ``x`` (N,) updated in place."""
     n = u.shape[0]
     N = r.shape[0]
@@ -120,7 +130,15 @@ def _pi_kernel(u, r, w, x, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _inverse_kernel(yd, r, w, state, u_min, u_max, out):  # pragma: no cover - compiled
+def _inverse_kernel(
+    yd: FloatArray,
+    r: FloatArray,
+    w: FloatArray,
+    state: FloatArray,
+    u_min: float,
+    u_max: float,
+    out: FloatArray,
+) -> int:  # pragma: no cover - compiled
     """Sample-exact inverse of the PI model along its piecewise-linear branches.
 
     ``state`` is ``[u, x_1..x_N]`` and is updated in place. Each sample walks from the current
@@ -186,7 +204,15 @@ def _inverse_kernel(yd, r, w, state, u_min, u_max, out):  # pragma: no cover - c
 
 
 @njit(cache=True, nogil=True)
-def _euler_kernel(yd, r, w, state, u_min, u_max, out):  # pragma: no cover - compiled
+def _euler_kernel(
+    yd: FloatArray,
+    r: FloatArray,
+    w: FloatArray,
+    state: FloatArray,
+    u_min: float,
+    u_max: float,
+    out: FloatArray,
+) -> int:  # pragma: no cover - compiled
     """Forward Euler of eq. (21)-(24); ``state`` is ``[u, y_d_prev, dir, p_1..p_N]``."""
     n = yd.shape[0]
     N = r.shape[0]
@@ -240,8 +266,8 @@ def warm_up() -> None:
     _euler_kernel(u, r, w, np.zeros(5), -np.inf, np.inf, np.empty(2))
 
 
-def _as_input(u) -> np.ndarray:
-    a = np.ascontiguousarray(u, dtype=float)
+def _as_input(u: ArrayLike) -> FloatArray:
+    a: FloatArray = np.ascontiguousarray(u, dtype=float)
     if a.ndim != 1:
         raise ValueError(f"expected a 1-D sampled signal, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -252,7 +278,7 @@ def _as_input(u) -> np.ndarray:
 # --------------------------------------------------------------------------- play and PI
 
 
-def play(u, r: float, y0: float | None = None) -> np.ndarray:
+def play(u: ArrayLike, r: float, y0: float | None = None) -> FloatArray:
     """Play operator ``H_r`` of eq. (7) over a sampled input.
 
     ``y0`` is the output before the first sample; ``None`` takes the paper's initial condition
@@ -267,7 +293,8 @@ def play(u, r: float, y0: float | None = None) -> np.ndarray:
     x = virgin_state(a[0], rr) if y0 is None else np.array([float(y0)])
     out = np.empty((a.size, 1))
     _play_kernel(a, rr, x, out)
-    return out[:, 0]
+    y: FloatArray = out[:, 0]
+    return y
 
 
 class PrandtlIshlinskii:
@@ -278,23 +305,27 @@ class PrandtlIshlinskii:
     the first sample sets ``x = max(u0 - r, min(u0 + r, 0))``.
     """
 
-    def __init__(self, thresholds: Sequence[float], weights: Sequence[float]):
+    def __init__(self, thresholds: Sequence[float] | ArrayLike, weights: Sequence[float] | ArrayLike):
         self.thresholds, self.weights = check_thresholds(thresholds, weights)
-        self._x: np.ndarray | None = None
+        self._x: FloatArray | None = None
         self._buf_u = np.empty(1)
         self._buf_y = np.empty(1)
 
-    @property
-    def n_operators(self) -> int:
-        return self.thresholds.size
+    def __repr__(self) -> str:
+        return f"PrandtlIshlinskii({self.thresholds.tolist()!r}, {self.weights.tolist()!r})"
 
     @property
-    def state(self) -> np.ndarray | None:
+    def n_operators(self) -> int:
+        """Number of play operators ``N``."""
+        return int(self.thresholds.size)
+
+    @property
+    def state(self) -> FloatArray | None:
         """Play outputs ``x`` [V] (a copy), or ``None`` in the virgin state."""
         return None if self._x is None else self._x.copy()
 
     @state.setter
-    def state(self, x) -> None:
+    def state(self, x: ArrayLike | None) -> None:
         if x is None:
             self._x = None
             return
@@ -311,25 +342,43 @@ class PrandtlIshlinskii:
         """Current output ``sum_j w_j x_j`` [m] (0 in the virgin state)."""
         return 0.0 if self._x is None else float(self.weights @ self._x)
 
-    def simulate(self, u, state=None) -> np.ndarray:
+    @overload
+    def simulate(
+        self, u: ArrayLike, state: ArrayLike | None = ..., *, return_state: Literal[False] = ...
+    ) -> FloatArray: ...
+
+    @overload
+    def simulate(
+        self, u: ArrayLike, state: ArrayLike | None = ..., *, return_state: Literal[True]
+    ) -> tuple[FloatArray, FloatArray | None]: ...
+
+    def simulate(
+        self, u: ArrayLike, state: ArrayLike | None = None, *, return_state: bool = False
+    ) -> FloatArray | tuple[FloatArray, FloatArray | None]:
         """Output [m] for the input samples ``u`` [V], from ``state`` (default: virgin).
 
-        Does not touch the streaming state of ``step``.
+        With ``return_state=True`` also the play outputs after the last sample (as scipy's
+        ``lfilter`` returns ``zf``), to continue with ``simulate(u2, state=x)``; ``None`` (still
+        virgin) for an empty ``u`` from the virgin state. Does not touch the streaming state of
+        ``step``.
         """
         a = _as_input(u)
+        x: FloatArray | None = None if state is None else np.array(state, float)
         if a.size == 0:
-            return np.empty(0)
-        x = virgin_state(a[0], self.thresholds) if state is None else np.array(state, float)
-        out = np.empty(a.size)
-        _pi_kernel(a, self.thresholds, self.weights, x, out)
-        return out
+            out: FloatArray = np.empty(0)
+        else:
+            if x is None:
+                x = virgin_state(a[0], self.thresholds)
+            out = np.empty(a.size)
+            _pi_kernel(a, self.thresholds, self.weights, x, out)
+        return (out, x) if return_state else out
 
-    def plays(self, u, state=None) -> np.ndarray:
-        """Outputs of every play operator, shape ``(len(u), N)``."""
+    def plays(self, u: ArrayLike, state: ArrayLike | None = None) -> FloatArray:
+        """Outputs of every play operator [V], shape ``(len(u), N)`` (``(0, N)`` for no samples)."""
         a = _as_input(u)
-        x = virgin_state(a[0], self.thresholds) if state is None else np.array(state, float)
-        out = np.empty((a.size, self.n_operators))
+        out: FloatArray = np.empty((a.size, self.n_operators))
         if a.size:
+            x = virgin_state(a[0], self.thresholds) if state is None else np.array(state, float)
             _play_kernel(a, self.thresholds, x, out)
         return out
 
@@ -359,23 +408,27 @@ class HybridMEM:
     Between samples the rate is constant, and the output increment is integrated exactly.
     """
 
-    def __init__(self, thresholds: Sequence[float], weights: Sequence[float]):
+    def __init__(self, thresholds: Sequence[float] | ArrayLike, weights: Sequence[float] | ArrayLike):
         self.thresholds, self.weights = check_thresholds(thresholds, weights)
-        self.p = np.zeros(self.thresholds.size)
+        self.p: FloatArray = np.zeros(self.thresholds.size)
         self.direction = 0.0
 
-    def M(self, p: np.ndarray | None = None) -> float:
+    def __repr__(self) -> str:
+        return f"HybridMEM({self.thresholds.tolist()!r}, {self.weights.tolist()!r})"
+
+    def M(self, p: ArrayLike | None = None) -> float:
         """Mapping eq. (18): ``sum_j w_j m_j(p)`` with ``m_j = 0`` inside ``(-r_j, r_j)``."""
         p = self.p if p is None else np.asarray(p, float)
         r = self.thresholds
         m = ~((-r < p) & (p < r))
         return float(self.weights @ m)
 
-    def reset_map(self, p: np.ndarray) -> np.ndarray:
+    def reset_map(self, p: FloatArray) -> FloatArray:
         """Reset ``f`` of eq. (20) (with ``-r_j``, the paper's ``-r`` being a slip)."""
-        return np.clip(p, -self.thresholds, self.thresholds)
+        out: FloatArray = np.clip(p, -self.thresholds, self.thresholds)
+        return out
 
-    def simulate(self, u, y0: float | None = None) -> np.ndarray:
+    def simulate(self, u: ArrayLike, y0: float | None = None) -> FloatArray:
         """Output [m] of the element driven by the rate of the sampled input ``u`` [V].
 
         Starts from the paper's initial condition at ``u[0]``: momentum ``p = u0 - x0``.
@@ -429,7 +482,8 @@ class InverseFeedforward:
     ``u_min``/``u_max`` [V]: a ``y_d`` that needs a voltage outside this range is not reachable; the
     input is clipped to the range, the internal state follows the clipped input (as the actuator
     will), and the number of clipped samples is counted in ``saturated``. With
-    ``on_saturation="raise"`` a ``ValueError`` is raised instead.
+    ``on_saturation="raise"`` a ``ValueError`` is raised instead, and the state is left as it was
+    before the call.
 
     Initial state (Sec. VI.A): ``u0`` and the momentum ``p0 = u0 - x0`` (default the virgin state
     at ``u0 = 0``, i.e. ``y(0) = 0``); set them with ``set_state``.
@@ -437,14 +491,14 @@ class InverseFeedforward:
 
     def __init__(
         self,
-        thresholds: Sequence[float],
-        weights: Sequence[float],
+        thresholds: Sequence[float] | ArrayLike,
+        weights: Sequence[float] | ArrayLike,
         *,
         method: str = "exact",
-        u_min: float = -np.inf,
-        u_max: float = np.inf,
+        u_min: float = -math.inf,
+        u_max: float = math.inf,
         on_saturation: str = "clip",
-    ):
+    ) -> None:
         self.thresholds, self.weights = check_thresholds(thresholds, weights)
         check_inverse_model(self.thresholds, self.weights)
         if method not in ("exact", "euler"):
@@ -457,6 +511,8 @@ class InverseFeedforward:
         self.u_min = float(u_min)
         self.u_max = float(u_max)
         self.on_saturation = on_saturation
+        if on_saturation == "raise":  # the hot path of "clip" pays nothing for the guard
+            self.step = self._step_guarded  # type: ignore[method-assign]
         self.saturated = 0
         n = self.thresholds.size
         self._exact = np.zeros(1 + n)
@@ -465,7 +521,19 @@ class InverseFeedforward:
         self._buf_out = np.empty(1)
         self.set_state(0.0)
 
-    def set_state(self, u0: float, p0=None) -> None:
+    def __repr__(self) -> str:
+        args = [repr(self.thresholds.tolist()), repr(self.weights.tolist())]
+        if self.method != "exact":
+            args.append(f"method={self.method!r}")
+        if self.u_min != -math.inf:
+            args.append(f"u_min={self.u_min!r}")
+        if self.u_max != math.inf:
+            args.append(f"u_max={self.u_max!r}")
+        if self.on_saturation != "clip":
+            args.append(f"on_saturation={self.on_saturation!r}")
+        return f"InverseFeedforward({', '.join(args)})"
+
+    def set_state(self, u0: float, p0: ArrayLike | None = None) -> None:
         """Set ``u(0)`` [V] and the momentum ``p_ff(0)`` [V] (default: virgin state at ``u0``)."""
         r, w = self.thresholds, self.weights
         if not np.isfinite(u0):
@@ -487,11 +555,10 @@ class InverseFeedforward:
         return float(self._exact[0] if self.method == "exact" else self._euler[0])
 
     @property
-    def momentum(self) -> np.ndarray:
+    def momentum(self) -> FloatArray:
         """Current momentum ``p_ff`` [V]."""
-        if self.method == "exact":
-            return self._exact[0] - self._exact[1:]
-        return self._euler[3:].copy()
+        p: FloatArray = self._exact[0] - self._exact[1:] if self.method == "exact" else self._euler[3:].copy()
+        return p
 
     def output(self) -> float:
         """PI output [m] the feedforward believes it produces now."""
@@ -499,18 +566,22 @@ class InverseFeedforward:
             return float(self.weights @ self._exact[1:])
         return float(self._euler[1])
 
-    def _kernel(self, yd: np.ndarray, out: np.ndarray) -> int:
+    def _kernel(self, yd: FloatArray, out: FloatArray) -> int:
         if self.method == "exact":
             args = (yd, self.thresholds, self.weights, self._exact)
-            return _inverse_kernel(*args, self.u_min, self.u_max, out)
-        return _euler_kernel(yd, self.thresholds, self.weights, self._euler, self.u_min, self.u_max, out)
+            return int(_inverse_kernel(*args, self.u_min, self.u_max, out))
+        return int(_euler_kernel(yd, self.thresholds, self.weights, self._euler, self.u_min, self.u_max, out))
 
-    def run(self, y_d) -> np.ndarray:
+    def run(self, y_d: ArrayLike) -> FloatArray:
         """Feedforward input [V] for the desired output samples ``y_d`` [m], continuing the state."""
         yd = _as_input(y_d)
-        out = np.empty(yd.size)
+        out: FloatArray = np.empty(yd.size)
         if yd.size:
-            self._account(self._kernel(yd, out))
+            saved = self._save() if self.on_saturation == "raise" else None
+            n = self._kernel(yd, out)
+            if n and saved is not None:
+                self._restore(saved)
+            self._account(n)
         return out
 
     def step(self, y_d_k: float) -> float:
@@ -522,6 +593,22 @@ class InverseFeedforward:
         if n:
             self._account(n)
         return float(self._buf_out[0])
+
+    def _step_guarded(self, y_d_k: float) -> float:
+        """``step`` for ``on_saturation="raise"``: the state is put back before the error."""
+        saved = self._save()
+        try:
+            return InverseFeedforward.step(self, y_d_k)
+        except ValueError:
+            self._restore(saved)
+            raise
+
+    def _save(self) -> tuple[FloatArray, FloatArray]:
+        return self._exact.copy(), self._euler.copy()
+
+    def _restore(self, saved: tuple[FloatArray, FloatArray]) -> None:
+        self._exact[:] = saved[0]
+        self._euler[:] = saved[1]
 
     def _account(self, n_clipped: int) -> None:
         if n_clipped and self.on_saturation == "raise":

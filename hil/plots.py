@@ -96,3 +96,101 @@ def error_traces(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def tuning_errors(
+    path: str | Path, steps: list, traces: list[tuple[str, np.ndarray]], dt: float, title: str
+) -> Path:
+    """The error of every tuning experiment, one after another, coloured by the parameter tuned
+    (Fig. 2 and Fig. 7); ``steps`` are ``TuningStep``s, ``traces[i] = (label, e)`` with ``e`` [m]
+    per tick of ``dt`` [s]."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    t0 = 0.0
+    params = sorted({s.parameter for s in steps}, key=lambda p: (len(p), p))
+    colors = {p: plt.cm.tab10(i % 10) for i, p in enumerate(params)}
+    for step, (_, e) in zip(steps, traces, strict=True):
+        t = t0 + np.arange(e.size) * dt
+        ax.plot(t, e * 1e9, color=colors[step.parameter], lw=0.8)
+        t0 = t[-1] + dt
+    for p in params:
+        ax.plot([], [], color=colors[p], label=f"tuning {p}")
+    ax.set_xlabel("experiments, one after another [s]")
+    ax.set_ylabel("e [nm]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def tracking_error(rec) -> np.ndarray | None:
+    """The recording's error [m]: its ``e`` column, else ``y_ref - y``, else ``None``."""
+    if "e" in rec.columns:
+        return np.asarray(rec["e"], float)
+    if "y_ref" in rec.columns:
+        return np.asarray(rec["y_ref"], float) - np.asarray(rec["y"], float)
+    return None
+
+
+def plot_recordings(recordings: dict, out: str | Path, title: str = "") -> Path:
+    """One figure for one or more recordings, overlaid (``recordings[label] = Recording``):
+    ``u``, ``y`` with ``y_ref``, and the error over time; the input-output loop ``y(u)``; the
+    error histogram. Recordings without ``y_ref`` (a CAN log, a raw data set) leave the error
+    panels to the others. Returns the image's path (PNG, or any suffix matplotlib writes)."""
+    if not recordings:
+        raise ValueError("plot_recordings needs at least one recording")
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9))
+    (ax_u, ax_loop), (ax_y, ax_hist), (ax_e, ax_note) = axes
+    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(recordings)}
+    errors = {}
+    for lab, rec in recordings.items():
+        c = colors[lab]
+        t, u, y = rec.t, rec.u, rec.y
+        ax_u.plot(t, u, color=c, lw=0.9, label=lab)
+        ax_y.plot(t, y * 1e6, color=c, lw=0.9, label=f"{lab}: y")
+        if "y_ref" in rec.columns:
+            ax_y.plot(t, rec["y_ref"] * 1e6, color=c, lw=0.9, ls="--", label=f"{lab}: y_ref")
+        ax_loop.plot(u, y * 1e6, color=c, lw=0.8, label=lab)
+        e = tracking_error(rec)
+        if e is not None:
+            ok = np.isfinite(e)
+            errors[lab] = e[ok]
+            ax_e.plot(t[ok], e[ok] * 1e9, color=c, lw=0.8, label=lab)
+    if errors:
+        allv = np.concatenate(list(errors.values())) * 1e9
+        lo, hi = (float(np.min(allv)), float(np.max(allv))) if allv.size else (-1.0, 1.0)
+        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 51)
+        for lab, e in errors.items():
+            ax_hist.hist(e * 1e9, bins=bins, color=colors[lab], alpha=0.5, label=lab)
+    for ax, text in ((ax_e, "no y_ref: no tracking error"), (ax_hist, "no y_ref: no tracking error")):
+        if not errors:
+            ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
+    rows = ["recording            samples   rms e [nm]   max |e| [nm]"]
+    for lab, rec in recordings.items():
+        e = errors.get(lab)
+        rms = f"{np.sqrt(np.mean(e**2)) * 1e9:10.2f}" if e is not None and e.size else "         -"
+        mx = f"{np.max(np.abs(e)) * 1e9:12.2f}" if e is not None and e.size else "           -"
+        rows.append(f"{lab[:20]:20s} {rec.t.size:8d} {rms}   {mx}")
+    ax_note.axis("off")
+    ax_note.text(
+        0.0, 1.0, "\n".join(rows), va="top", family="monospace", fontsize=8, transform=ax_note.transAxes
+    )
+    for ax, xl, yl in (
+        (ax_u, "t [s]", "u [V]"),
+        (ax_y, "t [s]", "y, y_ref [um]"),
+        (ax_e, "t [s]", "e [nm]"),
+        (ax_loop, "u [V]", "y [um]"),
+        (ax_hist, "e [nm]", "ticks"),
+    ):
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.suptitle(title or ", ".join(recordings), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return Path(out)

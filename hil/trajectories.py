@@ -121,6 +121,16 @@ def demagnetise(amplitude: float, cycles: int, period: float, dt: float = 1e-3) 
     return Trajectory(t, y, "demagnetise")
 
 
+def demagnetised(traj: Trajectory, cycles: int, period: float, dt: float = 1e-3) -> Trajectory:
+    """``traj`` after a ``demagnetise`` prefix of ``cycles`` periods [s] at the amplitude of
+    ``traj``'s largest excursion, so that it starts from a known hysteresis state (``cycles = 0``:
+    ``traj`` itself). The prefix's segments are none; ``traj``'s are shifted behind it."""
+    if not cycles:
+        return traj
+    top = float(np.max(np.abs(traj.y)))
+    return demagnetise(top, cycles, period, dt).then(traj)
+
+
 def from_csv(path: str | Path) -> Trajectory:
     """A reference from a CSV file with columns ``t`` [s] and ``y_ref`` (or ``y``) [m]."""
     p = Path(path)

@@ -1,4 +1,5 @@
-"""The ``hil`` command: ``demo``, ``run``, ``sim``, ``tune``, ``identify``, ``convert``, ``diagnose``.
+"""The ``hil`` command: ``demo``, ``run``, ``sim``, ``tune``, ``identify``, ``convert``, ``diagnose``,
+``monitor``, ``plot``.
 
 One module per subcommand, each with ``add_parser(sub)`` and ``main(args) -> exit code``. Exit codes:
 0 success, 1 a run stopped on a fault, 2 bad input, each error in one line.
@@ -9,10 +10,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil.cli import convert, demo, diagnose, identify, run, sim, tune
+from hil.cli import convert, demo, diagnose, identify, monitor, plot, run, sim, tune
 from hil.errors import BadInput, RunError
 
-COMMANDS = (demo, run, sim, tune, identify, convert, diagnose)
+COMMANDS = (demo, run, sim, tune, identify, convert, diagnose, monitor, plot)
 
 # a plain ValueError from a library call is the caller's bad value too (numpy, argparse types)
 BAD_INPUT = (BadInput, ValueError, FileNotFoundError)

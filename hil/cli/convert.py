@@ -1,23 +1,37 @@
-"""``hil convert``: a real data set (or recording) into a recording in SI units."""
+"""``hil convert``: a recording, CAN log or real data set into a recording (CSV, SI units), a MATLAB
+file (``.mat``) or an ASAM MDF file (``.mf4``), by the output's suffix."""
 
 from __future__ import annotations
 
-from hil.cli.common import trim, window_args
+from pathlib import Path
+
+from hil.cli.common import read_recording, trim, window_args
 
 
 def add_parser(sub) -> None:
-    c = sub.add_parser("convert", help="convert a real data set into a recording (CSV, SI units)")
+    c = sub.add_parser(
+        "convert",
+        help="convert a recording, CAN log or real data set to CSV, MATLAB (.mat) or MDF (.mf4)",
+    )
     c.add_argument("input")
-    c.add_argument("output")
+    c.add_argument("output", help="OUT.csv, OUT.mat or OUT.mf4 (MDF needs the extra piezo-hil[mdf])")
     c.add_argument("--format", help="smarthysteresis or dbo (default: guessed from the name)")
+    c.add_argument("--force", action="store_true", help="overwrite an existing output")
     window_args(c)
     c.set_defaults(fn=main)
 
 
 def main(a) -> int:
-    from hil.datasets import load_dataset, write_recording
+    from hil.export import WRITERS, export_recording
 
-    rec = trim(load_dataset(a.input, a.format), a)
-    path = write_recording(rec, a.output)
+    out = Path(a.output)
+    if out.suffix.lower() not in WRITERS:
+        raise ValueError(f"{out}: unknown output format {out.suffix!r}; known: {', '.join(WRITERS)}")
+    if Path(a.input).resolve() == out.resolve():
+        raise ValueError(f"{out}: the output would overwrite the input")
+    if out.exists() and not a.force:
+        raise ValueError(f"{out}: exists; give --force to overwrite it")
+    rec = trim(read_recording(a.input, a.format), a)
+    path = export_recording(rec, out)
     print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")
     return 0

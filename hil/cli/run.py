@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from hil.cli.common import bus_args, bus_config
 from hil.model import load_model
+
+DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
 
 
 def add_parser(sub) -> None:
@@ -21,6 +24,28 @@ def add_parser(sub) -> None:
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
+    r.add_argument(
+        "--stale-ticks",
+        type=int,
+        default=5,
+        metavar="N",
+        help="stop when no valid encoder frame came for more than N ticks in a row (default 5)",
+    )
+    r.add_argument(
+        "--demag",
+        type=int,
+        default=0,
+        metavar="N",
+        help="start with a decaying sine of N cycles (a known hysteresis state; needs v_min < 0); "
+        "it is part of the recording and the statistics",
+    )
+    r.add_argument(
+        "--plot",
+        nargs="?",
+        const="",
+        metavar="PNG",
+        help="draw the recording at the end (default: the recording's name with .png)",
+    )
     r.add_argument("--json", action="store_true", help="print the statistics as JSON")
     bus_args(r)
     r.set_defaults(fn=main)
@@ -34,12 +59,24 @@ def main(a) -> int:
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate or model.controller.rate
+    if a.stale_ticks < 0:
+        raise ValueError(f"--stale-ticks must be 0 or more, got {a.stale_ticks}")
+    if a.demag < 0:
+        raise ValueError(f"--demag must be 0 or more cycles, got {a.demag}")
+    if a.demag and model.amplifier.v_min >= 0:
+        raise ValueError("--demag needs a bipolar amplifier (the model's v_min < 0)")
     traj = trajectories.by_name(a.trajectory, model, a.duration)
+    duration = a.duration
+    if a.demag:
+        plain = traj.duration
+        traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
+        duration = a.duration + (traj.duration - plain)
     exp = Experiment(
         model,
         traj,
         rate=rate,
-        duration=a.duration,
+        duration=duration,
+        stale_ticks=a.stale_ticks,
         use_feedforward=not a.no_ff,
         bus=bus_config(a),
         sim_model=sim_model,
@@ -47,17 +84,27 @@ def main(a) -> int:
         log=a.log,
         faults=FaultConfig.parse(a.fault) if a.fault else None,
         realtime=True if a.realtime else None,
-        meta={"command": " ".join(sys.argv)},
+        meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
     )
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
+    plot = None
+    if a.plot is not None and res.record is not None and res.stats.ticks >= 2:
+        from hil.plots import plot_recordings
+        from hil.recording import load_recording
+
+        out = Path(a.plot) if a.plot else Path(res.record).with_suffix(".png")
+        plot = str(plot_recordings({Path(res.record).name: load_recording(res.record)}, out))
     if a.json:
-        print(json.dumps({**stats, "record": str(res.record) if res.record else None}, indent=2))
+        print(
+            json.dumps({**stats, "record": str(res.record) if res.record else None, "plot": plot}, indent=2)
+        )
     else:
         print(
             f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
+            + (f"; plot {plot}" if plot else "")
         )
     if stats["ff_saturated"] or stats["clipped"]:
         print(

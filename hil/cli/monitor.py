@@ -1,0 +1,63 @@
+"""``hil monitor``: a live terminal view of the bus, decoded with the DBC."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from hil.cli.common import bus_args, bus_config
+
+CLEAR = "\x1b[H\x1b[J"  # home, clear to the end: plain ANSI, fine over ssh
+
+
+def add_parser(sub) -> None:
+    m = sub.add_parser(
+        "monitor",
+        help="live view of the bus: node state, voltage, position, frame rates, rejections, loop error",
+    )
+    m.add_argument(
+        "--model", help="model file for the encoder's metres per count (default: the default model)"
+    )
+    m.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
+    m.add_argument("--window", type=float, default=1.0, help="span of the rates and error statistics [s]")
+    m.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    m.add_argument(
+        "--once", action="store_true", help="listen for --duration (default 1 s), print one snapshot, exit"
+    )
+    m.add_argument("--json", action="store_true", help="snapshots as JSON (one per line), not the view")
+    bus_args(m)
+    m.set_defaults(fn=main)
+
+
+def main(a) -> int:
+    from hil.bus import open_bus
+    from hil.model import load_model
+    from hil.monitor import Monitor, one_line, render, watch
+
+    for opt in ("interval", "window", "duration"):
+        v = getattr(a, opt)
+        if v is not None and not v > 0:
+            raise ValueError(f"--{opt} must be positive, got {v}")
+    model = load_model(a.model)
+    cfg = bus_config(a)
+    mon = Monitor(resolution=model.encoder.resolution, window=a.window)
+    screen = sys.stdout.isatty() and not a.json and not a.once
+    duration = a.duration if a.duration is not None else (1.0 if a.once else None)
+
+    def show(snap: dict) -> None:
+        if a.json:
+            print(json.dumps(snap), flush=True)
+        elif screen:
+            sys.stdout.write(CLEAR + "\n".join(render(snap)) + f"\n\n{cfg.describe()}   Ctrl-C quits\n")
+            sys.stdout.flush()
+        elif a.once:
+            print("\n".join(render(snap)), flush=True)
+        else:
+            print(one_line(snap), flush=True)
+
+    bus = open_bus(cfg)
+    try:
+        watch(bus, mon, show, interval=a.interval, duration=duration, once=a.once)
+    finally:
+        bus.shutdown()
+    return 0

@@ -1,0 +1,36 @@
+"""``hil plot``: recordings (CSV, CAN logs, the real data sets) as one figure, overlaid."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hil.cli.common import read_recording, trim, window_args
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("plot", help="plot recordings: u, y, y_ref and error over time, the loop, histogram")
+    p.add_argument("recordings", nargs="+", metavar="RECORDING", help="CSV recording, CAN log or data set")
+    p.add_argument("--out", help="image file (default: the first recording's name with .png)")
+    p.add_argument("--format", help="real data set format: smarthysteresis or dbo (default: guessed)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing image")
+    window_args(p)
+    p.set_defaults(fn=main)
+
+
+def main(a) -> int:
+    from hil.plots import plot_recordings
+
+    out = Path(a.out) if a.out else Path(a.recordings[0]).with_suffix(".png")
+    if out.exists() and not a.force:
+        raise ValueError(f"{out}: exists; give --force to overwrite it or --out another file")
+    if any(Path(r).resolve() == out.resolve() for r in a.recordings):
+        raise ValueError(f"--out {out} is one of the recordings")
+    recs = {}
+    for path in a.recordings:
+        label = Path(path).name
+        while label in recs:
+            label += "'"
+        recs[label] = trim(read_recording(path, a.format), a)
+    path = plot_recordings(recs, out)
+    print(f"{path}: {len(recs)} recording(s)")
+    return 0

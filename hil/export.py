@@ -1,0 +1,102 @@
+"""Recordings out to the tools engineers open them with, chosen by the output's suffix:
+``.csv`` (the recording format, with its sidecar), ``.mat`` (MATLAB, scipy's ``savemat``) and
+``.mf4`` / ``.mdf`` (ASAM MDF 4, with ``asammdf``: the optional extra ``piezo-hil[mdf]``).
+
+In a MAT file every column is a variable named as the CSV's column (a column vector, SI units),
+``units`` a struct of the unit of each, and ``meta`` the sidecar as JSON text. In an MDF file each
+column but ``t`` is a channel over the time base ``t`` [s], its unit set.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from hil.errors import BadInput
+from hil.recording import Recording, _jsonable, _units
+
+LOG = logging.getLogger(__name__)
+
+
+def _columns(rec: Recording) -> list[str]:
+    return list(rec.columns)
+
+
+def write_mat(rec: Recording, path: str | Path) -> Path:
+    """A MATLAB ``.mat`` file (v5): one variable per column, ``units`` and ``meta``."""
+    from scipy.io import savemat
+
+    cols = _columns(rec)
+    bad = [c for c in cols if not c.isidentifier() or c in ("units", "meta")]
+    if bad:
+        raise BadInput(f"{path}: column names {bad} cannot be MATLAB variables")
+    doc: dict[str, object] = {c: np.asarray(rec.columns[c], float) for c in cols}
+    doc["units"] = _units(cols)
+    doc["meta"] = json.dumps(_jsonable(rec.meta))
+    savemat(str(path), doc, oned_as="column", do_compression=True)
+    return Path(path)
+
+
+def read_mat(path: str | Path) -> Recording:
+    """Read back a ``.mat`` file written by ``write_mat`` (for checks and round trips)."""
+    from scipy.io import loadmat
+
+    raw = loadmat(str(path), squeeze_me=True, chars_as_strings=True)
+    units = raw.get("units")
+    names = list(units.dtype.names) if units is not None and units.dtype.names else []
+    cols = {n: np.atleast_1d(np.asarray(raw[n], float)) for n in names}
+    meta = json.loads(str(raw["meta"])) if "meta" in raw else {}
+    return Recording(cols, meta, str(path))
+
+
+def write_mdf(rec: Recording, path: str | Path) -> Path:
+    """An ASAM MDF 4 file: each column but ``t`` a channel over ``t`` [s] (needs ``asammdf``)."""
+    try:
+        from asammdf import MDF, Signal
+    except ImportError:
+        raise BadInput(
+            f"{path}: writing MDF needs asammdf: pip install 'piezo-hil[mdf]' (or asammdf)"
+        ) from None
+    units = _units(_columns(rec))
+    t = np.asarray(rec.t, float)
+    mdf = MDF(version="4.10")
+    signals = [
+        Signal(np.asarray(v, float), t, name=c, unit=units.get(c, ""))
+        for c, v in rec.columns.items()
+        if c != "t"
+    ]
+    mdf.append(signals, comment=json.dumps(_jsonable(rec.meta))[:4000])
+    mdf.save(str(path), overwrite=True)
+    mdf.close()
+    return Path(path)
+
+
+def _write_csv(rec: Recording, path: str | Path) -> Path:
+    from hil.datasets import write_recording
+
+    return write_recording(rec, path)
+
+
+# output suffix -> writer (python-can's MESSAGE_WRITERS is the model)
+WRITERS: dict[str, Callable[[Recording, str | Path], Path]] = {
+    ".csv": _write_csv,
+    ".mat": write_mat,
+    ".mf4": write_mdf,
+    ".mdf": write_mdf,
+}
+
+
+def export_recording(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` in the format its suffix names (``.csv``, ``.mat``, ``.mf4``/``.mdf``)."""
+    p = Path(path)
+    writer = WRITERS.get(p.suffix.lower())
+    if writer is None:
+        raise BadInput(f"{p}: unknown output format {p.suffix!r}; known: {', '.join(WRITERS)}")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    out = writer(rec, p)
+    LOG.info("wrote %s (%d samples, columns %s)", out, rec.t.size, ", ".join(rec.columns))
+    return out

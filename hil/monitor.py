@@ -1,0 +1,332 @@
+"""What is on the bus, decoded with the DBC: ``hil monitor``'s model, apart from its display.
+
+``Monitor.feed(msg)`` decodes one frame through the codec by message and signal name (never by
+byte layout), checks it as the loop does (DLC, CRC, rolling counter) and against the DBC's signal
+ranges, and keeps what an engineer at a rig wants to see: the node's state and fault code, its
+output voltage, the position, the frame rate of every id, the rejected frames by reason, the stale
+ticks (commands sent without a valid encoder frame since the previous command, the loop's own
+definition, seen from the bus) and, while a loop publishes ``LoopStatus``, its tracking error.
+``Monitor.snapshot()`` returns all of it as plain data (JSON-able); ``render`` formats a snapshot
+as text. cantools' ``monitor`` is the convention; python-can's ``can.viewer`` shows raw bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import can
+
+from hil import protocol as P
+
+LOG = logging.getLogger(__name__)
+
+REASONS = ("crc", "counter", "dlc", "range")
+
+
+class _Stream:
+    """One CAN id: arrival times within the window, the newest decoded signals."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.stamps: deque[float] = deque()
+        self.count = 0
+        self.last_wall = -math.inf
+        self.signals: dict[str, float] = {}
+
+
+class Monitor:
+    """Decoded state of the bus; ``resolution`` [m/count] turns encoder counts into metres,
+    ``window`` [s] is the span of the frame rates and error statistics."""
+
+    def __init__(self, codec: P.Codec | None = None, resolution: float | None = None, window: float = 1.0):
+        self.codec = codec or P.Codec()
+        self.resolution = resolution
+        self.window = float(window)
+        self.e2e = P.E2EReceiver()
+        self.rejected: Counter[str] = Counter({r: 0 for r in REASONS})
+        self.rejected_by_message: Counter[str] = Counter()
+        self.streams: dict[int, _Stream] = {}
+        self.frames = 0
+        self.unknown = 0
+        self.stale_ticks = 0
+        self.commands = 0
+        self._enc_since_cmd = True
+        self._errors: deque[tuple[float, float]] = deque()
+        self._decoders: dict[int, tuple[str, Callable[[bytes], Any] | None, tuple[str, ...]]] = {}
+        self._ranges: dict[str, dict[str, tuple[float, float]]] = {}
+        for m in self.codec.db.messages:
+            try:
+                fast: Callable[[bytes], Any] | None = self.codec.fast_decoder(m.name)
+            except P.ProtocolError:  # no CRC byte or big-endian: cantools decodes, no CRC check
+                fast = None
+            self._decoders[m.frame_id] = (m.name, fast, self.codec.signal_names(m.name))
+            self._ranges[m.name] = {
+                s.name: (float(s.minimum), float(s.maximum))
+                for s in m.signals
+                if s.minimum is not None and s.maximum is not None and s.name not in ("CRC", "Counter")
+            }
+        self._id = {name: self.codec.message(name).frame_id for name in self.codec.messages}
+        self.started = time.monotonic()
+
+    # ------------------------------------------------------------------ frames
+
+    def _reject(self, reason: str, name: str) -> None:
+        self.rejected[reason] += 1
+        self.rejected_by_message[name] += 1
+
+    def feed(self, msg: can.Message, wall: float | None = None) -> None:
+        """Take one frame (error and remote frames are skipped)."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        self.frames += 1
+        fid = msg.arbitration_id
+        known = self._decoders.get(fid)
+        stream = self.streams.get(fid)
+        if stream is None:
+            stream = self.streams[fid] = _Stream(known[0] if known else f"0x{fid:03X}")
+        stream.count += 1
+        stream.last_wall = time.monotonic() if wall is None else wall
+        st = stream.stamps
+        st.append(float(msg.timestamp))
+        while st and st[-1] - st[0] > self.window:
+            st.popleft()
+        if known is None:
+            self.unknown += 1
+            return
+        name, fast, names = known
+        data = bytes(msg.data)
+        if len(data) != self.codec.message(name).length:
+            self._reject("dlc", name)
+            return
+        if fast is not None:
+            values = fast(data)
+            if values is None:
+                self._reject("crc", name)
+                return
+            sig = dict(zip(names, values, strict=True))
+        else:
+            sig = self.codec.decode(name, data)
+        if "Counter" in sig and not self.e2e.check_counter(fid, int(sig["Counter"])):
+            self.rejected_by_message[name] += 1
+            self.rejected["counter"] = self.e2e.rejected["counter"]
+            return
+        for s, (lo, hi) in self._ranges[name].items():
+            v = sig.get(s)
+            if v is not None and not lo <= v <= hi:
+                self._reject("range", name)
+                return
+        stream.signals = sig
+        if name == "AmpCommand":
+            if self.commands and not self._enc_since_cmd:
+                self.stale_ticks += 1
+            self.commands += 1
+            self._enc_since_cmd = False
+        elif name == "EncoderPosition":
+            if not (sig.get("SignalLost") or sig.get("Overspeed")):
+                self._enc_since_cmd = True
+        elif name == "LoopStatus" and "TrackingError" in sig:
+            er = self._errors
+            er.append((float(msg.timestamp), float(sig["TrackingError"])))
+            while er and er[-1][0] - er[0][0] > self.window:
+                er.popleft()
+
+    def feed_all(self, msgs: Iterable[can.Message]) -> None:
+        """``feed`` each frame."""
+        for m in msgs:
+            self.feed(m)
+
+    # ------------------------------------------------------------------ views
+
+    def _signals(self, name: str) -> dict[str, float]:
+        fid = self._id.get(name)
+        s = self.streams.get(fid) if fid is not None else None
+        return s.signals if s is not None else {}
+
+    def _choice(self, message: str, signal: str, value: float | None) -> str | None:
+        if value is None:
+            return None
+        try:
+            choices = self.codec.message(message).get_signal_by_name(signal).choices or {}
+        except (KeyError, P.ProtocolError):
+            choices = {}
+        return str(choices.get(int(value), int(value)))
+
+    def rates(self, now: float | None = None) -> dict[str, float]:
+        """Frames per second of each id over the window; 0 for an id silent for a window."""
+        now = time.monotonic() if now is None else now
+        out = {}
+        for s in self.streams.values():
+            st = s.stamps
+            span = st[-1] - st[0] if len(st) > 1 else 0.0
+            live = now - s.last_wall <= self.window
+            out[s.name] = (len(st) - 1) / span if (span > 0 and live) else 0.0
+        return out
+
+    def snapshot(self, now: float | None = None) -> dict[str, Any]:
+        """Everything the monitor knows, as plain data (JSON-able; ``None`` where nothing came)."""
+        now = time.monotonic() if now is None else now
+        status = self._signals("AmpStatus")
+        enc = self._signals("EncoderPosition")
+        cmd = self._signals("AmpCommand")
+        hb = self._signals("Heartbeat")
+        loop = self._signals("LoopStatus")
+        counts = enc.get("PositionCounts")
+        errs = [e for _, e in self._errors]
+        rates = self.rates(now)
+        loop_running = bool(errs) and rates.get("LoopStatus", 0.0) > 0
+        return {
+            "elapsed_s": now - self.started,
+            "frames": self.frames,
+            "unknown_frames": self.unknown,
+            "node": {
+                "state": self._choice("AmpStatus", "State", status.get("State")),
+                "fault": self._choice("AmpStatus", "FaultCode", status.get("FaultCode")),
+                "fault_code": _int(status.get("FaultCode")),
+                "output_voltage_V": status.get("OutputVoltage"),
+                "rejected_commands": _int(status.get("RejectedCount")),
+                "protocol_version": _int(hb.get("ProtocolVersion")),
+                "layout_hash_ok": (hb["LayoutHash"] == self.codec.layout_hash)
+                if "LayoutHash" in hb
+                else None,
+                "uptime_s": hb.get("Uptime"),
+            },
+            "command": {
+                "setpoint_V": cmd.get("VoltageSetpoint"),
+                "output_enable": _int(cmd.get("OutputEnable")),
+                "count": self.commands,
+            },
+            "position": {
+                "counts": _int(counts),
+                "m": None if counts is None or self.resolution is None else counts * self.resolution,
+                "signal_lost": _int(enc.get("SignalLost")),
+                "overspeed": _int(enc.get("Overspeed")),
+            },
+            "rates_hz": rates,
+            "rejected": dict(self.rejected),
+            "rejected_by_message": dict(self.rejected_by_message),
+            "stale_ticks": self.stale_ticks,
+            "loop": {
+                "running": loop_running,
+                "tracking_error_m": loop.get("TrackingError"),
+                "reference_m": loop.get("Reference"),
+                "rms_error_m": math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else None,
+                "max_abs_error_m": max(abs(e) for e in errs) if errs else None,
+            },
+            "signals": {s.name: dict(s.signals) for s in self.streams.values() if s.signals},
+        }
+
+
+def _int(v: float | None) -> int | None:
+    return None if v is None else int(v)
+
+
+def _fmt(v: float | None, scale: float = 1.0, spec: str = ".3f", unit: str = "") -> str:
+    if v is None:
+        return "-"
+    x = v * scale
+    return f"{int(x) if spec == 'd' else x:{spec}}{unit}"
+
+
+def _nm(v: float | None) -> str:
+    return _fmt(v, 1e9, ".1f", " nm")
+
+
+def _um(v: float | None) -> str:
+    return _fmt(v, 1e6, ".4f", " um")
+
+
+def render(snap: dict[str, Any]) -> list[str]:
+    """A snapshot as the lines of the terminal view."""
+    n, c, p, lp = snap["node"], snap["command"], snap["position"], snap["loop"]
+    hash_ok = {True: "ok", False: "MISMATCH", None: "-"}[n["layout_hash_ok"]]
+    unknown = f" ({snap['unknown_frames']} of unknown ids)" if snap["unknown_frames"] else ""
+    flags = ("   SIGNAL LOST" if p["signal_lost"] else "") + ("   OVERSPEED" if p["overspeed"] else "")
+    lines = [
+        f"piezo-hil monitor   {snap['elapsed_s']:7.1f} s   {snap['frames']} frames{unknown}",
+        "",
+        f"node      state {n['state'] or '-':9s} fault {n['fault'] or '-'}"
+        f" ({_fmt(n['fault_code'], spec='d')})"
+        f"   protocol {_fmt(n['protocol_version'], spec='d')} layout {hash_ok}"
+        f"   uptime {_fmt(n['uptime_s'], spec='.1f', unit=' s')}",
+        f"output    {_fmt(n['output_voltage_V'], unit=' V'):>14s}"
+        f"   command {_fmt(c['setpoint_V'], unit=' V')}"
+        f" enable {_fmt(c['output_enable'], spec='d')}"
+        f"   node rejected {_fmt(n['rejected_commands'], spec='d')} commands",
+        f"position  {_um(p['m']):>14s}   {_fmt(p['counts'], spec='d')} counts{flags}",
+    ]
+    if lp["tracking_error_m"] is not None:
+        lines.append(
+            f"loop      {'running' if lp['running'] else 'stopped'}   e {_nm(lp['tracking_error_m'])}"
+            f"   rms {_nm(lp['rms_error_m'])}   max {_nm(lp['max_abs_error_m'])}"
+            f"   y_ref {_um(lp['reference_m'])}"
+        )
+    else:
+        lines.append("loop      no LoopStatus frames (no loop running, or it does not publish them)")
+    rej = snap["rejected"]
+    lines += [
+        "rejected  "
+        + "   ".join(f"{r} {rej.get(r, 0)}" for r in REASONS)
+        + f"   stale ticks {snap['stale_ticks']}",
+        "",
+        "frame rates",
+    ]
+    for name, hz in sorted(snap["rates_hz"].items()):
+        lines.append(f"  {name:18s} {hz:9.1f} Hz")
+    lines += ["", "signals"]
+    for name, sig in sorted(snap["signals"].items()):
+        body = "  ".join(f"{k}={_num(v)}" for k, v in sig.items() if k != "CRC")
+        lines.append(f"  {name:18s} {body}")
+    return lines
+
+
+def one_line(snap: dict[str, Any]) -> str:
+    """A snapshot as one line (the view without a terminal)."""
+    n, p, lp = snap["node"], snap["position"], snap["loop"]
+    rates = " ".join(f"{k}={v:.0f}" for k, v in sorted(snap["rates_hz"].items()))
+    rej = ",".join(f"{r}={snap['rejected'].get(r, 0)}" for r in REASONS)
+    return (
+        f"t={snap['elapsed_s']:.1f}s state={n['state']} fault={n['fault']} "
+        f"v_out={_fmt(n['output_voltage_V'])}V y={_fmt(p['m'], 1e6, '.4f')}um "
+        f"e={_fmt(lp['tracking_error_m'], 1e9, '.1f')}nm rates[{rates}] rejected[{rej}] "
+        f"stale={snap['stale_ticks']}"
+    )
+
+
+def _num(v: float) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def watch(
+    bus: can.BusABC,
+    monitor: Monitor,
+    show: Callable[[dict[str, Any]], None],
+    *,
+    interval: float = 0.5,
+    duration: float | None = None,
+    once: bool = False,
+) -> dict[str, Any]:
+    """Feed ``monitor`` from ``bus``; every ``interval`` [s] (or once, after ``duration``) hand a
+    snapshot to ``show``. Returns the last snapshot. Ctrl-C ends it cleanly."""
+    t0 = time.monotonic()
+    end = math.inf if duration is None else t0 + duration
+    next_show = t0 + (duration if once and duration is not None else interval)
+    snap = monitor.snapshot()
+    try:
+        while True:
+            now = time.monotonic()
+            if now >= next_show or now >= end:
+                snap = monitor.snapshot()
+                show(snap)
+                if once or now >= end:
+                    return snap
+                next_show = now + interval
+            msg = bus.recv(timeout=max(0.0, min(next_show, end) - now))
+            if msg is not None:
+                monitor.feed(msg)
+    except KeyboardInterrupt:
+        return snap

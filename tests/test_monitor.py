@@ -1,0 +1,140 @@
+"""``hil monitor``: the snapshot mode against the simulated node and a loop publishing LoopStatus."""
+
+import json
+
+import can
+import numpy as np
+import pytest
+
+from firmware_sim.node import PiezoNode
+from hil import protocol as P
+from hil import trajectories as T
+from hil.bus import BusConfig, drain, open_bus
+from hil.cli import main
+from hil.experiment import Experiment, run
+from hil.model import load_model
+from hil.monitor import Monitor, one_line, render
+from hil.recording import load_recording
+
+MODEL = load_model()
+RES = MODEL.encoder.resolution
+CODEC = P.Codec()
+
+
+@pytest.fixture
+def rig():
+    """A host bus, the node's bus and a listener's bus on one virtual channel."""
+    cfg = BusConfig("virtual", "monitor-rig")
+    buses = [open_bus(cfg), open_bus(cfg, preserve_timestamps=True), open_bus(cfg)]
+    yield buses
+    for b in buses:
+        b.shutdown()
+
+
+def _cmd(bus, volts, counter, enable=1):
+    data = CODEC.encode("AmpCommand", {"VoltageSetpoint": volts, "OutputEnable": enable, "Counter": counter})
+    bus.send(
+        can.Message(arbitration_id=CODEC.message("AmpCommand").frame_id, data=data, is_extended_id=False)
+    )
+
+
+def test_snapshot_equals_what_the_node_sent(rig):
+    host, node_bus, listen = rig
+    node = PiezoNode(MODEL, node_bus, 1e-3, codec=CODEC)
+    mon = Monitor(resolution=RES)
+    sent = []  # every frame the node put on the bus, as the host receives them
+    volts = np.concatenate([np.linspace(0, 180, 150), np.full(50, 180.0)])
+    for k, v in enumerate(volts):
+        _cmd(host, float(v), k & 0xF)
+        node.step()
+        sent += drain(host)
+    mon.feed_all(drain(listen))
+    snap = mon.snapshot()
+    last = {}
+    for m in sent:
+        last[CODEC.by_id[m.arbitration_id].name] = CODEC.decode(CODEC.by_id[m.arbitration_id].name, m.data)
+    assert snap["position"]["counts"] == last["EncoderPosition"]["PositionCounts"]
+    assert snap["position"]["m"] == pytest.approx(last["EncoderPosition"]["PositionCounts"] * RES)
+    assert snap["node"]["output_voltage_V"] == pytest.approx(last["AmpStatus"]["OutputVoltage"])
+    assert snap["node"]["output_voltage_V"] == pytest.approx(node.v_out, abs=1e-3)
+    assert snap["node"]["state"] == "ENABLED" and node.state == P.STATE_ENABLED
+    assert snap["node"]["fault"] == "NONE" and snap["node"]["layout_hash_ok"] is True
+    assert snap["command"]["setpoint_V"] == pytest.approx(180.0) and snap["command"]["count"] == 200
+    # the node's own time stamps: encoder every tick, status every 10 ms, heartbeat every 100 ms
+    assert snap["rates_hz"]["EncoderPosition"] == pytest.approx(1000.0, rel=1e-4)
+    assert snap["rates_hz"]["AmpStatus"] == pytest.approx(100.0, rel=1e-4)
+    assert snap["rates_hz"]["Heartbeat"] == pytest.approx(10.0, rel=1e-4)
+    assert snap["rejected"] == {"crc": 0, "counter": 0, "dlc": 0, "range": 0}
+    assert snap["stale_ticks"] == 0 and snap["loop"]["tracking_error_m"] is None
+    json.dumps(snap)  # plain data
+    text = "\n".join(render(snap))
+    assert "ENABLED" in text and "EncoderPosition" in text
+    assert f"{last['EncoderPosition']['PositionCounts'] * RES * 1e6:.4f} um" in text
+    assert "stale=0" in one_line(snap)
+
+
+def test_rejected_frames_by_reason_and_stale_ticks(rig):
+    host, node_bus, listen = rig
+    node = PiezoNode(MODEL, node_bus, 1e-3, codec=CODEC)
+    mon = Monitor(resolution=RES)
+    enc_id = CODEC.message("EncoderPosition").frame_id
+    good = None
+    for k in range(30):
+        _cmd(host, 10.0, k & 0xF)
+        node.step()
+        good = [m for m in drain(host) if m.arbitration_id == enc_id][-1]
+    bad_crc = bytearray(good.data)
+    bad_crc[0] ^= 0x01
+    # raw value beyond the DBC's [-250, 250] V, with a valid CRC and the next counter
+    cmd = CODEC.message("AmpCommand")
+    raw = bytearray((300_000).to_bytes(3, "little") + bytes([1, 0, 0, 30 & 0xF, 0]))
+    raw[7] = P.frame_crc(cmd, raw)
+    for fid, data in ((enc_id, bad_crc), (enc_id, good.data[:7]), (cmd.frame_id, raw)):
+        host.send(can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=False))
+    # two commands with no encoder frame between them: one stale tick
+    _cmd(host, 10.0, 31 & 0xF)
+    _cmd(host, 10.0, 32 & 0xF)
+    node.step()
+    mon.feed_all(drain(listen))
+    snap = mon.snapshot()
+    assert snap["rejected"] == {"crc": 1, "counter": 0, "dlc": 1, "range": 1}
+    assert snap["rejected_by_message"] == {"EncoderPosition": 2, "AmpCommand": 1}
+    assert snap["stale_ticks"] == 1
+    # the node refused the same command for the same reason
+    assert node.rejected == 1 and node.fault_code == P.FAULT_OUT_OF_RANGE
+
+
+def test_tracking_error_of_a_running_loop(tmp_path):
+    cfg = BusConfig("virtual", "monitor-loop")
+    listen = open_bus(cfg)
+    try:
+        exp = Experiment(
+            MODEL,
+            T.by_name("triangle", MODEL, 0.5),
+            duration=0.5,
+            bus=cfg,
+            record=tmp_path / "run.csv",
+            publish_status=True,
+        )
+        res = run(exp)
+        mon = Monitor(resolution=RES, window=10.0)
+        mon.feed_all(drain(listen))
+    finally:
+        listen.shutdown()
+    snap = mon.snapshot()
+    rec = load_recording(res.record)
+    e_published = rec["e"][9::10]  # LoopStatus every 10 ms at 1 kHz: after ticks 10, 20, ...
+    assert snap["loop"]["tracking_error_m"] == pytest.approx(e_published[-1], abs=1e-10)
+    assert snap["loop"]["reference_m"] == pytest.approx(rec["y_ref"][9::10][-1], abs=1e-9)
+    assert snap["loop"]["max_abs_error_m"] == pytest.approx(np.max(np.abs(e_published)), abs=1e-10)
+    assert snap["loop"]["rms_error_m"] == pytest.approx(np.sqrt(np.mean(e_published**2)), abs=1e-10)
+    assert snap["rejected"] == {"crc": 0, "counter": 0, "dlc": 0, "range": 0}
+    assert snap["command"]["count"] >= res.stats.ticks
+
+
+def test_cli_monitor_once_json(capsys):
+    assert main(["monitor", "--once", "--json", "--duration", "0.05", "--channel", "monitor-cli"]) == 0
+    snap = json.loads(capsys.readouterr().out)
+    assert snap["frames"] == 0 and snap["node"]["state"] is None
+    assert main(["monitor", "--once", "--duration", "0", "--channel", "monitor-cli"]) == 2
+    assert "--duration must be positive" in capsys.readouterr().err

@@ -1,0 +1,120 @@
+"""What a rig shows and keeps: `hil plot` for every input kind, `hil run --plot`, exports that read
+back equal, and the run options `--demag` and `--stale-ticks`."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hil import trajectories as T
+from hil.bus import BusConfig
+from hil.cli import main
+from hil.experiment import Experiment, run
+from hil.export import read_mat
+from hil.model import load_model
+from hil.recording import load_recording
+
+MODEL = load_model()
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One short closed-loop run: its CSV recording and its CAN log."""
+    d = tmp_path_factory.mktemp("rec")
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 0.4),
+        duration=0.4,
+        bus=BusConfig("virtual", "plot-export"),
+        record=d / "run.csv",
+        log=d / "run.asc",
+    )
+    run(exp)
+    return d / "run.csv", d / "run.asc"
+
+
+def _is_png(path):
+    data = path.read_bytes()
+    return data[:8] == PNG and len(data) > 10_000
+
+
+@pytest.mark.parametrize("kind", [pytest.param(0, id="csv"), pytest.param(1, id="can-log")])
+def test_plot_writes_an_image_for_each_input_kind(recorded, tmp_path, kind, capsys):
+    out = tmp_path / "one.png"
+    assert main(["plot", str(recorded[kind]), "--out", str(out)]) == 0
+    assert _is_png(out)
+    assert main(["plot", str(recorded[kind]), "--out", str(out)]) == 2  # no overwrite unless told
+    assert "--force" in capsys.readouterr().err
+
+
+def test_plot_overlays_several_recordings_and_a_data_set(recorded, tmp_path, real_data):
+    out = tmp_path / "overlay.png"
+    dbo = real_data / "dbo_piezo_Model_Vi_Do.dat"
+    paths = [str(recorded[0]), str(recorded[1])] + ([str(dbo)] if dbo.exists() else [])
+    assert main(["plot", *paths, "--out", str(out), "--t-end", "0.3"]) == 0
+    assert _is_png(out)
+
+
+def test_run_plot_writes_the_figure_at_the_end(tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    args = ["run", "--duration", "0.3", "--record", str(rec), "--plot", "--channel", "run-plot"]
+    assert main(args + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["plot"] == str(rec.with_suffix(".png")) and _is_png(rec.with_suffix(".png"))
+
+
+def test_convert_to_mat_reads_back_equal(recorded, tmp_path):
+    out = tmp_path / "run.mat"
+    assert main(["convert", str(recorded[0]), str(out)]) == 0
+    rec = load_recording(recorded[0])
+    back = read_mat(out)
+    assert list(back.columns) == list(rec.columns)
+    for c in rec.columns:
+        np.testing.assert_array_equal(back[c], rec[c])
+    from scipy.io import loadmat
+
+    raw = loadmat(str(out), squeeze_me=True)
+    assert raw["units"]["y"].item() == "m" and raw["units"]["u"].item() == "V"
+    assert raw["u"].shape == rec.u.shape
+    assert json.loads(str(raw["meta"]))["rate_hz"] == rec.meta["rate_hz"]
+
+
+def test_convert_to_mdf_reads_back_equal(recorded, tmp_path):
+    asammdf = pytest.importorskip("asammdf")
+    out = tmp_path / "run.mf4"
+    assert main(["convert", str(recorded[0]), str(out)]) == 0
+    rec = load_recording(recorded[0])
+    with asammdf.MDF(str(out)) as mdf:
+        for c in rec.columns:
+            if c == "t":
+                continue
+            sig = mdf.get(c)
+            np.testing.assert_array_equal(sig.samples, rec[c])
+            np.testing.assert_array_equal(sig.timestamps, rec.t)
+            assert sig.unit == {"u": "V", "u_ff": "V", "u_fb": "V"}.get(c, "m")
+
+
+def test_convert_refuses_unknown_suffix_and_overwrite(recorded, tmp_path, capsys):
+    assert main(["convert", str(recorded[0]), str(tmp_path / "x.xlsx")]) == 2
+    assert "unknown output format" in capsys.readouterr().err
+    assert main(["convert", str(recorded[0]), str(recorded[0])]) == 2
+    assert "overwrite the input" in capsys.readouterr().err
+
+
+def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
+    rec = tmp_path / "d.csv"
+    args = ["run", "--duration", "0.3", "--record", str(rec), "--json", "--channel", "run-demag"]
+    assert main(args + ["--demag", "3"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["ticks"] == 300 + 3 * 50  # three 50 ms cycles first
+    r = load_recording(rec)
+    assert r.meta["demag_cycles"] == 3
+    prefix = r["y_ref"][:150]
+    assert prefix.min() < 0 < prefix.max() and abs(prefix[-1]) < 0.1 * prefix.max()
+    # a lost frame now and then: tolerated with the default, a stop with --stale-ticks 0
+    lossy = ["run", "--duration", "0.5", "--record", str(tmp_path / "s.csv"), "--fault", "drop=0.05"]
+    assert main(lossy + ["--channel", "run-stale-a"]) == 0
+    assert main(lossy + ["--channel", "run-stale-b", "--stale-ticks", "0"]) == 1
+    assert "no valid encoder frame for 1 ticks" in capsys.readouterr().err
+    assert main(args + ["--demag", "-1"]) == 2
