@@ -19,39 +19,44 @@ The tuner only talks to the bus: on the in-process virtual bus the simulated act
 
 from __future__ import annotations
 
-import json
+import logging
 import math
 import warnings
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hil.bus import BusConfig, BusError
+from hil import plots
 from hil.control import HysteresisFeedforward, SpringFeedforward
 from hil.errors import TuningError
-from hil.experiment import Experiment, run
 from hil.hysteresis import check_inverse_model, check_thresholds
-from hil.loop import LoopError
-from hil.model import Controller, Model, load_model
-from hil.trajectories import Trajectory, demagnetise, piecewise_constant, settle_time, staircase
+from hil.model import Controller, Model
+from hil.searches import manual_search, secant_search
+from hil.trajectories import piecewise_constant, settle_time, staircase
+from hil.tuning_runner import Runner, TuningStep
 
+LOG = logging.getLogger(__name__)
 
-@dataclass
-class TuningStep:
-    """One closed-loop experiment: the parameter under test, its value, the asymptotic errors."""
-
-    index: int
-    parameter: str
-    value: float
-    errors: list[float]
-    score: float  # the signed asymptotic error the procedure judges [m or -]
-    record: str | None = None
+__all__ = [
+    "Runner",
+    "TuningStep",
+    "TuningResult",
+    "TuningError",
+    "tune_spring",
+    "tune_hysteresis",
+    "validate",
+    "asymptotic_errors",
+    "tuning_controller",
+    "equidistant_thresholds",
+    "spring_defaults",
+]
 
 
 @dataclass
 class TuningResult:
+    """What a tuning run found: ``c`` (Procedure 1) or ``thresholds`` and ``weights``
+    (Procedure 2), every step, and the files written."""
+
     kind: str
     mode: str
     experiments: int
@@ -63,6 +68,7 @@ class TuningResult:
     plot: str | None = None
 
     def summary(self) -> dict:
+        """The result as ``tuning.json`` and ``hil tune --json`` give it."""
         out = {"kind": self.kind, "mode": self.mode, "experiments": self.experiments}
         if self.c is not None:
             out["c"] = self.c
@@ -99,170 +105,33 @@ def tuning_controller(model: Model, stiffness: float, gamma: float = 0.3) -> Con
     return replace(ctl, beta=min(ctl.beta, beta))
 
 
-class Runner:
-    """Runs and records the experiments of one tuning run; writes ``tuning.json`` after each."""
-
-    def __init__(
-        self,
-        model: Model,
-        out_dir: str | Path,
-        *,
-        bus: BusConfig | None = None,
-        sim_model: Model | None = None,
-        rate: float | None = None,
-        log: bool = False,
-        progress: bool = True,
-        seed: int = 0,
-        kind: str = "tuning",
-        faults=None,
-    ):
-        self.model = model
-        self.out = Path(out_dir)
-        (self.out / "experiments").mkdir(parents=True, exist_ok=True)
-        self.bus = bus or BusConfig()
-        # on the virtual bus the simulated actuator is the default model unless told otherwise,
-        # never the host's guess
-        self.sim_model = sim_model if sim_model is not None else load_model()
-        self.rate = rate or model.controller.rate
-        self.log = log
-        self.seed = seed
-        self.kind = kind
-        self.faults = faults  # fault injection on the simulated node (tests, rehearsals)
-        self.steps: list[TuningStep] = []
-        self.traces: list[tuple[str, np.ndarray]] = []
-        self._bar = None
-        if progress:
-            from tqdm import tqdm
-
-            self._bar = tqdm(desc=f"{kind} experiments", unit="exp", leave=False)
-
-    def __call__(self, traj: Trajectory, ff, controller: Controller, parameter: str, value: float):
-        """One experiment; returns ``(dt, e)``."""
-        k = len(self.steps) + 1
-        name = f"{k:04d}_{parameter}"
-        rec = self.out / "experiments" / f"{name}.csv"
-        model = replace(self.model, controller=controller)
-        exp = Experiment(
-            model,
-            traj,
-            rate=self.rate,
-            feedforward=ff,
-            bus=self.bus,
-            sim_model=self.sim_model,
-            record=rec,
-            log=(self.out / "experiments" / f"{name}.blf") if self.log else None,
-            seed=self.seed + k,
-            faults=self.faults,
-            meta={"tuning": self.kind, "parameter": parameter, "value": value},
-        )
-        try:
-            res = run(exp)
-        except (LoopError, BusError) as exc:
-            self.save()
-            raise TuningError(
-                f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
-                f"experiments already done are in {self.out}"
-            ) from exc
-        if self._bar is not None:
-            self._bar.update(1)
-        return 1.0 / self.rate, res.e, str(rec)
-
-    def record(self, step: TuningStep, e: np.ndarray) -> None:
-        self.steps.append(step)
-        self.traces.append((f"{step.parameter} = {step.value:.4g}", e))
-        self.save()
-
-    def save(self, **extra) -> None:
-        doc = {"kind": self.kind, "steps": [asdict(s) for s in self.steps], **extra}
-        (self.out / "tuning.json").write_text(json.dumps(doc, indent=2))
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-
-
-# --------------------------------------------------------------------------- searches
-
-
-def _manual(
-    evaluate: Callable[[float], float], start: float, step: float, lower: float, limit: int, refine: int = 2
-):
-    # ``lower``: values at or below it are never tried (weights stay positive)
-    """Fixed steps from ``start`` by ``step`` until ``|error|`` grows again; the best value wins.
-
-    With ``refine`` > 0 the engineer's usual next move follows: from the best value, step ten times
-    finer towards the sign change of the error, again until it grows; ``refine`` times.
-    """
-    seen: list[tuple[float, float]] = []  # (value, signed error)
-    v, n = start, 0
-    for level in range(refine + 1):
-        prev = math.inf
-        grew = False
-        while n < limit:
-            err = evaluate(v)
-            n += 1
-            seen.append((v, err))
-            if abs(err) > prev:
-                grew = True
-                break
-            prev = abs(err)
-            v_next = v + step
-            if v_next <= lower:
-                break
-            v = v_next
-        best_v, best_e = min(seen, key=lambda p: abs(p[1]))
-        if not grew and level == 0:
-            warnings.warn(
-                f"the error did not grow again within {limit} experiments or before the limit "
-                f"{lower:.4g}: the best value seen is kept; start further away or take larger steps",
-                stacklevel=3,
-            )
-        if level == refine or n >= limit or best_e == 0.0 or len(seen) < 2:
-            return best_v
-        (v0, e0), (v1, e1) = seen[-2], seen[-1]
-        slope = (e1 - e0) / (v1 - v0) if v1 != v0 else 0.0
-        if slope == 0.0:
-            return best_v
-        direction = -math.copysign(1.0, best_e) * math.copysign(1.0, slope)
-        step = direction * abs(step) / 10.0
-        v = best_v + step
-    return min(seen, key=lambda p: abs(p[1]))[0]
-
-
-def _secant(evaluate, v0: float, v1: float, tol: float, lo: float, hi: float, limit: int = 8):
-    """Secant search for the zero of the (linear) asymptotic error."""
-    e0 = evaluate(v0)
-    e1 = evaluate(v1)
-    seen = [(abs(e0), v0), (abs(e1), v1)]
-    for _ in range(limit):
-        if abs(e1) <= tol or e1 == e0:
-            break
-        v2 = v1 - e1 * (v1 - v0) / (e1 - e0)
-        v2 = min(max(v2, lo), hi)
-        if abs(v2 - v1) <= 1e-4 * abs(v1):
-            break
-        v0, e0, v1 = v1, e1, v2
-        e1 = evaluate(v1)
-        seen.append((abs(e1), v1))
-    return min(seen)[1]
-
-
 # --------------------------------------------------------------------------- Procedure 1
+
+
+def spring_defaults(model: Model) -> tuple[float, float]:
+    """Procedure 1's default ``(step, amplitude)``: a step of 2 % of the model's ``1/k`` [V/m]
+    and steps of 30 % of the stroke at ``v_max`` [m], with ``k`` the sum of the model's weights."""
+    k = float(np.sum(model.weights))
+    return 0.02 / k, 0.3 * k * model.amplifier.v_max
 
 
 def tune_spring(
     runner: Runner,
     *,
-    step: float,
-    amplitude: float,
+    step: float | None = None,
+    amplitude: float | None = None,
     mode: str = "manual",
     c0: float = 0.0,
     hold: float | None = None,
     stiffness_guess: float | None = None,
     max_experiments: int = 400,
 ) -> TuningResult:
-    """Procedure 1: tune ``c`` of ``F = c`` [V/m] on a spring, by fixed ``step`` or the secant."""
+    """Procedure 1: tune ``c`` of ``F = c`` [V/m] on a spring, by fixed ``step`` [V/m] or the
+    secant, on steps of ``amplitude`` [m] (defaults: ``spring_defaults(runner.model)``)."""
     model = runner.model
+    d_step, d_amp = spring_defaults(model)
+    step = d_step if step is None else step
+    amplitude = d_amp if amplitude is None else amplitude
     k_guess = stiffness_guess or float(np.sum(model.weights))
     ctl = tuning_controller(model, k_guess)
     min_hold = settle_time(ctl.alpha, ctl.beta, k_guess)
@@ -281,10 +150,10 @@ def tune_spring(
         return score
 
     if mode == "manual":
-        c = _manual(evaluate, c0, step, -math.inf, max_experiments)
+        c = manual_search(evaluate, c0, step, -math.inf, max_experiments)
     elif mode == "auto":
         tol = 0.5 * model.encoder.resolution / abs(amplitude)
-        c = _secant(evaluate, c0, c0 + step, tol, -math.inf, math.inf)
+        c = secant_search(evaluate, c0, c0 + step, tol, -math.inf, math.inf)
     else:
         raise ValueError(f"mode must be 'manual' or 'auto', got {mode!r}")
     tuned = replace(model, thresholds=[0.0], weights=[1.0 / c] if c > 0 else model.weights)
@@ -323,8 +192,8 @@ def tune_hysteresis(
 
     ``demag_cycles``: each experiment first runs a decaying sine of that many cycles, which brings
     the actuator's memory (left by the previous experiment) back near the virgin state the
-    staircase assumes. Default: 10 on a real bus, 0 on the simulator (a new node starts virgin).
-    Needs a bipolar amplifier (``v_min < 0``)."""
+    staircase assumes. Default: the runner's ``demag_cycles`` (10 on a real bus, 0 on the
+    simulator, where a new node starts virgin). Needs a bipolar amplifier (``v_min < 0``)."""
     model = runner.model
     v_max = model.amplifier.v_max
     if thresholds is None:
@@ -340,12 +209,13 @@ def tune_hysteresis(
             f"threshold {r[-1]} V is not below v_max = {v_max} V: the amplifier cannot reach "
             "the section of that operator"
         )
-    if demag_cycles is None:
-        demag_cycles = 0 if runner.bus.resolved().interface == "virtual" else 10
-    if demag_cycles and model.amplifier.v_min >= 0:
+    if demag_cycles is not None:
+        if demag_cycles < 0:
+            raise ValueError(f"demag_cycles must be 0 or more, got {demag_cycles}")
+        runner.demag_cycles = int(demag_cycles)
+    if runner.demag_cycles and model.amplifier.v_min >= 0:
         warnings.warn("demagnetisation needs a bipolar amplifier (v_min < 0): skipped", stacklevel=2)
-        demag_cycles = 0
-    runner.demag_cycles = demag_cycles
+        runner.demag_cycles = 0
     while True:
         res = _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_weight)
         if grow_to is None or target_rms is None:
@@ -376,7 +246,7 @@ def validate(runner: Runner, res: TuningResult, hold: float | None = None) -> fl
     hold = hold or settle_time(ctl.alpha, ctl.beta, float(w[0]))
     errs = []
     for m in (0.25, 0.75):
-        traj = _with_demag(runner, staircase(r, w, a.v_max, hold, r.size, m), hold)
+        traj = runner.with_demag(staircase(r, w, a.v_max, hold, r.size, m), hold)
         ff = HysteresisFeedforward(r, w, a.v_min, a.v_max)
         dt, e, rec = runner(traj, ff, ctl, "validate", m)
         errs_m = asymptotic_errors(e, dt, traj.segments[-r.size :])
@@ -419,7 +289,7 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
         def evaluate(wj: float) -> float:
             trial = w.copy()
             trial[j] = wj
-            traj = _with_demag(runner, staircase(r, trial, v_max, hold, j + 1, margin), hold)
+            traj = runner.with_demag(staircase(r, trial, v_max, hold, j + 1, margin), hold)
             ff = HysteresisFeedforward(r, trial, a.v_min, a.v_max)
             dt, e, rec = runner(traj, ff, ctl, f"w{j + 1}", wj)
             errs = asymptotic_errors(e, dt, traj.segments[-(j + 1) :])
@@ -433,9 +303,9 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
         evaluate = evaluate_factory(j)
         s = w[j]
         if mode == "manual":
-            w[j] = _manual(evaluate, s, -step_fraction * s, 0.0, max_per_weight)
+            w[j] = manual_search(evaluate, s, -step_fraction * s, 0.0, max_per_weight)
         elif mode == "auto":
-            w[j] = _secant(evaluate, s, 0.6 * s, 0.5 * res_m, 1e-3 * s, 10 * s)
+            w[j] = secant_search(evaluate, s, 0.6 * s, 0.5 * res_m, 1e-3 * s, 10 * s)
         else:
             raise ValueError(f"mode must be 'manual' or 'auto', got {mode!r}")
     tuned = replace(model, thresholds=r.tolist(), weights=w.tolist())
@@ -446,14 +316,6 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _with_demag(runner: Runner, traj: Trajectory, hold: float) -> Trajectory:
-    cycles = getattr(runner, "demag_cycles", 0)
-    if not cycles:
-        return traj
-    top = float(np.max(np.abs(traj.y)))
-    return demagnetise(top, cycles, max(hold, 0.05), 1.0 / runner.rate).then(traj)
 
 
 def _check_hold(hold: float, min_hold: float) -> None:
@@ -476,32 +338,8 @@ def _finish(runner: Runner, res: TuningResult, tuned: Model | None, title: str) 
     runner.close()
     if tuned is not None:
         res.model_file = str(tuned.save(runner.out / "tuned_model.toml"))
-    res.plot = str(_plot(runner, title))
+    path = runner.out / "tuning_errors.png"
+    res.plot = str(plots.tuning_errors(path, runner.steps, runner.traces, 1.0 / runner.rate, title))
+    LOG.info("tuning %s: %d experiments, result in %s", res.kind, res.experiments, runner.out)
     runner.save(result=res.summary())
     return res
-
-
-def _plot(runner: Runner, title: str) -> Path:
-    from hil.plots import plt
-
-    fig, ax = plt.subplots(figsize=(8, 3.8))
-    t0 = 0.0
-    dt = 1.0 / runner.rate
-    params = sorted({s.parameter for s in runner.steps}, key=lambda p: (len(p), p))
-    colors = {p: plt.cm.tab10(i % 10) for i, p in enumerate(params)}
-    for step, (_, e) in zip(runner.steps, runner.traces, strict=True):
-        t = t0 + np.arange(e.size) * dt
-        ax.plot(t, e * 1e9, color=colors[step.parameter], lw=0.8)
-        t0 = t[-1] + dt
-    for p in params:
-        ax.plot([], [], color=colors[p], label=f"tuning {p}")
-    ax.set_xlabel("experiments, one after another [s]")
-    ax.set_ylabel("e [nm]")
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = runner.out / "tuning_errors.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -2,6 +2,7 @@ import os
 from pathlib import Path
 
 import pytest
+from can.interfaces import virtual
 from hypothesis import settings
 
 settings.register_profile("ci", max_examples=60, deadline=None)
@@ -29,3 +30,14 @@ def real_data() -> Path:
     if not REAL_DATA.is_dir():
         pytest.skip(f"real data not found at {REAL_DATA}")
     return REAL_DATA
+
+
+@pytest.fixture(autouse=True)
+def every_bus_shut_down():
+    """Fail a test that leaves a python-can virtual bus open (python-can's own test suite does
+    this): every bus a test opens, directly or through an experiment, must be shut down."""
+    yield
+    with virtual.channels_lock:
+        leaked = {ch: len(q) for ch, q in virtual.channels.items() if q}
+        virtual.channels.clear()  # the next test starts clean either way
+    assert not leaked, f"virtual CAN buses left open (channel: count): {leaked}"

@@ -84,3 +84,38 @@ def test_package_exports_the_main_names():
     assert hil.PrandtlIshlinskii is PrandtlIshlinskii
     with pytest.raises(AttributeError):
         hil.no_such_name  # noqa: B018
+
+
+def test_searches_find_the_zero_of_a_linear_error():
+    from hil.searches import manual_search, secant_search
+
+    tried = []
+
+    def error(v):  # the asymptotic error is linear in the tuned value (eq. (4))
+        tried.append(v)
+        return 0.3 * (1.0 - v / 7.3)
+
+    v = manual_search(error, 0.0, 0.5, -math.inf, 200, refine=2)
+    assert abs(v - 7.3) <= 0.5 / 100 + 1e-12 and len(tried) < 60
+    tried.clear()
+    assert secant_search(error, 0.0, 0.5, 1e-9, -100, 100) == pytest.approx(7.3, abs=1e-6)
+    assert len(tried) <= 4
+
+
+def test_runner_demag_is_a_field_with_a_bus_default(tmp_path):
+    from hil.bus import BusConfig
+    from hil.model import load_model
+    from hil.trajectories import step
+    from hil.tuning import Runner, spring_defaults
+
+    model = load_model()
+    sim = Runner(model, tmp_path / "a", bus=BusConfig("virtual", "x"), progress=False)
+    rig = Runner(model, tmp_path / "b", bus=BusConfig("socketcan", "can0"), progress=False)
+    assert (sim.demag_cycles, rig.demag_cycles) == (0, 10)
+    told = Runner(model, tmp_path / "c", bus=BusConfig("virtual", "x"), progress=False, demag_cycles=4)
+    traj = step(1e-6, 0.2)
+    assert sim.with_demag(traj, 0.1) is traj
+    longer = told.with_demag(traj, 0.1)
+    assert longer.duration == pytest.approx(traj.duration + 4 * 0.1, abs=2e-3)
+    k = sum(model.weights)
+    assert spring_defaults(model) == pytest.approx((0.02 / k, 0.3 * k * model.amplifier.v_max))

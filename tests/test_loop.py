@@ -74,9 +74,17 @@ def test_clipping_recorded_and_antiwindup(tmp_path):
 @pytest.mark.parametrize(
     "fault, check",
     [
-        ("drop=0.05", lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES),
-        ("corrupt=0.05", lambda s: s.rejected.get("crc", 0) > 20 and s.max_abs_error_m < 100 * RES),
-        ("delay=0.002", lambda s: s.max_abs_error_m > 4 * RES),
+        pytest.param(
+            "drop=0.05",
+            lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES,
+            id="drop-counted-as-counter",
+        ),
+        pytest.param(
+            "corrupt=0.05",
+            lambda s: s.rejected.get("crc", 0) > 20 and s.max_abs_error_m < 100 * RES,
+            id="corrupt-counted-as-crc",
+        ),
+        pytest.param("delay=0.002", lambda s: s.max_abs_error_m > 4 * RES, id="delay-shows-in-error"),
     ],
 )
 def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):

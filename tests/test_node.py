@@ -111,9 +111,15 @@ def test_watchdog_disables_and_latches_until_enable_edge(host):
 @pytest.mark.parametrize(
     "make, code",
     [
-        (lambda h: h.send(300.0, data=bytes(h.enc(VoltageSetpoint=0.0, Counter=0)[:7])), P.FAULT_BAD_DLC),
-        (lambda h: h.send(data=bytes([0, 0, 0, 1, 0, 0, 0, 0x55])), P.FAULT_BAD_CRC),
-        (lambda h: h.send(10.0, counter=9), P.FAULT_BAD_COUNTER),
+        pytest.param(
+            lambda h: h.send(300.0, data=bytes(h.enc(VoltageSetpoint=0.0, Counter=0)[:7])),
+            P.FAULT_BAD_DLC,
+            id="short-frame",
+        ),
+        pytest.param(
+            lambda h: h.send(data=bytes([0, 0, 0, 1, 0, 0, 0, 0x55])), P.FAULT_BAD_CRC, id="bad-crc"
+        ),
+        pytest.param(lambda h: h.send(10.0, counter=9), P.FAULT_BAD_COUNTER, id="counter-jump"),
     ],
 )
 def test_bad_commands_rejected_and_shown_in_status(host, make, code):

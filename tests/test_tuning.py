@@ -47,6 +47,7 @@ def test_staircase_activates_one_more_operator_per_level():
     assert len(staircase(r, TRUE_W, MODEL.amplifier.v_max, 0.1, upto=2).segments) == 3  # rest + 2 levels
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["manual", "auto"])
 def test_procedure1_spring_lands_within_one_step(tmp_path, mode):
     k = 3.7e-8  # m/V: a linear spring (one operator with r = 0)
@@ -60,6 +61,7 @@ def test_procedure1_spring_lands_within_one_step(tmp_path, mode):
         assert res.experiments <= 5
 
 
+@pytest.mark.slow
 def test_procedure2_manual_recovers_weights_within_2pct(tmp_path):
     res = tune_hysteresis(_runner(tmp_path, "p2m", _guess()), mode="manual", step_fraction=0.02)
     err = np.abs(np.array(res.weights) / TRUE_W - 1)
@@ -74,6 +76,7 @@ def test_procedure2_manual_recovers_weights_within_2pct(tmp_path):
     assert auto.experiments * 3 <= res.experiments, (auto.experiments, res.experiments)
 
 
+@pytest.mark.slow
 def test_procedure2_with_encoder_noise_within_5pct(tmp_path):
     noisy = copy.deepcopy(MODEL)
     noisy.encoder.noise = 2e-9
@@ -82,6 +85,7 @@ def test_procedure2_with_encoder_noise_within_5pct(tmp_path):
     assert np.all(err < 0.05), err
 
 
+@pytest.mark.slow
 def test_procedure2_grows_n_when_not_good_enough(tmp_path):
     # a rig with 8 operators; tuning starts with 2 and must grow (step 6)
     rig = replace(MODEL, thresholds=[i * 31.25 for i in range(8)], weights=(np.ones(8) * 0.6e-8).tolist())
@@ -116,6 +120,7 @@ def test_faulted_node_during_tuning_keeps_done_experiments(tmp_path):
     assert len(list((tmp_path / "fault" / "experiments").glob("*.csv"))) == len(doc["steps"]) + 1
 
 
+@pytest.mark.slow
 def test_cli_tune_json(tmp_path, capsys):
     code = main(
         [
@@ -193,6 +198,7 @@ def test_cli_identify_and_convert(tmp_path, capsys, real_data):
     assert "missing column 'y'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_demagnetising_prefix_keeps_the_result(tmp_path):
     """On a rig each experiment starts with a decaying sine that wipes the memory the previous one
     left; on the simulator (a fresh, virgin node each time) it must not spoil the result."""

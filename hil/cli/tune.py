@@ -57,12 +57,11 @@ def main(a) -> int:
         log=a.log,
         progress=not a.no_progress,
         kind=a.what,
+        demag_cycles=a.demag,
     )
     try:
         if a.what == "spring":
-            step = a.step if a.step is not None else 0.02 / float(sum(model.weights))
-            amp = a.amplitude or 0.3 * float(sum(model.weights)) * model.amplifier.v_max
-            res = tune_spring(runner, step=step, amplitude=amp, mode=a.mode, hold=a.hold)
+            res = tune_spring(runner, step=a.step, amplitude=a.amplitude or None, mode=a.mode, hold=a.hold)
             out = {"c": res.c, "experiments": res.experiments}
         else:
             res = tune_hysteresis(
@@ -75,7 +74,6 @@ def main(a) -> int:
                 hold=a.hold,
                 grow_to=a.grow_to,
                 target_rms=a.target_rms,
-                demag_cycles=a.demag,
             )
             out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
     finally:
