@@ -7,6 +7,7 @@ The rest of the code only sees ``can.BusABC``: the virtual interface in tests an
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
@@ -28,7 +29,7 @@ class BusConfig:
         interface, channel, bitrate = self.interface, self.channel, self.bitrate
         if interface is None:
             try:
-                cfg = can.util.load_config()
+                cfg: dict[str, Any] = dict(can.util.load_config())
             except Exception:  # a broken user config must not hide the virtual default
                 cfg = {}
             interface = cfg.get("interface")
@@ -71,7 +72,7 @@ def open_bus(config: BusConfig | None = None, **kwargs) -> can.BusABC:
 
 def drain(bus: can.BusABC) -> list[can.Message]:
     """All frames waiting on ``bus`` now, error and remote frames filtered out."""
-    out = []
+    out: list[can.Message] = []
     recv = bus.recv
     try:
         while True:

@@ -32,7 +32,7 @@ RIG_NOISE = 1.0e-9  # m rms
 def default_rig() -> Model:
     """The default actuator plus creep, a resonance and encoder noise."""
     rig = copy.deepcopy(load_model())
-    rig.effects = copy.deepcopy(RIG_EFFECTS)
+    rig.effects = copy.deepcopy(RIG_EFFECTS)  # type: ignore[arg-type]
     rig.encoder.noise = RIG_NOISE
     return rig
 
@@ -92,6 +92,7 @@ def compare(
     # (c) Procedure 2 on the same rig
     runner = Runner(host, out / "procedure2", bus=bus, sim_model=rig, progress=progress)
     tuned = tune_hysteresis(runner, thresholds=r, mode=mode)
+    assert tuned.weights is not None  # Procedure 2 always returns weights
     cases = {
         "feedback only": (None, False),
         "identification [9] + feedback": (HysteresisFeedforward(r, w_ident, a.v_min, a.v_max), True),

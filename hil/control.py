@@ -14,6 +14,7 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.signal import cont2discrete
 
 from hil.hysteresis import InverseFeedforward
@@ -80,8 +81,8 @@ class HysteresisFeedforward:
 
     def __init__(
         self,
-        thresholds: Sequence[float],
-        weights: Sequence[float],
+        thresholds: ArrayLike,
+        weights: ArrayLike,
         u_min: float = -math.inf,
         u_max: float = math.inf,
         method: str = "exact",

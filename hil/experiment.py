@@ -9,16 +9,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from hil import loopstatus
 from hil.bus import BusConfig, open_bus
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
-from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
+from hil.errors import BadInput
+from hil.loop import Clock, HilLoop, LockStepClock, LoopStats, RealTimeClock
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import CanLog, RecordingWriter
+from hil.seams import Feedforward, Recorder
 from hil.trajectories import Trajectory
 
 
@@ -31,14 +34,14 @@ class Experiment:
     trajectory: Trajectory
     rate: float = 1000.0
     duration: float | None = None
-    feedforward: object | None = None  # default: hysteresis inverse of ``model``
+    feedforward: Feedforward | None = None  # default: hysteresis inverse of ``model``
     use_feedforward: bool = True
     bus: BusConfig = field(default_factory=BusConfig)
     sim_model: Model | None = None
     realtime: bool | None = None  # default: lock-step on the virtual bus, real time otherwise
     record: str | Path | None = None
     log: str | Path | None = None
-    faults: object | None = None
+    faults: Any = None  # firmware_sim.faults.FaultConfig, on the virtual bus only
     seed: int = 0
     stale_ticks: int = 5
     discretisation: str = "tustin"
@@ -58,7 +61,8 @@ class Result:
     e: np.ndarray | None = None  # tracking error [m] per tick (NaN for missed ticks)
 
 
-def make_feedforward(model: Model, method: str = "exact"):
+def make_feedforward(model: Model, method: str = "exact") -> HysteresisFeedforward:
+    """The hysteresis inverse of ``model`` within its amplifier's range."""
     a = model.amplifier
     return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
 
@@ -91,14 +95,17 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             )
             if exp.node_thread and realtime:
                 node.start()
+        clock: Clock
         if realtime:
             on_tick = node.step if (node is not None and not exp.node_thread) else None
             clock = RealTimeClock(dt, on_tick=on_tick)
         else:
+            if node is None:
+                raise BadInput(f"lock-step needs the simulated node on the virtual bus, not {cfg.describe()}")
             clock = LockStepClock(dt, node.step)
         ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
         fb = Feedback.from_model(model.controller, dt, exp.discretisation)
-        recorder = None
+        recorder: Recorder | None = None
         if exp.record is not None:
             recorder = RecordingWriter(
                 exp.record,

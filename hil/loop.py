@@ -293,7 +293,7 @@ class HilLoop:
                         f"no valid encoder frame for {age} ticks ({age * dt * 1e3:.1f} ms); "
                         f"rejected so far: {dict(self.e2e.rejected)}"
                     )
-                y = self.counts * res
+                y = self.counts * res  # type: ignore[operator]  # set by connect()
                 y_ref = ref[k]
                 e = y_ref - y
                 # without a fresh measurement the feedback holds its output; feedforward goes on
@@ -371,5 +371,5 @@ class HilLoop:
 
 def _fault_name(codec: P.Codec, code: int) -> str:
     sig = codec.message("AmpStatus").get_signal_by_name("FaultCode")
-    choices = sig.choices or {}
+    choices: dict[int, object] = dict(sig.choices or {})
     return str(choices.get(code, "UNKNOWN"))

@@ -21,6 +21,10 @@ LOG = logging.getLogger(__name__)
 MESSAGE = "LoopStatus"
 
 
+def _bound(v: float | None, default: float) -> float:
+    return default if v is None else float(v)
+
+
 def available(codec: P.Codec) -> bool:
     """Whether the DBC defines the ``LoopStatus`` frame."""
     return MESSAGE in codec.messages
@@ -38,8 +42,8 @@ class LoopStatusPublisher:
         self._id = msg.frame_id
         e_sig = msg.get_signal_by_name("TrackingError")
         r_sig = msg.get_signal_by_name("Reference")
-        self._e_lim = (float(e_sig.minimum), float(e_sig.maximum))
-        self._r_lim = (float(r_sig.minimum), float(r_sig.maximum))
+        self._e_lim = (_bound(e_sig.minimum, -1.0), _bound(e_sig.maximum, 1.0))
+        self._r_lim = (_bound(r_sig.minimum, -1.0), _bound(r_sig.maximum, 1.0))
         self._inner_write = inner.write if inner is not None else None
         self._k = 0
         self._counter = 0

@@ -22,6 +22,7 @@ from typing import Any
 import can
 
 from hil import protocol as P
+from hil.errors import ProtocolError
 
 LOG = logging.getLogger(__name__)
 
@@ -62,7 +63,7 @@ class Monitor:
         for m in self.codec.db.messages:
             try:
                 fast: Callable[[bytes], Any] | None = self.codec.fast_decoder(m.name)
-            except P.ProtocolError:  # no CRC byte or big-endian: cantools decodes, no CRC check
+            except ProtocolError:  # no CRC byte or big-endian: cantools decodes, no CRC check
                 fast = None
             self._decoders[m.frame_id] = (m.name, fast, self.codec.signal_names(m.name))
             self._ranges[m.name] = {
@@ -150,10 +151,11 @@ class Monitor:
     def _choice(self, message: str, signal: str, value: float | None) -> str | None:
         if value is None:
             return None
+        choices: dict[Any, Any] = {}
         try:
-            choices = self.codec.message(message).get_signal_by_name(signal).choices or {}
-        except (KeyError, P.ProtocolError):
-            choices = {}
+            choices = dict(self.codec.message(message).get_signal_by_name(signal).choices or {})
+        except (KeyError, ProtocolError):
+            pass
         return str(choices.get(int(value), int(value)))
 
     def rates(self, now: float | None = None) -> dict[str, float]:

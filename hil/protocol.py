@@ -15,8 +15,10 @@ import zlib
 from collections import Counter as _Tally
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cantools
+from cantools.database.can import Database, Message
 
 from hil.errors import ProtocolError
 
@@ -35,13 +37,17 @@ def dbc_path() -> Path:
     return Path(env) if env else REPO_DBC
 
 
-def load_database(path: str | Path | None = None) -> cantools.database.can.Database:
+def load_database(path: str | Path | None = None) -> Database:
     """Load and check the DBC strictly with cantools."""
     p = dbc_path() if path is None else Path(path)
     try:
         db = cantools.database.load_file(str(p), strict=True)
+        if not isinstance(db, Database):
+            raise ProtocolError(f"{p}: not a CAN database")
     except FileNotFoundError:
         raise ProtocolError(f"{p}: DBC file not found") from None
+    except ProtocolError:
+        raise
     except Exception as exc:  # cantools raises several parser error types
         raise ProtocolError(f"{p}: cannot load DBC ({exc})") from None
     for name in LOOP_FRAMES:
@@ -52,7 +58,7 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
     return db
 
 
-def layout_hash(db) -> int:
+def layout_hash(db: Database) -> int:
     """CRC-32 of the frame layouts (ids, lengths, signal positions and scalings)."""
     parts = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
@@ -64,13 +70,13 @@ def layout_hash(db) -> int:
     return zlib.crc32(";".join(parts).encode())
 
 
-def protocol_version(db) -> int:
+def protocol_version(db: Database) -> int:
     """The ``ProtocolVersion`` attribute of the database."""
     attr = db.dbc.attributes.get("ProtocolVersion") if db.dbc else None
     return int(attr.value) if attr is not None else 0
 
 
-def cycle_time(db, name: str) -> float:
+def cycle_time(db: Database, name: str) -> float:
     """``GenMsgCycleTime`` of a message [s]."""
     ms = db.get_message_by_name(name).cycle_time
     return (ms or 0) / 1000.0
@@ -107,20 +113,27 @@ def crc8(data: bytes | bytearray, init: int = 0xFF) -> int:
 class Codec:
     """Encode and decode the DBC's messages by name, in physical units."""
 
-    def __init__(self, db=None):
+    def __init__(self, db: Database | None = None) -> None:
+        self.path = dbc_path() if db is None else None  # where the database came from, if known
         self.db = load_database() if db is None else db
         self.messages = {m.name: m for m in self.db.messages}
         self.by_id = {m.frame_id: m for m in self.db.messages}
         self.version = protocol_version(self.db)
         self.layout_hash = layout_hash(self.db)
 
-    def message(self, name: str):
+    def __repr__(self) -> str:
+        if self.path is None:
+            return f"<Codec of a database with {len(self.messages)} messages>"
+        return f"Codec(load_database({str(self.path)!r}))"
+
+    def message(self, name: str) -> Message:
+        """The cantools message ``name``, or ``ProtocolError``."""
         try:
             return self.messages[name]
         except KeyError:
             raise ProtocolError(f"no message {name!r} in the DBC") from None
 
-    def encode(self, name: str, signals: dict) -> bytes:
+    def encode(self, name: str, signals: dict[str, float]) -> bytes:
         """cantools encode, with the CRC signal computed (``CRC`` and ``Counter`` as given)."""
         msg = self.message(name)
         try:
@@ -130,32 +143,38 @@ class Codec:
         _put_crc(msg, data)
         return bytes(data)
 
-    def decode(self, name: str, data: bytes) -> dict:
+    def decode(self, name: str, data: bytes | bytearray) -> dict[str, Any]:
         """cantools decode into raw numbers (no value-table names)."""
         msg = self.message(name)
         if len(data) != msg.length:
             raise ProtocolError(f"{name}: DLC {len(data)}, expected {msg.length}")
-        return msg.decode(bytes(data), decode_choices=False, scaling=True)
+        out: dict[str, Any] = msg.decode(bytes(data), decode_choices=False, scaling=True)  # type: ignore[assignment]
+        return out
 
     def fast_encoder(self, name: str) -> Callable[..., bytes]:
         """``enc(**signals) -> bytes`` for one message, CRC filled in; generated from the layout."""
-        return _generate(self.message(name), encode=True)
+        enc: Callable[..., bytes] = _generate(self.message(name), encode=True)
+        return enc
 
-    def fast_decoder(self, name: str) -> Callable[[bytes], tuple]:
+    def fast_decoder(self, name: str) -> Callable[[bytes | bytearray], tuple[Any, ...] | None]:
         """``dec(data) -> tuple`` of the signals in ``signal_names(name)`` order, or ``None``
         when the CRC does not match."""
-        return _generate(self.message(name), encode=False)
+        dec: Callable[[bytes | bytearray], tuple[Any, ...] | None] = _generate(
+            self.message(name), encode=False
+        )
+        return dec
 
     def signal_names(self, name: str) -> tuple[str, ...]:
+        """The signals of message ``name`` in layout order (the fast decoder's tuple order)."""
         return tuple(s.name for s in self.message(name).signals)
 
 
-def _crc_signal(msg):
+def _crc_signal(msg: Message) -> int:
     for s in msg.signals:
         if s.name == "CRC":
             if s.length != 8 or s.start % 8 or s.byte_order != "little_endian":
                 raise ProtocolError(f"{msg.name}: CRC must be one byte-aligned byte")
-            return s.start // 8
+            return int(s.start // 8)
     raise ProtocolError(f"{msg.name}: no CRC signal")
 
 
@@ -167,14 +186,14 @@ def _crc_prefix(frame_id: int) -> int:
     return crc
 
 
-def frame_crc(msg, data: bytes | bytearray) -> int:
+def frame_crc(msg: Message, data: bytes | bytearray) -> int:
     """The CRC-8 that ``data`` of message ``msg`` must carry."""
     pos = _crc_signal(msg)
     body = bytes(data[:pos]) + bytes(data[pos + 1 :])
     return crc8(body, _crc_prefix(msg.frame_id))
 
 
-def _put_crc(msg, data: bytearray) -> None:
+def _put_crc(msg: Message, data: bytearray) -> None:
     data[_crc_signal(msg)] = frame_crc(msg, data)
 
 
@@ -223,7 +242,7 @@ def _affine_constant(frame_id: int, n: int, crc_pos: int) -> int:
     return c ^ 0xFF
 
 
-def _generate(msg, encode: bool):
+def _generate(msg: Message, encode: bool) -> Any:
     """Generate a specialised encoder or decoder from the cantools layout of ``msg``."""
     for s in msg.signals:
         if s.byte_order != "little_endian":
@@ -232,7 +251,7 @@ def _generate(msg, encode: bool):
     crc_pos = _crc_signal(msg)
     names = [s.name for s in msg.signals]
     tables = _chunk_tables(n, crc_pos)
-    g = {f"T{k}": t for k, t in enumerate(tables)}
+    g: dict[str, Any] = {f"T{k}": t for k, t in enumerate(tables)}
     g.update({"ProtocolError": ProtocolError, "_round": round})
     c0 = _affine_constant(msg.frame_id, n, crc_pos)
     crc_expr = " ^ ".join(f"T{k}[(raw >> {16 * k}) & 65535]" for k in range(len(tables)))
@@ -293,12 +312,13 @@ class E2EReceiver:
     against the rejected one, so a single loss costs one frame. Rejections are tallied by reason.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.last: dict[int, int] = {}
-        self.rejected: _Tally = _Tally()
+        self.rejected: _Tally[str] = _Tally()
         self.accepted = 0
 
     def check_counter(self, frame_id: int, counter: int) -> bool:
+        """Accept ``counter`` if it steps the last one of ``frame_id`` by one (mod 16)."""
         prev = self.last.get(frame_id)
         self.last[frame_id] = counter
         if prev is not None and counter != (prev + 1) & 0xF:
@@ -308,8 +328,10 @@ class E2EReceiver:
         return True
 
     def reject(self, reason: str) -> None:
+        """Tally one rejected frame under ``reason`` (crc, dlc, counter, ...)."""
         self.rejected[reason] += 1
 
     @property
     def total_rejected(self) -> int:
+        """Frames rejected for any reason."""
         return sum(self.rejected.values())

@@ -11,9 +11,11 @@ import csv
 import json
 import math
 import platform
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +27,7 @@ CAN_LOG_SUFFIXES = (".blf", ".asc", ".log")
 
 
 def package_versions() -> dict:
-    out = {"python": platform.python_version()}
+    out: dict[str, str | None] = {"python": platform.python_version()}
     for name in ("piezo-hil", "numpy", "scipy", "python-can", "cantools", "numba"):
         try:
             out[name] = metadata.version(name)
@@ -81,12 +83,12 @@ class RecordingWriter:
         self.close()
 
 
-def _units(cols) -> dict:
+def _units(cols: Iterable[str]) -> dict[str, str]:
     u = {"t": "s", "u": "V", "y": "m", "y_ref": "m", "e": "m", "u_ff": "V", "u_fb": "V"}
     return {c: u.get(c, "") for c in cols}
 
 
-def _jsonable(x):
+def _jsonable(x: Any) -> Any:
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
@@ -201,7 +203,7 @@ def _load_can_log(p: Path) -> Recording:
     from hil.protocol import Codec
 
     codec = Codec()
-    meta = {}
+    meta: dict[str, object] = {}
     side = sidecar_path(p)
     model = load_model(json.loads(side.read_text()).get("model_file")) if side.exists() else load_model()
     res = model.encoder.resolution

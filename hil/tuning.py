@@ -244,7 +244,7 @@ def validate(runner: Runner, res: TuningResult, hold: float | None = None) -> fl
     r, w = np.array(res.thresholds), np.array(res.weights)
     ctl = tuning_controller(model, float(w[0]))
     hold = hold or settle_time(ctl.alpha, ctl.beta, float(w[0]))
-    errs = []
+    errs: list[float] = []
     for m in (0.25, 0.75):
         traj = runner.with_demag(staircase(r, w, a.v_max, hold, r.size, m), hold)
         ff = HysteresisFeedforward(r, w, a.v_min, a.v_max)

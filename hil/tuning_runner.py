@@ -117,7 +117,8 @@ class Runner:
             ) from exc
         if self._bar is not None:
             self._bar.update(1)
-        return 1.0 / self.rate, res.e, str(rec)
+        e = res.e if res.e is not None else np.empty(0)
+        return 1.0 / self.rate, e, str(rec)
 
     def with_demag(self, traj: Trajectory, hold: float) -> Trajectory:
         """``traj`` after the demagnetising prefix (``demag_cycles`` cycles of at least

@@ -62,7 +62,7 @@ def main(a) -> int:
     try:
         if a.what == "spring":
             res = tune_spring(runner, step=a.step, amplitude=a.amplitude or None, mode=a.mode, hold=a.hold)
-            out = {"c": res.c, "experiments": res.experiments}
+            out: dict[str, object] = {"c": res.c, "experiments": res.experiments}
         else:
             res = tune_hysteresis(
                 runner,
