@@ -126,9 +126,11 @@ class SpringFeedforward:
         self.c = float(c)
 
     def step(self, y_d: float) -> float:
+        """``u_ff`` [V] for the desired output ``y_d`` [m]."""
         return self.c * y_d
 
     def describe(self) -> dict:
+        """What the recording's sidecar says about this feedforward."""
         return {"kind": "spring", "c": self.c}
 
 
@@ -140,6 +142,7 @@ class MassFeedforward:
         self.hist: list[float] = []
 
     def step(self, y_d: float) -> float:
+        """``u_ff`` [V] for the desired output ``y_d`` [m] (0 until three samples are in)."""
         h = self.hist
         h.append(y_d)
         if len(h) > 3:
@@ -149,12 +152,17 @@ class MassFeedforward:
         return self.c * (h[2] - 2 * h[1] + h[0]) / (self.dt * self.dt)
 
     def describe(self) -> dict:
+        """What the recording's sidecar says about this feedforward."""
         return {"kind": "mass", "c": self.c}
 
 
 class NoFeedforward:
+    """No feedforward: ``u_ff = 0`` (feedback only)."""
+
     def step(self, y_d: float) -> float:
+        """``u_ff`` [V] for the desired output ``y_d`` [m]."""
         return 0.0
 
     def describe(self) -> dict:
+        """What the recording's sidecar says about this feedforward."""
         return {"kind": "none"}

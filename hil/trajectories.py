@@ -25,6 +25,7 @@ class Trajectory:
 
     @property
     def duration(self) -> float:
+        """The time of the last sample [s]."""
         return float(self.t[-1]) if self.t.size else 0.0
 
     def sample(self, dt: float, duration: float | None = None) -> np.ndarray:
@@ -44,6 +45,7 @@ class Trajectory:
         return Trajectory(t, y, f"{self.name}+{other.name}", segs)
 
     def describe(self) -> dict:
+        """Name, duration and range, for the recording's sidecar."""
         return {
             "name": self.name,
             "duration": self.duration,

@@ -138,3 +138,21 @@ def test_cli_monitor_once_json(capsys):
     assert snap["frames"] == 0 and snap["node"]["state"] is None
     assert main(["monitor", "--once", "--duration", "0", "--channel", "monitor-cli"]) == 2
     assert "--duration must be positive" in capsys.readouterr().err
+
+
+def test_cli_monitor_lines_without_a_terminal(capsys):
+    """Live mode against a node on its own clock: one line per interval when stdout is no tty."""
+    cfg = BusConfig("virtual", "monitor-live")
+    node_bus = open_bus(cfg, preserve_timestamps=True)
+    node = PiezoNode(MODEL, node_bus, 1e-3, codec=CODEC)
+    node.start()
+    try:
+        code = main(["monitor", "--duration", "0.6", "--interval", "0.2", "--channel", "monitor-live"])
+    finally:
+        node.stop()
+        node_bus.shutdown()
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) >= 2
+    assert "state=DISABLED" in lines[-1] and "EncoderPosition=" in lines[-1]
+    assert "EncoderPosition=0 " not in lines[-1]

@@ -8,6 +8,7 @@ One module per subcommand, each with ``add_parser(sub)`` and ``main(args) -> exi
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from hil.cli import convert, demo, diagnose, identify, monitor, plot, run, sim, tune
@@ -21,6 +22,7 @@ BAD_INPUT = (BadInput, ValueError, FileNotFoundError)
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil", description="Hysteresis-compensated piezo actuators over CAN")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log what the library does (-vv: more)")
     sub = p.add_subparsers(dest="command", required=True)
     for mod in COMMANDS:
         mod.add_parser(sub)
@@ -30,8 +32,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
+    if a.verbose:
+        logging.basicConfig(
+            level=logging.DEBUG if a.verbose > 1 else logging.INFO,
+            format="%(name)s: %(message)s",
+            stream=sys.stderr,
+        )
     try:
-        return a.fn(a)
+        code: int = a.fn(a)
+        return code
     except BAD_INPUT as exc:
         print(f"hil {a.command}: error: {exc}", file=sys.stderr)
         return 2

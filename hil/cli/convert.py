@@ -3,12 +3,14 @@ file (``.mat``) or an ASAM MDF file (``.mf4``), by the output's suffix."""
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from hil.cli.common import read_recording, trim, window_args
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
     c = sub.add_parser(
         "convert",
         help="convert a recording, CAN log or real data set to CSV, MATLAB (.mat) or MDF (.mf4)",
@@ -21,7 +23,8 @@ def add_parser(sub) -> None:
     c.set_defaults(fn=main)
 
 
-def main(a) -> int:
+def main(a: argparse.Namespace) -> int:
+    """Convert one file; the output's suffix picks the format."""
     from hil.export import WRITERS, export_recording
 
     out = Path(a.output)

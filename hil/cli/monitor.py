@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 
@@ -10,7 +11,8 @@ from hil.cli.common import bus_args, bus_config
 CLEAR = "\x1b[H\x1b[J"  # home, clear to the end: plain ANSI, fine over ssh
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
     m = sub.add_parser(
         "monitor",
         help="live view of the bus: node state, voltage, position, frame rates, rejections, loop error",
@@ -29,7 +31,8 @@ def add_parser(sub) -> None:
     m.set_defaults(fn=main)
 
 
-def main(a) -> int:
+def main(a: argparse.Namespace) -> int:
+    """Watch the bus until Ctrl-C, --duration or --once."""
     from hil.bus import open_bus
     from hil.model import load_model
     from hil.monitor import Monitor, one_line, render, watch

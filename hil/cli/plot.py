@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from hil.cli.common import read_recording, trim, window_args
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
     p = sub.add_parser("plot", help="plot recordings: u, y, y_ref and error over time, the loop, histogram")
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="CSV recording, CAN log or data set")
     p.add_argument("--out", help="image file (default: the first recording's name with .png)")
@@ -17,7 +19,8 @@ def add_parser(sub) -> None:
     p.set_defaults(fn=main)
 
 
-def main(a) -> int:
+def main(a: argparse.Namespace) -> int:
+    """Draw the recordings into one image."""
     from hil.plots import plot_recordings
 
     out = Path(a.out) if a.out else Path(a.recordings[0]).with_suffix(".png")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -12,7 +13,8 @@ from hil.model import load_model
 DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
     r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
     r.add_argument("--trajectory", default="triangle", help="triangle, staircase, step or FILE.csv")
@@ -51,7 +53,7 @@ def add_parser(sub) -> None:
     r.set_defaults(fn=main)
 
 
-def main(a) -> int:
+def main(a: argparse.Namespace) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
     from hil.experiment import Experiment, run
