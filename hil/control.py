@@ -103,10 +103,11 @@ class HysteresisFeedforward:
 
     def __repr__(self) -> str:
         inv = self.inverse
-        return (
-            f"HysteresisFeedforward({inv.thresholds.tolist()!r}, {inv.weights.tolist()!r}, "
-            f"u_min={inv.u_min!r}, u_max={inv.u_max!r}, method={inv.method!r})"
-        )
+        args = [repr(inv.thresholds.tolist()), repr(inv.weights.tolist())]
+        args += [f"{k}={v!r}" for k, v in (("u_min", inv.u_min), ("u_max", inv.u_max)) if math.isfinite(v)]
+        if inv.method != "exact":
+            args.append(f"method={inv.method!r}")
+        return f"HysteresisFeedforward({', '.join(args)})"
 
     def describe(self) -> dict:
         """What the recording's sidecar says about this feedforward."""

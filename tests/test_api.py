@@ -23,11 +23,14 @@ R, W = [0.0, 62.5, 125.0, 187.5], [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]
             id="inverse-all-options",
         ),
         pytest.param(Feedback.lowpass(10.0, 5e9, 1e-3), id="feedback-lowpass"),
+        pytest.param(HysteresisFeedforward(R, W), id="loop-feedforward-unbounded"),
+        pytest.param(HysteresisFeedforward(R, W, -250.0, 250.0, "euler"), id="loop-feedforward"),
         pytest.param(Feedback.pi(1e6, 3e7, 5e-4, "zoh"), id="feedback-pi"),
     ],
 )
 def test_repr_pastes_back(obj):
-    ns = {c.__name__: c for c in (PrandtlIshlinskii, HybridMEM, InverseFeedforward, Feedback)}
+    classes = (PrandtlIshlinskii, HybridMEM, InverseFeedforward, Feedback, HysteresisFeedforward)
+    ns = {c.__name__: c for c in classes}
     again = eval(repr(obj), ns)  # noqa: S307 - the point of the test
     assert type(again) is type(obj) and repr(again) == repr(obj)
     for name in ("thresholds", "weights"):
@@ -119,3 +122,12 @@ def test_runner_demag_is_a_field_with_a_bus_default(tmp_path):
     assert longer.duration == pytest.approx(traj.duration + 4 * 0.1, abs=2e-3)
     k = sum(model.weights)
     assert spring_defaults(model) == pytest.approx((0.02 / k, 0.3 * k * model.amplifier.v_max))
+
+
+def test_import_hil_is_cheap():
+    import subprocess
+    import sys
+
+    code = "import sys, hil; print(any(m in sys.modules for m in ('numba', 'can', 'scipy', 'matplotlib')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
