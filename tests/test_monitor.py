@@ -156,3 +156,29 @@ def test_cli_monitor_lines_without_a_terminal(capsys):
     assert len(lines) >= 2
     assert "state=DISABLED" in lines[-1] and "EncoderPosition=" in lines[-1]
     assert "EncoderPosition=0 " not in lines[-1]
+
+
+@pytest.mark.parametrize(
+    "opts, published",
+    [pytest.param([], True, id="default"), pytest.param(["--no-status"], False, id="no-status")],
+)
+def test_real_time_runs_publish_loop_status_unless_told(tmp_path, opts, published):
+    cfg = BusConfig("virtual", "monitor-rt")
+    listen = open_bus(cfg)
+    try:
+        args = [
+            "run",
+            "--realtime",
+            "--duration",
+            "0.2",
+            "--record",
+            str(tmp_path / "r.csv"),
+            "--channel",
+            "monitor-rt",
+        ]
+        main(args + opts)
+        ids = {m.arbitration_id for m in drain(listen)}
+    finally:
+        listen.shutdown()
+    assert CODEC.message("EncoderPosition").frame_id in ids
+    assert (CODEC.message("LoopStatus").frame_id in ids) == published

@@ -48,6 +48,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PNG",
         help="draw the recording at the end (default: the recording's name with .png)",
     )
+    r.add_argument(
+        "--no-status",
+        action="store_true",
+        help="do not publish LoopStatus frames (the tracking error hil monitor shows; real time only)",
+    )
     r.add_argument("--json", action="store_true", help="print the statistics as JSON")
     bus_args(r)
     r.set_defaults(fn=main)
@@ -86,6 +91,7 @@ def main(a: argparse.Namespace) -> int:
         log=a.log,
         faults=FaultConfig.parse(a.fault) if a.fault else None,
         realtime=True if a.realtime else None,
+        publish_status=False if a.no_status else None,
         meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
     )
     res = run(exp, raise_errors=False)
