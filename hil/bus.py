@@ -1,70 +1,204 @@
 """Open the python-can bus the loop talks on, from options or the user's python-can configuration.
 
 The rest of the code only sees ``can.BusABC``: the virtual interface in tests and demos, SocketCAN
-(or any python-can back end) on a rig.
+(or any python-can back end) on a rig. Every keyword python-can's ``can.Bus`` takes (``fd``,
+``data_bitrate``, a bit ``timing``, back-end keywords such as ``app_name``) passes through, from
+the options or from the python-can configuration (``~/.canrc``, ``can.rc``, ``CAN_INTERFACE``, ...).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import can
 
-from hil.errors import BusError
+from hil.errors import BadInput, BusError
 
 VIRTUAL_CHANNEL = "piezo-hil"
+# given as fields, never as free options
+_FIELDS = ("interface", "channel", "bitrate")
+# python-can's configuration keys for a bit timing (``can.util._dict2timing``)
+_TIMING_KEYS = ("f_clock", "brp", "tseg1", "tseg2", "sjw", "nof_samples")
+_TIMING_FD_KEYS = (
+    "f_clock",
+    "nom_brp",
+    "nom_tseg1",
+    "nom_tseg2",
+    "nom_sjw",
+    "data_brp",
+    "data_tseg1",
+    "data_tseg2",
+    "data_sjw",
+)
 
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Which bus: ``interface`` (python-can back end), ``channel`` and ``bitrate`` [bit/s]."""
+    """Which bus: ``interface`` (python-can back end), ``channel``, ``bitrate`` [bit/s], and
+    ``options``: any other keyword of ``can.Bus`` (``fd``, ``data_bitrate`` [bit/s], ``timing``,
+    back-end keywords).
+
+    ``resolved()`` fills what is not given from the user's python-can configuration when that names
+    the same interface (or no interface was given), else the in-process virtual bus."""
 
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
+    options: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
     def resolved(self) -> BusConfig:
-        """Fill gaps from the user's python-can configuration, else the in-process virtual bus."""
-        interface, channel, bitrate = self.interface, self.channel, self.bitrate
-        if interface is None:
-            try:
-                cfg = can.util.load_config()
-            except Exception:  # a broken user config must not hide the virtual default
-                cfg = {}
-            interface = cfg.get("interface")
-            if interface is not None:
-                channel = channel if channel is not None else cfg.get("channel")
-                bitrate = bitrate if bitrate is not None else cfg.get("bitrate")
-        if interface is None:
-            interface = "virtual"
+        """The full configuration the bus is opened with."""
+        user = {} if self.interface == "virtual" else user_config()
+        if self.interface is not None and user.get("interface") != self.interface:
+            user = {}  # the configuration describes another bus
+        interface = self.interface or user.get("interface") or "virtual"
+        channel = self.channel if self.channel is not None else user.get("channel")
         if channel is None and interface == "virtual":
             channel = VIRTUAL_CHANNEL
-        return BusConfig(interface, channel, bitrate)
+        bitrate = self.bitrate if self.bitrate is not None else user.get("bitrate")
+        opts = {k: v for k, v in user.items() if k not in _FIELDS and v is not None}
+        opts.update(self.options)
+        return BusConfig(interface, channel, None if bitrate is None else int(bitrate), with_timing(opts))
+
+    def checked(self) -> BusConfig:
+        """``self`` if python-can knows its interface, else ``BusError`` naming it."""
+        if self.resolved().interface not in can.VALID_INTERFACES:
+            raise BusError(
+                f"unknown CAN interface {self.resolved().interface!r}; python-can knows: "
+                + ", ".join(sorted(can.VALID_INTERFACES))
+            )
+        return self
+
+    @property
+    def is_virtual(self) -> bool:
+        return self.resolved().interface == "virtual"
+
+    @property
+    def nominal_bitrate(self) -> int | None:
+        """The (arbitration phase) bit rate [bit/s]: ``bitrate``, else the bit timing's."""
+        c = self.resolved()
+        if c.bitrate is not None:
+            return c.bitrate
+        timing = c.options.get("timing")
+        rate = getattr(timing, "nom_bitrate", None) or getattr(timing, "bitrate", None)
+        return int(rate) if rate else None
 
     def describe(self) -> str:
+        """``interface:channel``, the bit rate and every option, e.g. for the first line a command
+        prints."""
         c = self.resolved()
-        return f"{c.interface}:{c.channel}" + (f"@{c.bitrate}" if c.bitrate else "")
+        text = f"{c.interface}:{c.channel}"
+        if c.bitrate:
+            text += f" at {_rate(c.bitrate)}"
+        extra = [f"{k}={_text(k, v)}" for k, v in sorted(c.options.items())]
+        return text + (f" ({', '.join(extra)})" if extra else "")
 
     def as_dict(self) -> dict:
+        """JSON-ready: interface, channel, bitrate and the options (timings as their text)."""
         c = self.resolved()
-        return {"interface": c.interface, "channel": c.channel, "bitrate": c.bitrate}
+        out: dict[str, Any] = {"interface": c.interface, "channel": c.channel, "bitrate": c.bitrate}
+        out.update({k: _jsonable(v) for k, v in c.options.items()})
+        return out
+
+    def kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``can.Bus`` (``channel`` and ``interface`` included)."""
+        c = self.resolved()
+        out: dict[str, Any] = {"interface": c.interface, "channel": c.channel, **c.options}
+        if c.bitrate is not None:
+            out["bitrate"] = c.bitrate
+        return out
 
 
-def open_bus(config: BusConfig | None = None, **kwargs) -> can.BusABC:
-    """Open a python-can bus; raise ``BusError`` naming the interface on failure."""
-    cfg = (config or BusConfig()).resolved()
-    if cfg.interface not in can.VALID_INTERFACES:
-        raise BusError(
-            f"unknown CAN interface {cfg.interface!r}; python-can knows: "
-            + ", ".join(sorted(can.VALID_INTERFACES))
-        )
-    opts = dict(kwargs)
-    if cfg.bitrate is not None:
-        opts["bitrate"] = cfg.bitrate
+def user_config() -> dict[str, Any]:
+    """The user's python-can configuration (``can.util.load_config``), ``{}`` when it names no
+    interface; ``BusError`` when it names one python-can does not know."""
+    try:
+        return dict(can.util.load_config())
+    except can.CanInterfaceNotImplementedError as exc:
+        named = _configured_interface()
+        if named is None:
+            return {}
+        raise BusError(f"your python-can configuration names the CAN interface {named!r}: {exc}") from None
+    except (ValueError, TypeError, OSError) as exc:
+        raise BusError(f"cannot read your python-can configuration: {exc}") from None
+
+
+def _configured_interface() -> str | None:
+    sources = [can.rc, can.util.load_environment_config(), can.util.load_file_config()]
+    for src in sources:
+        name = src.get("interface") or src.get("bustype")
+        if name:
+            return str(name)
+    return None
+
+
+def with_timing(options: Mapping[str, Any]) -> dict[str, Any]:
+    """Options with python-can's bit-timing keys (``f_clock``, ``brp``, ... or ``nom_brp``, ...,
+    ``data_sjw``) turned into a ``can.BitTiming``/``can.BitTimingFd`` ``timing``, as python-can does
+    for its configuration files."""
+    opts = dict(options)
+    if "timing" in opts:
+        return opts
+    for keys, cls in ((_TIMING_FD_KEYS, can.BitTimingFd), (_TIMING_KEYS, can.BitTiming)):
+        if set(keys) <= set(opts):
+            try:
+                opts["timing"] = cls(**{k: int(opts.pop(k)) for k in keys}, strict=False)
+            except (ValueError, TypeError) as exc:
+                raise BadInput(f"bus timing {', '.join(keys)}: {exc}") from None
+            break
+    return opts
+
+
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def parse_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--bus-option``: integers (also ``0x..``), floats, ``true``/``false``,
+    ``none``, JSON lists and objects (``[...]``, ``{...}``), else the text itself."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not _IDENT.match(key):
+        raise BadInput(f"--bus-option {text!r}: expected KEY=VALUE with KEY a python-can keyword")
+    if key in _FIELDS:
+        raise BadInput(f"--bus-option {key}: use --{key} instead")
+    return key, parse_value(raw.strip(), f"--bus-option {key}")
+
+
+def parse_value(raw: str, what: str = "value") -> Any:
+    low = raw.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    if low in ("none", "null"):
+        return None
+    if raw[:1] in "[{":
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise BadInput(f"{what}: {raw!r} is not valid JSON ({exc.msg})") from None
+    for conv in (lambda s: int(s, 0), float):
+        try:
+            return conv(raw)
+        except ValueError:
+            pass
+    return raw
+
+
+def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
+    """Open a python-can bus with exactly the resolved configuration (and ``kwargs``, e.g.
+    ``can_filters``); raise ``BusError`` naming the bus on failure."""
+    cfg = (config or BusConfig()).resolved().checked()
+    opts = {**cfg.kwargs(), **kwargs}
     if cfg.interface == "virtual":
         opts.setdefault("receive_own_messages", False)
     try:
-        return can.Bus(interface=cfg.interface, channel=cfg.channel, **opts)
+        # the configuration is resolved already: python-can must not merge its files in again
+        return can.Bus(ignore_config=True, **opts)
     except Exception as exc:
         raise BusError(f"cannot open CAN bus {cfg.describe()}: {exc}") from exc
 
@@ -83,3 +217,28 @@ def drain(bus: can.BusABC) -> list[can.Message]:
             out.append(msg)
     except can.CanError as exc:
         raise BusError(f"CAN receive on {bus.channel_info} failed: {exc}") from exc
+
+
+def _rate(bits: float) -> str:
+    for unit, scale in (("Mbit/s", 1e6), ("kbit/s", 1e3)):
+        if bits >= scale:
+            return f"{bits / scale:g} {unit}"
+    return f"{bits:g} bit/s"
+
+
+def _text(key: str, v: Any) -> str:
+    if isinstance(v, can.BitTiming | can.BitTimingFd):
+        return str(v)
+    if key.endswith("bitrate") and isinstance(v, int | float) and not isinstance(v, bool):
+        return _rate(v)
+    return str(v)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, bool | int | float | str) or v is None:
+        return v
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    return repr(v)

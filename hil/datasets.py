@@ -12,45 +12,44 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.recording import Recording, RecordingError
+from hil.recording import Recording, RecordingError, load_recording
 
 FORMATS = ("smarthysteresis", "dbo")
 
 
-def guess_format(path: str | Path) -> str:
-    p = Path(path)
-    if p.suffix.lower() == ".dat":
-        return "dbo"
-    if "smarthysteresis" in p.name.lower():
-        return "smarthysteresis"
-    raise RecordingError(f"{p}: unknown data format; give --format {' or '.join(FORMATS)}")
-
-
 def load_dataset(path: str | Path, fmt: str | None = None) -> Recording:
-    """Read one of the real data sets into a recording."""
-    p = Path(path)
-    fmt = fmt or guess_format(p)
+    """Read one of the real data sets (or any recording) into a recording; the format is chosen
+    where every recording's is, ``hil.recording.choose_format``."""
+    return load_recording(path, fmt)
+
+
+def read_smarthysteresis(p: Path) -> Recording:
+    """SmartHysteresis CSV: empty, time [s], displacement [um], voltage [V]."""
     try:
-        if fmt == "smarthysteresis":
-            raw = np.genfromtxt(p, delimiter=",", usecols=(1, 2, 3))
-            t, y_um, u = raw[:, 0], raw[:, 1], raw[:, 2]
-            cols = {"t": t - t[0], "u": u, "y": y_um * 1e-6}
-        elif fmt == "dbo":
-            raw = np.loadtxt(p)
-            n = raw.shape[0]
-            cols = {"t": np.arange(n) / 200.0, "u": raw[:, 0], "y": raw[:, 4] * 1e-6}
-            if raw.shape[1] >= 9:
-                cols["y_ref"] = raw[:, 8] * 1e-6
-        else:
-            raise RecordingError(f"{p}: unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+        raw = np.genfromtxt(p, delimiter=",", usecols=(1, 2, 3), ndmin=2)
+        t, y_um, u = raw[:, 0], raw[:, 1], raw[:, 2]
+        cols = {"t": t - t[0], "u": u, "y": y_um * 1e-6}
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read ({exc})") from None
     except (ValueError, IndexError) as exc:
-        raise RecordingError(f"{p}: not a {fmt} file ({exc})") from None
-    for k, v in cols.items():
-        if not np.all(np.isfinite(v)):
-            raise RecordingError(f"{p}: NaN in column {k}")
-    return Recording(cols, {"source_format": fmt, "source": str(p)}, str(p))
+        raise RecordingError(f"{p}: not a smarthysteresis file ({exc})") from None
+    return Recording(cols, {"source_format": "smarthysteresis", "source": str(p)}, str(p))
+
+
+def read_dbo(p: Path) -> Recording:
+    """DBO micromanipulator data, 200 Hz: drive input [V] (column 1), displacement [um]
+    (column 5), desired trajectory [um] (column 9, Test file)."""
+    try:
+        raw = np.loadtxt(p, ndmin=2)
+        n = raw.shape[0]
+        cols = {"t": np.arange(n) / 200.0, "u": raw[:, 0], "y": raw[:, 4] * 1e-6}
+        if raw.shape[1] >= 9:
+            cols["y_ref"] = raw[:, 8] * 1e-6
+    except OSError as exc:
+        raise RecordingError(f"{p}: cannot read ({exc})") from None
+    except (ValueError, IndexError) as exc:
+        raise RecordingError(f"{p}: not a dbo file ({exc})") from None
+    return Recording(cols, {"source_format": "dbo", "source": str(p)}, str(p))
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:

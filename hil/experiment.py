@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus import BusConfig, open_bus
+from hil.canlog import CanLog
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
 from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
 from hil.model import Model
 from hil.protocol import Codec
-from hil.recording import CanLog, RecordingWriter
+from hil.recording import RecordingWriter
 from hil.trajectories import Trajectory
 
 
@@ -128,7 +129,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             recorder=recorder,
             canlog=CanLog(exp.log) if exp.log else None,
             stale_ticks=exp.stale_ticks,
-            bitrate=cfg.bitrate or 1e6,
+            bitrate=cfg.nominal_bitrate or 1e6,
         )
         error = None
         try:

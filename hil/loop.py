@@ -138,6 +138,7 @@ class HilLoop:
             arbitration_id=self._id_cmd,
             data=data,
             is_extended_id=False,
+            is_rx=False,  # sent from here: the CAN log marks it so
             timestamp=self.clock.stamp(self.enc_time),  # the encoder-to-command latency's end
         )
         try:

@@ -1,27 +1,30 @@
 """Recordings: CSV with a header row in SI units (``t`` [s], ``u`` [V], ``y`` [m], and optionally
-``y_ref``, ``e``, ``u_ff``, ``u_fb``), a JSON sidecar ``NAME.json``, and python-can logs.
+``y_ref``, ``e``, ``u_ff``, ``u_fb``), a JSON sidecar ``NAME.json``; and the one place that
+chooses a recording's format by its suffix (``FORMATS``, as python-can's ``MESSAGE_READERS``):
+CSV recordings, CAN logs (``hil.canlog``), the real data sets (``hil.datasets``).
 
-The writer flushes every row, so an interrupted run leaves a valid file. The reader also takes
-python-can logs (.blf, .asc, .log), decoded with the DBC.
+The writer flushes every row, so an interrupted run leaves a valid file.
 """
 
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import math
 import platform
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
+from hil.canlog import LOG_SUFFIXES, log_suffix
 from hil.errors import RecordingError
 
 COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb")
 REQUIRED = ("t", "u", "y")
-CAN_LOG_SUFFIXES = (".blf", ".asc", ".log")
 
 
 def package_versions() -> dict:
@@ -138,13 +141,100 @@ class Recording:
         return out
 
 
-def load_recording(path: str | Path, require=REQUIRED) -> Recording:
-    """Read a CSV recording (or a python-can log); validate columns, time and values."""
+# ------------------------------------------------------------------ formats, chosen by suffix
+
+
+@dataclass(frozen=True)
+class Format:
+    """A recording format: the suffixes it reads, its reader ``"module:function"`` (imported on
+    use, as python-can loads its back ends), and, where suffixes are shared, a test of the file's
+    first line (``sniff``) or a word in its name (``name_hint``)."""
+
+    name: str
+    suffixes: tuple[str, ...]
+    reader: str
+    sniff: Callable[[str], bool] | None = None
+    name_hint: str | None = None
+    needs_model: bool = False  # the reader needs the model (a CAN log's encoder resolution)
+
+    def read(self, path: Path, model=None) -> Recording:
+        module, func = self.reader.split(":")
+        fn = getattr(importlib.import_module(module), func)
+        return fn(path, model) if self.needs_model else fn(path)
+
+
+def _csv_header(line: str) -> list[str]:
+    return [h.strip() for h in line.split(",")]
+
+
+FORMATS: dict[str, Format] = {
+    f.name: f
+    for f in (
+        Format("csv", (".csv",), "hil.recording:read_csv", sniff=lambda line: _csv_header(line)[0] == "t"),
+        Format(
+            "can_log",
+            LOG_SUFFIXES,
+            "hil.canlog:read_can_log",
+            # python-can's CSV log starts with its header row
+            sniff=lambda line: _csv_header(line)[:2] == ["timestamp", "arbitration_id"],
+            needs_model=True,
+        ),
+        Format("dbo", (".dat",), "hil.datasets:read_dbo"),
+        Format(
+            "smarthysteresis",
+            (".csv",),
+            "hil.datasets:read_smarthysteresis",
+            sniff=lambda line: line.startswith(","),  # no header, the first column empty
+            name_hint="smarthysteresis",
+        ),
+    )
+}
+
+
+def choose_format(path: str | Path, fmt: str | None = None) -> Format:
+    """The format of ``path``: ``fmt`` by name, else by suffix, where several formats share the
+    suffix by the file's first line, then by a word in its name."""
     p = Path(path)
-    if p.suffix.lower() in CAN_LOG_SUFFIXES:
-        rec = _load_can_log(p)
-    else:
-        rec = _load_csv(p)
+    if fmt is not None:
+        try:
+            return FORMATS[fmt]
+        except KeyError:
+            raise RecordingError(f"--format {fmt!r}: unknown; known: {', '.join(FORMATS)}") from None
+    suffix = log_suffix(p)
+    found = [f for f in FORMATS.values() if suffix in f.suffixes]
+    if len(found) > 1:
+        line = _first_line(p)
+        sniffed = [f for f in found if f.sniff is not None and line is not None and f.sniff(line)]
+        hinted = [f for f in found if f.name_hint and f.name_hint in p.name.lower()]
+        found = sniffed or hinted or found[:1]
+    if not found:
+        known = sorted({s for f in FORMATS.values() for s in f.suffixes})
+        raise RecordingError(
+            f"{p}: unknown recording format {suffix or '(no suffix)'!r}; known: {', '.join(known)} "
+            f"(or give --format {' or '.join(FORMATS)})"
+        )
+    return found[0]
+
+
+def _first_line(p: Path) -> str | None:
+    try:
+        with p.open("rb") as f:
+            return f.readline(4096).decode("utf-8", "replace").strip()
+    except OSError:
+        return None
+
+
+def load_recording(
+    path: str | Path, fmt: str | None = None, *, model=None, require: tuple[str, ...] = REQUIRED
+) -> Recording:
+    """Read any recording, the format chosen by ``choose_format``: a CSV recording, a python-can
+    log (decoded with the DBC, the counts scaled with ``model``'s encoder), or one of the real data
+    sets; validate its columns, time and values."""
+    p = Path(path)
+    form = choose_format(p, fmt)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such file")
+    rec = form.read(p, model)
     for c in require:
         if c not in rec.columns:
             raise RecordingError(f"{p}: missing column '{c}' (have: {', '.join(rec.columns)})")
@@ -162,6 +252,11 @@ def load_recording(path: str | Path, require=REQUIRED) -> Recording:
                 f"{p}: NaN or infinite value in column '{c}' at row {int(np.argmax(bad)) + 2}"
             )
     return rec
+
+
+def read_csv(p: Path) -> Recording:
+    """A CSV recording with its JSON sidecar (no validation: ``load_recording`` does that)."""
+    return _load_csv(p)
 
 
 def _load_csv(p: Path) -> Recording:
@@ -191,62 +286,3 @@ def _load_csv(p: Path) -> Recording:
         except json.JSONDecodeError as exc:
             raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
     return Recording({h: data[:, i] for i, h in enumerate(header)}, meta, str(p))
-
-
-def _load_can_log(p: Path) -> Recording:
-    """Rebuild ``t, u, y`` from a CAN log: commands give ``u``, encoder frames ``y``."""
-    import can
-
-    from hil.model import load_model
-    from hil.protocol import Codec
-
-    codec = Codec()
-    meta = {}
-    side = sidecar_path(p)
-    model = load_model(json.loads(side.read_text()).get("model_file")) if side.exists() else load_model()
-    res = model.encoder.resolution
-    cmd = codec.message("AmpCommand").frame_id
-    enc = codec.message("EncoderPosition").frame_id
-    t, u, y = [], [], []
-    u_now = 0.0
-    try:
-        reader = can.LogReader(str(p))
-        for msg in reader:
-            if msg.is_error_frame:
-                continue
-            if msg.arbitration_id == cmd and len(msg.data) == 8:
-                u_now = codec.decode("AmpCommand", msg.data)["VoltageSetpoint"]
-            elif msg.arbitration_id == enc and len(msg.data) == 8:
-                t.append(msg.timestamp)
-                u.append(u_now)
-                y.append(codec.decode("EncoderPosition", msg.data)["PositionCounts"] * res)
-    except Exception as exc:
-        raise RecordingError(f"{p}: cannot read CAN log ({exc})") from None
-    if not t:
-        raise RecordingError(f"{p}: no encoder frames in the CAN log")
-    ta = np.array(t)
-    return Recording({"t": ta - ta[0], "u": np.array(u), "y": np.array(y)}, meta, str(p))
-
-
-class CanLog:
-    """Raw CAN traffic to a python-can logger (.blf, .asc, .log), or nowhere."""
-
-    def __init__(self, path: str | Path | None):
-        self.logger = None
-        if path is not None:
-            import can
-
-            p = Path(path)
-            if p.suffix.lower() not in CAN_LOG_SUFFIXES:
-                raise RecordingError(f"{p}: CAN log must end in {', '.join(CAN_LOG_SUFFIXES)}")
-            p.parent.mkdir(parents=True, exist_ok=True)
-            self.logger = can.Logger(str(p))
-
-    def __call__(self, msg) -> None:
-        if self.logger is not None:
-            self.logger.on_message_received(msg)
-
-    def close(self) -> None:
-        if self.logger is not None:
-            self.logger.stop()
-            self.logger = None

@@ -45,3 +45,38 @@ class LoopStats:
 
 def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else 0.0
+
+
+BUS_LOAD_LIMIT_PCT = 70.0  # above this share of the bit rate frames queue and arrive late
+
+
+def bus_load_pct(frames_per_s: float, bitrate: float, frame_bits: int = FRAME_BITS) -> float:
+    """Share of the bus [%] that ``frames_per_s`` classic 8-byte frames take at ``bitrate`` [bit/s]."""
+    return 100.0 * frames_per_s * frame_bits / bitrate
+
+
+def loop_frames_per_s(rate: float, codec) -> float:
+    """Frames per second the loop and its node put on the bus at loop rate ``rate`` [Hz]: one
+    command and one encoder frame per tick, the other frames at their DBC cycle times."""
+    total = 0.0
+    for m in codec.db.messages:
+        if m.name in ("AmpCommand", "EncoderPosition"):
+            total += rate
+        elif m.cycle_time:
+            total += 1000.0 / m.cycle_time
+    return total
+
+
+def bus_load_warning(frames_per_s: float, bitrate: float | None, what: str = "bus load") -> str | None:
+    """A one-line warning when ``frames_per_s`` fill more than 70 % of a known ``bitrate``."""
+    if not bitrate or frames_per_s <= 0:
+        return None
+    load = bus_load_pct(frames_per_s, bitrate)
+    if load <= BUS_LOAD_LIMIT_PCT:
+        return None
+    worst = bus_load_pct(frames_per_s, bitrate, FRAME_BITS_WORST)
+    return (
+        f"{what} {load:.0f} % of {bitrate / 1e3:g} kbit/s ({worst:.0f} % with worst-case bit stuffing, "
+        f"{frames_per_s:.0f} frames/s) is above {BUS_LOAD_LIMIT_PCT:.0f} %: frames will queue and "
+        "arrive late; raise --bitrate or lower --rate"
+    )

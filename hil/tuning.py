@@ -110,7 +110,7 @@ class Runner:
         bus: BusConfig | None = None,
         sim_model: Model | None = None,
         rate: float | None = None,
-        log: bool = False,
+        log: bool | str = False,
         progress: bool = True,
         seed: int = 0,
         kind: str = "tuning",
@@ -124,7 +124,8 @@ class Runner:
         # never the host's guess
         self.sim_model = sim_model if sim_model is not None else load_model()
         self.rate = rate or model.controller.rate
-        self.log = log
+        self.log = bool(log)
+        self.log_suffix = log if isinstance(log, str) else ".blf"  # python-can's format, by suffix
         self.seed = seed
         self.kind = kind
         self.faults = faults  # fault injection on the simulated node (tests, rehearsals)
@@ -150,7 +151,7 @@ class Runner:
             bus=self.bus,
             sim_model=self.sim_model,
             record=rec,
-            log=(self.out / "experiments" / f"{name}.blf") if self.log else None,
+            log=(self.out / "experiments" / f"{name}{self.log_suffix}") if self.log else None,
             seed=self.seed + k,
             faults=self.faults,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},

@@ -183,7 +183,7 @@ def test_can_log_of_a_run_diagnoses_like_its_csv(tmp_path, capsys):
         main(["run", "--duration", "1.5", "--record", str(csv), "--log", str(blf), "--channel", "diag-log"])
         == 0
     )
-    log = load_recording(blf)
+    log = load_recording(blf, model=MODEL)
     rec = load_recording(csv)
     assert np.allclose(np.diff(log.t), 1e-3, atol=1e-5)
     assert np.allclose(rec.u * 1000, np.round(rec.u * 1000), atol=1e-6)

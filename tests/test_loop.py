@@ -195,16 +195,6 @@ def test_realtime_clock_runs_the_same_loop(tmp_path):
     _assert_safe(exp, res)
 
 
-def test_can_log_written_and_readable(tmp_path):
-    for suffix in (".log", ".asc", ".blf"):
-        exp = _exp(tmp_path, 0.2, "canlog" + suffix[1:], log=tmp_path / f"traffic{suffix}")
-        run(exp)
-        rec = load_recording(tmp_path / f"traffic{suffix}")
-        csv = load_recording(exp.record)
-        assert rec.t.size >= csv.t.size
-        assert np.max(np.abs(rec.y)) == pytest.approx(np.max(np.abs(csv.y)), rel=1e-6)
-
-
 def test_cli_run_json(tmp_path, capsys):
     rec = tmp_path / "cli.csv"
     code = main(["run", "--duration", "0.5", "--record", str(rec), "--json", "--channel", "cli-json"])

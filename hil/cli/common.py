@@ -3,22 +3,68 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+import sys
 
-from hil.bus import BusConfig
+from hil.bus import BusConfig, parse_option
 
 
 def bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
-        "CAN bus (default: your python-can configuration, else the in-process virtual bus)"
+        "CAN bus (options not given come from your python-can configuration when it names the same "
+        "interface or none is given; else the in-process virtual bus)"
     )
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
-    g.add_argument("--bitrate", type=int, help="bit rate [bit/s]")
+    g.add_argument("--bitrate", type=int, help="(nominal) bit rate [bit/s]; also the bus load's base")
+    g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)")
+    g.add_argument(
+        "--bus-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other keyword of python-can's can.Bus (repeatable), e.g. app_name=CANalyzer, "
+        "sjw_abr=4, or a bit timing as f_clock=80000000 brp=... (numbers, true/false, JSON parsed)",
+    )
 
 
 def bus_config(a) -> BusConfig:
-    return BusConfig(a.interface, a.channel, a.bitrate)
+    """The ``BusConfig`` of the bus options."""
+    options: dict = {}
+    if a.data_bitrate is not None:
+        options.update(fd=True, data_bitrate=a.data_bitrate)
+    if a.fd:
+        options["fd"] = True
+    options.update(parse_option(text) for text in a.bus_option)
+    return BusConfig(a.interface, a.channel, a.bitrate, options)
+
+
+def announce(command: str, cfg: BusConfig, drives: bool = True) -> None:
+    """Say on stderr which bus ``command`` talks to, before anything moves; a bus other than the
+    in-process simulator is named as such."""
+    where = cfg.checked().describe()
+    if cfg.is_virtual:
+        print(f"hil {command}: bus {where} (in-process, simulated node)", file=sys.stderr)
+    elif drives:
+        print(
+            f"hil {command}: bus {where}: NOT the simulator, this drives the actuator on that bus",
+            file=sys.stderr,
+        )
+    else:
+        print(f"hil {command}: bus {where}", file=sys.stderr)
+
+
+def expected_load_warning(rate: float, cfg: BusConfig) -> str | None:
+    """The bus-load warning for the loop at ``rate`` [Hz] on ``cfg``, before it runs."""
+    from hil.protocol import Codec
+    from hil.stats import bus_load_warning, loop_frames_per_s
+
+    return bus_load_warning(loop_frames_per_s(rate, Codec()), cfg.nominal_bitrate, "expected bus load")
+
+
+def warn(command: str, text: str | None) -> None:
+    if text:
+        print(f"hil {command}: warning: {text}", file=sys.stderr)
 
 
 def floats(text: str | None) -> list[float] | None:
@@ -30,14 +76,21 @@ def floats(text: str | None) -> list[float] | None:
         raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
 
 
-def read_recording(path, fmt: str | None):
-    """A recording (CSV or CAN log), or one of the real data sets (by ``--format`` or its name)."""
-    from hil.datasets import load_dataset
-    from hil.recording import load_recording
+def read_recording(path, fmt: str | None, model=None):
+    """A recording of any format (``hil.recording.choose_format``). A CAN log holds encoder counts:
+    without ``model`` the default model's resolution scales them, and a note says so."""
+    from hil.model import load_model
+    from hil.recording import choose_format, load_recording
 
-    if fmt or str(path).endswith(".dat") or "smarthysteresis" in Path(path).name.lower():
-        return load_dataset(path, fmt)
-    return load_recording(path)
+    if model is None and choose_format(path, fmt).needs_model:
+        model = load_model()
+        res = model.encoder.resolution
+        print(
+            f"note: {path}: encoder counts scaled with the default model's resolution "
+            f"{res:.4g} m (give --model for another)",
+            file=sys.stderr,
+        )
+    return load_recording(path, fmt, model=model)
 
 
 def trim(rec, a):

@@ -21,7 +21,7 @@ def add_parser(sub) -> None:
     g.add_argument(
         "--model-out", help="where to write the augmented model (default: RECORDING_augmented.toml)"
     )
-    g.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    g.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     g.add_argument(
         "--warmup",
         type=float,
@@ -37,8 +37,8 @@ def main(a) -> int:
     from hil.diagnose import diagnose, public, write_model
 
     model = load_model(a.model)
-    rec = trim(read_recording(a.recording, a.format), a)
-    val = read_recording(a.validate, a.format) if a.validate else None
+    rec = trim(read_recording(a.recording, a.format, model), a)
+    val = read_recording(a.validate, a.format, model) if a.validate else None
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
     out_model = Path(
         a.model_out

@@ -12,9 +12,11 @@ def add_parser(sub) -> None:
     i = sub.add_parser("identify", help="classical PI identification (non-negative least squares)")
     i.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
     i.add_argument("--thresholds", type=int, default=4, help="number of thresholds N")
-    i.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    i.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     i.add_argument("--train-fraction", type=float, default=0.7, help="the rest is held out")
-    i.add_argument("--model", help="model file to take amplifier, encoder and controller from")
+    i.add_argument(
+        "--model", help="model file to take amplifier, encoder (a CAN log's resolution) and controller from"
+    )
     i.add_argument("--out", help="write the identified model file")
     i.add_argument("--json", action="store_true")
     window_args(i)
@@ -25,11 +27,11 @@ def main(a) -> int:
     from hil.identify import identify
     from hil.model import Amplifier
 
-    rec = trim(read_recording(a.recording, a.format), a)
+    base = load_model(a.model) if a.model else None
+    rec = trim(read_recording(a.recording, a.format, base), a)
     ident = identify(rec.u, rec.y, a.thresholds, train_fraction=a.train_fraction)
     summary = ident.summary()
     if a.out:
-        base = load_model(a.model) if a.model else None
         amp = base.amplifier if base else Amplifier(float(min(0.0, rec.u.min())), float(rec.u.max()))
         model = ident.to_model(amp, base, source=str(a.recording))
         summary["model_file"] = str(model.save(a.out))

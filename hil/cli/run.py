@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from hil.cli.common import bus_args, bus_config
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
 from hil.model import load_model
 
 
@@ -17,7 +17,7 @@ def add_parser(sub) -> None:
     r.add_argument("--rate", type=float, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
-    r.add_argument("--log", help="raw CAN log (.blf, .asc or .log)")
+    r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
@@ -30,18 +30,20 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
     from hil.experiment import Experiment, run
+    from hil.stats import bus_load_warning
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate or model.controller.rate
     traj = trajectories.by_name(a.trajectory, model, a.duration)
+    bus = bus_config(a)
     exp = Experiment(
         model,
         traj,
         rate=rate,
         duration=a.duration,
         use_feedforward=not a.no_ff,
-        bus=bus_config(a),
+        bus=bus,
         sim_model=sim_model,
         record=a.record,
         log=a.log,
@@ -49,6 +51,8 @@ def main(a) -> int:
         realtime=True if a.realtime else None,
         meta={"command": " ".join(sys.argv)},
     )
+    announce("run", bus)
+    warn("run", expected_load_warning(rate, bus))
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     if a.json:
@@ -59,6 +63,8 @@ def main(a) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
         )
+    if not expected_load_warning(rate, bus):
+        warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     if stats["ff_saturated"] or stats["clipped"]:
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "

@@ -14,6 +14,7 @@ def add_parser(sub) -> None:
     s.add_argument("--rate", type=float, default=1000.0, help="node tick rate [Hz]")
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     bus_args(s)
     s.set_defaults(fn=main)
 
@@ -24,10 +25,14 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
+    from hil.canlog import CanLog, LoggedBus
 
     model = load_model(a.model)
     cfg = bus_config(a)
+    log = CanLog(a.log) if a.log else None
     bus = open_bus(cfg)
+    if log is not None:
+        bus = LoggedBus(bus, log)
     node = PiezoNode(model, bus, 1.0 / a.rate, faults=FaultConfig.parse(a.fault) if a.fault else None)
     print(f"piezo node simulator on {cfg.describe()} at {a.rate:g} Hz (Ctrl-C stops)", file=sys.stderr)
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from hil.cli.common import bus_args, bus_config, floats
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, floats, warn
 from hil.model import load_model
 
 
@@ -36,7 +36,12 @@ def add_parser(sub) -> None:
         help="cycles of a decaying sine before each experiment (default: 10 on a rig, 0 simulated)",
     )
     t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
-    t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
+    t.add_argument(
+        "--log",
+        nargs="?",
+        const=".blf",
+        help="also write each experiment's CAN traffic, in this python-can format (default .blf)",
+    )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true")
     bus_args(t)
@@ -48,10 +53,18 @@ def main(a) -> int:
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
+    if a.log:
+        from hil.canlog import check_log_path
+
+        a.log = a.log if a.log.startswith(".") else f".{a.log}"
+        check_log_path(f"experiment{a.log}")
+    bus = bus_config(a)
+    announce("tune", bus)
+    warn("tune", expected_load_warning(a.rate or model.controller.rate, bus))
     runner = Runner(
         model,
         a.out,
-        bus=bus_config(a),
+        bus=bus,
         sim_model=sim_model,
         rate=a.rate,
         log=a.log,

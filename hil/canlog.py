@@ -1,0 +1,217 @@
+"""CAN logs: the raw traffic in any format python-can both writes and reads, and a reader that
+rebuilds a recording (``t`` [s], ``u`` [V], ``y`` [m]) from one with the DBC and a model.
+
+python-can chooses the file format by suffix (``can.Logger``/``can.LogReader``, its
+``MESSAGE_WRITERS``/``MESSAGE_READERS`` registries); ``.mf4`` needs asammdf. The writer keeps the
+entries in time order (frames are handed to it when the loop drains them, which can be after a
+later command was sent) and marks the frames sent from this end as sent (``is_rx=False``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import can
+import numpy as np
+
+from hil.errors import RecordingError
+
+if TYPE_CHECKING:  # hil.recording imports this module for its suffixes
+    from hil.recording import Recording
+
+# what python-can writes and reads back (``.txt`` is write-only)
+LOG_SUFFIXES: tuple[str, ...] = tuple(
+    sorted(set(can.io.logger.MESSAGE_WRITERS) & set(can.io.player.MESSAGE_READERS))
+)
+REORDER_S = 0.05  # a frame reaches the log at most this much after a later one [s]
+
+
+def log_suffix(path: str | Path) -> str:
+    """The python-can format of ``path`` (``.blf``, ``.log``, ...; ``.gz`` compressed text formats
+    count as their inner suffix)."""
+    p = Path(path)
+    suffixes = [s.lower() for s in p.suffixes]
+    if len(suffixes) >= 2 and suffixes[-1] == ".gz":
+        return suffixes[-2]
+    return p.suffix.lower()
+
+
+def is_can_log(path: str | Path) -> bool:
+    return log_suffix(path) in LOG_SUFFIXES
+
+
+def check_log_path(path: str | Path) -> Path:
+    """``path`` if python-can can write and read it back, else a ``RecordingError`` naming it."""
+    p = Path(path)
+    suffix = log_suffix(p)
+    if suffix not in LOG_SUFFIXES:
+        raise RecordingError(
+            f"{p}: a CAN log must end in one of {', '.join(LOG_SUFFIXES)} (python-can's formats it "
+            "can also read back)"
+        )
+    if suffix == ".mf4" and not _has_asammdf():
+        raise RecordingError(f"{p}: .mf4 logs need asammdf (pip install 'piezo-hil[mf4]')")
+    return p
+
+
+def _has_asammdf() -> bool:
+    from can.io import mf4
+
+    return getattr(mf4, "asammdf", None) is not None
+
+
+class CanLog:
+    """Raw CAN traffic to a python-can logger chosen by suffix, in time order; ``None``: nowhere.
+
+    Frames are held up to ``REORDER_S`` and written oldest first; a frame later than that is still
+    written (counted in ``late``). Call with each frame seen or sent (``sent=True`` marks it
+    ``is_rx=False``).
+    """
+
+    def __init__(self, path: str | Path | None):
+        self.logger: can.io.generic.MessageWriter | None = None
+        self.path = None if path is None else check_log_path(path)
+        self._heap: list[tuple[float, int, can.Message]] = []
+        self._seq = itertools.count()
+        self._newest = -float("inf")
+        self._written = -float("inf")
+        self.late = 0
+        self.frames = 0
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                self.logger = can.Logger(str(self.path))
+            except Exception as exc:  # python-can raises several types per format
+                raise RecordingError(f"{self.path}: cannot write the CAN log ({exc})") from None
+
+    def __call__(self, msg: can.Message, sent: bool | None = None) -> None:
+        if self.logger is None:
+            return
+        if sent is not None:
+            msg.is_rx = not sent
+        ts = msg.timestamp
+        heapq.heappush(self._heap, (ts, next(self._seq), msg))
+        if ts > self._newest:
+            self._newest = ts
+        horizon = self._newest - REORDER_S
+        heap = self._heap
+        while heap and heap[0][0] <= horizon:
+            self._write(heapq.heappop(heap)[2])
+
+    def _write(self, msg: can.Message) -> None:
+        if msg.timestamp < self._written:
+            self.late += 1
+        else:
+            self._written = msg.timestamp
+        self.logger.on_message_received(msg)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.logger is not None:
+            while self._heap:
+                self._write(heapq.heappop(self._heap)[2])
+            self.logger.stop()
+            self.logger = None
+
+
+class LoggedBus:
+    """A python-can bus whose traffic, both ways, also goes to a ``CanLog`` (for ``hil sim --log``:
+    the node's side of the exchange)."""
+
+    def __init__(self, bus: can.BusABC, log: CanLog):
+        self._bus = bus
+        self.log = log
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._bus.send(msg, timeout)
+        self.log(msg, sent=True)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self._bus.recv(timeout)
+        if msg is not None:
+            self.log(msg, sent=False)
+        return msg
+
+    def shutdown(self) -> None:
+        try:
+            self._bus.shutdown()
+        finally:
+            self.log.close()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+def read_can_log(path: str | Path, model=None) -> Recording:
+    """Rebuild ``t, u, y`` from a CAN log: each valid encoder frame is a sample, ``u`` the last
+    command before it (by time stamp), ``y`` its counts times ``model``'s encoder resolution [m].
+
+    Frames failing the CRC or flagged (signal lost, overspeed) are skipped and counted; of frames
+    sharing a time stamp the last in the file is kept (a log's stamps can be coarser than the
+    traffic). ``model`` is required: the log holds counts, and only the model says their size.
+    """
+    from hil.protocol import Codec
+    from hil.recording import Recording
+
+    p = Path(path)
+    if model is None:
+        raise RecordingError(
+            f"{p}: a CAN log holds encoder counts; give the model (--model) whose encoder wrote it"
+        )
+    res = float(model.encoder.resolution)
+    codec = Codec()
+    cmd_id = codec.message("AmpCommand").frame_id
+    enc_id = codec.message("EncoderPosition").frame_id
+    dec_cmd, dec_enc = codec.fast_decoder("AmpCommand"), codec.fast_decoder("EncoderPosition")
+    i_volts = codec.signal_names("AmpCommand").index("VoltageSetpoint")
+    enc_names = codec.signal_names("EncoderPosition")
+    i_counts = enc_names.index("PositionCounts")
+    i_flags = [enc_names.index(n) for n in ("SignalLost", "Overspeed") if n in enc_names]
+    frames = []
+    try:
+        with can.LogReader(str(p)) as reader:
+            for msg in reader:
+                if msg.is_error_frame or msg.is_remote_frame:
+                    continue
+                if msg.arbitration_id in (cmd_id, enc_id):
+                    frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+    except FileNotFoundError:
+        raise RecordingError(f"{p}: no such file") from None
+    except Exception as exc:  # python-can's readers raise many types on a damaged file
+        raise RecordingError(f"{p}: cannot read CAN log ({exc})") from None
+    frames.sort(key=lambda f: f[0])  # stable: equal stamps keep the file's order
+    t, u, y = [], [], []
+    u_now = 0.0
+    rejected = 0
+    for ts, fid, data in frames:
+        if fid == cmd_id:
+            f = dec_cmd(data)
+            if f is None:
+                rejected += 1
+            else:
+                u_now = f[i_volts]
+            continue
+        f = dec_enc(data)
+        if f is None or any(f[i] for i in i_flags):
+            rejected += 1
+            continue
+        if t and ts == t[-1]:
+            u[-1], y[-1] = u_now, f[i_counts] * res
+            continue
+        t.append(ts)
+        u.append(u_now)
+        y.append(f[i_counts] * res)
+    if not t:
+        raise RecordingError(f"{p}: no valid encoder frames in the CAN log")
+    ta = np.asarray(t)
+    meta = {
+        "source_format": "can_log",
+        "model_file": model.source,
+        "encoder_resolution_m": res,
+        "rejected_frames": rejected,
+        "start_timestamp": float(ta[0]),
+    }
+    return Recording({"t": ta - ta[0], "u": np.asarray(u), "y": np.asarray(y)}, meta, str(p))
