@@ -14,13 +14,27 @@ import os
 import zlib
 from collections import Counter as _Tally
 from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 
 import cantools
 
 from hil.errors import ProtocolError
 
-REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
+
+def _shipped_dbc() -> Path:
+    """The DBC shipped in the distribution as ``hil.dbc`` (mapped onto the repository's ``dbc/``),
+    else, in a checkout or an editable install, the repository's ``dbc/piezo_hil.dbc``."""
+    try:
+        p = Path(str(resources.files("hil.dbc").joinpath("piezo_hil.dbc")))
+    except ModuleNotFoundError:
+        p = None
+    if p is not None and p.is_file():
+        return p
+    return Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
+
+
+REPO_DBC = _shipped_dbc()
 LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
 
 # value tables of the DBC, mirrored as constants for readable code (checked against the DBC in tests)
@@ -30,7 +44,7 @@ FAULT_BAD_CRC, FAULT_BAD_COUNTER, FAULT_BAD_DLC, FAULT_AMPLIFIER = 4, 5, 6, 7
 
 
 def dbc_path() -> Path:
-    """The DBC: ``$PIEZO_HIL_DBC`` if set, else the repository's ``dbc/piezo_hil.dbc``."""
+    """The DBC: ``$PIEZO_HIL_DBC`` if set, else the one shipped with the package (``REPO_DBC``)."""
     env = os.environ.get("PIEZO_HIL_DBC")
     return Path(env) if env else REPO_DBC
 
