@@ -1,0 +1,138 @@
+"""python-can's bus options, all of them: fields, free keywords, the user's python-can configuration
+(a real config file and ``can.rc``), bit timings; the bus named before anything moves; bus load."""
+
+import json
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hil.bus import BusConfig, BusError, open_bus, parse_option
+from hil.cli import main
+from hil.errors import BadInput
+from hil.protocol import Codec
+from hil.stats import bus_load_warning, loop_frames_per_s
+
+
+@pytest.fixture
+def no_user_config(monkeypatch, tmp_path):
+    """No python-can configuration but what a test writes: ``HOME`` in tmp, no ``CAN_*`` variables."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(can, "rc", {})
+    monkeypatch.setattr(can.util, "CONFIG_FILES", ["~/.canrc"])
+    return tmp_path
+
+
+@given(st.integers(-(2**40), 2**40))
+def test_bus_option_integers_parse_as_integers(n):
+    assert parse_option(f"rx_queue_size={n}") == ("rx_queue_size", n)
+    assert parse_option(f"x={hex(n)}") == ("x", n)
+
+
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("fd=true", True),
+        ("fd=False", False),
+        ("sjw_abr=4", 4),
+        ("sample_point=87.5", 87.5),
+        ("serial=none", None),
+        ("app_name=CANalyzer", "CANalyzer"),
+        ('can_filters=[{"can_id": 258, "can_mask": 2047}]', [{"can_id": 258, "can_mask": 2047}]),
+    ],
+)
+def test_bus_option_values(text, value):
+    key, got = parse_option(text)
+    assert key == text.split("=")[0] and got == value and type(got) is type(value)
+
+
+@pytest.mark.parametrize("text", ["fd", "=3", "two words=1", "interface=pcan", "can_filters=[1,"])
+def test_bad_bus_option_is_named(text):
+    with pytest.raises(BadInput, match="--bus-option"):
+        parse_option(text)
+
+
+def test_python_can_config_file_passes_everything_to_the_bus(no_user_config):
+    (no_user_config / ".canrc").write_text(
+        "[default]\ninterface = virtual\nchannel = cfg-file\nbitrate = 500000\nfd = True\n"
+        "data_bitrate = 2000000\nrx_queue_size = 7\n"
+    )
+    cfg = BusConfig().resolved()
+    assert (cfg.interface, cfg.channel, cfg.bitrate) == ("virtual", "cfg-file", 500000)
+    assert cfg.options == {"fd": True, "data_bitrate": 2000000, "rx_queue_size": 7}
+    bus = open_bus(BusConfig())
+    try:
+        assert bus.queue.maxsize == 7  # the back-end keyword reached the bus
+    finally:
+        bus.shutdown()
+    # an option given wins over the file's; another interface ignores the file
+    assert BusConfig(options={"fd": False}).resolved().options["fd"] is False
+    assert BusConfig("virtual", "x").resolved().options == {}
+
+
+def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
+    pytest.importorskip("msgpack")
+    monkeypatch.setattr(can, "rc", {"interface": "udp_multicast", "channel": "239.74.163.9", "fd": False})
+    bus = open_bus(BusConfig())
+    try:
+        assert bus.protocol == can.CanProtocol.CAN_20  # fd = False honoured
+    finally:
+        bus.shutdown()
+    bus = open_bus(BusConfig(options={"fd": True}))
+    try:
+        assert bus.protocol == can.CanProtocol.CAN_FD
+    finally:
+        bus.shutdown()
+
+
+def test_config_naming_an_unknown_interface_is_an_error(no_user_config):
+    (no_user_config / ".canrc").write_text("[default]\ninterface = warpdrive\n")
+    with pytest.raises(BusError, match="warpdrive"):
+        BusConfig().resolved()
+
+
+def test_bit_timing_keys_become_a_python_can_timing(no_user_config):
+    keys = {"f_clock": 8_000_000, "brp": 1, "tseg1": 13, "tseg2": 2, "sjw": 1, "nof_samples": 1}
+    cfg = BusConfig("virtual", "t", options=keys).resolved()
+    assert isinstance(cfg.options["timing"], can.BitTiming)
+    assert cfg.nominal_bitrate == 500_000 == cfg.options["timing"].bitrate
+    assert "f_clock" not in cfg.options
+
+
+def test_run_records_the_full_bus_and_names_it_first(no_user_config, tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    argv = ["run", "--duration", "0.2", "--record", str(rec), "--channel", "opts", "--bitrate", "1000000"]
+    argv += ["--data-bitrate", "2000000", "--bus-option", "app_name=CANalyzer", "--bus-option", "sjw_abr=4"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("hil run: bus virtual:opts at 1 Mbit/s") and "simulated" in err[0]
+    assert not any("warning" in line for line in err)  # about 23 % of 1 Mbit/s
+    bus = json.loads(rec.with_suffix(".json").read_text())["bus"]
+    want = {"interface": "virtual", "channel": "opts", "bitrate": 1000000, "fd": True}
+    assert bus == {**want, "data_bitrate": 2000000, "app_name": "CANalyzer", "sjw_abr": 4}
+
+
+def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(no_user_config, tmp_path, capsys):
+    pytest.importorskip("msgpack")
+    argv = ["run", "--duration", "0.1", "--record", str(tmp_path / "r.csv")]
+    code = main([*argv, "--interface", "udp_multicast", "--channel", "239.74.163.10"])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 1  # nobody answers on that group
+    assert "udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
+    assert "stopped" in err[-1]
+
+
+def test_bus_load_above_70_percent_warns(no_user_config, tmp_path, capsys):
+    fps = loop_frames_per_s(1000.0, Codec())
+    assert bus_load_warning(fps, 1_000_000) is None
+    assert "above 70 %" in bus_load_warning(fps, 125_000)
+    argv = ["run", "--duration", "0.2", "--record", str(tmp_path / "r.csv"), "--channel", "slow"]
+    assert main([*argv, "--bitrate", "125000", "--json"]) == 0
+    out = capsys.readouterr()
+    warning = [line for line in out.err.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "of 125 kbit/s" in warning[0]
+    measured = json.loads(out.out)["frames_per_s"]
+    assert measured == pytest.approx(fps, rel=0.05)  # the estimate is what the loop then sends
