@@ -91,7 +91,7 @@ class BusConfig:
         """``interface:channel``, the bit rate and every option, e.g. for the first line a command
         prints."""
         c = self.resolved()
-        text = f"{c.interface}:{c.channel}"
+        text = f"{c.interface}:{c.channel if c.channel is not None else '(default channel)'}"
         if c.bitrate:
             text += f" at {_rate(c.bitrate)}"
         extra = [f"{k}={_text(k, v)}" for k, v in sorted(c.options.items())]

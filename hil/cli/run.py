@@ -32,6 +32,10 @@ def main(a) -> int:
     from hil.experiment import Experiment, run
     from hil.stats import bus_load_warning
 
+    if a.log:
+        from hil.canlog import check_log_path
+
+        check_log_path(a.log)  # before anything is opened
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate or model.controller.rate
