@@ -270,5 +270,5 @@ def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
 
 def test_cli_sim_runs_the_node_on_its_own_clock(capsys):
     assert main(["sim", "--duration", "0.05", "--channel", "cli-sim"]) == 0
-    assert "piezo node simulator on virtual:cli-sim" in capsys.readouterr().err
+    assert "hil sim: bus virtual:cli-sim: piezo node simulator" in capsys.readouterr().err
     assert main(["sim", "--duration", "0.05", "--fault", "nonsense=1"]) == 2

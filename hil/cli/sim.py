@@ -29,12 +29,13 @@ def main(a) -> int:
 
     model = load_model(a.model)
     cfg = bus_config(a)
+    faults = FaultConfig.parse(a.fault) if a.fault else None
     log = CanLog(a.log) if a.log else None
     print(f"hil sim: bus {cfg.checked().describe()}: piezo node simulator at {a.rate:g} Hz", file=sys.stderr)
     bus = open_bus(cfg)
     if log is not None:
         bus = LoggedBus(bus, log)
-    node = PiezoNode(model, bus, 1.0 / a.rate, faults=FaultConfig.parse(a.fault) if a.fault else None)
+    node = PiezoNode(model, bus, 1.0 / a.rate, faults=faults)
     try:
         node.run_realtime(threading.Event(), duration=a.duration)
     except KeyboardInterrupt:
