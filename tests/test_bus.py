@@ -115,13 +115,22 @@ def test_run_records_the_full_bus_and_names_it_first(no_user_config, tmp_path, c
     assert bus == {**want, "data_bitrate": 2000000, "app_name": "CANalyzer", "sjw_abr": 4}
 
 
-def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(no_user_config, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "argv",
+    [
+        pytest.param(["run", "--duration", "0.1", "--record", "r.csv"], id="run"),
+        pytest.param(["tune", "spring", "--out", "t", "--no-progress"], id="tune"),
+    ],
+)
+def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(
+    no_user_config, monkeypatch, capsys, argv
+):
     pytest.importorskip("msgpack")
-    argv = ["run", "--duration", "0.1", "--record", str(tmp_path / "r.csv")]
+    monkeypatch.chdir(no_user_config)
     code = main([*argv, "--interface", "udp_multicast", "--channel", "239.74.163.10"])
     err = capsys.readouterr().err.splitlines()
     assert code == 1  # nobody answers on that group
-    assert "udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
+    assert f"hil {argv[0]}: bus udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
     assert "stopped" in err[-1]
 
 
