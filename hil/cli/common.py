@@ -82,15 +82,15 @@ def read_recording(path, fmt: str | None, model=None):
     from hil.model import load_model
     from hil.recording import choose_format, load_recording
 
-    if model is None and choose_format(path, fmt).needs_model:
-        model = load_model()
-        res = model.encoder.resolution
+    default = model is None and choose_format(path, fmt).needs_model
+    rec = load_recording(path, fmt, model=load_model() if default else model)
+    if default:
         print(
             f"note: {path}: encoder counts scaled with the default model's resolution "
-            f"{res:.4g} m (give --model for another)",
+            f"{rec.meta['encoder_resolution_m']:.4g} m (give --model for another)",
             file=sys.stderr,
         )
-    return load_recording(path, fmt, model=model)
+    return rec
 
 
 def trim(rec, a):
