@@ -49,10 +49,11 @@ class BusConfig:
     channel: str | None = None
     bitrate: int | None = None
     options: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    context: str | None = None  # a section of the python-can configuration other than [default]
 
     def resolved(self) -> BusConfig:
         """The full configuration the bus is opened with."""
-        user = {} if self.interface == "virtual" else user_config()
+        user = {} if self.interface == "virtual" else user_config(self.context)
         if self.interface is not None and user.get("interface") != self.interface:
             user = {}  # the configuration describes another bus
         interface = self.interface or user.get("interface") or "virtual"
@@ -62,7 +63,8 @@ class BusConfig:
         bitrate = self.bitrate if self.bitrate is not None else user.get("bitrate")
         opts = {k: v for k, v in user.items() if k not in _FIELDS and v is not None}
         opts.update(self.options)
-        return BusConfig(interface, channel, None if bitrate is None else int(bitrate), with_timing(opts))
+        bitrate = None if bitrate is None else int(bitrate)
+        return BusConfig(interface, channel, bitrate, with_timing(opts), self.context)
 
     def checked(self) -> BusConfig:
         """``self`` if python-can knows its interface, else ``BusError`` naming it."""
@@ -113,13 +115,13 @@ class BusConfig:
         return out
 
 
-def user_config() -> dict[str, Any]:
-    """The user's python-can configuration (``can.util.load_config``), ``{}`` when it names no
-    interface; ``BusError`` when it names one python-can does not know."""
+def user_config(context: str | None = None) -> dict[str, Any]:
+    """The user's python-can configuration (``can.util.load_config``, its ``context`` section),
+    ``{}`` when it names no interface; ``BusError`` when it names one python-can does not know."""
     try:
-        return dict(can.util.load_config())
+        return dict(can.util.load_config(context=context))
     except can.CanInterfaceNotImplementedError as exc:
-        named = _configured_interface()
+        named = _configured_interface(context)
         if named is None:
             return {}
         raise BusError(f"your python-can configuration names the CAN interface {named!r}: {exc}") from None
@@ -127,8 +129,9 @@ def user_config() -> dict[str, Any]:
         raise BusError(f"cannot read your python-can configuration: {exc}") from None
 
 
-def _configured_interface() -> str | None:
-    sources = [can.rc, can.util.load_environment_config(), can.util.load_file_config()]
+def _configured_interface(context: str | None) -> str | None:
+    sources = [can.rc, can.util.load_environment_config(context), can.util.load_environment_config()]
+    sources += [can.util.load_file_config(section=context or "default"), can.util.load_file_config()]
     for src in sources:
         name = src.get("interface") or src.get("bustype")
         if name:

@@ -88,6 +88,15 @@ def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
         bus.shutdown()
 
 
+def test_a_python_can_config_section_is_chosen_by_context(no_user_config):
+    (no_user_config / ".canrc").write_text(
+        "[default]\ninterface = virtual\nchannel = a\n[rig]\ninterface = virtual\nchannel = b\nfd = True\n"
+    )
+    assert BusConfig().resolved().channel == "a"
+    rig = BusConfig(context="rig").resolved()
+    assert rig.channel == "b" and rig.options == {"fd": True}
+
+
 def test_config_naming_an_unknown_interface_is_an_error(no_user_config):
     (no_user_config / ".canrc").write_text("[default]\ninterface = warpdrive\n")
     with pytest.raises(BusError, match="warpdrive"):

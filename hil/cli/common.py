@@ -16,6 +16,7 @@ def bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
     g.add_argument("--bitrate", type=int, help="(nominal) bit rate [bit/s]; also the bus load's base")
+    g.add_argument("--bus-context", help="section of your python-can configuration (default: [default])")
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)")
     g.add_argument(
@@ -36,7 +37,7 @@ def bus_config(a) -> BusConfig:
     if a.fd:
         options["fd"] = True
     options.update(parse_option(text) for text in a.bus_option)
-    return BusConfig(a.interface, a.channel, a.bitrate, options)
+    return BusConfig(a.interface, a.channel, a.bitrate, options, a.bus_context)
 
 
 def announce(command: str, cfg: BusConfig, drives: bool = True) -> None:
