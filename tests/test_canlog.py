@@ -127,6 +127,20 @@ def test_unknown_log_suffix_is_refused_with_the_formats():
         CanLog("x.txt")  # python-can writes .txt but cannot read it back
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        pytest.param(["run", "--duration", "0.1", "--log", "x.txt"], id="run"),
+        pytest.param(["tune", "spring", "--log", ".txt", "--no-progress"], id="tune"),
+    ],
+)
+def test_cli_refuses_a_log_format_before_opening_the_bus(tmp_path, monkeypatch, capsys, argv):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ".txt" in err[0] and ".blf" in err[0]
+
+
 def test_sim_log_has_the_nodes_side_both_ways(tmp_path, capsys):
     p = tmp_path / "node.blf"
     channel = "sim-log"
