@@ -6,6 +6,7 @@ The rest of the code only sees ``can.BusABC``: the virtual interface in tests an
 
 from __future__ import annotations
 
+import select
 from dataclasses import dataclass
 
 import can
@@ -69,14 +70,31 @@ def open_bus(config: BusConfig | None = None, **kwargs) -> can.BusABC:
         raise BusError(f"cannot open CAN bus {cfg.describe()}: {exc}") from exc
 
 
+def _still_waiting(bus: can.BusABC) -> bool:
+    """After ``recv(0)`` gave nothing: is a frame still waiting? python-can's zero-timeout receive
+    returns ``None`` on the first frame a receive filter applied in Python drops (``udp_multicast``,
+    ``virtual``), however many wait behind it."""
+    if not getattr(bus, "_filters", None):
+        return False
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:
+        q = getattr(bus, "queue", None)
+        return q is not None and not q.empty()
+    return fd >= 0 and bool(select.select([fd], [], [], 0)[0])
+
+
 def drain(bus: can.BusABC) -> list[can.Message]:
-    """All frames waiting on ``bus`` now, error and remote frames filtered out."""
+    """All frames waiting on ``bus`` now (that its receive filters pass), error and remote frames
+    filtered out."""
     out = []
     recv = bus.recv
     try:
         while True:
             msg = recv(0.0)
             if msg is None:
+                if _still_waiting(bus):
+                    continue
                 return out
             if msg.is_error_frame or msg.is_remote_frame:
                 continue

@@ -7,15 +7,32 @@ simulated node once) for tests, tuning sweeps and CI. Periods in seconds.
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+
+PR_SET_TIMERSLACK = 29
+
+
+def precise_sleep() -> bool:
+    """Ask the kernel for 1 ns timer slack on this thread (Linux ``prctl(PR_SET_TIMERSLACK)``;
+    the default 50 us is added to every sleep). ``time.sleep`` then wakes within the scheduler's
+    latency of its deadline (it sleeps with ``clock_nanosleep`` on Linux). False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class Clock(ABC):
     """Hands out tick indices at the loop rate ``1/dt`` [s]."""
 
     dt: float
+    answer_wait: float = 0.0  # how long a tick may wait for the node's answer [s]
     t_tick: float = 0.0  # perf_counter when the tick was released (before any on_tick work)
     missed: int = 0  # ticks skipped because the loop was late
 
@@ -40,21 +57,52 @@ class Clock(ABC):
 
 
 class RealTimeClock(Clock):
-    """Absolute deadlines ``t0 + k dt``: sleep to within ``spin`` seconds, then spin.
+    """Absolute deadlines ``t0 + k dt``: sleep (1 ns timer slack) to within ``spin`` seconds of
+    the deadline, then spin.
+
+    ``spin`` adapts: the 98th percentile of the last 256 sleeps' overshoot plus 10 us, within
+    ``[spin_min, spin_max]`` (default ``[20 us, 0.2 dt]``: the CPU spent spinning stays under
+    20 %); a fixed ``spin`` turns the adaptation off. ``answer_wait`` [s] is how long a tick may
+    wait for the node's answer to the previous command (default ``0.25 dt``; 0 with ``on_tick``,
+    where the node answers in this thread).
 
     ``on_tick`` (optional) runs once per elapsed tick right after the deadline, in this thread:
     a simulated node stepped on the wall clock without a second thread competing for the GIL.
     """
 
-    def __init__(self, dt: float, spin: float = 7e-4, on_tick: Callable[[], None] | None = None):
-        self.dt, self.spin = float(dt), spin
+    def __init__(
+        self,
+        dt: float,
+        spin: float | None = None,
+        on_tick: Callable[[], None] | None = None,
+        spin_min: float = 2e-5,
+        spin_max: float | None = None,
+        answer_wait: float | None = None,
+    ):
+        self.dt = float(dt)
+        self.adaptive = spin is None
+        self.spin_min = spin_min
+        self.spin_max = 0.2 * self.dt if spin_max is None else spin_max
+        self.spin = self.spin_max if spin is None else spin
         self.on_tick = on_tick
+        self.answer_wait = (0.0 if on_tick else 0.25 * self.dt) if answer_wait is None else answer_wait
         self.k = -1
         self.missed = 0
+        self._over: list[float] = []
+        self.precise = False
 
     def start(self) -> None:
+        self.precise = precise_sleep()  # per thread: the one that waits
         self.t0 = time.perf_counter()
         self.k = -1
+
+    def _adapt(self, overshoot: float) -> None:
+        over = self._over
+        over.append(overshoot)
+        if len(over) >= 256:
+            q = sorted(over)[int(0.98 * len(over))]
+            self.spin = min(self.spin_max, max(self.spin_min, q + 1e-5))
+            del over[:128]
 
     def wait(self) -> int:
         k = self.k + 1
@@ -65,12 +113,15 @@ class RealTimeClock(Clock):
             self.missed += k_now - k
             k = k_now
         else:
-            if deadline - now > self.spin:
-                time.sleep(deadline - now - self.spin)
+            wake = deadline - self.spin
+            if wake > now:
+                time.sleep(wake - now)
+                if self.adaptive:
+                    self._adapt(time.perf_counter() - wake)
             while time.perf_counter() < deadline:
                 pass
         self.t_tick = time.perf_counter()
-        if self.on_tick is not None and self.k >= 0:
+        if self.on_tick is not None:
             for _ in range(k - self.k):
                 self.on_tick()
         self.k = k
@@ -96,9 +147,10 @@ class LockStepClock(Clock):
     def start(self) -> None:
         self.k = -1
 
+    answer_wait = 0.0  # the node answers within the step
+
     def wait(self) -> int:
-        if self.k >= 0:
-            self.step_node()
+        self.step_node()
         self.t_tick = time.perf_counter()
         self.k += 1
         return self.k

@@ -60,6 +60,10 @@ class ProtocolMismatch(LoopError):
     """The node speaks another protocol version or frame layout."""
 
 
+class NodeTooSlow(ProtocolMismatch):
+    """The node's heartbeat says it cannot answer commands at the loop's rate."""
+
+
 class NodeNotFound(LoopError):
     """No heartbeat or encoder frame from the node at start-up."""
 

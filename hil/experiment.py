@@ -14,7 +14,7 @@ import numpy as np
 
 from hil.bus import BusConfig, open_bus
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
-from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
+from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock, node_filters
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import CanLog, RecordingWriter
@@ -73,12 +73,12 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     cfg = exp.bus.resolved()
     virtual = cfg.interface == "virtual"
     codec = Codec()
-    host_bus = open_bus(cfg)
+    host_bus = open_bus(cfg, can_filters=node_filters(codec))
     node_bus = node = None
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:
         if virtual:
-            node_bus = open_bus(cfg, preserve_timestamps=True)
+            node_bus = open_bus(cfg, preserve_timestamps=True, can_filters=PiezoNode.receive_filters(codec))
             node = PiezoNode(
                 exp.sim_model or model,
                 node_bus,
@@ -86,6 +86,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                 codec=codec,
                 faults=exp.faults or FaultConfig(),
                 seed=exp.seed,
+                min_period=min(1e-4, dt),
             )
             if exp.node_thread and realtime:
                 node.start()
@@ -110,8 +111,10 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                     "bus": cfg.as_dict(),
                     "clock": "realtime" if realtime else "lockstep",
                     "simulated": virtual,
-                    # y[k] is the encoder frame read at tick k, before u[k] is sent: it answers u[k-1]
+                    # y[k] is the EncoderPosition answering the AmpCommand of tick k-1 (its
+                    # SyncCounter): the synchronised exchange of dbc/README.md
                     "y_lag_samples": 1,
+                    "exchange": "sync",
                     **exp.meta,
                 },
             )
@@ -129,6 +132,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             canlog=CanLog(exp.log) if exp.log else None,
             stale_ticks=exp.stale_ticks,
             bitrate=cfg.bitrate or 1e6,
+            bus_name=cfg.describe(),
         )
         error = None
         try:

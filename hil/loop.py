@@ -1,12 +1,19 @@
 """The fixed-rate HIL loop: one exchange per tick over CAN, the same code on the simulator and a rig.
 
-Each tick: take the newest valid encoder frame, compute ``u = u_ff + u_fb`` (clipped to the
-amplifier range), send the command. The clock is a seam: ``RealTimeClock`` (absolute deadlines,
-sleep then a short spin, missed ticks skipped and counted, never sent in a burst) or
-``LockStepClock`` (steps a simulated node synchronously: deterministic, as fast as the CPU allows).
+The exchange is synchronised (dbc/README.md): each ``AmpCommand`` is a SYNC that the node answers
+with one ``EncoderPosition`` carrying the command's counter in ``SyncCounter``. Each tick: take the
+answer to the previous tick's command (waiting up to the clock's ``answer_wait`` for it), compute
+``u = u_ff + u_fb`` (clipped to the amplifier range), send the command. So y[k] answers u[k-1]
+(a recording's ``y_lag_samples`` is 1) whatever the host's and the node's clocks do. The clock is
+a seam: ``RealTimeClock`` (absolute deadlines, precise sleep then a short spin, missed ticks
+skipped and counted, never sent in a burst) or ``LockStepClock`` (steps a simulated node
+synchronously: deterministic, as fast as the CPU allows).
 
-A tick without a fresh valid encoder frame (lost, late or rejected) holds the feedback output
-and goes on with the feedforward; more than ``stale_ticks`` in a row is a stale encoder.
+A tick without its answer (lost, late, stale, duplicated or rejected) holds the feedback output
+and goes on with the feedforward; more than ``stale_ticks`` in a row is a stale encoder. Only the
+node's frames are taken (receive filters where the bus has them; the host's own echo is never
+counted or used). At start-up the node's heartbeat must show this DBC's protocol version and
+``LayoutId`` and a ``MinCyclePeriod`` no longer than the loop's period.
 
 Safety: a stale encoder, an amplifier fault, a non-finite value, a bus error, a protocol mismatch,
 Ctrl-C or SIGTERM stop the loop with a typed ``LoopError``; on every exit path the output is
@@ -31,6 +38,7 @@ from hil.errors import (
     Interrupted,
     LoopError,
     NodeNotFound,
+    NodeTooSlow,
     NonFiniteValue,
     ProtocolMismatch,
     StaleEncoder,
@@ -53,8 +61,17 @@ __all__ = [
     "NonFiniteValue",
     "ProtocolMismatch",
     "NodeNotFound",
+    "NodeTooSlow",
     "Interrupted",
+    "node_filters",
 ]
+
+
+def node_filters(codec: P.Codec | None = None) -> list[dict]:
+    """python-can ``can_filters`` for the host: the node's frames only (never its own echo)."""
+    c = codec or P.Codec()
+    names = ("AmpStatus", "EncoderPosition", "Heartbeat")
+    return [{"can_id": c.message(n).frame_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
 
 class HilLoop:
@@ -85,6 +102,7 @@ class HilLoop:
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
+        bus_name: str | None = None,
     ):
         self.bus = bus
         self.clock = clock
@@ -100,6 +118,7 @@ class HilLoop:
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
+        self.bus_name = bus_name or str(getattr(bus, "channel_info", "the bus"))
         c = self.codec
         self._id_cmd = c.message("AmpCommand").frame_id
         self._id_enc = c.message("EncoderPosition").frame_id
@@ -113,15 +132,23 @@ class HilLoop:
         self._i_lost = c.signal_names("EncoderPosition").index("SignalLost")
         self._i_over = c.signal_names("EncoderPosition").index("Overspeed")
         self._i_enc_ctr = c.signal_names("EncoderPosition").index("Counter")
+        self._i_sync = c.signal_names("EncoderPosition").index("SyncCounter")
         names = c.signal_names("AmpStatus")
         self._i_state, self._i_fault = names.index("State"), names.index("FaultCode")
         self._i_st_ctr = names.index("Counter")
         names = c.signal_names("Heartbeat")
-        self._i_ver, self._i_hash = names.index("ProtocolVersion"), names.index("LayoutHash")
+        self._i_ver, self._i_layout = names.index("ProtocolVersion"), names.index("LayoutId")
+        self._i_minp = names.index("MinCyclePeriod")
         self.e2e = P.E2EReceiver()
         self._counter = 0
+        self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
+        self._answered = -1  # SyncCounter of the last answer taken
+        self._period = min(0.065535, round(clock.dt, 6))
+        self.node_min_period: float | None = None
+        self.seen: dict[str, int] = {}  # frames per kind, for the handshake's error
         self.heartbeat_seen = False
         self.counts: int | None = None
+        self.enabled = False  # commands with OutputEnable = 1 sent (amplifier faults count from then)
         self.enc_time = 0.0
         self.enc_arrival = 0.0
         self.frames = 0
@@ -132,65 +159,124 @@ class HilLoop:
     # ------------------------------------------------------------------ frames
 
     def _send(self, volts: float, enable: int) -> None:
-        data = self._enc_cmd(VoltageSetpoint=volts, OutputEnable=enable, Counter=self._counter)
-        self._counter = (self._counter + 1) & 0xF
+        c = self._counter
+        data = self._enc_cmd(VoltageSetpoint=volts, OutputEnable=enable, CyclePeriod=self._period, Counter=c)
+        self._counter = (c + 1) & 0xF
         msg = can.Message(
             arbitration_id=self._id_cmd,
             data=data,
             is_extended_id=False,
+            is_rx=False,
             timestamp=self.clock.stamp(self.enc_time),  # the encoder-to-command latency's end
         )
         try:
             self.bus.send(msg)
         except Exception as exc:
-            raise BusError(f"CAN send on {self.bus.channel_info} failed: {exc}") from exc
+            raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
+        self._expect = c
         self.frames += 1
         if self.canlog is not None:
             self.canlog(msg)
 
     def _receive(self) -> bool:
-        """Process waiting frames; True when a fresh valid encoder frame arrived."""
+        """Process waiting frames; True when the answer to the last command arrived (valid)."""
         fresh = False
-        e2e = self.e2e
+        handle = self._handle
         for msg in drain(self.bus):
-            self.frames += 1
-            if self.canlog is not None:
-                self.canlog(msg)
-            fid = msg.arbitration_id
-            if fid == self._id_enc:
-                f = self._dec_enc(msg.data)
-                if f is None:
-                    e2e.reject("crc" if len(msg.data) == 8 else "dlc")
-                elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
-                    pass
-                elif f[self._i_lost] or f[self._i_over]:
-                    e2e.reject("encoder_flag")
-                else:
-                    self.counts = f[self._i_counts]
-                    self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
-                    self.enc_arrival = time.perf_counter()
-                    fresh = True
-            elif fid == self._id_status:
-                f = self._dec_status(msg.data)
-                if f is None:
-                    e2e.reject("crc" if len(msg.data) == 8 else "dlc")
-                elif e2e.check_counter(fid, f[self._i_st_ctr]) and f[self._i_state] == P.STATE_FAULT:
-                    code = int(f[self._i_fault])
-                    name = _fault_name(self.codec, code)
-                    raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
-            elif fid == self._id_hb:
-                f = self._dec_hb(msg.data)
-                if f is None:
-                    e2e.reject("crc" if len(msg.data) == 8 else "dlc")
-                    continue
-                ver, h = int(f[self._i_ver]), int(f[self._i_hash])
-                if ver != self.codec.version or h != self.codec.layout_hash:
-                    raise ProtocolMismatch(
-                        f"node speaks protocol version {ver} (layout hash {h:#010x}), this host "
-                        f"{self.codec.version} ({self.codec.layout_hash:#010x}): refusing to drive it"
-                    )
-                self.heartbeat_seen = True
+            fresh = handle(msg) or fresh
+        wait = self.clock.answer_wait
+        if not fresh and wait > 0 and self._expect >= 0:
+            fresh = self._await_answer(wait)
         return fresh
+
+    def _await_answer(self, wait: float) -> bool:
+        """Block up to ``wait`` [s] for the answer to the last command."""
+        perf = time.perf_counter
+        end = perf() + wait
+        recv = self.bus.recv
+        while True:
+            left = end - perf()
+            if left <= 0:
+                return False
+            try:
+                msg = recv(left)
+            except can.CanError as exc:
+                raise BusError(f"CAN receive on {self.bus_name} failed: {exc}") from exc
+            if msg is None:
+                return False
+            if not (msg.is_error_frame or msg.is_remote_frame) and self._handle(msg):
+                return True
+
+    def _handle(self, msg) -> bool:
+        """One received frame; True when it is the valid answer to the last command."""
+        fid = msg.arbitration_id
+        if fid == self._id_cmd:
+            return False  # the host's own echo (a bus without receive filters): never counted
+        self.frames += 1
+        if self.canlog is not None:
+            self.canlog(msg)
+        e2e = self.e2e
+        if fid == self._id_enc:
+            self.seen["encoder"] = self.seen.get("encoder", 0) + 1
+            f = self._dec_enc(msg.data)
+            if f is None:
+                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
+            elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
+                pass
+            elif f[self._i_sync] != self._expect:
+                e2e.reject("duplicate" if f[self._i_sync] == self._answered else "stale")
+            elif f[self._i_lost] or f[self._i_over]:
+                e2e.reject("encoder_flag")
+            else:
+                self.counts = f[self._i_counts]
+                self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
+                self.enc_arrival = time.perf_counter()
+                self._answered, self._expect = self._expect, -1
+                return True
+            return False
+        if fid == self._id_status:
+            self.seen["status"] = self.seen.get("status", 0) + 1
+            f = self._dec_status(msg.data)
+            if f is None:
+                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
+            elif (
+                e2e.check_counter(fid, f[self._i_st_ctr])
+                and f[self._i_state] == P.STATE_FAULT
+                and self.enabled
+            ):
+                code = int(f[self._i_fault])
+                name = _fault_name(self.codec, code)
+                raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
+            return False
+        if fid == self._id_hb:
+            self.seen["heartbeat"] = self.seen.get("heartbeat", 0) + 1
+            f = self._dec_hb(msg.data)
+            if f is None:
+                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
+                return False
+            self._check_heartbeat(f)
+            return False
+        self.seen["other"] = self.seen.get("other", 0) + 1
+        return False
+
+    def _check_heartbeat(self, f) -> None:
+        ver, lid = int(f[self._i_ver]), int(f[self._i_layout])
+        c = self.codec
+        if ver != c.version or lid != c.layout_id:
+            raise ProtocolMismatch(
+                f"the piezo node on {self.bus_name} speaks protocol version {ver} (LayoutId {lid}), "
+                f"this host's DBC {c.version} (LayoutId {c.layout_id}): refusing to drive it"
+            )
+        mp = float(f[self._i_minp])
+        self.node_min_period = mp
+        dt = self.clock.dt
+        if mp > dt + 5e-7:
+            raise NodeTooSlow(
+                f"the piezo node on {self.bus_name} answers commands no faster than every "
+                f"{mp * 1e3:.3f} ms (its MinCyclePeriod, {1 / mp:.0f} Hz); this loop runs at "
+                f"{1 / dt:.0f} Hz ({dt * 1e3:.3f} ms): lower the rate or use a faster node"
+            )
+        self.heartbeat_seen = True
 
     # ------------------------------------------------------------------ run
 
@@ -199,14 +285,25 @@ class HilLoop:
         warm_up()
         clock = self.clock
         clock.start()
-        for _ in range(clock.handshake_budget()):
-            self._send(0.0, 0)
+        budget = clock.handshake_budget()
+        for _ in range(budget):
             self._receive()
             if self.heartbeat_seen and self.counts is not None:
+                self._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
                 return
+            self._send(0.0, 0)
             clock.wait()
-        what = "heartbeat" if not self.heartbeat_seen else "encoder frame"
-        raise NodeNotFound(f"no {what} from the piezo node on {self.bus.channel_info}")
+        what = "heartbeat" if not self.heartbeat_seen else "answer to a command (EncoderPosition)"
+        seen = self.seen
+        rej = self.e2e.rejected
+        raise NodeNotFound(
+            f"no {what} from the piezo node on {self.bus_name} after {budget} commands "
+            f"({budget * clock.dt:.1f} s); frames seen: {seen.get('heartbeat', 0)} heartbeat, "
+            f"{seen.get('encoder', 0)} encoder, "
+            f"{seen.get('status', 0)} status, {seen.get('other', 0)} of other ids; rejected: "
+            f"{rej.get('crc', 0)} CRC, {rej.get('counter', 0)} counter, {rej.get('dlc', 0)} DLC, "
+            f"{rej.get('stale', 0) + rej.get('duplicate', 0)} stale or duplicate answers"
+        )
 
     def run(self) -> LoopStats:
         """Run the whole reference; always ends with 0 V and the output disabled."""
@@ -312,6 +409,7 @@ class HilLoop:
                     fb.limit(u - u_ff)
                     clipped += 1
                 self._send(u, 1)
+                self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()
                 t_start[k] = clock.t_tick

@@ -52,8 +52,12 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
     return db
 
 
-def layout_hash(db) -> int:
-    """CRC-32 of the frame layouts (ids, lengths, signal positions and scalings)."""
+def layout_fingerprint(db) -> int:
+    """16 bits of a CRC-32 of the frame layouts (ids, lengths, signal positions and scalings).
+
+    Only for the repository's own check that the DBC's ``LayoutId`` attribute was updated with a
+    layout change (``tests/test_protocol.py``); the wire carries the attribute, which a third
+    party reads from the DBC (dbc/README.md)."""
     parts = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
         parts.append(f"{m.frame_id}:{m.name}:{m.length}")
@@ -61,7 +65,13 @@ def layout_hash(db) -> int:
             parts.append(
                 f"{s.name}:{s.start}:{s.length}:{s.byte_order}:{s.is_signed}:{s.scale!r}:{s.offset!r}"
             )
-    return zlib.crc32(";".join(parts).encode())
+    return zlib.crc32(";".join(parts).encode()) & 0xFFFF
+
+
+def layout_id(db) -> int:
+    """The ``LayoutId`` attribute of the database: what the node's heartbeat must carry."""
+    attr = db.dbc.attributes.get("LayoutId") if db.dbc else None
+    return int(attr.value) if attr is not None else 0
 
 
 def protocol_version(db) -> int:
@@ -112,7 +122,7 @@ class Codec:
         self.messages = {m.name: m for m in self.db.messages}
         self.by_id = {m.frame_id: m for m in self.db.messages}
         self.version = protocol_version(self.db)
-        self.layout_hash = layout_hash(self.db)
+        self.layout_id = layout_id(self.db)
 
     def message(self, name: str):
         try:
@@ -289,14 +299,24 @@ def _generate(msg, encode: bool):
 class E2EReceiver:
     """Counter checks on received frames (the CRC is checked by the fast decoder).
 
-    A counter that does not step by one (mod 16) rejects the frame; the next frame is judged
-    against the rejected one, so a single loss costs one frame. Rejections are tallied by reason.
+    AUTOSAR E2E's initial state: the first frame of an id after the receiver's start (or after
+    ``restart(frame_id)``: a sender's restart, an enable edge) is accepted whatever its counter,
+    and the counter is checked from there. A counter that does not step by one (mod 16) rejects
+    the frame; the next frame is judged against the rejected one, so a single loss costs one
+    frame. Rejections are tallied by reason.
     """
 
     def __init__(self):
         self.last: dict[int, int] = {}
         self.rejected: _Tally = _Tally()
         self.accepted = 0
+
+    def restart(self, frame_id: int | None = None) -> None:
+        """Back to the initial state (one id, or all): the next frame sets the counter."""
+        if frame_id is None:
+            self.last.clear()
+        else:
+            self.last.pop(frame_id, None)
 
     def check_counter(self, frame_id: int, counter: int) -> bool:
         prev = self.last.get(frame_id)

@@ -13,7 +13,14 @@ from hil import trajectories as T
 from hil.bus import BusConfig, BusError
 from hil.cli import main
 from hil.experiment import Experiment, run
-from hil.loop import AmplifierFault, Interrupted, NonFiniteValue, ProtocolMismatch, StaleEncoder
+from hil.loop import (
+    AmplifierFault,
+    Interrupted,
+    NodeNotFound,
+    NonFiniteValue,
+    ProtocolMismatch,
+    StaleEncoder,
+)
 from hil.model import load_model
 from hil.protocol import STATE_ENABLED
 from hil.recording import load_recording
@@ -76,7 +83,6 @@ def test_clipping_recorded_and_antiwindup(tmp_path):
     [
         ("drop=0.05", lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES),
         ("corrupt=0.05", lambda s: s.rejected.get("crc", 0) > 20 and s.max_abs_error_m < 100 * RES),
-        ("delay=0.002", lambda s: s.max_abs_error_m > 4 * RES),
     ],
 )
 def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
@@ -105,6 +111,16 @@ def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
     assert isinstance(res.error, exc)
     assert 0 < res.stats.ticks < 1000
     _assert_safe(exp, res)
+
+
+def test_answers_later_than_a_period_are_stale_and_named_at_start_up(tmp_path):
+    # the synchronised exchange never uses an answer to an older command: a node whose answers
+    # always arrive a tick late is refused at the handshake, with what was seen
+    exp = _exp(tmp_path, 0.5, "late", faults=FaultConfig.parse("delay=0.002"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound), res.error
+    assert "stale" in str(res.error) and "virtual:loop-late" in str(res.error)
+    assert res.stats.ticks == 0 and res.node.v_out == 0.0
 
 
 class _Poison:

@@ -64,14 +64,43 @@ def host():
     h.close()
 
 
-def test_node_publishes_encoder_status_and_heartbeat(host):
-    frames = host.tick(20)
+def test_node_answers_each_command_and_publishes_status_and_heartbeat(host):
+    frames, sent = [], []
+    for k in range(20):
+        host.send(1.0, counter=(5 + k) & 0xF)  # any start counter: the first command sets it
+        sent.append((5 + k) & 0xF)
+        frames += host.tick()
     names = [n for n, _ in frames]
-    assert names.count("EncoderPosition") == 20
+    answers = [CODEC.decode("EncoderPosition", m.data) for n, m in frames if n == "EncoderPosition"]
+    assert [a["SyncCounter"] for a in answers] == sent  # one answer per command, in order
     assert names.count("AmpStatus") == 2  # 10 ms cycle time at 1 ms ticks
     hb = [m for n, m in frames if n == "Heartbeat"][0]
     sig = CODEC.decode("Heartbeat", hb.data)
-    assert sig["ProtocolVersion"] == CODEC.version and sig["LayoutHash"] == CODEC.layout_hash
+    assert sig["ProtocolVersion"] == CODEC.version and sig["LayoutId"] == CODEC.layout_id
+    assert sig["MinCyclePeriod"] == pytest.approx(host.node.min_period)
+    assert host.node.rejected == 0
+    assert "EncoderPosition" not in [n for n, _ in host.tick(5)]  # no command, no answer
+
+
+def test_no_command_no_answer_and_physics_follow_the_commands_period(host):
+    assert [n for n, _ in host.tick(5) if n == "EncoderPosition"] == []
+    assert host.node.t == 0.0
+    enc = CODEC.fast_encoder("AmpCommand")
+    for k in range(4):
+        host.send(data=enc(VoltageSetpoint=0.0, OutputEnable=1, CyclePeriod=5e-4, Counter=k))
+        host.tick()
+    assert host.node.dt == pytest.approx(5e-4) and host.node.t == pytest.approx(2e-3)
+
+
+def test_first_command_after_start_or_disable_is_not_rejected_for_its_counter(host):
+    host.send(10.0, counter=11)  # a new host starting at any counter
+    host.tick()
+    assert host.node.state == P.STATE_ENABLED and host.node.rejected == 0
+    host.send(0.0, enable=0, counter=3)  # a disabled command re-synchronises the counter
+    host.tick()
+    host.send(10.0, counter=4)
+    host.tick()
+    assert host.node.state == P.STATE_ENABLED and host.node.rejected == 0
 
 
 def test_node_applies_commands_through_the_physics(host):
@@ -185,7 +214,7 @@ def test_fault_delay_and_jitter():
         h.send(10.0)
         arrived = [m for name, m in h.tick(3) if name == "EncoderPosition"]
         assert 1 <= len(arrived) <= 3  # the first frames arrive between 3 and 6 ms
-        assert len(_encoder_frames(h, 30)) >= 27
+        assert len(_encoder_frames(h, 30)) >= 25  # up to 5 ms in flight
     finally:
         h.close()
 
@@ -237,14 +266,25 @@ def test_fault_config_parse():
         FaultConfig.parse("drop=2")
 
 
-def test_node_realtime_clock_runs_on_its_own():
-    h = Host()
-    try:
-        import threading
+def test_node_serves_on_the_wall_clock_answering_each_command():
+    import threading
 
-        stop = threading.Event()
-        h.node.run_realtime(stop, duration=0.05)
-        assert h.node.ticks == pytest.approx(50, abs=1)
-        assert len([m for m in drain(h.bus) if m.arbitration_id == 0x102]) >= 49
+    h = Host()
+    stop = threading.Event()
+    th = threading.Thread(target=h.node.serve, args=(stop,), daemon=True)
+    th.start()
+    try:
+        got = []
+        for k in range(30):
+            h.send(5.0, counter=k & 0xF)
+            m = None
+            while m is None or m.arbitration_id != 0x102:
+                m = h.bus.recv(2.0)
+                assert m is not None, "no answer"
+            got.append(CODEC.decode("EncoderPosition", m.data)["SyncCounter"])
+        assert got == [k & 0xF for k in range(30)]
+        assert h.node.ticks == 30 and h.node.v_out == pytest.approx(5.0)
     finally:
+        stop.set()
+        th.join(2)
         h.close()

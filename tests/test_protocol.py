@@ -18,9 +18,20 @@ def test_dbc_loads_strictly_in_cantools_and_has_cycle_times():
     db = cantools.database.load_file(str(P.REPO_DBC), strict=True)
     for name in P.LOOP_FRAMES:
         msg = db.get_message_by_name(name)
-        assert msg.cycle_time and msg.cycle_time > 0
         assert msg.length == 8
-    assert P.protocol_version(db) == 1
+        if name == "EncoderPosition":  # the answer to each command: event-driven
+            assert msg.send_type == "Event" and not msg.cycle_time
+        else:
+            assert msg.cycle_time and msg.cycle_time > 0
+    assert P.protocol_version(db) == 2
+
+
+def test_layout_id_attribute_follows_the_layout():
+    db = P.load_database()
+    assert P.layout_id(db) == P.layout_fingerprint(db), (
+        f'frame layouts changed: set BA_ "LayoutId" {P.layout_fingerprint(db)}; in the DBC '
+        "(and bump ProtocolVersion and dbc/README.md)"
+    )
 
 
 def test_dbc_loads_in_canmatrix_without_warnings(caplog):
