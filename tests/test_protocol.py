@@ -177,3 +177,41 @@ def test_unknown_interface_is_named():
 def test_unopenable_interface_is_named():
     with pytest.raises(BusError, match="socketcan:nosuchcan0"):
         open_bus(BusConfig(interface="socketcan", channel="nosuchcan0"))
+
+
+def _readme_vectors():
+    """The test vectors of dbc/README.md: (frame, {signal: physical value}, data bytes)."""
+    text = (P.REPO_DBC.parent / "README.md").read_text()
+    block = text.split("## Test vectors", 1)[1].split("\n## ", 1)[0]
+    units = {"V": 1.0, "us": 1e-6, "s": 1.0}
+    out = []
+    for line in block.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not cells[2].startswith("`"):
+            continue
+        name, fid = cells[0].split()
+        values = {}
+        for item in cells[1].split(", "):
+            sig, value, *unit = item.split()
+            values[sig] = float(value) * (units[unit[0]] if unit else 1.0)
+        out.append((name, int(fid, 16), values, bytes.fromhex(cells[2].strip("`"))))
+    return out
+
+
+def test_readme_test_vectors_match_the_codec_and_cover_every_frame():
+    vectors = _readme_vectors()
+    assert {name for name, *_ in vectors} == set(P.LOOP_FRAMES)
+    for name, fid, values, data in vectors:
+        msg = CODEC.message(name)
+        assert msg.frame_id == fid
+        assert set(values) == set(CODEC.signal_names(name)) - {"CRC"}, name
+        assert CODEC.encode(name, values) == data, name
+        assert CODEC.fast_encoder(name)(**values) == data, name
+        assert data[7] == P.crc8(fid.to_bytes(2, "little") + data[:7])  # the CRC as the text says
+    assert P.crc8(b"123456789") == 0x4B  # the CRC-8 SAE J1850 check value
+
+
+def test_readme_states_the_dbc_attributes():
+    text = (P.REPO_DBC.parent / "README.md").read_text()
+    db = P.load_database()
+    assert f"**{P.layout_id(db)}**" in text and f"protocol version {P.protocol_version(db)}" in text
