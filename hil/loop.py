@@ -435,7 +435,7 @@ class HilLoop:
         idx = np.flatnonzero(executed)
         s.ticks = int(idx.size)
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh))
-        s.missed = int(self.clock.missed)
+        s.missed = min(int(self.clock.missed), executed.size - s.ticks)  # none past the end
         s.clipped = clipped
         s.rejected = dict(self.e2e.rejected)
         s.rejected_total = self.e2e.total_rejected

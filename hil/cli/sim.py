@@ -1,7 +1,8 @@
-"""``hil sim``: the simulated piezo node on a bus, on its own clock."""
+"""``hil sim``: the simulated piezo node on a bus, answering each command (dbc/README.md)."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from hil.cli.common import bus_args, bus_config
@@ -9,11 +10,17 @@ from hil.model import load_model
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, on its own clock")
+    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, answering each command")
     s.add_argument("--model", help="actuator model file (TOML)")
-    s.add_argument("--rate", type=float, default=1000.0, help="node tick rate [Hz]")
+    s.add_argument(
+        "--rate",
+        type=float,
+        default=4000.0,
+        help="the fastest loop rate the node answers [Hz], advertised as MinCyclePeriod (default 4000)",
+    )
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    s.add_argument("--seed", type=int, default=0, help="encoder noise seed")
     bus_args(s)
     s.set_defaults(fn=main)
 
@@ -24,16 +31,32 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
+    from hil.protocol import Codec
 
+    if not a.rate > 0:
+        raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
     model = load_model(a.model)
+    faults = FaultConfig.parse(a.fault) if a.fault else None
     cfg = bus_config(a)
-    bus = open_bus(cfg)
-    node = PiezoNode(model, bus, 1.0 / a.rate, faults=FaultConfig.parse(a.fault) if a.fault else None)
-    print(f"piezo node simulator on {cfg.describe()} at {a.rate:g} Hz (Ctrl-C stops)", file=sys.stderr)
+    codec = Codec()
+    bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
+    node = PiezoNode(model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    print(
+        f"piezo node simulator on {cfg.describe()}, answering loops up to {a.rate:g} Hz (Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
-        node.run_realtime(threading.Event(), duration=a.duration)
+        node.serve(stop, duration=a.duration)
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGTERM, old)
         bus.shutdown()
     return 0

@@ -1,0 +1,164 @@
+"""The loop against `hil sim` in another process, over python-can's `udp_multicast` interface.
+
+Each test gets its own multicast group and UDP port (python-can's `CAN_CONFIG` environment
+variable carries the port to both processes), so parallel runs on one machine never meet. The
+bounds are generous: a loaded 2-core CI machine delays the node process by milliseconds at times;
+what is checked is behaviour (completion, counted stale answers, the node's own status frame at
+the end), never wall-clock figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from firmware_sim.faults import FaultConfig  # noqa: F401 - the fault syntax the node parses
+from hil import protocol as P
+from hil import trajectories as T
+from hil.bus import BusConfig
+from hil.experiment import Experiment, run
+from hil.loop import NodeTooSlow, StaleEncoder
+from hil.model import load_model
+
+pytest.importorskip("msgpack")
+
+MODEL = load_model()
+CODEC = P.Codec()
+STARTUP_S = 30.0  # the node process imports numpy, scipy, numba: seconds on a loaded machine
+
+
+def _group() -> tuple[str, int]:
+    rnd = random.Random(os.getpid() * 1000003 + time.monotonic_ns())
+    return f"239.74.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}", rnd.randrange(20000, 60000)
+
+
+class Sim:
+    """`hil sim` on a udp_multicast group of its own, in a subprocess."""
+
+    def __init__(self, *args: str):
+        self.channel, self.port = _group()
+        self.env = {**os.environ, "CAN_CONFIG": json.dumps({"port": self.port})}
+        cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
+        cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, *args]
+        self.proc = subprocess.Popen(cmd, env=self.env, stderr=subprocess.PIPE, text=True)
+        self.banner = self.proc.stderr.readline()  # printed once the bus is open
+        assert "piezo node simulator on udp_multicast" in self.banner, self.banner
+
+    def bus(self, **kw) -> can.BusABC:
+        return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, **kw)
+
+    def status(self) -> dict:
+        """The node's next AmpStatus frame, decoded (the node's own word on its output)."""
+        b = self.bus(can_filters=[{"can_id": 0x101, "can_mask": 0x7FF}])
+        try:
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end:
+                m = b.recv(0.5)
+                if m is not None and m.arbitration_id == 0x101 and CODEC.fast_decoder("AmpStatus")(m.data):
+                    return CODEC.decode("AmpStatus", m.data)
+            raise AssertionError("no AmpStatus from the node")
+        finally:
+            b.shutdown()
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stderr.close()
+
+
+def _run(sim: Sim, monkeypatch, tmp_path, rate: float, seconds: float, **kw):
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": sim.port}))
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, seconds),
+        rate=rate,
+        duration=seconds,
+        bus=BusConfig("udp_multicast", sim.channel),
+        record=tmp_path / f"x{rate:g}.csv",
+        stale_ticks=kw.pop("stale_ticks", 200),  # a loaded CI machine stalls the node for ms
+        **kw,
+    )
+    return run(exp, raise_errors=False)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = Sim()
+    yield s
+    s.close()
+
+
+def _assert_stopped_safely(sim: Sim) -> None:
+    st = sim.status()
+    assert st["State"] != P.STATE_ENABLED and st["OutputVoltage"] == 0.0, st
+
+
+@pytest.mark.parametrize("rate", [1000.0, 2000.0])
+def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, rate):
+    n = int(rate * 1.0)
+    res = _run(sim, monkeypatch, tmp_path, rate, 1.0, log=tmp_path / f"t{rate:g}.asc")
+    s = res.stats
+    assert res.error is None, res.error
+    assert s.stop_reason == "completed" and s.ticks + s.missed == n
+    assert s.stale_ticks <= 0.3 * s.ticks, s  # counted, and the loop still completes
+    assert s.rms_error_m < 200e-9  # closed loop across processes tracks the triangle
+    # the own echo is never counted: about one command, one answer and the node's status and
+    # heartbeat per tick (the echo would add one frame per tick)
+    assert s.frames_per_s < (2.0 + 0.3) * rate
+    _assert_stopped_safely(sim)
+    # the log marks sent frames as sent and holds each command once
+    frames = list(can.LogReader(str(tmp_path / f"t{rate:g}.asc")))
+    sent = [m for m in frames if m.arbitration_id == 0x100]
+    assert sent and all(not m.is_rx for m in sent)
+    assert all(m.is_rx for m in frames if m.arbitration_id != 0x100)
+    counters = [CODEC.decode("AmpCommand", m.data)["Counter"] for m in sent]
+    assert all(b == (a + 1) % 16 for a, b in zip(counters, counters[1:], strict=False))  # each once
+    # E2E initial state: every run restarts its counter at 0 and no command is rejected
+    st = sim.status()
+    assert st["RejectedCount"] == 0 and st["FaultCode"] == P.FAULT_NONE, st
+
+
+def test_faults_injected_in_the_node_process_are_counted(monkeypatch, tmp_path):
+    sim = Sim("--fault", "drop=0.02,corrupt=0.02,seed=5")
+    try:
+        res = _run(sim, monkeypatch, tmp_path, 1000.0, 1.0)
+        s = res.stats
+        assert res.error is None, res.error
+        assert s.rejected.get("crc", 0) >= 3, s.rejected  # 2 % of ~1000 answers corrupted
+        assert s.stale_ticks >= 10, s  # lost and corrupted answers hold the feedback
+        _assert_stopped_safely(sim)
+    finally:
+        sim.close()
+
+
+def test_silent_node_stops_the_loop_safely(monkeypatch, tmp_path):
+    sim = Sim("--fault", "silent_at=0.5")
+    try:
+        res = _run(sim, monkeypatch, tmp_path, 1000.0, 2.0, stale_ticks=20)
+        assert isinstance(res.error, StaleEncoder), res.error
+        assert 0 < res.stats.ticks < 2000
+    finally:
+        sim.close()
+
+
+def test_node_too_slow_for_the_loop_is_named_at_start_up(monkeypatch, tmp_path):
+    sim = Sim("--rate", "500")
+    try:
+        res = _run(sim, monkeypatch, tmp_path, 1000.0, 0.5)
+        assert isinstance(res.error, NodeTooSlow), res.error
+        text = str(res.error)
+        assert f"udp_multicast:{sim.channel}" in text and "2.000 ms" in text and "1000 Hz" in text
+        assert res.stats.ticks == 0
+    finally:
+        sim.close()
