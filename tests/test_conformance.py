@@ -1,0 +1,88 @@
+"""A node written only from dbc/README.md and the DBC (tests/conformance_node.py: cantools,
+python-can and the CRC as the text spells it, nothing from ``hil``), in another process over
+``udp_multicast``, driven by the loop: the contract is enough to build a node that works."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil import protocol as P
+from hil import trajectories as T
+from hil.bus import BusConfig
+from hil.experiment import Experiment, run
+from hil.model import load_model
+
+pytest.importorskip("msgpack")
+
+NODE = Path(__file__).with_name("conformance_node.py")
+MODEL = load_model()
+
+
+def test_the_conformance_node_uses_nothing_from_hil():
+    src = NODE.read_text()
+    assert not re.search(r"^\s*(import|from)\s+(hil|firmware_sim)\b", src, re.M)
+
+
+@pytest.fixture(scope="module")
+def node():
+    rnd = random.Random(os.getpid() * 7919 + time.monotonic_ns())
+    channel, port = f"239.75.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}", rnd.randrange(20000, 60000)
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    proc = subprocess.Popen(
+        [sys.executable, str(NODE), str(P.REPO_DBC), "udp_multicast", channel, "60"],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert "ready" in proc.stderr.readline()
+    yield channel, port
+    proc.terminate()
+    proc.wait(5)
+    proc.stderr.close()
+
+
+def _status(channel, port) -> dict:
+    b = can.Bus(interface="udp_multicast", channel=channel, port=port)
+    try:
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            m = b.recv(0.5)
+            if m is not None and m.arbitration_id == 0x101:
+                return P.Codec().decode("AmpStatus", m.data)
+        raise AssertionError("no AmpStatus from the conformance node")
+    finally:
+        b.shutdown()
+
+
+@pytest.mark.parametrize("rate", [1000.0, 2000.0])
+def test_loop_drives_a_node_written_from_the_contract(node, monkeypatch, tmp_path, rate):
+    channel, port = node
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": port}))
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 1.0),
+        rate=rate,
+        duration=1.0,
+        bus=BusConfig("udp_multicast", channel),
+        record=tmp_path / "conf.csv",
+        stale_ticks=200,  # a loaded CI machine stalls the node process for ms at times
+    )
+    res = run(exp, raise_errors=False)
+    s = res.stats
+    assert res.error is None, res.error
+    assert s.stop_reason == "completed" and s.ticks + s.missed == int(rate)
+    assert s.stale_ticks <= 0.3 * s.ticks and s.rejected_total <= 0.3 * s.ticks, s
+    assert s.rms_error_m < 1e-6  # the loop closes around a plant the feedforward does not know
+    st = _status(channel, port)
+    assert st["State"] != P.STATE_ENABLED and st["OutputVoltage"] == 0.0, st
+    assert st["RejectedCount"] == 0, st  # no rejected first command, run after run
