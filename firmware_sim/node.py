@@ -225,7 +225,7 @@ class PiezoNode:
     def _queue(self, name: str, data: bytes) -> None:
         if not self._faulty:  # straight to the bus
             self.bus.send(
-                can.Message(
+                P.Frame(
                     arbitration_id=self._ids[name],
                     data=data,
                     is_extended_id=False,
@@ -248,9 +248,7 @@ class PiezoNode:
         while pending and pending[0][0] <= self.now + 1e-12:
             _, _, fid, data = heapq.heappop(pending)
             send(
-                can.Message(
-                    arbitration_id=fid, data=data, is_extended_id=False, timestamp=self.wall0 + self.now
-                )
+                P.Frame(arbitration_id=fid, data=data, is_extended_id=False, timestamp=self.wall0 + self.now)
             )
 
     def _counter(self, name: str) -> int:

@@ -73,7 +73,8 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     cfg = exp.bus.resolved()
     virtual = cfg.interface == "virtual"
     codec = Codec()
-    host_bus = open_bus(cfg, can_filters=node_filters(codec))
+    # receive filters for the node's frames (the virtual bus hands no one their own frames back)
+    host_bus = open_bus(cfg, can_filters=None if virtual else node_filters(codec))
     node_bus = node = None
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:

@@ -162,7 +162,7 @@ class HilLoop:
         c = self._counter
         data = self._enc_cmd(VoltageSetpoint=volts, OutputEnable=enable, CyclePeriod=self._period, Counter=c)
         self._counter = (c + 1) & 0xF
-        msg = can.Message(
+        msg = P.Frame(
             arbitration_id=self._id_cmd,
             data=data,
             is_extended_id=False,
@@ -217,7 +217,6 @@ class HilLoop:
             self.canlog(msg)
         e2e = self.e2e
         if fid == self._id_enc:
-            self.seen["encoder"] = self.seen.get("encoder", 0) + 1
             f = self._dec_enc(msg.data)
             if f is None:
                 e2e.reject("crc" if len(msg.data) == 8 else "dlc")
@@ -299,7 +298,7 @@ class HilLoop:
         raise NodeNotFound(
             f"no {what} from the piezo node on {self.bus_name} after {budget} commands "
             f"({budget * clock.dt:.1f} s); frames seen: {seen.get('heartbeat', 0)} heartbeat, "
-            f"{seen.get('encoder', 0)} encoder, "
+            f"{int(self.counts is not None)} valid answers, "
             f"{seen.get('status', 0)} status, {seen.get('other', 0)} of other ids; rejected: "
             f"{rej.get('crc', 0)} CRC, {rej.get('counter', 0)} counter, {rej.get('dlc', 0)} DLC, "
             f"{rej.get('stale', 0) + rej.get('duplicate', 0)} stale or duplicate answers"

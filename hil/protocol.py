@@ -16,6 +16,7 @@ from collections import Counter as _Tally
 from collections.abc import Callable
 from pathlib import Path
 
+import can
 import cantools
 
 from hil.errors import ProtocolError
@@ -333,3 +334,33 @@ class E2EReceiver:
     @property
     def total_rejected(self) -> int:
         return sum(self.rejected.values())
+
+
+# --------------------------------------------------------------------------- frames on the bus
+
+
+class Frame(can.Message):
+    """A ``can.Message`` whose deep copy is shallow: the in-process virtual bus deep-copies every
+    frame it delivers, the lock-step loop's largest cost; frames here are never mutated after
+    sending (the data bytes are shared by the copies)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> Frame:
+        new = _new(Frame)
+        new.timestamp, new.arbitration_id, new.is_extended_id = (
+            self.timestamp,
+            self.arbitration_id,
+            self.is_extended_id,
+        )
+        new.is_remote_frame, new.is_error_frame, new.channel = (
+            self.is_remote_frame,
+            self.is_error_frame,
+            self.channel,
+        )
+        new.dlc, new.data, new.is_fd, new.is_rx = self.dlc, self.data, self.is_fd, self.is_rx
+        new.bitrate_switch, new.error_state_indicator = self.bitrate_switch, self.error_state_indicator
+        return new
+
+
+_new = object.__new__

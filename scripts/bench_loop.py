@@ -1,19 +1,31 @@
 #!/usr/bin/env python
-"""The HIL loop against the simulated node on the virtual bus, in one run.
+"""The HIL loop against the simulated node, in one run.
 
-- real time at 1 kHz and 2 kHz (10 s each by default): achieved rate, missed-tick %, period jitter
-  p50/p99/max, latency p50/p99, compute p99, CPU %;
+- real time at 1 kHz and 2 kHz (10 s each by default), node stepped in the loop's thread on the
+  virtual bus: achieved rate, missed-tick %, period jitter p50/p99/max, latency p50/p99, compute
+  p99, CPU %;
+- ``process.1000``, ``process.2000``: the same with ``hil sim`` in another process over python-can's
+  ``udp_multicast`` (the synchronised exchange across processes): completed, stale-tick %, missed %,
+  jitter, host CPU %; ``process_loaded.1000`` with a second process spinning on one core
+  (``--no-load`` skips it);
 - lock-step: ticks per second with every frame through the codec and the bus (N = 4);
 - bus load at each rate against classic CAN at 1 Mbit/s (about 4 kHz for two 8-byte frames a tick).
 
 Goals (issue 4): 1 kHz with at most 0.5 % missed and p99 jitter at most 100 us; 2 kHz with at most
-1 % missed; lock-step at least 20,000 ticks/s.
+1 % missed; lock-step at least 20,000 ticks/s. Issue 10: across processes 1 and 2 kHz complete with
+<= 0.1 % stale and <= 0.5 % missed ticks (idle machine), 1 kHz completes with one core loaded; host
+CPU <= 25 % at 1 kHz and <= 40 % at 2 kHz with p99 jitter <= 50 us.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
+import random
+import subprocess
+import sys
 import time
 
 from hil import trajectories
@@ -35,14 +47,76 @@ def measure(model, rate, seconds, realtime, channel):
     return s, cpu, wall
 
 
+def _spin(stop) -> None:
+    while not stop.is_set():
+        pass
+
+
+def measure_process(model, rate, seconds, load=False) -> dict:
+    """The loop against ``hil sim`` in another process over udp_multicast (own group and port)."""
+    channel = f"239.76.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
+    port = random.randrange(20000, 60000)
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
+    cmd += ["sim", "--interface", "udp_multicast", "--channel", channel]
+    sim = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    sim.stderr.readline()
+    hog = stop = None
+    if load:
+        stop = multiprocessing.Event()
+        hog = multiprocessing.Process(target=_spin, args=(stop,), daemon=True)
+        hog.start()
+    old = os.environ.get("CAN_CONFIG")
+    os.environ["CAN_CONFIG"] = env["CAN_CONFIG"]
+    try:
+        traj = trajectories.by_name("triangle", model, seconds)
+        exp = Experiment(
+            model, traj, rate=rate, duration=seconds, bus=BusConfig("udp_multicast", channel), stale_ticks=50
+        )
+        c0, w0 = time.process_time(), time.perf_counter()
+        res = run(exp, raise_errors=False)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    finally:
+        if old is None:
+            os.environ.pop("CAN_CONFIG", None)
+        else:
+            os.environ["CAN_CONFIG"] = old
+        if hog is not None:
+            stop.set()
+            hog.join(2)
+        sim.terminate()
+        sim.wait(5)
+        sim.stderr.close()
+    s = res.stats
+    n = s.ticks + s.missed
+    return {
+        "completed": s.stop_reason == "completed",
+        "stop_reason": s.stop_reason,
+        "ticks": s.ticks,
+        "stale_pct": 100.0 * s.stale_ticks / max(1, s.ticks),
+        "missed_pct": 100.0 * s.missed / max(1, n),
+        "rejected": s.rejected,
+        "jitter_p99_us": s.jitter_p99_us,
+        "jitter_max_us": s.jitter_max_us,
+        "latency_p99_us": s.latency_p99_us,
+        "cpu_pct": 100.0 * cpu / wall,  # whole run, handshake included
+        "rms_error_m": s.rms_error_m,
+    }
+
+
 def main() -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each real-time run [s]")
     ap.add_argument("--lockstep-seconds", type=float, default=20.0, help="simulated time [s] at 1 kHz")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-load", action="store_true", help="skip the run with one core loaded")
     a = ap.parse_args()
     model = load_model()
-    out: dict = {"realtime": {}, "lockstep": {}, "bus": {}}
+    out: dict = {"realtime": {}, "process": {}, "lockstep": {}, "bus": {}}
+    for rate in (1000, 2000):
+        out["process"][str(rate)] = measure_process(model, rate, a.seconds)
+    if not a.no_load:
+        out["process_loaded"] = {"1000": measure_process(model, 1000, a.seconds, load=True)}
     for rate in (1000, 2000):
         s, cpu, wall = measure(model, rate, a.seconds, True, f"bench-rt-{rate}")
         out["realtime"][str(rate)] = {
@@ -79,6 +153,17 @@ def main() -> dict:
         "2k_missed<=1%": out["realtime"]["2000"]["missed_pct"] <= 1.0,
         "lockstep>=20000/s": out["lockstep"]["ticks_per_s"] >= 20000,
     }
+    p1, p2 = out["process"]["1000"], out["process"]["2000"]
+    out["goals"].update(
+        {
+            "process_1k_2k_complete_stale<=0.1%_missed<=0.5%": all(
+                p["completed"] and p["stale_pct"] <= 0.1 and p["missed_pct"] <= 0.5 for p in (p1, p2)
+            ),
+            "process_1k_loaded_completes": out.get("process_loaded", {}).get("1000", {}).get("completed"),
+            "process_1k_cpu<=25%_jitter_p99<=50us": p1["cpu_pct"] <= 25 and p1["jitter_p99_us"] <= 50,
+            "process_2k_cpu<=40%_jitter_p99<=50us": p2["cpu_pct"] <= 40 and p2["jitter_p99_us"] <= 50,
+        }
+    )
     print(json.dumps(out, indent=2) if a.json else out)
     return out
 
