@@ -56,7 +56,7 @@ def measure_process(model, rate, seconds, load=False) -> dict:
     """The loop against ``hil sim`` in another process over udp_multicast (own group and port)."""
     channel = f"239.76.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
     port = random.randrange(20000, 60000)
-    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
     cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
     cmd += ["sim", "--interface", "udp_multicast", "--channel", channel]
     sim = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)

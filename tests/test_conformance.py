@@ -37,7 +37,7 @@ def test_the_conformance_node_uses_nothing_from_hil():
 def node():
     rnd = random.Random(os.getpid() * 7919 + time.monotonic_ns())
     channel, port = f"239.75.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}", rnd.randrange(20000, 60000)
-    env = {**os.environ, "CAN_CONFIG": json.dumps({"port": port})}
+    env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
     proc = subprocess.Popen(
         [sys.executable, str(NODE), str(P.REPO_DBC), "udp_multicast", channel, "60"],
         env=env,
@@ -67,7 +67,7 @@ def _status(channel, port) -> dict:
 @pytest.mark.parametrize("rate", [1000.0, 2000.0])
 def test_loop_drives_a_node_written_from_the_contract(node, monkeypatch, tmp_path, rate):
     channel, port = node
-    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": port}))
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": port}))
     exp = Experiment(
         MODEL,
         T.by_name("triangle", MODEL, 1.0),

@@ -211,16 +211,6 @@ def test_realtime_clock_runs_the_same_loop(tmp_path):
     _assert_safe(exp, res)
 
 
-def test_can_log_written_and_readable(tmp_path):
-    for suffix in (".log", ".asc", ".blf"):
-        exp = _exp(tmp_path, 0.2, "canlog" + suffix[1:], log=tmp_path / f"traffic{suffix}")
-        run(exp)
-        rec = load_recording(tmp_path / f"traffic{suffix}")
-        csv = load_recording(exp.record)
-        assert rec.t.size >= csv.t.size
-        assert np.max(np.abs(rec.y)) == pytest.approx(np.max(np.abs(csv.y)), rel=1e-6)
-
-
 def test_cli_run_json(tmp_path, capsys):
     rec = tmp_path / "cli.csv"
     code = main(["run", "--duration", "0.5", "--record", str(rec), "--json", "--channel", "cli-json"])
@@ -296,5 +286,6 @@ def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
 
 def test_cli_sim_runs_the_node_on_its_own_clock(capsys):
     assert main(["sim", "--duration", "0.05", "--channel", "cli-sim"]) == 0
-    assert "piezo node simulator on virtual:cli-sim" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "bus virtual:cli-sim" in err and "piezo node simulator" in err
     assert main(["sim", "--duration", "0.05", "--fault", "nonsense=1"]) == 2

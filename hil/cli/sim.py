@@ -21,6 +21,7 @@ def add_parser(sub) -> None:
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
     s.add_argument("--seed", type=int, default=0, help="encoder noise seed")
+    s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     bus_args(s)
     s.set_defaults(fn=main)
 
@@ -31,6 +32,7 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
+    from hil.canlog import CanLog, LoggedBus
     from hil.protocol import Codec
 
     if not a.rate > 0:
@@ -38,8 +40,11 @@ def main(a) -> int:
     model = load_model(a.model)
     faults = FaultConfig.parse(a.fault) if a.fault else None
     cfg = bus_config(a)
+    log = CanLog(a.log) if a.log else None
     codec = Codec()
     bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
+    if log is not None:
+        bus = LoggedBus(bus, log)
     node = PiezoNode(model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate)
     stop = threading.Event()
 
@@ -47,8 +52,10 @@ def main(a) -> int:
         stop.set()
 
     old = signal.signal(signal.SIGTERM, _stop)
+    # printed once the bus is open: a script starting the node waits for this line
     print(
-        f"piezo node simulator on {cfg.describe()}, answering loops up to {a.rate:g} Hz (Ctrl-C stops)",
+        f"hil sim: bus {cfg.describe()}: piezo node simulator answering loops up to "
+        f"{a.rate:g} Hz (Ctrl-C stops)",
         file=sys.stderr,
         flush=True,
     )
