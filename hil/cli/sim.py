@@ -1,7 +1,8 @@
-"""``hil sim``: the simulated piezo node on a bus, on its own clock."""
+"""``hil sim``: the simulated piezo node on a bus, answering each command (dbc/README.md)."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from hil.cli.common import bus_args, bus_config
@@ -9,11 +10,17 @@ from hil.model import load_model
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, on its own clock")
+    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, answering each command")
     s.add_argument("--model", help="actuator model file (TOML)")
-    s.add_argument("--rate", type=float, default=1000.0, help="node tick rate [Hz]")
+    s.add_argument(
+        "--rate",
+        type=float,
+        default=4000.0,
+        help="the fastest loop rate the node answers [Hz], advertised as MinCyclePeriod (default 4000)",
+    )
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    s.add_argument("--seed", type=int, default=0, help="encoder noise seed")
     s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     bus_args(s)
     s.set_defaults(fn=main)
@@ -26,20 +33,37 @@ def main(a) -> int:
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
     from hil.canlog import CanLog, LoggedBus
+    from hil.protocol import Codec
 
+    if not a.rate > 0:
+        raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
     model = load_model(a.model)
-    cfg = bus_config(a)
     faults = FaultConfig.parse(a.fault) if a.fault else None
+    cfg = bus_config(a)
     log = CanLog(a.log) if a.log else None
-    print(f"hil sim: bus {cfg.checked().describe()}: piezo node simulator at {a.rate:g} Hz", file=sys.stderr)
-    bus = open_bus(cfg)
+    codec = Codec()
+    bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
     if log is not None:
         bus = LoggedBus(bus, log)
-    node = PiezoNode(model, bus, 1.0 / a.rate, faults=faults)
+    node = PiezoNode(model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    # printed once the bus is open: a script starting the node waits for this line
+    print(
+        f"hil sim: bus {cfg.describe()}: piezo node simulator answering loops up to "
+        f"{a.rate:g} Hz (Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
-        node.run_realtime(threading.Event(), duration=a.duration)
+        node.serve(stop, duration=a.duration)
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGTERM, old)
         bus.shutdown()
     return 0
