@@ -54,9 +54,7 @@ class BusConfig:
 
     def resolved(self) -> BusConfig:
         """The full configuration the bus is opened with."""
-        user = {} if self.interface == "virtual" else user_config(self.context)
-        if self.interface is not None and user.get("interface") != self.interface:
-            user = {}  # the configuration describes another bus
+        user = {} if self.interface == "virtual" else user_config(self.context, self.interface)
         interface = self.interface or user.get("interface") or "virtual"
         channel = self.channel if self.channel is not None else user.get("channel")
         if channel is None and interface == "virtual":
@@ -116,15 +114,20 @@ class BusConfig:
         return out
 
 
-def user_config(context: str | None = None) -> dict[str, Any]:
-    """The user's python-can configuration (``can.util.load_config``, its ``context`` section),
-    ``{}`` when it names no interface; ``BusError`` when it names one python-can does not know."""
+def user_config(context: str | None = None, interface: str | None = None) -> dict[str, Any]:
+    """The user's python-can configuration (``can.util.load_config``, its ``context`` section) as
+    it applies to ``interface``: all of it when it names that interface, or names none (its keys
+    then apply to the one given); ``{}`` when it names another interface, or when neither it nor
+    the caller names one. ``BusError`` when it names one python-can does not know."""
     try:
-        return dict(can.util.load_config(context=context))
-    except can.CanInterfaceNotImplementedError as exc:
         named = _configured_interface(context)
-        if named is None:
+        if (named is not None and interface is not None and named != interface) or (
+            named is None and interface is None
+        ):
             return {}
+        given = {"interface": interface} if interface is not None else None
+        return dict(can.util.load_config(config=given, context=context))
+    except can.CanInterfaceNotImplementedError as exc:
         raise BusError(f"your python-can configuration names the CAN interface {named!r}: {exc}") from None
     except (ValueError, TypeError, OSError) as exc:
         raise BusError(f"cannot read your python-can configuration: {exc}") from None

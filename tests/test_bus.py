@@ -73,6 +73,22 @@ def test_python_can_config_file_passes_everything_to_the_bus(no_user_config):
     assert BusConfig("virtual", "x").resolved().options == {}
 
 
+def test_without_a_configuration_the_bus_is_the_virtual_one(no_user_config, monkeypatch):
+    assert BusConfig().resolved() == BusConfig("virtual", "piezo-hil", None)
+    monkeypatch.setattr(can, "rc", {"interface": "socketcan", "channel": "can1"})
+    assert BusConfig().resolved() == BusConfig("socketcan", "can1", None)
+    assert BusConfig(channel="can7").resolved().channel == "can7"
+
+
+def test_a_configuration_naming_no_interface_applies_to_the_one_given(no_user_config, monkeypatch):
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": 43999, "fd": False}))
+    assert BusConfig().resolved().interface == "virtual"
+    cfg = BusConfig("udp_multicast", "239.74.163.11").resolved()
+    assert cfg.options == {"port": 43999, "fd": False}
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "pcan", "port": 43999}))
+    assert BusConfig("udp_multicast", "239.74.163.11").resolved().options == {}  # another bus's
+
+
 def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
     pytest.importorskip("msgpack")
     monkeypatch.setattr(can, "rc", {"interface": "udp_multicast", "channel": "239.74.163.9", "fd": False})

@@ -159,16 +159,6 @@ def test_bus_defaults_to_virtual_and_round_trips_every_frame():
         b.shutdown()
 
 
-def test_bus_config_default(monkeypatch):
-    monkeypatch.setattr(can.util, "load_config", lambda *a, **k: {})
-    assert BusConfig().resolved() == BusConfig("virtual", "piezo-hil", None)
-    monkeypatch.setattr(
-        can.util, "load_config", lambda *a, **k: {"interface": "socketcan", "channel": "can1"}
-    )
-    assert BusConfig().resolved() == BusConfig("socketcan", "can1", None)
-    assert BusConfig(channel="can7").resolved().channel == "can7"
-
-
 def test_unknown_interface_is_named():
     with pytest.raises(BusError, match="warpdrive"):
         open_bus(BusConfig(interface="warpdrive", channel="x"))
