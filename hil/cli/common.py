@@ -10,8 +10,8 @@ from hil.bus import BusConfig, parse_option
 
 def bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
-        "CAN bus (options not given come from your python-can configuration when it names the same "
-        "interface or none is given; else the in-process virtual bus)"
+        "CAN bus (options not given come from your python-can configuration unless it names another "
+        "interface; with no interface anywhere, the in-process virtual bus)"
     )
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
