@@ -67,7 +67,7 @@ def main(a) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
         )
-    if not expected_load_warning(rate, bus):
+    if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
         warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     if stats["ff_saturated"] or stats["clipped"]:
         print(
