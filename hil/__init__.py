@@ -5,7 +5,12 @@ Experiment, run``); each loads its module on first use, so ``import hil`` stays 
 scipy or python-can until a name needs them).
 """
 
-__version__ = "0.1.0"
+from importlib import metadata
+
+try:  # the one copy of the version is pyproject.toml's, read from the installed metadata
+    __version__ = metadata.version("piezo-hil")
+except metadata.PackageNotFoundError:  # a checkout used without installing
+    __version__ = "0+unknown"
 
 import importlib as _importlib
 

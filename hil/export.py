@@ -1,6 +1,6 @@
 """Recordings out to the tools engineers open them with, chosen by the output's suffix:
 ``.csv`` (the recording format, with its sidecar), ``.mat`` (MATLAB, scipy's ``savemat``) and
-``.mf4`` / ``.mdf`` (ASAM MDF 4, with ``asammdf``: the optional extra ``piezo-hil[mdf]``).
+``.mf4`` / ``.mdf`` (ASAM MDF 4, with ``asammdf``: the optional extra ``piezo-hil[mf4]``).
 
 In a MAT file every column is a variable named as the CSV's column (a column vector, SI units),
 ``units`` a struct of the unit of each, and ``meta`` the sidecar as JSON text. In an MDF file each
@@ -59,7 +59,7 @@ def write_mdf(rec: Recording, path: str | Path) -> Path:
         from asammdf import MDF, Signal
     except ImportError:
         raise BadInput(
-            f"{path}: writing MDF needs asammdf: pip install 'piezo-hil[mdf]' (or asammdf)"
+            f"{path}: writing MDF needs asammdf: pip install 'piezo-hil[mf4]' (or asammdf)"
         ) from None
     units = _units(_columns(rec))
     t = np.asarray(rec.t, float)

@@ -66,7 +66,7 @@ class LoopStatusPublisher:
                 Reference=min(max(y_ref, rlo), rhi),
                 Counter=self._counter,
             )
-            self.bus.send(can.Message(arbitration_id=self._id, data=data, is_extended_id=False))
+            self.bus.send(P.Frame(arbitration_id=self._id, data=data, is_extended_id=False))
         except Exception as exc:  # noqa: BLE001 - best effort, see the module docstring
             self.failed += 1
             if self.failed == 1:

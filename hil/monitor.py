@@ -192,9 +192,7 @@ class Monitor:
                 "output_voltage_V": status.get("OutputVoltage"),
                 "rejected_commands": _int(status.get("RejectedCount")),
                 "protocol_version": _int(hb.get("ProtocolVersion")),
-                "layout_hash_ok": (hb["LayoutHash"] == self.codec.layout_hash)
-                if "LayoutHash" in hb
-                else None,
+                "layout_id_ok": (hb["LayoutId"] == self.codec.layout_id) if "LayoutId" in hb else None,
                 "uptime_s": hb.get("Uptime"),
             },
             "command": {
@@ -245,7 +243,7 @@ def _um(v: float | None) -> str:
 def render(snap: dict[str, Any]) -> list[str]:
     """A snapshot as the lines of the terminal view."""
     n, c, p, lp = snap["node"], snap["command"], snap["position"], snap["loop"]
-    hash_ok = {True: "ok", False: "MISMATCH", None: "-"}[n["layout_hash_ok"]]
+    layout_ok = {True: "ok", False: "MISMATCH", None: "-"}[n["layout_id_ok"]]
     unknown = f" ({snap['unknown_frames']} of unknown ids)" if snap["unknown_frames"] else ""
     flags = ("   SIGNAL LOST" if p["signal_lost"] else "") + ("   OVERSPEED" if p["overspeed"] else "")
     lines = [
@@ -253,7 +251,7 @@ def render(snap: dict[str, Any]) -> list[str]:
         "",
         f"node      state {n['state'] or '-':9s} fault {n['fault'] or '-'}"
         f" ({_fmt(n['fault_code'], spec='d')})"
-        f"   protocol {_fmt(n['protocol_version'], spec='d')} layout {hash_ok}"
+        f"   protocol {_fmt(n['protocol_version'], spec='d')} layout {layout_ok}"
         f"   uptime {_fmt(n['uptime_s'], spec='.1f', unit=' s')}",
         f"output    {_fmt(n['output_voltage_V'], unit=' V'):>14s}"
         f"   command {_fmt(c['setpoint_V'], unit=' V')}"

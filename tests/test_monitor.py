@@ -32,7 +32,9 @@ def rig():
 
 
 def _cmd(bus, volts, counter, enable=1):
-    data = CODEC.encode("AmpCommand", {"VoltageSetpoint": volts, "OutputEnable": enable, "Counter": counter})
+    data = CODEC.fast_encoder("AmpCommand")(
+        VoltageSetpoint=volts, OutputEnable=enable, CyclePeriod=1e-3, Counter=counter
+    )
     bus.send(
         can.Message(arbitration_id=CODEC.message("AmpCommand").frame_id, data=data, is_extended_id=False)
     )
@@ -58,12 +60,16 @@ def test_snapshot_equals_what_the_node_sent(rig):
     assert snap["node"]["output_voltage_V"] == pytest.approx(last["AmpStatus"]["OutputVoltage"])
     assert snap["node"]["output_voltage_V"] == pytest.approx(node.v_out, abs=1e-3)
     assert snap["node"]["state"] == "ENABLED" and node.state == P.STATE_ENABLED
-    assert snap["node"]["fault"] == "NONE" and snap["node"]["layout_hash_ok"] is True
+    assert snap["node"]["fault"] == "NONE" and snap["node"]["layout_id_ok"] is True
     assert snap["command"]["setpoint_V"] == pytest.approx(180.0) and snap["command"]["count"] == 200
-    # the node's own time stamps: encoder every tick, status every 10 ms, heartbeat every 100 ms
+    # rates from the node's own time stamps: an answer per command, status every 10 ms, heartbeat
+    # every 100 ms (and one at start)
+    for name in ("EncoderPosition", "AmpStatus", "Heartbeat"):
+        stamps = [m.timestamp for m in sent if CODEC.by_id[m.arbitration_id].name == name]
+        expected = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert snap["rates_hz"][name] == pytest.approx(expected, rel=1e-9), name
     assert snap["rates_hz"]["EncoderPosition"] == pytest.approx(1000.0, rel=1e-4)
     assert snap["rates_hz"]["AmpStatus"] == pytest.approx(100.0, rel=1e-4)
-    assert snap["rates_hz"]["Heartbeat"] == pytest.approx(10.0, rel=1e-4)
     assert snap["rejected"] == {"crc": 0, "counter": 0, "dlc": 0, "range": 0}
     assert snap["stale_ticks"] == 0 and snap["loop"]["tracking_error_m"] is None
     json.dumps(snap)  # plain data
@@ -154,8 +160,9 @@ def test_cli_monitor_lines_without_a_terminal(capsys):
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) >= 2
-    assert "state=DISABLED" in lines[-1] and "EncoderPosition=" in lines[-1]
-    assert "EncoderPosition=0 " not in lines[-1]
+    # no loop, no commands: the node answers none, but its status and heartbeat keep coming
+    assert "state=DISABLED" in lines[-1] and "AmpStatus=" in lines[-1]
+    assert "AmpStatus=0 " not in lines[-1]
 
 
 @pytest.mark.parametrize(

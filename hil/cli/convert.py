@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from hil.cli.common import read_recording, trim, window_args
+from hil.model import load_model
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -16,8 +17,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="convert a recording, CAN log or real data set to CSV, MATLAB (.mat) or MDF (.mf4)",
     )
     c.add_argument("input")
-    c.add_argument("output", help="OUT.csv, OUT.mat or OUT.mf4 (MDF needs the extra piezo-hil[mdf])")
-    c.add_argument("--format", help="smarthysteresis or dbo (default: guessed from the name)")
+    c.add_argument("output", help="OUT.csv, OUT.mat or OUT.mf4 (MDF needs the extra piezo-hil[mf4])")
+    c.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
+    c.add_argument("--model", help="model file whose encoder resolution scales a CAN log's counts")
     c.add_argument("--force", action="store_true", help="overwrite an existing output")
     window_args(c)
     c.set_defaults(fn=main)
@@ -34,7 +36,7 @@ def main(a: argparse.Namespace) -> int:
         raise ValueError(f"{out}: the output would overwrite the input")
     if out.exists() and not a.force:
         raise ValueError(f"{out}: exists; give --force to overwrite it")
-    rec = trim(read_recording(a.input, a.format), a)
+    rec = trim(read_recording(a.input, a.format, load_model(a.model) if a.model else None), a)
     path = export_recording(rec, out)
     print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")
     return 0

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from hil.cli.common import bus_args, bus_config
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
 from hil.model import load_model
 
 DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rate", type=float, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
-    r.add_argument("--log", help="raw CAN log (.blf, .asc or .log)")
+    r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
@@ -62,7 +62,12 @@ def main(a: argparse.Namespace) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
     from hil.experiment import Experiment, run
+    from hil.stats import bus_load_warning
 
+    if a.log:
+        from hil.canlog import check_log_path
+
+        check_log_path(a.log)  # before anything is opened
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate or model.controller.rate
@@ -78,6 +83,7 @@ def main(a: argparse.Namespace) -> int:
         plain = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
         duration = a.duration + (traj.duration - plain)
+    bus = bus_config(a)
     exp = Experiment(
         model,
         traj,
@@ -85,7 +91,7 @@ def main(a: argparse.Namespace) -> int:
         duration=duration,
         stale_ticks=a.stale_ticks,
         use_feedforward=not a.no_ff,
-        bus=bus_config(a),
+        bus=bus,
         sim_model=sim_model,
         record=a.record,
         log=a.log,
@@ -94,6 +100,8 @@ def main(a: argparse.Namespace) -> int:
         publish_status=False if a.no_status else None,
         meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
     )
+    announce("run", bus)
+    warn("run", expected_load_warning(rate, bus))
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     plot = None
@@ -114,6 +122,8 @@ def main(a: argparse.Namespace) -> int:
             + (f"; recording {res.record}" if res.record else "")
             + (f"; plot {plot}" if plot else "")
         )
+    if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
+        warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     if stats["ff_saturated"] or stats["clipped"]:
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
