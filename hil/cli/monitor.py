@@ -16,6 +16,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m = sub.add_parser(
         "monitor",
         help="live view of the bus: node state, voltage, position, frame rates, rejections, loop error",
+        description="Listens only. The in-process virtual bus is seen inside one process; to watch "
+        "another process's loop use udp_multicast, a vcan or the rig's interface.",
     )
     m.add_argument(
         "--model", help="model file for the encoder's metres per count (default: the default model)"
