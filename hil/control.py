@@ -12,12 +12,16 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.signal import cont2discrete
 
 from hil.hysteresis import InverseFeedforward
+
+if TYPE_CHECKING:
+    from hil.model import Controller
 
 
 class Feedback:
@@ -54,7 +58,7 @@ class Feedback:
         return cls([kp, ki], [1.0, 0.0], dt, method)
 
     @classmethod
-    def from_model(cls, ctl, dt: float, method: str = "tustin") -> Feedback:
+    def from_model(cls, ctl: Controller, dt: float, method: str = "tustin") -> Feedback:
         """The controller of a model file's ``[controller]`` section."""
         if ctl.kind == "pi":
             return cls.pi(ctl.kp, ctl.ki, dt, method)

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hil.hysteresis import PrandtlIshlinskii  # noqa: E402
+from hil.recording import Recording  # noqa: E402
 
 EXAMPLE2_THRESHOLDS = (0.0, 1.0, 2.0, 3.0)
 EXAMPLE2_WEIGHTS = (1.0, 1.5, 2.0, 2.5)
@@ -125,7 +126,7 @@ def tuning_errors(
     return Path(path)
 
 
-def tracking_error(rec) -> np.ndarray | None:
+def tracking_error(rec: Recording) -> np.ndarray | None:
     """The recording's error [m]: its ``e`` column, else ``y_ref - y``, else ``None``."""
     if "e" in rec.columns:
         return np.asarray(rec["e"], float)
@@ -134,7 +135,7 @@ def tracking_error(rec) -> np.ndarray | None:
     return None
 
 
-def plot_recordings(recordings: dict, out: str | Path, title: str = "") -> Path:
+def plot_recordings(recordings: dict[str, Recording], out: str | Path, title: str = "") -> Path:
     """One figure for one or more recordings, overlaid (``recordings[label] = Recording``):
     ``u``, ``y`` with ``y_ref``, and the error over time; the input-output loop ``y(u)``; the
     error histogram. Recordings without ``y_ref`` (a CAN log, a raw data set) leave the error

@@ -10,8 +10,13 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from hil.model import Model
 
 
 @dataclass
@@ -62,7 +67,9 @@ def settle_time(alpha: float, beta: float, k: float, n_tau: float = 8.0) -> floa
     return n_tau / pole
 
 
-def piecewise_constant(levels, hold: float, dt: float = 1e-4, name: str = "piecewise") -> Trajectory:
+def piecewise_constant(
+    levels: ArrayLike, hold: float, dt: float = 1e-4, name: str = "piecewise"
+) -> Trajectory:
     """Levels [m] held ``hold`` seconds each (Fig. 2)."""
     levels = np.asarray(levels, float)
     if hold <= 0:
@@ -88,7 +95,7 @@ def triangle(
     return Trajectory(t, offset + amplitude * tri, "triangle")
 
 
-def band_inputs(thresholds, v_max: float, margin: float = 0.5) -> np.ndarray:
+def band_inputs(thresholds: ArrayLike, v_max: float, margin: float = 0.5) -> np.ndarray:
     """Inputs ``a_k`` [V] a ``margin`` of the way from ``r_k`` to ``r_{k+1}`` (``v_max`` after the
     last): from rest, operators ``1..k`` are dragged at ``a_k`` and the others are not."""
     r = np.asarray(thresholds, float)
@@ -96,7 +103,12 @@ def band_inputs(thresholds, v_max: float, margin: float = 0.5) -> np.ndarray:
 
 
 def staircase(
-    thresholds, weights, v_max: float, hold: float, upto: int | None = None, margin: float = 0.5
+    thresholds: ArrayLike,
+    weights: ArrayLike,
+    v_max: float,
+    hold: float,
+    upto: int | None = None,
+    margin: float = 0.5,
 ) -> Trajectory:
     """The Procedure 2 staircase (Fig. 7): increasing levels, one more play operator active at each.
 
@@ -158,7 +170,7 @@ def from_csv(path: str | Path) -> Trajectory:
     return Trajectory(t - t[0], y, p.name)
 
 
-def by_name(name: str, model, duration: float) -> Trajectory:
+def by_name(name: str, model: Model, duration: float) -> Trajectory:
     """The ``--trajectory`` option: ``triangle``, ``staircase``, ``step`` or a CSV file."""
     from hil.hysteresis import PrandtlIshlinskii
 
