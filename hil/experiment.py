@@ -7,6 +7,7 @@ the clock is lock-step with the simulator or real time otherwise.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,8 @@ from hil.protocol import Codec
 from hil.recording import RecordingWriter
 from hil.seams import Feedforward, Recorder
 from hil.trajectories import Trajectory
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -149,6 +152,15 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             bus_name=cfg.describe(),
         )
         error = None
+        LOG.info(
+            "%s on %s: %d ticks at %g Hz, %s clock, record %s",
+            exp.trajectory.name,
+            cfg.describe(),
+            ref.size,
+            exp.rate,
+            "real-time" if realtime else "lock-step",
+            exp.record,
+        )
         try:
             loop.run()
         except Exception as exc:  # noqa: BLE001 - reported to the caller with the stats
@@ -159,6 +171,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             inv = getattr(ff, "inverse", None)
             if inv is not None:
                 loop.stats.ff_saturated = inv.saturated
+            LOG.info("stopped: %s after %d ticks", loop.stats.stop_reason, loop.stats.ticks)
         return Result(
             loop.stats,
             Path(exp.record) if exp.record else None,

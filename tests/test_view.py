@@ -118,3 +118,14 @@ def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
     assert main(lossy + ["--channel", "run-stale-b", "--stale-ticks", "0"]) == 1
     assert "no valid encoder frame for 1 ticks" in capsys.readouterr().err
     assert main(args + ["--demag", "-1"]) == 2
+
+
+def test_the_library_logs_outside_the_hot_path(tmp_path, caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="hil"):
+        assert (
+            main(["run", "--duration", "0.1", "--record", str(tmp_path / "l.csv"), "--channel", "log"]) == 0
+        )
+    text = caplog.text
+    assert "lock-step clock" in text and "stopped: completed after 100 ticks" in text
