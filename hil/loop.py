@@ -30,6 +30,7 @@ import can
 import numpy as np
 
 from hil import protocol as P
+from hil import seams
 from hil.bus import drain
 from hil.clocks import Clock, LockStepClock, RealTimeClock
 from hil.errors import (
@@ -86,24 +87,24 @@ class HilLoop:
 
     def __init__(
         self,
-        bus,
+        bus: can.BusABC,
         clock: Clock,
         reference: np.ndarray,
-        feedforward,
-        feedback,
+        feedforward: seams.Feedforward,
+        feedback: seams.Feedback,
         *,
         v_min: float,
         v_max: float,
         resolution: float,
         codec: P.Codec | None = None,
-        recorder=None,
-        canlog=None,
+        recorder: seams.Recorder | None = None,
+        canlog: seams.CanLogger | None = None,
         stale_ticks: int = 5,
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
         bus_name: str | None = None,
-    ):
+    ) -> None:
         self.bus = bus
         self.clock = clock
         self.reference = np.asarray(reference, float)

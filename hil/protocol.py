@@ -353,6 +353,7 @@ class E2EReceiver:
             self.last.pop(frame_id, None)
 
     def check_counter(self, frame_id: int, counter: int) -> bool:
+        """Accept ``counter`` if it steps the last one of ``frame_id`` by one (mod 16)."""
         prev = self.last.get(frame_id)
         self.last[frame_id] = counter
         if prev is not None and counter != (prev + 1) & 0xF:
@@ -362,10 +363,12 @@ class E2EReceiver:
         return True
 
     def reject(self, reason: str) -> None:
+        """Tally one rejected frame under ``reason`` (crc, dlc, counter, ...)."""
         self.rejected[reason] += 1
 
     @property
     def total_rejected(self) -> int:
+        """Frames rejected for any reason."""
         return sum(self.rejected.values())
 
 
