@@ -1,7 +1,9 @@
 """What is on the bus, decoded with the DBC: ``hil monitor``'s model, apart from its display.
 
 ``Monitor.feed(msg)`` decodes one frame through the codec by message and signal name (never by
-byte layout), checks it as the loop does (DLC, CRC, rolling counter) and against the DBC's signal
+byte layout), checks it as the loop does (DLC, CRC, rolling counter, with the E2E initial state of
+dbc/README.md: after a silence, a disabled command or a node restart a counter starts afresh) and
+against the DBC's signal
 ranges, and keeps what an engineer at a rig wants to see: the node's state and fault code, its
 output voltage, the position, the frame rate of every id, the rejected frames by reason, the stale
 ticks (commands sent without a valid encoder frame since the previous command, the loop's own
@@ -27,6 +29,8 @@ from hil.errors import ProtocolError
 LOG = logging.getLogger(__name__)
 
 REASONS = ("crc", "counter", "dlc", "range")
+SILENCE = 0.05  # s: after this long without a frame of an id, its counter starts afresh (the node's
+# watchdog; dbc/README.md's E2E initial state), as it does for a disabled command
 
 
 class _Stream:
@@ -72,6 +76,10 @@ class Monitor:
                 if s.minimum is not None and s.maximum is not None and s.name not in ("CRC", "Counter")
             }
         self._id = {name: self.codec.message(name).frame_id for name in self.codec.messages}
+        hb = self.codec.messages.get("Heartbeat")
+        senders = set(hb.senders) if hb is not None else set()
+        self._node_ids = [m.frame_id for m in self.codec.db.messages if senders & set(m.senders)]
+        self._uptime = math.inf
         self.started = time.monotonic()
 
     # ------------------------------------------------------------------ frames
@@ -93,6 +101,8 @@ class Monitor:
         stream.count += 1
         stream.last_wall = time.monotonic() if wall is None else wall
         st = stream.stamps
+        gap = float(msg.timestamp) - st[-1] if st else math.inf
+        fresh_start = gap > SILENCE or gap < 0  # silence, or another sender's clock
         st.append(float(msg.timestamp))
         while st and st[-1] - st[0] > self.window:
             st.popleft()
@@ -112,6 +122,17 @@ class Monitor:
             sig = dict(zip(names, values, strict=True))
         else:
             sig = self.codec.decode(name, data)
+        if name == "AmpCommand" and not sig.get("OutputEnable", 1):
+            # a run starts (and ends) with disabled commands, its counter anywhere, perhaps with a
+            # new node whose counters start again too: every counter starts afresh
+            self.e2e.restart()
+        elif fresh_start:
+            self.e2e.restart(fid)
+        if name == "Heartbeat" and "Uptime" in sig:
+            if sig["Uptime"] < self._uptime:  # the node started again: all its counters do
+                for other in self._node_ids:
+                    self.e2e.restart(other)
+            self._uptime = float(sig["Uptime"])
         if "Counter" in sig and not self.e2e.check_counter(fid, int(sig["Counter"])):
             self.rejected_by_message[name] += 1
             self.rejected["counter"] = self.e2e.rejected["counter"]

@@ -189,3 +189,19 @@ def test_real_time_runs_publish_loop_status_unless_told(tmp_path, opts, publishe
         listen.shutdown()
     assert CODEC.message("EncoderPosition").frame_id in ids
     assert (CODEC.message("LoopStatus").frame_id in ids) == published
+
+
+def test_a_new_run_restarting_its_counter_is_not_a_rejection(tmp_path):
+    """Two runs one after the other: each host starts its counter at 0 with disabled commands."""
+    cfg = BusConfig("virtual", "monitor-two-runs")
+    listen = open_bus(cfg)
+    mon = Monitor(resolution=RES)
+    try:
+        for _ in range(2):
+            run(Experiment(MODEL, T.by_name("step", MODEL, 0.137), duration=0.137, bus=cfg))
+            mon.feed_all(drain(listen))
+    finally:
+        listen.shutdown()
+    snap = mon.snapshot()
+    assert snap["rejected"] == {"crc": 0, "counter": 0, "dlc": 0, "range": 0}
+    assert snap["command"]["count"] > 2 * 137
