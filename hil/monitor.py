@@ -5,9 +5,9 @@ byte layout), checks it as the loop does (DLC, CRC, rolling counter, with the E2
 dbc/README.md: after a silence, a disabled command or a node restart a counter starts afresh) and
 against the DBC's signal ranges, and keeps what an engineer at a rig wants to see: the node's state
 and fault code, its output voltage, the position, the frame rate of every id, the rejected frames
-by reason, the stale
-ticks (commands sent without a valid encoder frame since the previous command, the loop's own
-definition, seen from the bus) and, while a loop publishes ``LoopStatus``, its tracking error.
+by reason, the stale ticks (commands sent without a valid encoder frame since the previous
+command, the loop's own definition, seen from the bus) and, while a loop publishes
+``LoopStatus``, its tracking error.
 ``Monitor.snapshot()`` returns all of it as plain data (JSON-able); ``render`` formats a snapshot
 as text. cantools' ``monitor`` is the convention; python-can's ``can.viewer`` shows raw bytes.
 """
