@@ -68,5 +68,17 @@ class Interrupted(LoopError):
     """Stopped by a signal (Ctrl-C, SIGTERM, SIGHUP)."""
 
 
+class Unstable(LoopError):
+    """The command swings from one amplifier limit to the other: the closed loop is unstable."""
+
+
+class ErrorBound(LoopError):
+    """The tracking error exceeds what the actuator's stroke allows: the loop is not tracking."""
+
+
+class UnexpectedStop(LoopError):
+    """The loop stopped on an error nobody planned for; the message names it."""
+
+
 class TuningError(RunError):
     """A tuning run that could not go on; the experiments already done are kept on disk."""

@@ -18,6 +18,7 @@ from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import CanLog, RecordingWriter
+from hil.safety import Watchdog, error_bound
 from hil.trajectories import Trajectory
 
 
@@ -129,6 +130,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             canlog=CanLog(exp.log) if exp.log else None,
             stale_ticks=exp.stale_ticks,
             bitrate=cfg.bitrate or 1e6,
+            watchdog=Watchdog(dt, error_bound(model, ref)),
         )
         error = None
         try:

@@ -9,8 +9,10 @@ A tick without a fresh valid encoder frame (lost, late or rejected) holds the fe
 and goes on with the feedforward; more than ``stale_ticks`` in a row is a stale encoder.
 
 Safety: a stale encoder, an amplifier fault, a non-finite value, a bus error, a protocol mismatch,
-Ctrl-C or SIGTERM stop the loop with a typed ``LoopError``; on every exit path the output is
-commanded to 0 V and disabled first.
+an unstable loop or an error beyond the stroke (``hil.safety``), SIGINT, SIGTERM or SIGHUP
+(``hil.signals``) and any unexpected error stop the loop with a typed ``LoopError`` (or
+``BusError``) and its name in ``stats.stop_reason``; on every exit path the output is commanded to
+0 V and disabled first, then the recording is closed.
 """
 
 from __future__ import annotations
@@ -28,15 +30,19 @@ from hil.clocks import Clock, LockStepClock, RealTimeClock
 from hil.errors import (
     AmplifierFault,
     BusError,
+    ErrorBound,
     Interrupted,
     LoopError,
     NodeNotFound,
     NonFiniteValue,
     ProtocolMismatch,
     StaleEncoder,
+    UnexpectedStop,
+    Unstable,
 )
 from hil.hysteresis import warm_up
-from hil.signals import StopRequest
+from hil.safety import Watchdog
+from hil.signals import STOP, signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
 __all__ = [
@@ -54,6 +60,9 @@ __all__ = [
     "ProtocolMismatch",
     "NodeNotFound",
     "Interrupted",
+    "Unstable",
+    "ErrorBound",
+    "UnexpectedStop",
 ]
 
 
@@ -85,6 +94,7 @@ class HilLoop:
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
+        watchdog: Watchdog | None = None,
     ):
         self.bus = bus
         self.clock = clock
@@ -100,6 +110,7 @@ class HilLoop:
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
+        self.watchdog = watchdog or Watchdog(clock.dt)
         c = self.codec
         self._id_cmd = c.message("AmpCommand").frame_id
         self._id_enc = c.message("EncoderPosition").frame_id
@@ -209,27 +220,30 @@ class HilLoop:
         raise NodeNotFound(f"no {what} from the piezo node on {self.bus.channel_info}")
 
     def run(self) -> LoopStats:
-        """Run the whole reference; always ends with 0 V and the output disabled."""
-        self._stop = StopRequest()
-        self._stop.install()
-        try:
+        """Run the whole reference; always ends with 0 V and the output disabled, and the
+        recording closed with the true ``stop_reason``."""
+        stop = self._stop = STOP
+        with stop.installed():
             try:
                 if self.require_heartbeat:
-                    self.connect()
-                self._run()
+                    self.connect()  # output disabled: a signal here raises at once
+                with stop.deferred():  # output driven: a signal stops at the next tick boundary
+                    self._run()
             except KeyboardInterrupt:
-                self.stats.stop_reason = "interrupted"
-                raise Interrupted("stopped by Ctrl-C or SIGTERM; output at 0 V and disabled") from None
-            except LoopError as exc:
+                self.stats.stop_reason = "interrupted: SIGINT"
+                raise Interrupted("stopped by Ctrl-C; output at 0 V and disabled") from None
+            except Interrupted as exc:
+                self.stats.stop_reason = f"interrupted: {signal_name(stop.signum)}"
+                raise exc from None
+            except (LoopError, BusError) as exc:
                 self.stats.stop_reason = f"{type(exc).__name__}: {exc}"
                 raise
-            except BusError as exc:
-                self.stats.stop_reason = f"BusError: {exc}"
-                raise
+            except Exception as exc:  # noqa: BLE001 - whatever it is, the output goes to 0 V first
+                self.stats.stop_reason = f"UnexpectedStop: {type(exc).__name__}: {exc}"
+                raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
-                self.safe_stop()
-        finally:
-            self._stop.restore()
+                with stop.deferred():
+                    self.safe_stop()
         return self.stats
 
     def safe_stop(self) -> None:
@@ -269,6 +283,9 @@ class HilLoop:
         perf = time.perf_counter
         clock = self.clock
         stop = self._stop
+        wd = self.watchdog
+        wd_clipped = wd.clipped
+        e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
         gc.collect()
@@ -284,7 +301,7 @@ class HilLoop:
                 if k >= n:
                     break
                 if stop.signum is not None:
-                    raise KeyboardInterrupt
+                    raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
                 t0 = perf()
                 got = self._receive()
                 age = 0 if got else age + 1
@@ -296,6 +313,8 @@ class HilLoop:
                 y = self.counts * res
                 y_ref = ref[k]
                 e = y_ref - y
+                if e > e_max or e < -e_max:
+                    wd.error(k, e)
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got
@@ -307,10 +326,12 @@ class HilLoop:
                     u = v_max
                     fb.limit(u - u_ff)
                     clipped += 1
+                    wd_clipped(k, 1)
                 elif u < v_min:
                     u = v_min
                     fb.limit(u - u_ff)
                     clipped += 1
+                    wd_clipped(k, -1)
                 self._send(u, 1)
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()

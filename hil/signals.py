@@ -1,30 +1,90 @@
-"""Signals during a run: they set a flag that the loop reads at each tick boundary, so that a stop
-never lands between a command and its record, and the loop's own exit path drives 0 V."""
+"""Signals during a command: SIGINT (Ctrl-C), SIGTERM and SIGHUP (a closed terminal, a dropped ssh
+session) all stop it the same way.
+
+One ``StopRequest`` per process (signals are per process). While the loop is driving the output it
+*defers* the signal: the handler only sets a flag, which the loop reads at each tick boundary, so a
+stop never lands between a command and its record, and the loop's own exit path drives 0 V. At any
+other moment (start-up, between tuning experiments) nothing is driven, and the handler raises
+``Interrupted`` at once.
+"""
 
 from __future__ import annotations
 
 import signal
+import threading
+from contextlib import contextmanager
+
+from hil.errors import Interrupted
+
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+def signal_name(signum: int | None) -> str:
+    try:
+        return signal.Signals(signum).name
+    except (ValueError, TypeError):
+        return str(signum)
 
 
 class StopRequest:
-    """SIGINT and SIGTERM during a run set a flag that the loop reads at each tick boundary, so
-    a stop never lands between a command and its record."""
+    """The process's stop flag and signal handlers; ``install``/``restore`` nest."""
 
     def __init__(self):
         self.signum: int | None = None
         self.old: dict = {}
+        self._depth = 0
+        self._defer = 0
 
     def __call__(self, signum, frame):
         self.signum = signum
+        if self._defer == 0:
+            raise Interrupted(f"stopped by {signal_name(signum)}; nothing was driven")
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def reason(self) -> str:
+        return f"interrupted: {signal_name(self.signum)}"
 
     def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self.old[sig] = signal.signal(sig, self)
-            except ValueError:  # not the main thread: Ctrl-C raises KeyboardInterrupt as usual
-                pass
+        """Take SIGINT, SIGTERM and SIGHUP (main thread only; elsewhere Ctrl-C stays as it is)."""
+        if threading.current_thread() is not threading.main_thread():
+            self._depth += 1
+            return
+        if self._depth == 0:
+            self.signum = None
+            for sig in STOP_SIGNALS:
+                try:
+                    self.old[sig] = signal.signal(sig, self)
+                except (ValueError, OSError):
+                    pass
+        self._depth += 1
 
     def restore(self) -> None:
-        for sig, old in self.old.items():
-            signal.signal(sig, old)
-        self.old = {}
+        self._depth = max(0, self._depth - 1)
+        if self._depth == 0:
+            for sig, old in self.old.items():
+                signal.signal(sig, old)
+            self.old = {}
+
+    @contextmanager
+    def installed(self):
+        self.install()
+        try:
+            yield self
+        finally:
+            self.restore()
+
+    @contextmanager
+    def deferred(self):
+        """While the output is driven: a signal only sets the flag; the loop stops at a tick boundary."""
+        self._defer += 1
+        try:
+            yield self
+        finally:
+            self._defer -= 1
+
+
+STOP = StopRequest()

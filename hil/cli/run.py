@@ -59,7 +59,9 @@ def main(a) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
         )
-    if stats["ff_saturated"] or stats["clipped"]:
+    from hil.errors import Unstable
+
+    if (stats["ff_saturated"] or stats["clipped"]) and not isinstance(res.error, Unstable):
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
             f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "

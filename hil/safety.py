@@ -1,0 +1,71 @@
+"""Watchdogs of the loop for what the node cannot see: an unstable loop and a loop that is not tracking.
+
+- Saturation: the command swinging from one amplifier limit to the other, again and again, within a
+  few ticks each time, is a limit cycle at the rails: the feedback is unstable (e.g. a far too high
+  ``beta``). A reference beyond the actuator's reach saturates at one limit and is not stopped.
+- Bounded error: the tracking error can never exceed ``|y_ref| + the stroke`` while the encoder and
+  the loop work; beyond ``margin`` times that, the loop stops.
+
+Both are called from the tick only when something is already unusual (a clipped command, a large
+error), so a normal tick pays two float comparisons.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hil.errors import ErrorBound, Unstable
+
+
+def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
+    """Largest ``|y|`` [m] the PI model reaches from rest over ``[v_min, v_max]`` [V]."""
+    r, w = np.asarray(thresholds, float), np.asarray(weights, float)
+    up = float(np.sum(w * np.clip(v_max - r, 0.0, None)))
+    down = float(np.sum(w * np.clip(-v_min - r, 0.0, None)))
+    return max(abs(up), abs(down))
+
+
+class Watchdog:
+    """Rail-to-rail swings and the error bound, at the loop's period ``dt`` [s].
+
+    ``swings``: rail-to-rail swings in a row, each within ``within`` ticks of the last, that make
+    the loop unstable; ``error_bound`` [m] (``inf``: off).
+    """
+
+    def __init__(self, dt: float, error_bound: float = np.inf, swings: int = 20, within: int = 5):
+        self.dt = float(dt)
+        self.error_bound = float(error_bound)
+        self.swings, self.within = int(swings), int(within)
+        self._side = 0
+        self._k_last = -(10**9)
+        self._count = 0
+
+    def clipped(self, k: int, side: int) -> None:
+        """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit."""
+        if k - self._k_last > self.within:
+            self._count = 0  # a pause: the swings so far were not a limit cycle
+        elif side != self._side:
+            self._count += 1
+            if self._count >= self.swings:
+                raise Unstable(
+                    f"the command swung between the amplifier's limits {self._count} times in a row, "
+                    f"every {self.within} ticks or faster, up to t={k * self.dt:.4f} s: the loop is "
+                    "unstable (controller gain too high?)"
+                )
+        self._side = side
+        self._k_last = k
+
+    def error(self, k: int, e: float) -> None:
+        """Tick ``k`` has ``|e|`` above the bound."""
+        raise ErrorBound(
+            f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound {self.error_bound:.3g} m "
+            "(reference plus the actuator's whole stroke): the encoder or the loop is not working"
+        )
+
+
+def error_bound(model, reference, margin: float = 3.0) -> float:
+    """``margin`` times (the largest ``|y_ref|`` plus the model's stroke) [m]."""
+    a = model.amplifier
+    ref = np.asarray(reference, float)
+    peak = float(np.max(np.abs(ref))) if ref.size else 0.0
+    return margin * (peak + stroke(model.thresholds, model.weights, a.v_min, a.v_max))
