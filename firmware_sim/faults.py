@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from hil.errors import BadInput
+
 
 @dataclass
 class FaultConfig:
@@ -29,12 +31,16 @@ class FaultConfig:
     seed: int = 0
 
     def __post_init__(self):
+        from hil.validate import number
+
         for name in ("drop", "corrupt"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"fault {name} must be a fraction in [0, 1], got {v!r}")
-        if self.delay < 0 or self.jitter < 0:
-            raise ValueError("fault delay and jitter must be >= 0")
+            number(getattr(self, name), f"fault {name} (a fraction)", lo=0.0, hi=1.0)
+        for name in ("delay", "jitter"):
+            number(getattr(self, name), f"fault {name} [s]", lo=0.0, hi=10.0)
+        for name in ("freeze_at", "silent_at", "amp_fault_at", "signal_lost_at"):
+            if getattr(self, name) is not None:
+                number(getattr(self, name), f"fault {name} [s]", lo=0.0)
+        number(self.seed, "fault seed", lo=0, integer=True)
 
     @classmethod
     def parse(cls, text: str) -> FaultConfig:
@@ -44,8 +50,11 @@ class FaultConfig:
         for item in filter(None, (s.strip() for s in text.split(","))):
             key, _, value = item.partition("=")
             if key not in names or not value:
-                raise ValueError(f"bad fault {item!r}; known: {', '.join(sorted(names))}")
-            kw[key] = int(value) if key == "seed" else float(value)
+                raise BadInput(f"bad fault {item!r}; known: {', '.join(sorted(names))}")
+            try:
+                kw[key] = int(value) if key == "seed" else float(value)
+            except ValueError:
+                raise BadInput(f"fault {key} must be a number, got {value!r}") from None
         return cls(**kw)
 
     @property

@@ -55,12 +55,23 @@ def load_dataset(path: str | Path, fmt: str | None = None) -> Recording:
 
 def write_recording(rec: Recording, path: str | Path) -> Path:
     """Write a recording as CSV (header, SI units) with a JSON sidecar."""
-    from hil.recording import RecordingWriter
+    import json
 
-    cols = [c for c in ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb") if c in rec.columns]
-    w = RecordingWriter(path, {"converted_from": rec.meta}, columns=cols)
+    from hil.files import atomic_write_text
+    from hil.recording import COLUMNS, _jsonable, _units, package_versions, sidecar_path
+
+    cols = [c for c in COLUMNS if c in rec.columns]
     data = np.column_stack([rec.columns[c] for c in cols])
-    w._f.write("\n".join(",".join(repr(float(x)) for x in row) for row in data) + "\n")
-    w.rows = data.shape[0]
-    w.close()
+    rows = "\n".join(",".join(repr(float(x)) for x in row) for row in data)
+    # the CSV first, then its sidecar, each through a temporary file and a rename
+    atomic_write_text(path, ",".join(cols) + "\n" + rows + "\n")
+    meta = {
+        "columns": cols,
+        "units": _units(cols),
+        "versions": package_versions(),
+        "converted_from": rec.meta,
+        "finished": True,
+        "rows": int(data.shape[0]),
+    }
+    atomic_write_text(sidecar_path(path), json.dumps(_jsonable(meta), indent=2))
     return Path(path)

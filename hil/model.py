@@ -17,6 +17,7 @@ import numpy as np
 
 from hil.errors import ModelFileError
 from hil.hysteresis import check_thresholds
+from hil.validate import MAX_RATE_HZ, counts_range, voltage_range
 
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 
@@ -102,9 +103,9 @@ class Model:
         return "\n".join(lines) + "\n"
 
     def save(self, path: str | Path) -> Path:
-        p = Path(path)
-        p.write_text(self.to_toml())
-        return p
+        from hil.files import atomic_write_text
+
+        return atomic_write_text(path, self.to_toml())
 
 
 def _toml_value(v: Any) -> str:
@@ -181,6 +182,12 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
     amp = _fill(Amplifier, _section(doc, "amplifier", src, True), "amplifier", src, ("v_min", "v_max"))
     if not amp.v_min < amp.v_max:
         raise ModelFileError(f"{src}: [amplifier] needs v_min < v_max, got {amp.v_min}, {amp.v_max}")
+    lo, hi = voltage_range()
+    if amp.v_min < lo or amp.v_max > hi:
+        raise ModelFileError(
+            f"{src}: [amplifier] v_min, v_max = {amp.v_min:g}, {amp.v_max:g} V: the AmpCommand frame "
+            f"carries [{lo:g}, {hi:g}] V"
+        )
     if amp.slew_rate <= 0 or amp.dac_resolution < 0 or amp.bandwidth < 0:
         raise ModelFileError(f"{src}: [amplifier] slew_rate must be > 0, dac_resolution and bandwidth >= 0")
     enc = _fill(
@@ -194,8 +201,22 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
     ctl = _fill(Controller, _section(doc, "controller", src, False), "controller", src)
     if ctl.kind not in ("lowpass", "pi"):
         raise ModelFileError(f"{src}: [controller] kind must be 'lowpass' or 'pi', got {ctl.kind!r}")
-    if ctl.rate <= 0 or ctl.alpha < 0:
-        raise ModelFileError(f"{src}: [controller] needs rate > 0 and alpha >= 0")
+    if not 0 < ctl.rate <= MAX_RATE_HZ or ctl.alpha < 0:
+        raise ModelFileError(
+            f"{src}: [controller] needs 0 < rate <= {MAX_RATE_HZ:g} Hz and alpha >= 0, got rate "
+            f"{ctl.rate:g}, alpha {ctl.alpha:g}"
+        )
+    if ctl.beta < 0 or ctl.kp < 0 or ctl.ki < 0:
+        raise ModelFileError(f"{src}: [controller] beta, kp and ki must be >= 0 (negative feedback)")
+    from hil.safety import stroke
+
+    reach = stroke(r, w, amp.v_min, amp.v_max) / enc.resolution
+    c_lo, c_hi = counts_range()
+    if reach > min(-c_lo, c_hi):
+        raise ModelFileError(
+            f"{src}: [encoder] the stroke is {reach:.3g} counts: the EncoderPosition frame carries "
+            f"[{c_lo:.0f}, {c_hi:.0f}]"
+        )
     effects = _section(doc, "effects", src, False)
     for name, params in effects.items():
         if name not in EFFECTS:

@@ -39,7 +39,10 @@ def sidecar_path(path: str | Path) -> Path:
 
 
 class RecordingWriter:
-    """Writes rows as they come, flushing each; ``meta`` goes to the sidecar (rewritten on close)."""
+    """Writes rows as they come, flushing each; ``meta`` goes to the sidecar (rewritten on close).
+
+    The sidecar says ``finished: false`` (and ``rows: null``: count the CSV) until ``close``, so a
+    recording whose process was killed says so; the rows written so far stay readable."""
 
     def __init__(self, path: str | Path, meta: dict | None = None, columns=COLUMNS):
         self.path = Path(path)
@@ -55,7 +58,7 @@ class RecordingWriter:
             **(meta or {}),
         }
         self.rows = 0
-        self.write_meta()
+        self.write_meta(finished=False)
 
     def write(self, *values: float) -> None:
         self._f.write(",".join(repr(float(v)) for v in values) + "\n")
@@ -63,16 +66,16 @@ class RecordingWriter:
         self.rows += 1
 
     def write_meta(self, **extra) -> None:
+        from hil.files import atomic_write_text
+
         self.meta.update(extra)
-        self.meta["rows"] = self.rows
-        tmp = sidecar_path(self.path).with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_jsonable(self.meta), indent=2))
-        tmp.replace(sidecar_path(self.path))
+        self.meta["rows"] = self.rows if self.meta.get("finished") else None
+        atomic_write_text(sidecar_path(self.path), json.dumps(_jsonable(self.meta), indent=2))
 
     def close(self, **extra) -> None:
         if not self._f.closed:
             self._f.close()
-        self.write_meta(**extra)
+        self.write_meta(finished=True, **extra)
 
     def __enter__(self):
         return self

@@ -32,6 +32,7 @@ from hil.bus import BusConfig, BusError
 from hil.control import HysteresisFeedforward, SpringFeedforward
 from hil.errors import TuningError
 from hil.experiment import Experiment, run
+from hil.files import atomic_write_text
 from hil.hysteresis import check_inverse_model, check_thresholds
 from hil.loop import LoopError
 from hil.model import Controller, Model, load_model
@@ -174,7 +175,7 @@ class Runner:
 
     def save(self, **extra) -> None:
         doc = {"kind": self.kind, "steps": [asdict(s) for s in self.steps], **extra}
-        (self.out / "tuning.json").write_text(json.dumps(doc, indent=2))
+        atomic_write_text(self.out / "tuning.json", json.dumps(doc, indent=2))
 
     def close(self) -> None:
         if self._bar is not None:

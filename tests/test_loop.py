@@ -227,7 +227,7 @@ def test_cli_run_json(tmp_path, capsys):
 def test_cli_bad_input_one_line_error(tmp_path, capsys, args, text):
     code = main(["run", "--duration", "0.1", "--record", str(tmp_path / "x.csv"), *args])
     err = capsys.readouterr().err.strip()
-    assert code != 0
+    assert code == 2  # bad input, as the README promises
     assert text in err and len(err.splitlines()) == 1
 
 

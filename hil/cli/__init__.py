@@ -1,45 +1,98 @@
 """The ``hil`` command: ``demo``, ``run``, ``sim``, ``tune``, ``identify``, ``convert``, ``diagnose``.
 
 One module per subcommand, each with ``add_parser(sub)`` and ``main(args) -> exit code``. Exit codes:
-0 success, 1 a run stopped on a fault, 2 bad input, each error in one line.
+0 success, 1 a run stopped (a fault, a signal, an unexpected error), 2 bad input, each error in one
+line. SIGINT, SIGTERM and SIGHUP are taken before anything heavy is imported, so a signal at any
+moment stops the command through the same path (``hil.signals``); set ``HIL_DEBUG=1`` for a
+traceback instead of the one-line error.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import os
 import sys
 
-from hil.cli import convert, demo, diagnose, identify, run, sim, tune
 from hil.errors import BadInput, RunError
+from hil.signals import STOP
 
-COMMANDS = (demo, run, sim, tune, identify, convert, diagnose)
+COMMANDS = ("demo", "run", "sim", "tune", "identify", "convert", "diagnose")
 
 # a plain ValueError from a library call is the caller's bad value too (numpy, argparse types)
 BAD_INPUT = (BadInput, ValueError, FileNotFoundError)
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with its usage errors in one line (exit code 2)."""
+
+    def error(self, message: str):
+        from hil.validate import one_line
+
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hil", description="Hysteresis-compensated piezo actuators over CAN")
+    p = Parser(prog="hil", description="Hysteresis-compensated piezo actuators over CAN")
     sub = p.add_subparsers(dest="command", required=True)
-    for mod in COMMANDS:
-        mod.add_parser(sub)
+    for name in COMMANDS:
+        importlib.import_module(f"hil.cli.{name}").add_parser(sub)
     return p
 
 
+def _say(text: str) -> None:
+    try:
+        print(text, file=sys.stderr)
+    except (OSError, ValueError):  # the terminal is gone (SIGHUP) or stderr closed
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    a = parser.parse_args(argv)
+    with STOP.installed():  # before the heavy imports: a signal during start-up is one line too
+        try:
+            return _main(argv)
+        except RunError as exc:  # a signal before the command took over (Interrupted)
+            from hil.validate import one_line
+
+            _say(f"hil: {one_line(exc)}")
+            return 1
+
+
+def _main(argv: list[str] | None) -> int:
+    from hil.validate import one_line
+
+    try:
+        parser = build_parser()
+        a = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed in one line
+        return exc.code if isinstance(exc.code, int) else 2
+    debug = bool(os.environ.get("HIL_DEBUG"))
     try:
         return a.fn(a)
     except BAD_INPUT as exc:
-        print(f"hil {a.command}: error: {exc}", file=sys.stderr)
+        if debug:
+            raise
+        _say(f"hil {a.command}: error: {one_line(exc)}")
+        return 2
+    except OSError as exc:  # an output that cannot be written, a disk that filled up
+        if debug:
+            raise
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        _say(f"hil {a.command}: error: {where}{exc.strerror or one_line(exc)}")
         return 2
     except RunError as exc:
-        print(f"hil {a.command}: error: {exc}", file=sys.stderr)
+        if debug:
+            raise
+        _say(f"hil {a.command}: error: {one_line(exc)}")
         return 1
     except KeyboardInterrupt:
-        print(f"hil {a.command}: interrupted", file=sys.stderr)
-        return 130
+        _say(f"hil {a.command}: interrupted")
+        return 1
+    except Exception as exc:  # noqa: BLE001 - never a traceback; the name says it was not planned
+        if debug:
+            raise
+        _say(f"hil {a.command}: internal error: {type(exc).__name__}: {one_line(exc)}")
+        return 1
 
 
 if __name__ == "__main__":

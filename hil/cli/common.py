@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil import validate as V
 from hil.bus import BusConfig
 
 
@@ -12,9 +13,11 @@ def bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
         "CAN bus (default: your python-can configuration, else the in-process virtual bus)"
     )
-    g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
+    g.add_argument(
+        "--interface", type=V.interface, help="python-can interface, e.g. socketcan, virtual, pcan"
+    )
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
-    g.add_argument("--bitrate", type=int, help="bit rate [bit/s]")
+    g.add_argument("--bitrate", type=V.bitrate, help="bit rate [bit/s]")
 
 
 def bus_config(a) -> BusConfig:
@@ -46,5 +49,5 @@ def trim(rec, a):
 
 
 def window_args(p) -> None:
-    p.add_argument("--t-start", type=float, help="use the recording from this time [s]")
-    p.add_argument("--t-end", type=float, help="use the recording up to this time [s]")
+    p.add_argument("--t-start", type=V.nonnegative, help="use the recording from this time [s]")
+    p.add_argument("--t-end", type=V.positive, help="use the recording up to this time [s]")

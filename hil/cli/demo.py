@@ -4,16 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hil import validate as V
+
 
 def add_parser(sub) -> None:
     d = sub.add_parser("demo", help="the whole story on the simulator, no hardware needed")
     d.add_argument("--out", default="hil-demo-output", help="folder for the plots and recordings")
-    d.add_argument("--seconds", type=float, default=4.0, help="length of each real-time run [s]")
+    d.add_argument("--seconds", type=V.seconds, default=4.0, help="length of each real-time run [s]")
     d.set_defaults(fn=main)
 
 
 def main(a) -> int:
     from hil.demo import demo
+    from hil.files import check_outputs
 
+    check_outputs({"--out": a.out}, folders=("--out",))  # the demo's own folder, rewritten each time
     demo(Path(a.out), seconds=a.seconds)
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from hil import validate as V
 from hil.cli.common import bus_args, bus_config
 from hil.model import load_model
 
@@ -13,11 +14,12 @@ def add_parser(sub) -> None:
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
     r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
     r.add_argument("--trajectory", default="triangle", help="triangle, staircase, step or FILE.csv")
-    r.add_argument("--duration", type=float, default=4.0, help="[s]")
-    r.add_argument("--rate", type=float, help="loop rate [Hz] (default: the model's controller rate)")
+    r.add_argument("--duration", type=V.positive, default=4.0, help="[s]")
+    r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
     r.add_argument("--log", help="raw CAN log (.blf, .asc or .log)")
+    r.add_argument("--force", action="store_true", help="overwrite an existing recording or log")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
@@ -30,10 +32,32 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
     from hil.experiment import Experiment, run
+    from hil.files import check_outputs
+    from hil.recording import sidecar_path
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
-    rate = a.rate or model.controller.rate
+    rate = a.rate if a.rate is not None else model.controller.rate
+    bus = bus_config(a)
+    realtime = a.realtime or bus.resolved().interface != "virtual"
+    V.check_run(
+        rate,
+        a.duration,
+        realtime=realtime,
+        bitrate=bus.resolved().bitrate,
+        rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
+    )
+    faults = FaultConfig.parse(a.fault) if a.fault else None
+    traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
+    check_outputs(
+        {
+            "--record": a.record,
+            "the recording's sidecar": sidecar_path(a.record),
+            "--log": a.log,
+        },
+        {"--model": a.model, "--sim-model": a.sim_model, "--trajectory": traj_file},
+        force=a.force,
+    )
     traj = trajectories.by_name(a.trajectory, model, a.duration)
     exp = Experiment(
         model,
@@ -41,11 +65,11 @@ def main(a) -> int:
         rate=rate,
         duration=a.duration,
         use_feedforward=not a.no_ff,
-        bus=bus_config(a),
+        bus=bus,
         sim_model=sim_model,
         record=a.record,
         log=a.log,
-        faults=FaultConfig.parse(a.fault) if a.fault else None,
+        faults=faults,
         realtime=True if a.realtime else None,
         meta={"command": " ".join(sys.argv)},
     )

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from hil.cli.common import bus_args, bus_config, floats
+from hil import validate as V
+from hil.cli.common import bus_args, bus_config
 from hil.model import load_model
 
 
@@ -19,23 +20,36 @@ def add_parser(sub) -> None:
     )
     t.add_argument("--model", help="host model file: controller, amplifier, encoder and the start guess")
     t.add_argument("--sim-model", help="the simulated actuator on the virtual bus (default: default model)")
-    t.add_argument("--n", type=int, help="number of play operators (thresholds equidistant over [0, v_max))")
-    t.add_argument("--thresholds", help="comma-separated thresholds [V] (first must be 0)")
-    t.add_argument("--start", help="comma-separated start weights [m/V] (default: 3x the model's)")
     t.add_argument(
-        "--step", type=float, help="manual step: fraction of the start weight (hysteresis) or V/m (spring)"
+        "--n", type=V.positive_int, help="number of play operators (thresholds equidistant over [0, v_max))"
     )
-    t.add_argument("--amplitude", type=float, help="spring: step amplitude [m]")
-    t.add_argument("--hold", type=float, help="length of each constant section [s] (default: settling time)")
-    t.add_argument("--rate", type=float, help="loop rate [Hz]")
-    t.add_argument("--grow-to", type=int, help="step 6: double N up to this many operators ...")
-    t.add_argument("--target-rms", type=float, help="... while the asymptotic errors' RMS exceeds this [m]")
+    t.add_argument(
+        "--thresholds", type=V.nonnegative_list, help="comma-separated thresholds [V] (first must be 0)"
+    )
+    t.add_argument(
+        "--start", type=V.positive_list, help="comma-separated start weights [m/V] (default: 3x the model's)"
+    )
+    t.add_argument(
+        "--step",
+        type=V.positive,
+        help="manual step: fraction of the start weight (hysteresis) or V/m (spring)",
+    )
+    t.add_argument("--amplitude", type=V.positive, help="spring: step amplitude [m]")
+    t.add_argument(
+        "--hold", type=V.positive, help="length of each constant section [s] (default: settling time)"
+    )
+    t.add_argument("--rate", type=V.rate, help="loop rate [Hz]")
+    t.add_argument("--grow-to", type=V.positive_int, help="step 6: double N up to this many operators ...")
+    t.add_argument(
+        "--target-rms", type=V.positive, help="... while the asymptotic errors' RMS exceeds this [m]"
+    )
     t.add_argument(
         "--demag",
-        type=int,
+        type=V.nonnegative_int,
         help="cycles of a decaying sine before each experiment (default: 10 on a rig, 0 simulated)",
     )
     t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
+    t.add_argument("--force", action="store_true", help="reuse an --out folder that holds a tuning")
     t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true")
@@ -44,14 +58,26 @@ def add_parser(sub) -> None:
 
 
 def main(a) -> int:
+    from pathlib import Path
+
+    from hil.files import check_outputs
     from hil.tuning import Runner, tune_hysteresis, tune_spring
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
+    bus = bus_config(a)
+    rate = a.rate if a.rate is not None else model.controller.rate
+    if bus.resolved().interface != "virtual" and rate > V.max_realtime_rate(bus.resolved().bitrate):
+        raise V.BadInput(f"--rate {rate:g} Hz is more than the bus carries on the real-time clock")
+    if a.what == "hysteresis" and a.step is not None and a.step >= 1:
+        raise V.BadInput(f"--step is a fraction of the start weight: must be < 1, got {a.step:g}")
+    check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
+    if (Path(a.out) / "tuning.json").exists() and not a.force:
+        raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
     runner = Runner(
         model,
         a.out,
-        bus=bus_config(a),
+        bus=bus,
         sim_model=sim_model,
         rate=a.rate,
         log=a.log,
@@ -61,17 +87,21 @@ def main(a) -> int:
     try:
         if a.what == "spring":
             step = a.step if a.step is not None else 0.02 / float(sum(model.weights))
-            amp = a.amplitude or 0.3 * float(sum(model.weights)) * model.amplifier.v_max
+            amp = (
+                a.amplitude
+                if a.amplitude is not None
+                else 0.3 * float(sum(model.weights)) * model.amplifier.v_max
+            )
             res = tune_spring(runner, step=step, amplitude=amp, mode=a.mode, hold=a.hold)
             out = {"c": res.c, "experiments": res.experiments}
         else:
             res = tune_hysteresis(
                 runner,
-                thresholds=floats(a.thresholds),
+                thresholds=a.thresholds,
                 n_operators=a.n,
-                start=floats(a.start),
+                start=a.start,
                 mode=a.mode,
-                step_fraction=a.step or 0.01,
+                step_fraction=a.step if a.step is not None else 0.01,
                 hold=a.hold,
                 grow_to=a.grow_to,
                 target_rms=a.target_rms,

@@ -1,0 +1,111 @@
+"""Outputs that never destroy anything: overwrite guards and atomic writes.
+
+- ``check_outputs``: before a command writes anything, refuse an output that is one of its inputs
+  or another of its outputs (always), an existing file (unless ``force``), a folder where a file is
+  meant (or the reverse), or a place that cannot be written; one ``BadInput`` line naming the option.
+- ``atomic_write_text``/``atomic_path``: write beside the target and rename over it, so a crash
+  leaves the old file or the new one, never half of either.
+
+The row-by-row recording is the one file written in place: it is flushed row by row so that it
+stays readable whatever stops the process, and its sidecar says ``finished: false`` until it closes.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+
+from hil.errors import BadInput
+
+
+def _key(p: Path) -> Path:
+    return Path(os.path.abspath(p.expanduser())).resolve()
+
+
+def same(a: str | Path, b: str | Path) -> bool:
+    """Do ``a`` and ``b`` name the same file (also through links, also when neither exists yet)?"""
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return _key(a) == _key(b)
+
+
+def _writable_folder(folder: Path, what: str) -> None:
+    probe = _key(folder)
+    while not probe.exists():  # the first folder that exists must let us create the rest
+        probe = probe.parent
+    if not probe.is_dir():
+        raise BadInput(f"{what}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise BadInput(f"{what}: cannot write in {probe} (permission denied or read-only)")
+
+
+def check_outputs(
+    outputs: Mapping[str, str | Path | None],
+    inputs: Mapping[str, str | Path | None] | None = None,
+    *,
+    force: bool = False,
+    folders: tuple[str, ...] = (),
+) -> None:
+    """Refuse outputs that would destroy an input, each other, or an existing file.
+
+    ``outputs`` and ``inputs`` map a name for the message (``"--record"``, ``"the input"``) to a
+    path (``None``: not given). Names in ``folders`` are output folders (created if missing;
+    their content is the command's business); the others are files.
+    """
+    ins = {k: Path(v) for k, v in (inputs or {}).items() if v is not None}
+    outs = {k: Path(v) for k, v in outputs.items() if v is not None}
+    seen: dict[str, Path] = {}
+    for name, p in outs.items():
+        for iname, ip in ins.items():
+            if same(p, ip):
+                raise BadInput(f"{name} {p} is {iname}: refusing to overwrite an input")
+        for oname, op in seen.items():
+            if same(p, op):
+                raise BadInput(f"{name} {p} is also {oname}: two outputs cannot share a file")
+        seen[name] = p
+        if name in folders:
+            if p.exists() and not p.is_dir():
+                raise BadInput(f"{name} {p} is a file; give a folder")
+            _writable_folder(p, f"{name} {p}")
+            continue
+        if p.is_dir():
+            raise BadInput(f"{name} {p} is a folder; give a file name")
+        _writable_folder(p.parent, f"{name} {p}")
+        if p.exists() and not force:
+            raise BadInput(f"{name} {p} exists; give --force to overwrite it")
+
+
+def _tmp_beside(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path``; renamed onto ``path`` when the block ends without error."""
+    target = Path(path)
+    tmp = _tmp_beside(target)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:  # on disk before the rename, so the rename never exposes a hole
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
