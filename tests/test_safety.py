@@ -1,0 +1,272 @@
+"""Every way a run ends: signals (real processes), watchdogs, unexpected errors; overwrite guards;
+the validation layer's limits."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hil import trajectories as T
+from hil import validate as V
+from hil.bus import BusConfig
+from hil.cli import main
+from hil.errors import BadInput, ErrorBound, UnexpectedStop, Unstable
+from hil.experiment import Experiment, run
+from hil.files import atomic_write_text, check_outputs
+from hil.model import load_model, model_from_dict
+from hil.protocol import STATE_ENABLED, Codec
+from hil.recording import load_recording
+
+MODEL = load_model()
+DEFAULT_TOML = Path(load_model().source).read_text()
+HIL = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
+
+
+def _toml(tmp_path, name, old, new):
+    assert old in DEFAULT_TOML
+    p = tmp_path / name
+    p.write_text(DEFAULT_TOML.replace(old, new))
+    return p
+
+
+def _last_command(log: Path) -> dict:
+    codec = Codec()
+    cmd = codec.message("AmpCommand").frame_id
+    last = None
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == cmd:
+                last = msg
+    return codec.decode("AmpCommand", bytes(last.data))
+
+
+def _spawn(tmp_path, name):
+    rec, log = tmp_path / f"{name}.csv", tmp_path / f"{name}.log"
+    args = ["run", "--duration", "600", "--record", str(rec), "--log", str(log), "--channel", name]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(HIL + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return proc, rec, log
+
+
+def _wait_rows(proc, rec, rows=200, timeout=60.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if rec.exists() and rec.read_text().count("\n") > rows:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    pytest.fail("the run never started")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT])
+def test_signal_mid_run_drives_0v_and_tells_the_truth(tmp_path, sig):
+    proc, rec, log = _spawn(tmp_path, f"sig{int(sig)}")
+    _wait_rows(proc, rec)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    side = json.loads(rec.with_suffix(".json").read_text())
+    assert side["finished"] is True
+    assert side["statistics"]["stop_reason"] == f"interrupted: {sig.name}"
+    assert side["rows"] == load_recording(rec).t.size > 200
+    last = _last_command(log)  # the last frame on the bus: 0 V, output disabled
+    assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.8])
+def test_sigint_during_start_up_is_one_line(tmp_path, delay):
+    proc, rec, _ = _spawn(tmp_path, f"early{int(delay * 10)}")
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "SIGINT" in err or "Ctrl-C" in err
+
+
+def test_sigkill_leaves_a_readable_recording_that_says_unfinished(tmp_path):
+    proc, rec, _ = _spawn(tmp_path, "kill")
+    _wait_rows(proc, rec)
+    proc.kill()
+    proc.communicate(timeout=30)
+    side = json.loads(rec.with_suffix(".json").read_text())
+    assert side["finished"] is False and side["rows"] is None
+    assert load_recording(rec).t.size > 200
+
+
+# --------------------------------------------------------------------------- watchdogs, errors
+
+
+def _exp(tmp_path, name, model=MODEL, duration=1.0, **kw):
+    return Experiment(
+        model,
+        T.by_name("triangle", MODEL, duration),
+        duration=duration,
+        record=tmp_path / f"{name}.csv",
+        bus=BusConfig("virtual", f"safety-{name}"),
+        **kw,
+    )
+
+
+def _assert_stopped_safely(res, reason):
+    assert res.node.v_out == 0.0 and res.node.state != STATE_ENABLED
+    side = json.loads(res.record.with_suffix(".json").read_text())
+    assert side["finished"] is True and side["statistics"]["stop_reason"].startswith(reason)
+    assert side["rows"] == load_recording(res.record).t.size == res.stats.ticks
+
+
+def test_unstable_loop_is_stopped(tmp_path):
+    hot = load_model(_toml(tmp_path, "hot.toml", "beta = 5.0e9", "beta = 5.0e12"))
+    res = run(_exp(tmp_path, "hot", hot, sim_model=MODEL), raise_errors=False)
+    assert isinstance(res.error, Unstable)
+    assert res.stats.ticks < 100  # stopped within a few tens of ticks, not after the whole run
+    _assert_stopped_safely(res, "Unstable")
+
+
+def test_rail_to_rail_reference_beyond_reach_is_not_unstable(tmp_path):
+    far = T.Trajectory(np.arange(0, 1.001, 1e-3), 30e-6 * np.sin(2 * np.pi * 4 * np.arange(0, 1.001, 1e-3)))
+    res = run(Experiment(MODEL, far, record=tmp_path / "far.csv", bus=BusConfig("virtual", "far")))
+    assert res.stats.stop_reason == "completed" and res.stats.clipped > 100
+
+
+def test_error_beyond_the_stroke_is_stopped(tmp_path):
+    # the host reads the encoder 100x coarser than it is: the measured error is beyond any stroke
+    wrong = load_model(_toml(tmp_path, "enc.toml", "signal_period = 0.5e-6", "signal_period = 50e-6"))
+    res = run(_exp(tmp_path, "enc", wrong, sim_model=MODEL), raise_errors=False)
+    assert isinstance(res.error, ErrorBound)
+    _assert_stopped_safely(res, "ErrorBound")
+
+
+class _Boom:
+    def __init__(self):
+        self.k = 0
+
+    def step(self, y):
+        self.k += 1
+        if self.k == 50:
+            raise ZeroDivisionError("not planned")
+        return 0.0
+
+    def describe(self):
+        return {"kind": "boom"}
+
+
+def test_unexpected_error_stops_safely_with_its_name(tmp_path):
+    res = run(_exp(tmp_path, "boom", feedforward=_Boom()), raise_errors=False)
+    assert isinstance(res.error, UnexpectedStop) and res.stats.ticks == 49
+    _assert_stopped_safely(res, "UnexpectedStop: ZeroDivisionError: not planned")
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _doc(**amp):
+    import tomllib
+
+    doc = tomllib.loads(DEFAULT_TOML)
+    doc["amplifier"].update(amp)
+    return doc
+
+
+def test_model_voltage_range_comes_from_the_dbc():
+    lo, hi = V.voltage_range()
+    assert (lo, hi) == (-250.0, 250.0)
+    model_from_dict(_doc(v_max=hi))
+    with pytest.raises(BadInput, match="AmpCommand frame carries"):
+        model_from_dict(_doc(v_max=hi + 0.5))
+    with pytest.raises(BadInput, match="AmpCommand frame carries"):
+        model_from_dict(_doc(v_min=lo - 1))
+
+
+def test_realtime_rate_limit_follows_the_bit_rate():
+    full, slow = V.max_realtime_rate(1_000_000), V.max_realtime_rate(125_000)
+    assert 3000 < full < 4300 and slow == pytest.approx((125_000 / 135 - 110) / 2)
+    assert V.check_run(1000, 1.0, realtime=True) == 1000
+    with pytest.raises(BadInput, match="more than the bus carries"):
+        V.check_run(1000, 1.0, realtime=True, bitrate=125_000)
+    V.check_run(5000, 0.1, realtime=False)  # lock-step holds any rate up to the limit
+
+
+@pytest.mark.parametrize(
+    "argv, text",
+    [
+        (["sim", "--rate", "-10"], "--rate"),
+        (["sim", "--rate", "0"], "--rate"),
+        (["sim", "--rate", "1e9"], "--rate"),
+        (["sim", "--duration", "nan"], "--duration"),
+        (["run", "--rate", "-100"], "--rate"),
+        (["run", "--realtime", "--rate", "5000"], "bus carries"),
+        (["run", "--duration", "0"], "--duration"),
+        (["run", "--duration", "-5"], "--duration"),
+        (["run", "--duration", "1e-5"], "shorter than one tick"),
+        (["run", "--bitrate", "-5"], "--bitrate"),
+        (["run", "--fault", "drop=nan"], "fault drop"),
+        (["run", "--fault", "silent_at=-1"], "fault silent_at"),
+        (["run", "--interface", "nosuchbus"], "nosuchbus"),
+        (["demo", "--seconds", "-1"], "--seconds"),
+        (["tune", "hysteresis", "--n", "0"], "--n"),
+        (["tune", "hysteresis", "--step", "0"], "--step"),
+        (["tune", "hysteresis", "--step", "1.5"], "--step"),
+        (["tune", "hysteresis", "--hold", "0"], "--hold"),
+        (["tune", "spring", "--amplitude", "0"], "--amplitude"),
+        (["tune", "hysteresis", "--demag", "-3"], "--demag"),
+        (["tune", "hysteresis", "--start", "1e-8,nan"], "--start"),
+    ],
+)
+def test_absurd_values_are_one_line_errors(tmp_path, capsys, argv, text):
+    argv = argv + (["--record", str(tmp_path / "r.csv")] if argv[0] == "run" else [])
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert text in err and len(err.splitlines()) == 1, err
+
+
+def test_model_rate_beyond_the_clock_is_refused(tmp_path, capsys):
+    fast = _toml(tmp_path, "fast.toml", "rate = 1000.0", "rate = 1e9")
+    assert main(["run", "--model", str(fast), "--record", str(tmp_path / "r.csv")]) == 2
+    assert "[controller]" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def test_outputs_never_overwrite_inputs_or_each_other(tmp_path, capsys):
+    rec = tmp_path / "run.csv"
+    args = ["run", "--duration", "0.05", "--channel", "guard", "--record", str(rec)]
+    assert main(args) == 0
+    before = rec.read_bytes()
+    assert main(args) == 2 and "--force" in capsys.readouterr().err
+    assert rec.read_bytes() == before  # the first recording is kept
+    assert main([*args, "--log", str(rec.with_suffix(".log")), "--force"]) == 0
+    log = tmp_path / "same.log"
+    assert main([*args[:-1], str(log), "--log", str(log), "--force"]) == 2
+    assert "two outputs" in capsys.readouterr().err
+    assert main(["convert", str(rec), str(rec), "--format", "dbo"]) == 2
+    assert "refusing to overwrite an input" in capsys.readouterr().err
+    assert main(["run", "--duration", "0.05", "--record", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    (tmp_path / "file").write_text("x")
+    assert main(["demo", "--out", str(tmp_path / "file")]) == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    p = tmp_path / "model.toml"
+    atomic_write_text(p, "old")
+    with pytest.raises(ZeroDivisionError):
+        from hil.files import atomic_path
+
+        with atomic_path(p) as tmp:
+            tmp.write_text("half")
+            raise ZeroDivisionError
+    assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["model.toml"]
+    with pytest.raises(BadInput, match="exists"):
+        check_outputs({"--out": p})
+    check_outputs({"--out": p}, force=True)
