@@ -8,11 +8,13 @@ in SI units (``t`` [s], ``u`` [V], ``y`` [m]).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from hil.recording import Recording, RecordingError
+from hil.validate import one_line
 
 FORMATS = ("smarthysteresis", "dbo")
 
@@ -30,26 +32,37 @@ def load_dataset(path: str | Path, fmt: str | None = None) -> Recording:
     """Read one of the real data sets into a recording."""
     p = Path(path)
     fmt = fmt or guess_format(p)
+    if fmt not in FORMATS:
+        raise RecordingError(f"{p}: unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+    need = {"smarthysteresis": 4, "dbo": 5}[fmt]
     try:
-        if fmt == "smarthysteresis":
-            raw = np.genfromtxt(p, delimiter=",", usecols=(1, 2, 3))
-            t, y_um, u = raw[:, 0], raw[:, 1], raw[:, 2]
-            cols = {"t": t - t[0], "u": u, "y": y_um * 1e-6}
-        elif fmt == "dbo":
-            raw = np.loadtxt(p)
-            n = raw.shape[0]
-            cols = {"t": np.arange(n) / 200.0, "u": raw[:, 0], "y": raw[:, 4] * 1e-6}
-            if raw.shape[1] >= 9:
-                cols["y_ref"] = raw[:, 8] * 1e-6
-        else:
-            raise RecordingError(f"{p}: unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+        with warnings.catch_warnings():  # numpy's "input contained no data": said below, our way
+            warnings.simplefilter("ignore")
+            if fmt == "smarthysteresis":
+                raw = np.genfromtxt(p, delimiter=",", usecols=(1, 2, 3), invalid_raise=True)
+                need = 3
+            else:
+                raw = np.loadtxt(p, ndmin=2)
     except OSError as exc:
-        raise RecordingError(f"{p}: cannot read ({exc})") from None
-    except (ValueError, IndexError) as exc:
-        raise RecordingError(f"{p}: not a {fmt} file ({exc})") from None
+        raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{p}: not a {fmt} file ({one_line(exc, 120)})") from None
+    raw = np.atleast_2d(raw)
+    if raw.ndim != 2 or raw.shape[0] < 2 or raw.shape[1] < need:
+        raise RecordingError(f"{p}: not a {fmt} file (needs two rows or more of {need} numbers)")
+    if fmt == "smarthysteresis":
+        t, y_um, u = raw[:, 0], raw[:, 1], raw[:, 2]
+        cols = {"t": t - t[0], "u": u, "y": y_um * 1e-6}
+        if not np.all(np.diff(cols["t"]) > 0):
+            raise RecordingError(f"{p}: time is not strictly increasing")
+    else:
+        n = raw.shape[0]
+        cols = {"t": np.arange(n) / 200.0, "u": raw[:, 0], "y": raw[:, 4] * 1e-6}
+        if raw.shape[1] >= 9:
+            cols["y_ref"] = raw[:, 8] * 1e-6
     for k, v in cols.items():
         if not np.all(np.isfinite(v)):
-            raise RecordingError(f"{p}: NaN in column {k}")
+            raise RecordingError(f"{p}: NaN or infinite value in column {k}")
     return Recording(cols, {"source_format": fmt, "source": str(p)}, str(p))
 
 
