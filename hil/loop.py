@@ -362,13 +362,14 @@ class HilLoop:
         s.clipped = clipped
         s.rejected = dict(self.e2e.rejected)
         s.rejected_total = self.e2e.total_rejected
+        if s.ticks + s.missed:
+            s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         if idx.size < 2:
             return
         ts = t_start[idx]
         span = ts[-1] - ts[0]
         s.duration_s = float(span)
         s.rate_hz = float((idx.size - 1) / span) if span > 0 else 0.0
-        s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         # period jitter: deviation of consecutive executed ticks from their nominal spacing
         nominal = np.diff(idx) * dt
         jit = np.abs(np.diff(ts) - nominal) * 1e6

@@ -124,7 +124,7 @@ class Runner:
         # on the virtual bus the simulated actuator is the default model unless told otherwise,
         # never the host's guess
         self.sim_model = sim_model if sim_model is not None else load_model()
-        self.rate = rate or model.controller.rate
+        self.rate = rate if rate is not None else model.controller.rate
         self.log = log
         self.seed = seed
         self.kind = kind

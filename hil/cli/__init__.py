@@ -10,6 +10,7 @@ traceback instead of the one-line error.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import sys
@@ -77,6 +78,8 @@ def _main(argv: list[str] | None) -> int:
     except OSError as exc:  # an output that cannot be written, a disk that filled up
         if debug:
             raise
+        if exc.errno in (errno.EIO, errno.EPIPE):  # the terminal went away (SIGHUP) or a closed pipe
+            return 1
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         _say(f"hil {a.command}: error: {where}{exc.strerror or one_line(exc)}")
         return 2
