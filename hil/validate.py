@@ -127,6 +127,13 @@ def _db():
     return load_database()
 
 
+@lru_cache(maxsize=1)
+def _codec():
+    from hil.protocol import Codec
+
+    return Codec(_db())
+
+
 def signal_range(message: str, signal: str) -> tuple[float, float]:
     """``[minimum, maximum]`` of a signal in physical units, as the DBC sets them."""
     sig = _db().get_message_by_name(message).get_signal_by_name(signal)
@@ -146,11 +153,9 @@ def counts_range() -> tuple[float, float]:
 def max_realtime_rate(bitrate: float | None) -> float:
     """Highest loop rate [Hz] the bus carries: a command and an encoder frame per tick plus the
     status and heartbeat frames at their DBC cycle times, each with worst-case bit stuffing."""
-    from hil.protocol import cycle_time
-    from hil.stats import FRAME_BITS_WORST
+    from hil.stats import FRAME_BITS_WORST, loop_frames_per_s
 
-    db = _db()
-    periodic = sum(1.0 / cycle_time(db, n) for n in ("AmpStatus", "Heartbeat") if cycle_time(db, n) > 0)
+    periodic = loop_frames_per_s(0.0, _codec())  # the frames that do not come with every tick
     b = float(bitrate or MAX_BITRATE)
     return min(MAX_RATE_HZ, (b / FRAME_BITS_WORST - periodic) / 2.0)
 

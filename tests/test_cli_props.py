@@ -143,7 +143,7 @@ def _hil(argv: list[str], inputs: list[Path]) -> tuple[int, str]:
     lines = [x for x in text.splitlines() if x.strip() and "VirtualBus was not properly shut down" not in x]
     assert all(x.startswith("hil") or x.startswith("piezo node") for x in lines), (argv, text)
     if code == 2:
-        assert len(lines) == 1, (argv, text)
+        assert len([x for x in lines if ": bus " not in x]) == 1, (argv, text)
     for p, digest in before.items():
         assert hashlib.sha256(p.read_bytes()).hexdigest() == digest, (argv, f"{p} was modified")
     return code, text

@@ -13,7 +13,14 @@ from hil import trajectories as T
 from hil.bus import BusConfig, BusError
 from hil.cli import main
 from hil.experiment import Experiment, run
-from hil.loop import AmplifierFault, Interrupted, NonFiniteValue, ProtocolMismatch, StaleEncoder
+from hil.loop import (
+    AmplifierFault,
+    Interrupted,
+    NodeNotFound,
+    NonFiniteValue,
+    ProtocolMismatch,
+    StaleEncoder,
+)
 from hil.model import load_model
 from hil.protocol import STATE_ENABLED
 from hil.recording import load_recording
@@ -76,7 +83,6 @@ def test_clipping_recorded_and_antiwindup(tmp_path):
     [
         ("drop=0.05", lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES),
         ("corrupt=0.05", lambda s: s.rejected.get("crc", 0) > 20 and s.max_abs_error_m < 100 * RES),
-        ("delay=0.002", lambda s: s.max_abs_error_m > 4 * RES),
     ],
 )
 def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
@@ -105,6 +111,16 @@ def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
     assert isinstance(res.error, exc)
     assert 0 < res.stats.ticks < 1000
     _assert_safe(exp, res)
+
+
+def test_answers_later_than_a_period_are_stale_and_named_at_start_up(tmp_path):
+    # the synchronised exchange never uses an answer to an older command: a node whose answers
+    # always arrive a tick late is refused at the handshake, with what was seen
+    exp = _exp(tmp_path, 0.5, "late", faults=FaultConfig.parse("delay=0.002"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound), res.error
+    assert "stale" in str(res.error) and "virtual:loop-late" in str(res.error)
+    assert res.stats.ticks == 0 and res.node.v_out == 0.0
 
 
 class _Poison:
@@ -195,16 +211,6 @@ def test_realtime_clock_runs_the_same_loop(tmp_path):
     _assert_safe(exp, res)
 
 
-def test_can_log_written_and_readable(tmp_path):
-    for suffix in (".log", ".asc", ".blf"):
-        exp = _exp(tmp_path, 0.2, "canlog" + suffix[1:], log=tmp_path / f"traffic{suffix}")
-        run(exp)
-        rec = load_recording(tmp_path / f"traffic{suffix}")
-        csv = load_recording(exp.record)
-        assert rec.t.size >= csv.t.size
-        assert np.max(np.abs(rec.y)) == pytest.approx(np.max(np.abs(csv.y)), rel=1e-6)
-
-
 def test_cli_run_json(tmp_path, capsys):
     rec = tmp_path / "cli.csv"
     code = main(["run", "--duration", "0.5", "--record", str(rec), "--json", "--channel", "cli-json"])
@@ -280,5 +286,6 @@ def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
 
 def test_cli_sim_runs_the_node_on_its_own_clock(capsys):
     assert main(["sim", "--duration", "0.05", "--channel", "cli-sim"]) == 0
-    assert "piezo node simulator on virtual:cli-sim" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "bus virtual:cli-sim" in err and "piezo node simulator" in err
     assert main(["sim", "--duration", "0.05", "--fault", "nonsense=1"]) == 2

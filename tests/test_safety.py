@@ -26,6 +26,13 @@ from hil.recording import load_recording
 
 MODEL = load_model()
 DEFAULT_TOML = Path(load_model().source).read_text()
+
+
+def _errors(err: str) -> list[str]:
+    """stderr without the line that names the bus (``hil run: bus ...``)."""
+    return [x for x in err.strip().splitlines() if ": bus " not in x]
+
+
 HIL = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
 
 
@@ -72,7 +79,7 @@ def test_signal_mid_run_drives_0v_and_tells_the_truth(tmp_path, sig):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err and len(_errors(err)) == 1, err
     side = json.loads(rec.with_suffix(".json").read_text())
     assert side["finished"] is True
     assert side["statistics"]["stop_reason"] == f"interrupted: {sig.name}"
@@ -88,7 +95,7 @@ def test_sigint_during_start_up_is_one_line(tmp_path, delay):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err and len(_errors(err)) == 1, err
     assert "SIGINT" in err or "Ctrl-C" in err
 
 

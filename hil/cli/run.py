@@ -6,7 +6,7 @@ import json
 import sys
 
 from hil import validate as V
-from hil.cli.common import bus_args, bus_config
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
 from hil.model import load_model
 
 
@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
     r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
-    r.add_argument("--log", help="raw CAN log (.blf, .asc or .log)")
+    r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
     r.add_argument("--force", action="store_true", help="overwrite an existing recording or log")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
@@ -31,30 +31,31 @@ def add_parser(sub) -> None:
 def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
+    from hil.errors import Unstable
     from hil.experiment import Experiment, run
     from hil.files import check_outputs
     from hil.recording import sidecar_path
+    from hil.stats import bus_load_warning
 
+    if a.log:
+        from hil.canlog import check_log_path
+
+        check_log_path(a.log)  # before anything is opened
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate if a.rate is not None else model.controller.rate
     bus = bus_config(a)
-    realtime = a.realtime or bus.resolved().interface != "virtual"
     V.check_run(
         rate,
         a.duration,
-        realtime=realtime,
-        bitrate=bus.resolved().bitrate,
+        realtime=a.realtime or not bus.is_virtual,
+        bitrate=bus.nominal_bitrate,
         rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
     )
     faults = FaultConfig.parse(a.fault) if a.fault else None
     traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
     check_outputs(
-        {
-            "--record": a.record,
-            "the recording's sidecar": sidecar_path(a.record),
-            "--log": a.log,
-        },
+        {"--record": a.record, "the recording's sidecar": sidecar_path(a.record), "--log": a.log},
         {"--model": a.model, "--sim-model": a.sim_model, "--trajectory": traj_file},
         force=a.force,
     )
@@ -73,6 +74,8 @@ def main(a) -> int:
         realtime=True if a.realtime else None,
         meta={"command": " ".join(sys.argv)},
     )
+    announce("run", bus)
+    warn("run", expected_load_warning(rate, bus))
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     if a.json:
@@ -83,8 +86,8 @@ def main(a) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             + (f"; recording {res.record}" if res.record else "")
         )
-    from hil.errors import Unstable
-
+    if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
+        warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     if (stats["ff_saturated"] or stats["clipped"]) and not isinstance(res.error, Unstable):
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "

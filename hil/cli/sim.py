@@ -1,7 +1,8 @@
-"""``hil sim``: the simulated piezo node on a bus, on its own clock."""
+"""``hil sim``: the simulated piezo node on a bus, answering each command (dbc/README.md)."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from hil import validate as V
@@ -10,11 +11,18 @@ from hil.model import load_model
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, on its own clock")
+    s = sub.add_parser("sim", help="run the simulated piezo node on a bus, answering each command")
     s.add_argument("--model", help="actuator model file (TOML)")
-    s.add_argument("--rate", type=V.rate, default=1000.0, help="node tick rate [Hz]")
+    s.add_argument(
+        "--rate",
+        type=V.rate,
+        default=4000.0,
+        help="the fastest loop rate the node answers [Hz], advertised as MinCyclePeriod (default 4000)",
+    )
     s.add_argument("--duration", type=V.seconds, help="stop after this many seconds (default: Ctrl-C)")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
+    s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     bus_args(s)
     s.set_defaults(fn=main)
 
@@ -25,21 +33,39 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
+    from hil.canlog import CanLog, LoggedBus
     from hil.errors import Interrupted
+    from hil.protocol import Codec
 
+    if not a.rate > 0:
+        raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
     model = load_model(a.model)
-    cfg = bus_config(a)
-    top = V.max_realtime_rate(cfg.resolved().bitrate)
-    if a.rate > top:
-        raise V.BadInput(f"--rate {a.rate:g} Hz is more than the bus carries (at most {top:.0f} Hz)")
     faults = FaultConfig.parse(a.fault) if a.fault else None
-    bus = open_bus(cfg)
-    node = PiezoNode(model, bus, 1.0 / a.rate, faults=faults)
-    print(f"piezo node simulator on {cfg.describe()} at {a.rate:g} Hz (Ctrl-C stops)", file=sys.stderr)
+    cfg = bus_config(a)
+    log = CanLog(a.log) if a.log else None
+    codec = Codec()
+    bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
+    if log is not None:
+        bus = LoggedBus(bus, log)
+    node = PiezoNode(model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    # printed once the bus is open: a script starting the node waits for this line
+    print(
+        f"hil sim: bus {cfg.describe()}: piezo node simulator answering loops up to "
+        f"{a.rate:g} Hz (Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
-        node.run_realtime(threading.Event(), duration=a.duration)
-    except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGTERM, SIGHUP: the way to stop it
+        node.serve(stop, duration=a.duration)
+    except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGHUP: the way to stop it
         pass
     finally:
+        signal.signal(signal.SIGTERM, old)
         bus.shutdown()
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from hil import validate as V
-from hil.cli.common import bus_args, bus_config
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
 from hil.model import load_model
 
 
@@ -50,7 +50,12 @@ def add_parser(sub) -> None:
     )
     t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
     t.add_argument("--force", action="store_true", help="reuse an --out folder that holds a tuning")
-    t.add_argument("--log", action="store_true", help="also write each experiment's CAN traffic (.blf)")
+    t.add_argument(
+        "--log",
+        nargs="?",
+        const=".blf",
+        help="also write each experiment's CAN traffic, in this python-can format (default .blf)",
+    )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true")
     bus_args(t)
@@ -65,15 +70,22 @@ def main(a) -> int:
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
+    if a.log:
+        from hil.canlog import check_log_path
+
+        a.log = a.log if a.log.startswith(".") else f".{a.log}"
+        check_log_path(f"experiment{a.log}")
     bus = bus_config(a)
     rate = a.rate if a.rate is not None else model.controller.rate
-    if bus.resolved().interface != "virtual" and rate > V.max_realtime_rate(bus.resolved().bitrate):
+    if not bus.is_virtual and rate > V.max_realtime_rate(bus.nominal_bitrate):
         raise V.BadInput(f"--rate {rate:g} Hz is more than the bus carries on the real-time clock")
     if a.what == "hysteresis" and a.step is not None and a.step >= 1:
         raise V.BadInput(f"--step is a fraction of the start weight: must be < 1, got {a.step:g}")
     check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
     if (Path(a.out) / "tuning.json").exists() and not a.force:
         raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
+    announce("tune", bus)
+    warn("tune", expected_load_warning(rate, bus))
     runner = Runner(
         model,
         a.out,
