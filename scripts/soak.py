@@ -32,12 +32,14 @@ from hil.model import load_model
 from hil.protocol import STATE_ENABLED
 from hil.signals import STOP
 
-# fault -> the stop reason it must give (prefix)
+# fault -> the stop reasons it may give (prefixes). The simulated node answers within the tick
+# that steps it, so any delay makes every answer late, and a late answer is never used (the
+# synchronised exchange): refused at the handshake, or a stale encoder once running
 CASES = {
     "none": ("", "completed"),
     "drop": ("drop=0.02", "completed"),
     "corrupt": ("corrupt=0.02", "completed"),
-    "delay": ("delay=0.002,jitter=0.0005", "completed"),
+    "late": ("delay=0.002,jitter=0.0005", ("NodeNotFound", "StaleEncoder")),
     "freeze": ("freeze_at={t}", "StaleEncoder"),
     "silent": ("silent_at={t}", "StaleEncoder"),
     "signal_lost": ("signal_lost_at={t}", "StaleEncoder"),
@@ -87,13 +89,13 @@ def one_run(rng: random.Random, model, hot, folder: Path, i: int) -> dict:
     side = json.loads(record.with_suffix(".json").read_text())
     reason = res.stats.stop_reason
     problems = []
-    if not reason.startswith(expect):
+    if not reason.startswith(expect):  # str.startswith takes a tuple of prefixes too
         problems.append(f"stop reason {reason!r}, expected {expect!r}")
     if res.node.v_out != 0.0 or res.node.state == STATE_ENABLED:
         problems.append("output not at 0 V and disabled")
     if not side.get("finished") or side["statistics"]["stop_reason"] != reason:
         problems.append("sidecar does not tell the stop")
-    if (expect == "completed") != (res.error is None):
+    if (expect == "completed") != (res.error is None):  # completed, and only then, without an error
         problems.append(f"error {res.error!r} with stop reason {reason!r}")
     return {
         "case": case,
