@@ -16,6 +16,7 @@ import numpy as np
 from hil.bus import BusConfig
 from hil.errors import BadInput, BusError, LoopError, TuningError
 from hil.experiment import Experiment, run
+from hil.files import atomic_write_text
 from hil.model import Controller, Model, load_model
 from hil.seams import Feedforward
 from hil.trajectories import Trajectory, demagnetised
@@ -63,7 +64,7 @@ class Runner:
         # on the virtual bus the simulated actuator is the default model unless told otherwise,
         # never the host's guess
         self.sim_model = sim_model if sim_model is not None else load_model()
-        self.rate = rate or model.controller.rate
+        self.rate = rate if rate is not None else model.controller.rate
         self.log = bool(log)
         self.log_suffix = log if isinstance(log, str) else ".blf"  # python-can's format, by suffix
         self.seed = seed
@@ -137,7 +138,7 @@ class Runner:
     def save(self, **extra: object) -> None:
         """Rewrite ``OUT/tuning.json``: every step so far, plus ``extra``."""
         doc = {"kind": self.kind, "steps": [asdict(s) for s in self.steps], **extra}
-        (self.out / "tuning.json").write_text(json.dumps(doc, indent=2))
+        atomic_write_text(self.out / "tuning.json", json.dumps(doc, indent=2))
 
     def close(self) -> None:
         """Close the progress bar."""

@@ -143,7 +143,7 @@ def test_cli_monitor_once_json(capsys):
     snap = json.loads(capsys.readouterr().out)
     assert snap["frames"] == 0 and snap["node"]["state"] is None
     assert main(["monitor", "--once", "--duration", "0", "--channel", "monitor-cli"]) == 2
-    assert "--duration must be positive" in capsys.readouterr().err
+    assert "--duration: must be > 0" in capsys.readouterr().err
 
 
 def test_cli_monitor_lines_without_a_terminal(capsys):

@@ -99,7 +99,7 @@ def test_convert_refuses_unknown_suffix_and_overwrite(recorded, tmp_path, capsys
     assert main(["convert", str(recorded[0]), str(tmp_path / "x.xlsx")]) == 2
     assert "unknown output format" in capsys.readouterr().err
     assert main(["convert", str(recorded[0]), str(recorded[0])]) == 2
-    assert "overwrite the input" in capsys.readouterr().err
+    assert "refusing to overwrite an input" in capsys.readouterr().err
 
 
 def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
@@ -115,7 +115,7 @@ def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
     # a lost frame now and then: tolerated with the default, a stop with --stale-ticks 0
     lossy = ["run", "--duration", "0.5", "--record", str(tmp_path / "s.csv"), "--fault", "drop=0.05"]
     assert main(lossy + ["--channel", "run-stale-a"]) == 0
-    assert main(lossy + ["--channel", "run-stale-b", "--stale-ticks", "0"]) == 1
+    assert main(lossy + ["--channel", "run-stale-b", "--stale-ticks", "0", "--force"]) == 1
     assert "no valid encoder frame for 1 ticks" in capsys.readouterr().err
     assert main(args + ["--demag", "-1"]) == 2
 

@@ -28,14 +28,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(a: argparse.Namespace) -> int:
     """Convert one file; the output's suffix picks the format."""
     from hil.export import WRITERS, export_recording
+    from hil.files import check_outputs
+    from hil.recording import sidecar_path
 
     out = Path(a.output)
     if out.suffix.lower() not in WRITERS:
         raise ValueError(f"{out}: unknown output format {out.suffix!r}; known: {', '.join(WRITERS)}")
-    if Path(a.input).resolve() == out.resolve():
-        raise ValueError(f"{out}: the output would overwrite the input")
-    if out.exists() and not a.force:
-        raise ValueError(f"{out}: exists; give --force to overwrite it")
+    side = sidecar_path(a.input)
+    outputs = {"the output": a.output}
+    if out.suffix.lower() == ".csv":  # only a recording has a sidecar
+        outputs["the output's sidecar"] = str(sidecar_path(a.output))
+    check_outputs(
+        outputs,
+        {"the input": a.input, "the input's sidecar": side if side.exists() else None, "--model": a.model},
+        force=a.force,
+    )
     rec = trim(read_recording(a.input, a.format, load_model(a.model) if a.model else None), a)
     path = export_recording(rec, out)
     print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")

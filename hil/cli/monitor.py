@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from hil import validate as V
 from hil.cli.common import bus_args, bus_config
 
 CLEAR = "\x1b[H\x1b[J"  # home, clear to the end: plain ANSI, fine over ssh
@@ -22,9 +23,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m.add_argument(
         "--model", help="model file for the encoder's metres per count (default: the default model)"
     )
-    m.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
-    m.add_argument("--window", type=float, default=1.0, help="span of the rates and error statistics [s]")
-    m.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    m.add_argument("--interval", type=V.positive, default=0.5, help="refresh period [s]")
+    m.add_argument(
+        "--window", type=V.positive, default=1.0, help="span of the rates and error statistics [s]"
+    )
+    m.add_argument("--duration", type=V.positive, help="stop after this many seconds (default: until Ctrl-C)")
     m.add_argument(
         "--once", action="store_true", help="listen for --duration (default 1 s), print one snapshot, exit"
     )

@@ -21,13 +21,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(a: argparse.Namespace) -> int:
     """Draw the recordings into one image."""
+    from hil.files import check_outputs
     from hil.plots import plot_recordings
 
     out = Path(a.out) if a.out else Path(a.recordings[0]).with_suffix(".png")
-    if out.exists() and not a.force:
-        raise ValueError(f"{out}: exists; give --force to overwrite it or --out another file")
-    if any(Path(r).resolve() == out.resolve() for r in a.recordings):
-        raise ValueError(f"--out {out} is one of the recordings")
+    check_outputs(
+        {"--out": out}, {f"recording {i + 1}": r for i, r in enumerate(a.recordings)}, force=a.force
+    )
     recs = {}
     for path in a.recordings:
         label = Path(path).name

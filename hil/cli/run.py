@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from hil import validate as V
 from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
 from hil.model import load_model
 
@@ -18,24 +19,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
     r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
     r.add_argument("--trajectory", default="triangle", help="triangle, staircase, step or FILE.csv")
-    r.add_argument("--duration", type=float, default=4.0, help="[s]")
-    r.add_argument("--rate", type=float, help="loop rate [Hz] (default: the model's controller rate)")
+    r.add_argument("--duration", type=V.positive, default=4.0, help="[s]")
+    r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
     r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
+    r.add_argument("--force", action="store_true", help="overwrite an existing recording or log")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
     r.add_argument(
         "--stale-ticks",
-        type=int,
+        type=V.nonnegative_int,
         default=5,
         metavar="N",
         help="stop when no valid encoder frame came for more than N ticks in a row (default 5)",
     )
     r.add_argument(
         "--demag",
-        type=int,
+        type=V.nonnegative_int,
         default=0,
         metavar="N",
         help="start with a decaying sine of N cycles (a known hysteresis state; needs v_min < 0); "
@@ -61,7 +63,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(a: argparse.Namespace) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
+    from hil.errors import Unstable
     from hil.experiment import Experiment, run
+    from hil.files import check_outputs
+    from hil.recording import sidecar_path
     from hil.stats import bus_load_warning
 
     if a.log:
@@ -70,20 +75,39 @@ def main(a: argparse.Namespace) -> int:
         check_log_path(a.log)  # before anything is opened
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
-    rate = a.rate or model.controller.rate
+    rate = a.rate if a.rate is not None else model.controller.rate
     if a.stale_ticks < 0:
         raise ValueError(f"--stale-ticks must be 0 or more, got {a.stale_ticks}")
     if a.demag < 0:
         raise ValueError(f"--demag must be 0 or more cycles, got {a.demag}")
     if a.demag and model.amplifier.v_min >= 0:
         raise ValueError("--demag needs a bipolar amplifier (the model's v_min < 0)")
+    bus = bus_config(a)
+    V.check_run(
+        rate,
+        a.duration,
+        realtime=a.realtime or not bus.is_virtual,
+        bitrate=bus.nominal_bitrate,
+        rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
+    )
+    faults = FaultConfig.parse(a.fault) if a.fault else None
+    traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
+    check_outputs(
+        {
+            "--record": a.record,
+            "the recording's sidecar": sidecar_path(a.record),
+            "--log": a.log,
+            "--plot": _plot_path(a),
+        },
+        {"--model": a.model, "--sim-model": a.sim_model, "--trajectory": traj_file},
+        force=a.force,
+    )
     traj = trajectories.by_name(a.trajectory, model, a.duration)
     duration = a.duration
     if a.demag:
         plain = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
         duration = a.duration + (traj.duration - plain)
-    bus = bus_config(a)
     exp = Experiment(
         model,
         traj,
@@ -95,7 +119,7 @@ def main(a: argparse.Namespace) -> int:
         sim_model=sim_model,
         record=a.record,
         log=a.log,
-        faults=FaultConfig.parse(a.fault) if a.fault else None,
+        faults=faults,
         realtime=True if a.realtime else None,
         publish_status=False if a.no_status else None,
         meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
@@ -105,12 +129,12 @@ def main(a: argparse.Namespace) -> int:
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     plot = None
-    if a.plot is not None and res.record is not None and res.stats.ticks >= 2:
+    plot_path = _plot_path(a)
+    if plot_path is not None and res.record is not None and res.stats.ticks >= 2:
         from hil.plots import plot_recordings
         from hil.recording import load_recording
 
-        out = Path(a.plot) if a.plot else Path(res.record).with_suffix(".png")
-        plot = str(plot_recordings({Path(res.record).name: load_recording(res.record)}, out))
+        plot = str(plot_recordings({Path(res.record).name: load_recording(res.record)}, plot_path))
     if a.json:
         print(
             json.dumps({**stats, "record": str(res.record) if res.record else None, "plot": plot}, indent=2)
@@ -124,7 +148,7 @@ def main(a: argparse.Namespace) -> int:
         )
     if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
         warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
-    if stats["ff_saturated"] or stats["clipped"]:
+    if (stats["ff_saturated"] or stats["clipped"]) and not isinstance(res.error, Unstable):
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
             f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "
@@ -135,3 +159,10 @@ def main(a: argparse.Namespace) -> int:
         print(f"hil run: stopped: {res.error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _plot_path(a: argparse.Namespace) -> Path | None:
+    """Where ``--plot`` draws: its value, else the recording's name with ``.png``."""
+    if a.plot is None:
+        return None
+    return Path(a.plot) if a.plot else Path(a.record).with_suffix(".png")
