@@ -195,7 +195,8 @@ def test_model_voltage_range_comes_from_the_dbc():
 
 def test_realtime_rate_limit_follows_the_bit_rate():
     full, slow = V.max_realtime_rate(1_000_000), V.max_realtime_rate(125_000)
-    assert 3000 < full < 4300 and slow == pytest.approx((125_000 / 135 - 110) / 2)
+    # periodic frames: status 100/s, heartbeat 10/s, the host's LoopStatus 100/s (real time)
+    assert 3000 < full < 4300 and slow == pytest.approx((125_000 / 135 - 210) / 2)
     assert V.check_run(1000, 1.0, realtime=True) == 1000
     with pytest.raises(BadInput, match="more than the bus carries"):
         V.check_run(1000, 1.0, realtime=True, bitrate=125_000)
