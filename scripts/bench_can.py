@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
 import time
 
 import can
@@ -38,8 +37,14 @@ def main() -> dict:
     n = a.n
     res: dict = {"frames": {}}
     values = {
-        "AmpCommand": {"VoltageSetpoint": 123.456, "OutputEnable": 1, "Counter": 7},
-        "EncoderPosition": {"PositionCounts": -123456, "SignalLost": 0, "Overspeed": 0, "Counter": 7},
+        "AmpCommand": {"VoltageSetpoint": 123.456, "OutputEnable": 1, "CyclePeriod": 0.001, "Counter": 7},
+        "EncoderPosition": {
+            "PositionCounts": -123456,
+            "SignalLost": 0,
+            "Overspeed": 0,
+            "SyncCounter": 6,
+            "Counter": 7,
+        },
     }
     for name, vals in values.items():
         msg = codec.message(name)
@@ -65,33 +70,21 @@ def main() -> dict:
         r["encode_ratio"] = r["cantools_encode_us"] / r["fast_encode_us"]
         r["decode_ratio"] = r["cantools_decode_us"] / r["fast_decode_us"]
         res["frames"][name] = r
-    # round trip: host command -> node (own thread, real time) -> encoder frame back to the host
+    # round trip: host command (the SYNC) -> node (own thread, serving) -> its answer back
     cfg = BusConfig("virtual", "bench-can")
     host, node_bus = open_bus(cfg), open_bus(cfg)
     node = PiezoNode(load_model(), node_bus, 1e-4)
     enc = codec.fast_encoder("AmpCommand")
+    dec = codec.fast_decoder("EncoderPosition")
+    i_sync = codec.signal_names("EncoderPosition").index("SyncCounter")
     rtt = []
-    stop = threading.Event()
-
-    def serve():
-        # event-driven node for the round trip: answers each command at once
-        while not stop.is_set():
-            msg = node_bus.recv(0.05)
-            if msg is not None:
-                node._handle_command(bytes(msg.data))
-                node.t += node.dt
-                node.y = node.actuator.step(node.v_cmd, node.t)
-                node._queue("EncoderPosition", node._position_frame())
-                node._flush()
-
-    th = threading.Thread(target=serve, daemon=True)
-    th.start()
+    node.start()
     for k in range(a.roundtrips):
         t0 = time.perf_counter()
         host.send(
             can.Message(
                 arbitration_id=0x100,
-                data=enc(VoltageSetpoint=1.0, OutputEnable=1, Counter=k & 0xF),
+                data=enc(VoltageSetpoint=1.0, OutputEnable=1, CyclePeriod=1e-4, Counter=k & 0xF),
                 is_extended_id=False,
             )
         )
@@ -99,11 +92,10 @@ def main() -> dict:
             m = host.recv(1.0)
             if m is None:
                 raise SystemExit("no answer from the node")
-            if m.arbitration_id == 0x102:
+            if m.arbitration_id == 0x102 and dec(m.data)[i_sync] == k & 0xF:
                 break
         rtt.append(time.perf_counter() - t0)
-    stop.set()
-    th.join()
+    node.stop()
     host.shutdown()
     node_bus.shutdown()
     rtt_us = np.array(rtt) * 1e6
