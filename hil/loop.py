@@ -359,6 +359,8 @@ class HilLoop:
         t_done = np.zeros(n)
         t_begin = np.zeros(n)
         latency = np.zeros(n)
+        answer = np.full(n, np.nan)  # command sent to its answer taken [s], fresh ticks
+        t_sent = 0.0
         executed = np.zeros(n, dtype=bool)
         fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
@@ -395,6 +397,8 @@ class HilLoop:
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got
+                if got and t_sent:
+                    answer[k] = self.enc_arrival - t_sent
                 u_ff = ff_step(ahead[k])
                 u = u_ff + u_fb
                 if not (u == u and abs(u) < math.inf):
@@ -410,7 +414,7 @@ class HilLoop:
                 self._send(u, 1)
                 self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
-                t1 = perf()
+                t1 = t_sent = perf()
                 t_start[k] = clock.t_tick
                 t_done[k] = t1
                 t_begin[k] = t0
@@ -425,6 +429,8 @@ class HilLoop:
             gc.unfreeze()
             self.errors = np.where(executed, err, np.nan)  # per tick; NaN where a tick was missed
             self._finish_stats(t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0)
+            ans = answer[executed & fresh & ~np.isnan(answer)] * 1e6
+            self.stats.answer_p50_us, self.stats.answer_p99_us = _pct(ans, 50), _pct(ans, 99)
 
     def _finish_stats(
         self, t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0

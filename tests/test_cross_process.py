@@ -19,7 +19,6 @@ import time
 import can
 import pytest
 
-from firmware_sim.faults import FaultConfig  # noqa: F401 - the fault syntax the node parses
 from hil import protocol as P
 from hil import trajectories as T
 from hil.bus import BusConfig
@@ -113,6 +112,7 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     assert s.stop_reason == "completed" and s.ticks + s.missed == n
     assert s.stale_ticks <= 0.3 * s.ticks, s  # counted, and the loop still completes
     assert s.rms_error_m < 200e-9  # closed loop across processes tracks the triangle
+    assert 0 < s.answer_p50_us < 1.25e6 / rate  # each sample answers the previous command
     # the own echo is never counted: about one command, one answer and the node's status and
     # heartbeat per tick (the echo would add one frame per tick)
     assert s.frames_per_s < (2.0 + 0.3) * rate

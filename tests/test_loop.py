@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import threading
 
@@ -298,3 +299,22 @@ def test_cli_sim_runs_the_node_on_its_own_clock(capsys):
     assert main(["sim", "--duration", "0.05", "--channel", "cli-sim"]) == 0
     assert "piezo node simulator on virtual:cli-sim" in capsys.readouterr().err
     assert main(["sim", "--duration", "0.05", "--fault", "nonsense=1"]) == 2
+
+
+def test_handshake_failure_names_the_bus_and_counts_crc_failures(tmp_path):
+    exp = _exp(tmp_path, 0.2, "crcfail", faults=FaultConfig.parse("corrupt=1.0"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound)
+    text = str(res.error)
+    assert "no heartbeat" in text and "virtual:loop-crcfail" in text
+    n_crc = int(re.search(r"rejected: (\d+) CRC", text).group(1))
+    assert n_crc > 900  # every answer, status and heartbeat of the 1 s handshake failed its CRC
+
+
+def test_node_on_its_own_thread_answers_each_command(tmp_path):
+    exp = _exp(tmp_path, 0.5, "thread", realtime=True, node_thread=True, stale_ticks=100)
+    res = run(exp)
+    s = res.stats
+    assert s.stop_reason == "completed" and s.ticks + s.missed == 500
+    assert s.stale_ticks < 0.3 * s.ticks and s.rejected.get("counter", 0) == 0
+    _assert_safe(exp, res)
