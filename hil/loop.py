@@ -143,6 +143,7 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self._sent_stamp = 0.0  # time stamp of the last command sent
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
         self.seen: dict[str, int] = {}  # frames per kind, for the handshake's error
@@ -174,6 +175,7 @@ class HilLoop:
         except Exception as exc:
             raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
         self._expect = c
+        self._sent_stamp = msg.timestamp
         self.frames += 1
         if self.canlog is not None:
             self.canlog(msg)
@@ -359,8 +361,7 @@ class HilLoop:
         t_done = np.zeros(n)
         t_begin = np.zeros(n)
         latency = np.zeros(n)
-        answer = np.full(n, np.nan)  # command sent to its answer taken [s], fresh ticks
-        t_sent = 0.0
+        answer = np.full(n, np.nan)  # command sent to its answer's arrival [s] (frame stamps)
         executed = np.zeros(n, dtype=bool)
         fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
@@ -397,8 +398,8 @@ class HilLoop:
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got
-                if got and t_sent:
-                    answer[k] = self.enc_arrival - t_sent
+                if got:
+                    answer[k] = self.enc_time - self._sent_stamp
                 u_ff = ff_step(ahead[k])
                 u = u_ff + u_fb
                 if not (u == u and abs(u) < math.inf):
@@ -414,7 +415,7 @@ class HilLoop:
                 self._send(u, 1)
                 self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
-                t1 = t_sent = perf()
+                t1 = perf()
                 t_start[k] = clock.t_tick
                 t_done[k] = t1
                 t_begin[k] = t0

@@ -27,7 +27,7 @@ class LoopStats:
     compute_p99_us: float = 0.0
     latency_p50_us: float = 0.0  # from reading the encoder frame to sending the command
     latency_p99_us: float = 0.0
-    answer_p50_us: float = 0.0  # from sending a command to taking its answer (the sample's age)
+    answer_p50_us: float = 0.0  # command sent to its answer's arrival (frame stamps: the round trip)
     answer_p99_us: float = 0.0
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0

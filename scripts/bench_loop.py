@@ -99,7 +99,7 @@ def measure_process(model, rate, seconds, load=False) -> dict:
         "jitter_p99_us": s.jitter_p99_us,
         "jitter_max_us": s.jitter_max_us,
         "latency_p99_us": s.latency_p99_us,
-        "answer_p50_us": s.answer_p50_us,  # command sent to its answer taken
+        "answer_p50_us": s.answer_p50_us,  # command sent to its answer's arrival
         "answer_p99_us": s.answer_p99_us,
         "cpu_pct": 100.0 * cpu / wall,  # whole run, handshake included
         "rms_error_m": s.rms_error_m,
