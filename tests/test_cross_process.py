@@ -43,12 +43,12 @@ class Sim:
 
     def __init__(self, *args: str):
         self.channel, self.port = _group()
-        self.env = {**os.environ, "CAN_CONFIG": json.dumps({"port": self.port})}
+        self.env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": self.port})}
         cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
         cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, *args]
         self.proc = subprocess.Popen(cmd, env=self.env, stderr=subprocess.PIPE, text=True)
         self.banner = self.proc.stderr.readline()  # printed once the bus is open
-        assert "piezo node simulator on udp_multicast" in self.banner, self.banner
+        assert "bus udp_multicast" in self.banner and "piezo node simulator" in self.banner, self.banner
 
     def bus(self, **kw) -> can.BusABC:
         return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, **kw)
@@ -77,7 +77,7 @@ class Sim:
 
 
 def _run(sim: Sim, monkeypatch, tmp_path, rate: float, seconds: float, **kw):
-    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": sim.port}))
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": sim.port}))
     exp = Experiment(
         MODEL,
         T.by_name("triangle", MODEL, seconds),
