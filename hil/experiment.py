@@ -80,7 +80,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:
         if virtual:
-            node_bus = open_bus(cfg, preserve_timestamps=True, can_filters=PiezoNode.receive_filters(codec))
+            node_bus = open_bus(cfg, preserve_timestamps=True)
             node = PiezoNode(
                 exp.sim_model or model,
                 node_bus,
