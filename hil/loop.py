@@ -284,6 +284,17 @@ class HilLoop:
     def connect(self) -> None:
         """Wait (output disabled) for the node's heartbeat and a first encoder frame."""
         warm_up()
+        # the long first collection now, not between the handshake and tick 0 (``_run`` then
+        # only looks at what is newer); the exchange keeps going until the loop starts
+        gc.collect()
+        gc.freeze()
+        try:
+            self._handshake()
+        except BaseException:
+            gc.unfreeze()
+            raise
+
+    def _handshake(self) -> None:
         clock = self.clock
         clock.start()
         budget = clock.handshake_budget()
