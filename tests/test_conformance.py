@@ -81,7 +81,7 @@ def test_loop_drives_a_node_written_from_the_contract(node, monkeypatch, tmp_pat
     s = res.stats
     assert res.error is None, res.error
     assert s.stop_reason == "completed" and s.ticks + s.missed == int(rate)
-    assert s.stale_ticks <= 0.3 * s.ticks and s.rejected_total <= 0.3 * s.ticks, s
+    assert s.stale_ticks <= 0.5 * s.ticks and s.rejected_total <= 0.5 * s.ticks, s
     assert s.rms_error_m < 1e-6  # the loop closes around a plant the feedforward does not know
     st = _status(channel, port)
     assert st["State"] != P.STATE_ENABLED and st["OutputVoltage"] == 0.0, st

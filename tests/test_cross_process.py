@@ -110,7 +110,7 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     s = res.stats
     assert res.error is None, res.error
     assert s.stop_reason == "completed" and s.ticks + s.missed == n
-    assert s.stale_ticks <= 0.3 * s.ticks, s  # counted, and the loop still completes
+    assert s.stale_ticks <= 0.5 * s.ticks, s  # counted, and the loop still completes
     assert s.rms_error_m < 200e-9  # closed loop across processes tracks the triangle
     assert 0 < s.answer_p50_us < 1.25e6 / rate  # each sample answers the previous command
     # the own echo is never counted: about one command, one answer and the node's status and

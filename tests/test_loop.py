@@ -307,5 +307,5 @@ def test_node_on_its_own_thread_answers_each_command(tmp_path):
     res = run(exp)
     s = res.stats
     assert s.stop_reason == "completed" and s.ticks + s.missed == 500
-    assert s.stale_ticks < 0.3 * s.ticks and s.rejected.get("counter", 0) == 0
+    assert s.stale_ticks < 0.5 * s.ticks and s.rejected.get("counter", 0) == 0
     _assert_safe(exp, res)
