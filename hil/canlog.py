@@ -146,8 +146,10 @@ class LoggedBus:
 
 
 def read_can_log(path: str | Path, model=None) -> Recording:
-    """Rebuild ``t, u, y`` from a CAN log: each valid encoder frame is a sample, ``u`` the last
-    command before it (by time stamp), ``y`` its counts times ``model``'s encoder resolution [m].
+    """Rebuild ``t, u, y`` from a CAN log: each valid encoder frame is a sample, ``u`` the command
+    it answers (its ``SyncCounter``; else the last command before it by time stamp), ``y`` its
+    counts times ``model``'s encoder resolution [m]. So ``y[k]`` answers ``u[k]``: the recording's
+    ``y_lag_samples`` is 0 (a loop's CSV recording, where ``y[k]`` answers ``u[k-1]``, has 1).
 
     Frames failing the CRC or flagged (signal lost, overspeed) are skipped and counted; of frames
     sharing a time stamp the last in the file is kept (a log's stamps can be coarser than the
@@ -170,6 +172,10 @@ def read_can_log(path: str | Path, model=None) -> Recording:
     enc_names = codec.signal_names("EncoderPosition")
     i_counts = enc_names.index("PositionCounts")
     i_flags = [enc_names.index(n) for n in ("SignalLost", "Overspeed") if n in enc_names]
+    # the synchronised exchange (dbc/README.md): an answer names the command it answers
+    i_sync = enc_names.index("SyncCounter") if "SyncCounter" in enc_names else None
+    i_cmd_ctr = codec.signal_names("AmpCommand").index("Counter")
+    by_counter: dict[int, float] = {}
     frames = []
     try:
         with can.LogReader(str(p)) as reader:
@@ -193,16 +199,18 @@ def read_can_log(path: str | Path, model=None) -> Recording:
                 rejected += 1
             else:
                 u_now = f[i_volts]
+                by_counter[f[i_cmd_ctr]] = u_now
             continue
         f = dec_enc(data)
         if f is None or any(f[i] for i in i_flags):
             rejected += 1
             continue
+        u_k = by_counter.get(f[i_sync], u_now) if i_sync is not None else u_now
         if t and ts == t[-1]:
-            u[-1], y[-1] = u_now, f[i_counts] * res
+            u[-1], y[-1] = u_k, f[i_counts] * res
             continue
         t.append(ts)
-        u.append(u_now)
+        u.append(u_k)
         y.append(f[i_counts] * res)
     if not t:
         raise RecordingError(f"{p}: no valid encoder frames in the CAN log")
@@ -212,6 +220,8 @@ def read_can_log(path: str | Path, model=None) -> Recording:
         "model_file": model.source,
         "encoder_resolution_m": res,
         "rejected_frames": rejected,
+        # each y is the answer to the command whose u it is paired with: no lag
+        "y_lag_samples": 0,
         "start_timestamp": float(ta[0]),
     }
     return Recording({"t": ta - ta[0], "u": np.asarray(u), "y": np.asarray(y)}, meta, str(p))

@@ -309,3 +309,17 @@ def test_node_on_its_own_thread_answers_each_command(tmp_path):
     assert s.stop_reason == "completed" and s.ticks + s.missed == 500
     assert s.stale_ticks < 0.5 * s.ticks and s.rejected.get("counter", 0) == 0
     _assert_safe(exp, res)
+
+
+def test_can_log_pairs_each_answer_with_its_command_and_the_csv_lags_one_tick(tmp_path):
+    from hil.canlog import read_can_log
+
+    exp = _exp(tmp_path, 0.3, "pairs", log=tmp_path / "pairs.asc")
+    run(exp)
+    csv, log = load_recording(exp.record), read_can_log(tmp_path / "pairs.asc", MODEL)
+    assert json.loads(exp.record.with_suffix(".json").read_text())["y_lag_samples"] == 1
+    assert log.meta["y_lag_samples"] == 0
+    # the CSV's (u[k-1], y[k]) are the log's (u, y): the answer of tick k to the command of k-1
+    csv_pairs = set(zip(np.round(csv.u[:-1], 3), np.round(csv.y[1:] / RES), strict=True))
+    log_pairs = set(zip(np.round(log.u, 3), np.round(log.y / RES), strict=True))
+    assert len(csv_pairs) > 200 and csv_pairs <= log_pairs
