@@ -70,9 +70,7 @@ def measure_process(model, rate, seconds, load=False) -> dict:
     os.environ["CAN_CONFIG"] = env["CAN_CONFIG"]
     try:
         traj = trajectories.by_name("triangle", model, seconds)
-        exp = Experiment(
-            model, traj, rate=rate, duration=seconds, bus=BusConfig("udp_multicast", channel), stale_ticks=50
-        )
+        exp = Experiment(model, traj, rate=rate, duration=seconds, bus=BusConfig("udp_multicast", channel))
         c0, w0 = time.process_time(), time.perf_counter()
         res = run(exp, raise_errors=False)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
