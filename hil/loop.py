@@ -269,7 +269,7 @@ class HilLoop:
                 f"this host's DBC {c.version} (LayoutId {c.layout_id}): refusing to drive it"
             )
         mp = float(f[self._i_minp])
-        self.node_min_period = mp
+        self.node_min_period = self.stats.node_min_period_s = mp
         dt = self.clock.dt
         if mp > dt + 5e-7:
             raise NodeTooSlow(

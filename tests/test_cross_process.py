@@ -113,6 +113,7 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     assert s.stale_ticks <= 0.5 * s.ticks, s  # counted, and the loop still completes
     assert s.rms_error_m < 200e-9  # closed loop across processes tracks the triangle
     assert 0 < s.answer_p50_us < 1.25e6 / rate  # each sample answers the previous command
+    assert s.node_min_period_s == pytest.approx(1 / 4000)  # hil sim's default, from its heartbeat
     # the own echo is never counted: about one command, one answer and the node's status and
     # heartbeat per tick (the echo would add one frame per tick)
     assert s.frames_per_s < (2.0 + 0.3) * rate
