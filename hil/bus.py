@@ -50,12 +50,11 @@ class BusConfig:
     channel: str | None = None
     bitrate: int | None = None
     options: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    context: str | None = None  # a section of the python-can configuration other than [default]
 
     def resolved(self) -> BusConfig:
         """The full configuration the bus is opened with."""
-        user = {} if self.interface == "virtual" else user_config()
-        if self.interface is not None and user.get("interface") != self.interface:
-            user = {}  # the configuration describes another bus
+        user = {} if self.interface == "virtual" else user_config(self.context, self.interface)
         interface = self.interface or user.get("interface") or "virtual"
         channel = self.channel if self.channel is not None else user.get("channel")
         if channel is None and interface == "virtual":
@@ -63,7 +62,8 @@ class BusConfig:
         bitrate = self.bitrate if self.bitrate is not None else user.get("bitrate")
         opts = {k: v for k, v in user.items() if k not in _FIELDS and v is not None}
         opts.update(self.options)
-        return BusConfig(interface, channel, None if bitrate is None else int(bitrate), with_timing(opts))
+        bitrate = None if bitrate is None else int(bitrate)
+        return BusConfig(interface, channel, bitrate, with_timing(opts), self.context)
 
     def checked(self) -> BusConfig:
         """``self`` if python-can knows its interface, else ``BusError`` naming it."""
@@ -114,22 +114,28 @@ class BusConfig:
         return out
 
 
-def user_config() -> dict[str, Any]:
-    """The user's python-can configuration (``can.util.load_config``), ``{}`` when it names no
-    interface; ``BusError`` when it names one python-can does not know."""
+def user_config(context: str | None = None, interface: str | None = None) -> dict[str, Any]:
+    """The user's python-can configuration (``can.util.load_config``, its ``context`` section) as
+    it applies to ``interface``: all of it when it names that interface, or names none (its keys
+    then apply to the one given); ``{}`` when it names another interface, or when neither it nor
+    the caller names one. ``BusError`` when it names one python-can does not know."""
     try:
-        return dict(can.util.load_config())
-    except can.CanInterfaceNotImplementedError as exc:
-        named = _configured_interface()
-        if named is None:
+        named = _configured_interface(context)
+        if (named is not None and interface is not None and named != interface) or (
+            named is None and interface is None
+        ):
             return {}
+        given = {"interface": interface} if interface is not None else None
+        return dict(can.util.load_config(config=given, context=context))
+    except can.CanInterfaceNotImplementedError as exc:
         raise BusError(f"your python-can configuration names the CAN interface {named!r}: {exc}") from None
     except (ValueError, TypeError, OSError) as exc:
         raise BusError(f"cannot read your python-can configuration: {exc}") from None
 
 
-def _configured_interface() -> str | None:
-    sources = [can.rc, can.util.load_environment_config(), can.util.load_file_config()]
+def _configured_interface(context: str | None) -> str | None:
+    sources = [can.rc, can.util.load_environment_config(context), can.util.load_environment_config()]
+    sources += [can.util.load_file_config(section=context or "default"), can.util.load_file_config()]
     for src in sources:
         name = src.get("interface") or src.get("bustype")
         if name:

@@ -73,6 +73,22 @@ def test_python_can_config_file_passes_everything_to_the_bus(no_user_config):
     assert BusConfig("virtual", "x").resolved().options == {}
 
 
+def test_without_a_configuration_the_bus_is_the_virtual_one(no_user_config, monkeypatch):
+    assert BusConfig().resolved() == BusConfig("virtual", "piezo-hil", None)
+    monkeypatch.setattr(can, "rc", {"interface": "socketcan", "channel": "can1"})
+    assert BusConfig().resolved() == BusConfig("socketcan", "can1", None)
+    assert BusConfig(channel="can7").resolved().channel == "can7"
+
+
+def test_a_configuration_naming_no_interface_applies_to_the_one_given(no_user_config, monkeypatch):
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": 43999, "fd": False}))
+    assert BusConfig().resolved().interface == "virtual"
+    cfg = BusConfig("udp_multicast", "239.74.163.11").resolved()
+    assert cfg.options == {"port": 43999, "fd": False}
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "pcan", "port": 43999}))
+    assert BusConfig("udp_multicast", "239.74.163.11").resolved().options == {}  # another bus's
+
+
 def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
     pytest.importorskip("msgpack")
     monkeypatch.setattr(can, "rc", {"interface": "udp_multicast", "channel": "239.74.163.9", "fd": False})
@@ -86,6 +102,15 @@ def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
         assert bus.protocol == can.CanProtocol.CAN_FD
     finally:
         bus.shutdown()
+
+
+def test_a_python_can_config_section_is_chosen_by_context(no_user_config):
+    (no_user_config / ".canrc").write_text(
+        "[default]\ninterface = virtual\nchannel = a\n[rig]\ninterface = virtual\nchannel = b\nfd = True\n"
+    )
+    assert BusConfig().resolved().channel == "a"
+    rig = BusConfig(context="rig").resolved()
+    assert rig.channel == "b" and rig.options == {"fd": True}
 
 
 def test_config_naming_an_unknown_interface_is_an_error(no_user_config):
@@ -115,13 +140,22 @@ def test_run_records_the_full_bus_and_names_it_first(no_user_config, tmp_path, c
     assert bus == {**want, "data_bitrate": 2000000, "app_name": "CANalyzer", "sjw_abr": 4}
 
 
-def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(no_user_config, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "argv",
+    [
+        pytest.param(["run", "--duration", "0.1", "--record", "r.csv"], id="run"),
+        pytest.param(["tune", "spring", "--out", "t", "--no-progress"], id="tune"),
+    ],
+)
+def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(
+    no_user_config, monkeypatch, capsys, argv
+):
     pytest.importorskip("msgpack")
-    argv = ["run", "--duration", "0.1", "--record", str(tmp_path / "r.csv")]
+    monkeypatch.chdir(no_user_config)
     code = main([*argv, "--interface", "udp_multicast", "--channel", "239.74.163.10"])
     err = capsys.readouterr().err.splitlines()
     assert code == 1  # nobody answers on that group
-    assert "udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
+    assert f"hil {argv[0]}: bus udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
     assert "stopped" in err[-1]
 
 

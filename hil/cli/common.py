@@ -10,12 +10,13 @@ from hil.bus import BusConfig, parse_option
 
 def bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
-        "CAN bus (options not given come from your python-can configuration when it names the same "
-        "interface or none is given; else the in-process virtual bus)"
+        "CAN bus (options not given come from your python-can configuration unless it names another "
+        "interface; with no interface anywhere, the in-process virtual bus)"
     )
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
     g.add_argument("--bitrate", type=int, help="(nominal) bit rate [bit/s]; also the bus load's base")
+    g.add_argument("--bus-context", help="section of your python-can configuration (default: [default])")
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)")
     g.add_argument(
@@ -36,7 +37,7 @@ def bus_config(a) -> BusConfig:
     if a.fd:
         options["fd"] = True
     options.update(parse_option(text) for text in a.bus_option)
-    return BusConfig(a.interface, a.channel, a.bitrate, options)
+    return BusConfig(a.interface, a.channel, a.bitrate, options, a.bus_context)
 
 
 def announce(command: str, cfg: BusConfig, drives: bool = True) -> None:
@@ -82,15 +83,15 @@ def read_recording(path, fmt: str | None, model=None):
     from hil.model import load_model
     from hil.recording import choose_format, load_recording
 
-    if model is None and choose_format(path, fmt).needs_model:
-        model = load_model()
-        res = model.encoder.resolution
+    default = model is None and choose_format(path, fmt).needs_model
+    rec = load_recording(path, fmt, model=load_model() if default else model)
+    if default:
         print(
             f"note: {path}: encoder counts scaled with the default model's resolution "
-            f"{res:.4g} m (give --model for another)",
+            f"{rec.meta['encoder_resolution_m']:.4g} m (give --model for another)",
             file=sys.stderr,
         )
-    return load_recording(path, fmt, model=model)
+    return rec
 
 
 def trim(rec, a):
