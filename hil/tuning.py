@@ -32,6 +32,7 @@ from hil.bus import BusConfig, BusError
 from hil.control import HysteresisFeedforward, SpringFeedforward
 from hil.errors import TuningError
 from hil.experiment import Experiment, run
+from hil.files import atomic_write_text
 from hil.hysteresis import check_inverse_model, check_thresholds
 from hil.loop import LoopError
 from hil.model import Controller, Model, load_model
@@ -123,7 +124,7 @@ class Runner:
         # on the virtual bus the simulated actuator is the default model unless told otherwise,
         # never the host's guess
         self.sim_model = sim_model if sim_model is not None else load_model()
-        self.rate = rate or model.controller.rate
+        self.rate = rate if rate is not None else model.controller.rate
         self.log = bool(log)
         self.log_suffix = log if isinstance(log, str) else ".blf"  # python-can's format, by suffix
         self.seed = seed
@@ -175,7 +176,7 @@ class Runner:
 
     def save(self, **extra) -> None:
         doc = {"kind": self.kind, "steps": [asdict(s) for s in self.steps], **extra}
-        (self.out / "tuning.json").write_text(json.dumps(doc, indent=2))
+        atomic_write_text(self.out / "tuning.json", json.dumps(doc, indent=2))
 
     def close(self) -> None:
         if self._bar is not None:

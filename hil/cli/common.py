@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from hil import validate as V
 from hil.bus import BusConfig, parse_option
 
 
@@ -13,12 +14,16 @@ def bus_args(p: argparse.ArgumentParser) -> None:
         "CAN bus (options not given come from your python-can configuration unless it names another "
         "interface; with no interface anywhere, the in-process virtual bus)"
     )
-    g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan")
+    g.add_argument(
+        "--interface", type=V.interface, help="python-can interface, e.g. socketcan, virtual, pcan"
+    )
     g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
-    g.add_argument("--bitrate", type=int, help="(nominal) bit rate [bit/s]; also the bus load's base")
+    g.add_argument("--bitrate", type=V.bitrate, help="(nominal) bit rate [bit/s]; also the bus load's base")
     g.add_argument("--bus-context", help="section of your python-can configuration (default: [default])")
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
-    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)")
+    g.add_argument(
+        "--data-bitrate", type=V.positive_int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)"
+    )
     g.add_argument(
         "--bus-option",
         action="append",
@@ -100,5 +105,5 @@ def trim(rec, a):
 
 
 def window_args(p) -> None:
-    p.add_argument("--t-start", type=float, help="use the recording from this time [s]")
-    p.add_argument("--t-end", type=float, help="use the recording up to this time [s]")
+    p.add_argument("--t-start", type=V.nonnegative, help="use the recording from this time [s]")
+    p.add_argument("--t-end", type=V.positive, help="use the recording up to this time [s]")
