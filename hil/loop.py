@@ -155,6 +155,7 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self._sent_stamp = 0.0  # time stamp of the last command sent
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
         self.seen: dict[str, int] = {}  # frames per kind, for the handshake's error
@@ -186,6 +187,7 @@ class HilLoop:
         except Exception as exc:
             raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
         self._expect = c
+        self._sent_stamp = msg.timestamp
         self.frames += 1
         if self.canlog is not None:
             self.canlog(msg)
@@ -279,7 +281,7 @@ class HilLoop:
                 f"this host's DBC {c.version} (LayoutId {c.layout_id}): refusing to drive it"
             )
         mp = float(f[self._i_minp])
-        self.node_min_period = mp
+        self.node_min_period = self.stats.node_min_period_s = mp
         dt = self.clock.dt
         if mp > dt + 5e-7:
             raise NodeTooSlow(
@@ -294,6 +296,17 @@ class HilLoop:
     def connect(self) -> None:
         """Wait (output disabled) for the node's heartbeat and a first encoder frame."""
         warm_up()
+        # the long first collection now, not between the handshake and tick 0 (``_run`` then
+        # only looks at what is newer); the exchange keeps going until the loop starts
+        gc.collect()
+        gc.freeze()
+        try:
+            self._handshake()
+        except BaseException:
+            gc.unfreeze()
+            raise
+
+    def _handshake(self) -> None:
         clock = self.clock
         clock.start()
         budget = clock.handshake_budget()
@@ -374,6 +387,7 @@ class HilLoop:
         t_done = np.zeros(n)
         t_begin = np.zeros(n)
         latency = np.zeros(n)
+        answer = np.full(n, np.nan)  # command sent to its answer's arrival [s] (frame stamps)
         executed = np.zeros(n, dtype=bool)
         fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
@@ -415,6 +429,8 @@ class HilLoop:
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got
+                if got:
+                    answer[k] = self.enc_time - self._sent_stamp
                 u_ff = ff_step(ahead[k])
                 u = u_ff + u_fb
                 if not (u == u and abs(u) < math.inf):
@@ -447,6 +463,8 @@ class HilLoop:
             gc.unfreeze()
             self.errors = np.where(executed, err, np.nan)  # per tick; NaN where a tick was missed
             self._finish_stats(t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0)
+            ans = answer[executed & fresh & ~np.isnan(answer)] * 1e6
+            self.stats.answer_p50_us, self.stats.answer_p99_us = _pct(ans, 50), _pct(ans, 99)
 
     def _finish_stats(
         self, t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0
