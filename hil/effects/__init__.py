@@ -20,11 +20,11 @@ from hil.effects.creep import Creep
 from hil.effects.delay import Delay
 from hil.effects.drift import Drift
 from hil.effects.dynamics import Dynamics
-from hil.effects.encoder_error import EncoderError
+from hil.effects.interpolation_error import InterpolationError
 from hil.effects.rate_dependence import RateDependence
 
 EFFECTS: dict[str, type[Effect]] = {
-    cls.name: cls for cls in (Creep, Dynamics, Delay, Drift, RateDependence, Asymmetry, EncoderError)
+    cls.name: cls for cls in (Creep, Dynamics, Delay, Drift, RateDependence, Asymmetry, InterpolationError)
 }
 
 __all__ = ["EFFECTS", "Effect", "apply_effects", "build_effects", "in_chain_order"]

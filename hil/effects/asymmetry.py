@@ -41,16 +41,3 @@ class Asymmetry(Effect):
             return out
 
         return FnStep(step)
-
-    @staticmethod
-    def _levels(ctx):
-        lo, hi = ctx.get("y_range", (0.0, 1e-5))
-        return [float(lo + f * (hi - lo)) for f in (0.25, 0.5, 0.75)]
-
-    @classmethod
-    def basis(cls, ctx):
-        return [cls(levels=[d], gains=[1.0]) for d in cls._levels(ctx)]
-
-    @classmethod
-    def from_coefficients(cls, coefs, ctx):
-        return cls(levels=cls._levels(ctx), gains=[float(c) for c in coefs])

@@ -50,29 +50,6 @@ class Effect:
         """A streaming form with ``step(u, y, t) -> y`` at the fixed step ``dt`` [s]."""
         raise NotImplementedError
 
-    # ------------------------------------------------------------------ fitting (diagnosis)
-    # An effect is fitted either through parameters the chain output is affine in (``basis``: one
-    # unit effect per coefficient, combined by ``from_coefficients``) or through a few nonlinear
-    # parameters (``nonlinear``: initial value and bounds, built by ``from_nonlinear``).
-
-    @classmethod
-    def basis(cls, ctx: dict) -> list[Effect]:
-        """Unit effects whose responses the fitted effect is a linear combination of."""
-        return []
-
-    @classmethod
-    def from_coefficients(cls, coefs, ctx: dict) -> Effect:
-        raise NotImplementedError
-
-    @classmethod
-    def nonlinear(cls, ctx: dict) -> dict[str, tuple[float, float, float]]:
-        """``{name: (initial, lower, upper)}`` of the nonlinear parameters."""
-        return {}
-
-    @classmethod
-    def from_nonlinear(cls, values: dict, ctx: dict) -> Effect:
-        return cls(**values)
-
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
         return f"{type(self).__name__}({args})"

@@ -43,21 +43,6 @@ class Creep(Effect):
     def stepper(self, dt):
         return _CreepStep(self._coeffs(dt))
 
-    @staticmethod
-    def _taus(ctx):
-        # relaxation times from 50 ms up to an eighth of the record (at most 5 s): slower trends
-        # than that are drift, not a response to the input
-        T = ctx["duration"]
-        return [float(x) for x in np.geomspace(max(0.05, 5 * ctx["dt"]), max(0.1, min(T / 8, 5.0)), 3)]
-
-    @classmethod
-    def basis(cls, ctx):
-        return [cls(gains=[1.0], taus=[tau]) for tau in cls._taus(ctx)]
-
-    @classmethod
-    def from_coefficients(cls, coefs, ctx):
-        return cls(gains=[float(c) for c in coefs], taus=cls._taus(ctx))
-
 
 class _CreepStep:
     def __init__(self, coeffs):

@@ -27,11 +27,6 @@ class Delay(Effect):
     def stepper(self, dt):
         return _DelayStep(self.params["T"] / dt)
 
-    @classmethod
-    def nonlinear(cls, ctx):
-        dt = ctx["dt"]
-        return {"T": (1.5 * dt, 0.0, 40 * dt)}
-
 
 class _DelayStep:
     def __init__(self, n: float):

@@ -16,14 +16,6 @@ class Drift(Effect):
     def stepper(self, dt):
         return _DriftStep(self.params["rate"], self.params["offset"])
 
-    @classmethod
-    def basis(cls, ctx):
-        return [cls(rate=1.0, offset=0.0)]
-
-    @classmethod
-    def from_coefficients(cls, coefs, ctx):
-        return cls(rate=float(coefs[0]), offset=0.0)
-
 
 class _DriftStep:
     def __init__(self, rate, offset):

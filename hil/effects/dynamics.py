@@ -39,13 +39,6 @@ class Dynamics(Effect):
     def stepper(self, dt):
         return _IIRStep(*self.coeffs(dt))
 
-    @classmethod
-    def nonlinear(cls, ctx):
-        fs = 1.0 / ctx["dt"]
-        f0 = ctx.get("peak_hz") or fs / 10
-        f0 = min(max(f0, 1.0), 0.4 * fs)
-        return {"f_n": (f0, 0.5, 0.45 * fs), "zeta": (0.2, 0.02, 2.0)}
-
 
 class _IIRStep:
     """Direct form II transposed, started at rest on the first sample."""

@@ -1,11 +1,12 @@
 """Rate dependence: play thresholds that widen with the input rate, so the loop widens with speed.
 
-``r_j(t) = r_j + widen_max |du/dt| / (|du/dt| + rate_scale)`` for every operator (the one with
-``r_1 = 0`` too): a widening that grows with the rate and saturates at ``widen_max`` [V] above
-``rate_scale`` [V/s]. The effect is the difference between this rate-dependent PI model and the
-rate-independent one, with the weights of the model it is bound to. Unlike a delay, the lag it
-builds up during a fast ramp persists into the dwell that follows (the widened dead band keeps its
-memory).
+``r_j(t) = r_j + widen_max x^p / (1 + x^p)`` with ``x = |du/dt| / rate_scale``, for every operator
+(the one with ``r_1 = 0`` too): a widening that grows with the rate and saturates at ``widen_max``
+[V] above ``rate_scale`` [V/s]. The law's exponent ``p`` [-] (a Hill function) spans a power law
+(rates well below ``rate_scale``), a soft saturation (``p = 1``) and a near step (large ``p``).
+The effect is the difference between this rate-dependent PI model and the rate-independent one,
+with the weights of the model it is bound to. Unlike a delay, the lag it builds up during a fast
+ramp persists into the dwell that follows (the widened dead band keeps its memory).
 """
 
 from __future__ import annotations
@@ -18,17 +19,41 @@ from hil.hysteresis import clamp, virgin_state
 
 
 @njit(cache=True, nogil=True)
-def _rate_plays(u, rate, r, w, widen_max, rate_scale, x, out):  # pragma: no cover - compiled
+def _rate_plays(u, rate, r, w, widen_max, rate_scale, p, x, out):  # pragma: no cover - compiled
     for k in range(u.shape[0]):
         acc = 0.0
-        a = abs(rate[k])
-        widen = widen_max * a / (a + rate_scale)
+        a = (abs(rate[k]) / rate_scale) ** p
+        widen = widen_max * a / (1.0 + a)
         for j in range(r.shape[0]):
             rj = r[j] + widen
             xj = clamp(x[j], u[k] - rj, u[k] + rj)
             x[j] = xj
             acc += w[j] * xj
         out[k] = acc
+
+
+@njit(cache=True, nogil=True)
+def _rate_play_matrix(u, rate, r, widen_max, rate_scale, p, x, out):  # pragma: no cover - compiled
+    for k in range(u.shape[0]):
+        a = (abs(rate[k]) / rate_scale) ** p
+        widen = widen_max * a / (1.0 + a)
+        for j in range(r.shape[0]):
+            rj = r[j] + widen
+            xj = clamp(x[j], u[k] - rj, u[k] + rj)
+            x[j] = xj
+            out[k, j] = xj
+
+
+def rate_plays(t, u, r, widen_max: float, rate_scale: float, p: float = 1.0) -> np.ndarray:
+    """Outputs ``(len(u), N)`` of the rate-widened play operators (thresholds ``r`` [V]) from the
+    virgin state: the regressors of a PI model with this rate dependence."""
+    u = np.ascontiguousarray(u, float)
+    r = np.asarray(r, float)
+    out = np.empty((u.size, r.size))
+    if u.size:
+        x = virgin_state(float(u[0]), r)
+        _rate_play_matrix(u, _rate(t, u), r, float(widen_max), float(rate_scale), float(p), x, out)
+    return out
 
 
 def _rate(t, u):
@@ -41,11 +66,12 @@ def _rate(t, u):
 class RateDependence(Effect):
     name = "rate_dependence"
     stage = "input"
-    defaults = {"widen_max": 2.0, "rate_scale": 500.0}
+    defaults = {"widen_max": 2.0, "rate_scale": 500.0, "exponent": 1.0}
 
     def validate(self) -> None:
-        if self.params["widen_max"] < 0 or self.params["rate_scale"] <= 0:
-            raise ValueError("widen_max must be >= 0 and rate_scale > 0")
+        p = self.params
+        if p["widen_max"] < 0 or p["rate_scale"] <= 0 or p["exponent"] <= 0:
+            raise ValueError("widen_max must be >= 0, rate_scale and exponent > 0")
         self.r = np.array([0.0])
         self.w = np.array([0.0])
 
@@ -64,6 +90,7 @@ class RateDependence(Effect):
             self.w,
             float(widen_max),
             float(self.params["rate_scale"]),
+            float(self.params["exponent"]),
             x,
             out,
         )
@@ -76,12 +103,6 @@ class RateDependence(Effect):
 
     def stepper(self, dt):
         return _RateStep(self, dt)
-
-    @classmethod
-    def nonlinear(cls, ctx):
-        rmax = ctx.get("rate_max") or 1.0
-        span = ctx.get("u_span") or 1.0
-        return {"widen_max": (0.01 * span, 0.0, 0.1 * span), "rate_scale": (rmax, 0.01 * rmax, 100.0 * rmax)}
 
 
 class _RateStep:
@@ -102,8 +123,18 @@ class _RateStep:
         self.buf_rate[0] = rate
         p = e.params
         _rate_plays(
-            self.buf_u, self.buf_rate, e.r, e.w, p["widen_max"], p["rate_scale"], self.x, self.buf_out
+            self.buf_u,
+            self.buf_rate,
+            e.r,
+            e.w,
+            p["widen_max"],
+            p["rate_scale"],
+            p["exponent"],
+            self.x,
+            self.buf_out,
         )
         y_rd = self.buf_out[0]
-        _rate_plays(self.buf_u, self.buf_rate, e.r, e.w, 0.0, p["rate_scale"], self.x0, self.buf_out)
+        _rate_plays(
+            self.buf_u, self.buf_rate, e.r, e.w, 0.0, p["rate_scale"], p["exponent"], self.x0, self.buf_out
+        )
         return y + y_rd - self.buf_out[0]
