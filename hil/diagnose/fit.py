@@ -1,192 +1,354 @@
-"""Replaying a recording through the nominal simulator and fitting candidate effects to it.
+"""Candidate models as re-identifications: PI weights and effects fitted jointly on the fit samples.
 
-The replay is the simulator's own chain (``hil.physics``: amplifier, PI, the model's effects),
-without the encoder's quantisation and noise (they belong to the noise floor). A candidate effect
-is fitted on the training samples only: through its linear coefficients (least squares on the
-responses of its unit ``basis`` effects) or its few nonlinear parameters (scipy
-``least_squares``). A constant sensor offset is a nuisance parameter of every fit.
+A candidate is a set of names (``weights`` and effects of ``hil.effects``, plus the amplifier's
+``bandwidth``). For given nonlinear parameters ``theta`` (a delay, a resonance, a rate law, a
+bandwidth) the chain's output is linear in the rest: the PI weights (the play outputs as columns,
+``w >= 0`` as ``hil identify`` fits them, bounded least squares), creep gains over relaxation times
+from a few samples to half the record, drift, asymmetry dead zones and the encoder's harmonics
+(the last two linearised at the previous solution's position and refitted twice), and a sensor
+offset. So each candidate is a variable-projection problem: a dense grid over ``theta`` with the
+linear part solved at each point, then a local refinement from the best grid points. The
+prediction that is scored always runs the simulator's own chain (``hil.physics``) with the fitted
+effect objects, so what is scored is what the augmented model file will do.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import lsq_linear, minimize
+from scipy.signal import lfilter, lfilter_zi
 
-from hil.effects import EFFECTS, Effect
+from hil.effects import Effect
+from hil.effects.asymmetry import Asymmetry
+from hil.effects.creep import Creep
+from hil.effects.delay import Delay
+from hil.effects.drift import Drift
+from hil.effects.dynamics import Dynamics
+from hil.effects.interpolation_error import InterpolationError
+from hil.effects.rate_dependence import RateDependence, rate_plays
 from hil.hysteresis import PrandtlIshlinskii
 from hil.physics import Actuator, AmplifierModel
 
-CANDIDATES = ("weights", *EFFECTS)
+EFFECT_CANDIDATES = (
+    "creep",
+    "dynamics",
+    "delay",
+    "drift",
+    "rate_dependence",
+    "asymmetry",
+    "encoder_error",
+    "bandwidth",
+)
+CANDIDATES = ("weights", *EFFECT_CANDIDATES)
+NONLINEAR = ("dynamics", "delay", "rate_dependence", "bandwidth")
+N_CREEP = 6  # relaxation times of the creep basis
 
 
 class Chain:
     """The nominal chain for one recording: ``y = Actuator(v = Amplifier(u))``, lagged by ``lag``
     samples (a loop recording measures ``y[k]`` before it sends ``u[k]``)."""
 
-    def __init__(self, model, t: np.ndarray, u: np.ndarray, lag: int = 0):
+    def __init__(self, model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: float | None = None):
+        self.model = model
         self.t = np.asarray(t, float)
+        self.u = np.asarray(u, float)
         self.dt = float(np.median(np.diff(self.t)))
-        self.v = AmplifierModel(model.amplifier, self.dt).apply(np.asarray(u, float))
+        amp = model.amplifier if bandwidth is None else replace(model.amplifier, bandwidth=bandwidth)
+        self.v = AmplifierModel(amp, self.dt).apply(self.u)
         self.actuator = Actuator(model)
-        r = np.asarray(model.thresholds)
-        self.plays = PrandtlIshlinskii(r, np.ones(r.size)).plays(self.v)
+        self.r = np.asarray(model.thresholds, float)
+        self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v)
         self.lag = int(lag)
-        self.ctx = {
-            "dt": self.dt,
-            "duration": float(self.t[-1] - self.t[0]),
-            "signal_period": model.encoder.signal_period,
-            "rate_max": float(np.percentile(np.abs(np.diff(self.v)), 99) / self.dt) or 1.0,
-            "u_span": float(np.ptp(self.v)) or 1.0,
-        }
+        self._bw: dict[float, Chain] = {}
 
-    def run(self, weights: np.ndarray, effects=(), y_pi: np.ndarray | None = None) -> np.ndarray:
-        y = self.plays @ weights if y_pi is None else y_pi
-        y = self.actuator.simulate(self.t, self.v, extra=effects, y_pi=y, weights=weights)
-        if self.lag:
-            y = np.concatenate([np.full(self.lag, y[0]), y[: -self.lag]])
-        return y
+    def with_bandwidth(self, f_c: float | None) -> Chain:
+        if f_c is None:
+            return self
+        key = round(float(f_c), 9)
+        if key not in self._bw:
+            self._bw[key] = Chain(self.model, self.t, self.u, self.lag, bandwidth=key)
+        return self._bw[key]
+
+    def shift(self, y: np.ndarray) -> np.ndarray:
+        if not self.lag:
+            return y
+        return np.concatenate([np.repeat(y[:1], self.lag, axis=0), y[: -self.lag]])
+
+    def run(self, weights, effects=(), bandwidth: float | None = None) -> np.ndarray:
+        """The chain's position [m] (no offset) for ``weights`` and extra ``effects``."""
+        ch = self.with_bandwidth(bandwidth)
+        w = np.asarray(weights, float)
+        y = ch.actuator.simulate(ch.t, ch.v, extra=list(effects), y_pi=ch.plays @ w, weights=w)
+        return ch.shift(y)
 
 
 @dataclass
 class Fit:
-    """A fitted candidate: the effect (or new weights), the offset and the prediction."""
+    """One fitted candidate: the names in it, the weights, effect objects, bandwidth and offset."""
 
-    name: str
-    params: dict
-    effects: list[Effect]
+    names: frozenset
     weights: np.ndarray
+    effects: list[Effect]
     offset: float
+    theta: dict  # nonlinear parameters by candidate name
     n_params: int
-    predict: object = field(repr=False, default=None)  # Chain -> prediction (for a validation record)
+    bandwidth: float | None = None
+    pred: np.ndarray = field(repr=False, default=None)  # chain prediction on the fit recording + offset
+
+    def predict(self, chain: Chain) -> np.ndarray:
+        """The chain's position on another recording (no offset)."""
+        return chain.run(self.weights, self.effects, self.bandwidth)
+
+    def params(self, name: str) -> dict:
+        if name == "weights":
+            return {"weights": [float(w) for w in self.weights]}
+        if name == "bandwidth":
+            return {"f_c": float(self.bandwidth)}
+        return jsonable(next(e.params for e in self.effects if e.name == name))
 
 
-def _offset_fit(residual: np.ndarray) -> float:
-    return float(np.mean(residual))
+def jsonable(params: dict) -> dict:
+    out = {}
+    for k, v in params.items():
+        out[k] = [float(x) for x in v] if isinstance(v, list | tuple | np.ndarray) else float(v)
+    return out
 
 
-def fit_candidate(
-    name: str, chain: Chain, y: np.ndarray, train: slice, weights: np.ndarray, fixed: list[Effect]
-) -> Fit:
-    """Fit candidate ``name`` added to the current model (``weights``, ``fixed`` effects)."""
-    yt = y[train]
-    if name == "weights":
-        # the weights re-fitted as a deviation from the current ones, with a light ridge towards
-        # no change: a weight the training data never excites stays where it was
-        base = chain.run(weights, fixed, y_pi=np.zeros_like(chain.v))
-        cols = [chain.run(weights, fixed, y_pi=chain.plays[:, j]) - base for j in range(weights.size)]
-        A = np.column_stack([*cols, np.ones(y.size)])
-        r = yt - chain.run(weights, fixed)[train]
-        At = A[train]
-        scale = np.linalg.norm(At, axis=0)
-        ridge = np.diag(np.sqrt(1e-3) * scale)
-        ridge[-1, -1] = 0.0  # no ridge on the offset
-        sol, *_ = np.linalg.lstsq(
-            np.vstack([At, ridge]), np.concatenate([r, np.zeros(A.shape[1])]), rcond=None
-        )
-        w = np.maximum(weights + sol[:-1], 0.0)
-        if w[0] <= 0:  # keep Assumption 5 usable: a vanishing first weight is kept tiny, not zero
-            w[0] = 1e-6 * max(float(np.max(w)), 1e-30)
-        off = float(np.mean(yt - chain.run(w, fixed)[train]))
-        return Fit(
-            "weights",
-            {"weights": w.tolist()},
-            list(fixed),
-            w,
-            off,
-            weights.size,
-            lambda ch, w=w, f=list(fixed): ch.run(w, f),
-        )
-    cls = EFFECTS[name]
-    ctx = dict(chain.ctx)
-    y_cur = chain.run(weights, fixed)
-    ctx["peak_hz"] = _spectral_peak(yt - y_cur[train], chain.dt)
-    ctx["y_range"] = (float(np.min(y_cur)), float(np.max(y_cur)))
-    basis = cls.basis(ctx)
-    if basis:
-        # the linear effects already in the model are refitted jointly with the new one: effects
-        # found one after the other would otherwise keep what the first one wrongly absorbed
-        joint = [type(e) for e in fixed if type(e).basis(ctx)]
-        others = [e for e in fixed if not type(e).basis(ctx)]
-        groups = [(c, c.basis(ctx)) for c in joint] + [(cls, basis)]
-        base = chain.run(weights, others)
-        cols = [chain.run(weights, [*others, b]) - base for _, bs in groups for b in bs]
-        A = np.column_stack([*cols, np.ones(y.size)])
-        sol, *_ = np.linalg.lstsq(A[train], yt - base[train], rcond=None)
-        rebuilt, i = [], 0
-        for c, bs in groups:
-            rebuilt.append(c.from_coefficients(sol[i : i + len(bs)], ctx))
-            i += len(bs)
-        eff = rebuilt[-1]
-        effects = [*others, *rebuilt]
-        return Fit(
-            name,
-            eff.params,
-            effects,
-            weights,
-            float(sol[-1]),
-            len(basis),
-            lambda ch, es=effects, w=weights: ch.run(w, es),
-        )
-    space = cls.nonlinear(ctx)
-    names = list(space)
+def creep_taus(dt: float, duration: float) -> list[float]:
+    """Relaxation times from three samples to half the record, log-spaced (a log-law creep is a
+    sum of such modes, one or two per decade)."""
+    return [float(x) for x in np.geomspace(3 * dt, max(0.5 * duration, 30 * dt), N_CREEP)]
 
-    def build(x):
-        return cls.from_nonlinear(dict(zip(names, (float(v) for v in x), strict=True)), ctx)
 
-    def resid(x):
-        r = yt - chain.run(weights, [*fixed, build(x)])[train]
-        return r - r.mean()
-
-    lo = np.array([space[k][1] for k in names])
-    hi = np.array([space[k][2] for k in names])
-    if len(names) == 1:
-        res = minimize_scalar(
-            lambda x: float(np.sum(resid([x]) ** 2)),
-            bounds=(lo[0], hi[0]),
-            method="bounded",
-            options={"xatol": 1e-3 * (hi[0] - lo[0]) + 1e-12},
-        )
-        best = np.array([res.x])
-    else:
-        # a coarse grid first (these objectives have many local minima: a resonance's ringing,
-        # a saturation's knee), then a local refinement from the best few grid points
-        grids = [
-            np.geomspace(a, b, 14) if a > 0 else np.linspace(a, b, 14)[1:]
-            for a, b in zip(lo, hi, strict=True)
+def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
+    """The dense grid of nonlinear parameters of candidate ``name``."""
+    fs, T = 1.0 / ch.dt, float(ch.t[-1] - ch.t[0])
+    if name == "delay":
+        return [{"T": k * 0.25 * ch.dt} for k in range(1, 161)]
+    if name == "dynamics":
+        fmin = max(0.5, 4.0 / T)
+        fs_ = list(np.geomspace(fmin, 0.45 * fs, 56))
+        if hint.get("peak_hz"):
+            fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
+        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.03, 0.1, 0.3, 0.7)]
+    if name == "bandwidth":
+        return [{"f_c": f} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
+    if name == "rate_dependence":
+        span = float(np.ptp(ch.v)) or 1.0
+        rmax = float(np.percentile(np.abs(np.diff(ch.v)), 99) / ch.dt) or 1.0
+        return [
+            {"widen_max": wm * span, "rate_scale": rs * rmax, "exponent": p}
+            for wm in (0.003, 0.01, 0.03, 0.1)
+            for rs in (0.05, 0.2, 0.7, 2.5, 10.0)
+            for p in (0.5, 1.0, 2.0)
         ]
-        pts = np.array(np.meshgrid(*grids, indexing="ij")).reshape(len(names), -1).T
-        init = np.clip(np.array([space[k][0] for k in names]), lo, hi)
-        pts = np.vstack([init, pts])
-        costs = np.array([float(np.sum(resid(p) ** 2)) for p in pts])
-        best, cost = pts[int(np.argmin(costs))], float(np.min(costs))
-        for x0 in pts[np.argsort(costs)[:3]]:
-            x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
-            r = least_squares(resid, x0, bounds=(lo, hi), x_scale=np.maximum(np.abs(x0), 1e-12), max_nfev=40)
-            if 2 * r.cost < cost:
-                best, cost = r.x, 2 * r.cost
-    eff = build(best)
-    off = _offset_fit(yt - chain.run(weights, [*fixed, eff])[train])
-    return Fit(
-        name,
-        eff.params,
-        [*fixed, eff],
-        weights,
-        off,
-        len(names),
-        lambda ch, e=eff, w=weights, f=list(fixed): ch.run(w, [*f, e]),
-    )
+    return [{}]
 
 
-def _spectral_peak(r: np.ndarray, dt: float) -> float | None:
-    """Frequency [Hz] of the largest peak of the residual's spectrum above a tenth of Nyquist."""
-    from scipy.signal import welch
+_BOUNDS = {
+    "delay": {"T": (0.0, 40.0)},  # in samples
+    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 2.0)},
+    "bandwidth": {"f_c": (None, None)},
+    "rate_dependence": {"widen_max": (0.0, None), "rate_scale": (None, None), "exponent": (0.2, 6.0)},
+}
 
-    if r.size < 64:
-        return None
-    f, p = welch(r - r.mean(), fs=1.0 / dt, nperseg=min(1024, r.size))
-    m = f > 0.05 / dt
-    if not m.any():
-        return None
-    return float(f[m][np.argmax(p[m])])
+
+def _output_filter(theta: dict, dt: float, M: np.ndarray) -> np.ndarray:
+    """Apply the candidate output-stage LTI effects (resonance, delay) to columns ``M`` (n, m),
+    exactly as ``Dynamics.apply`` and ``Delay.apply`` do to one record."""
+    if "dynamics" in theta:
+        b, a = Dynamics(**theta["dynamics"]).coeffs(dt)
+        if a.size > 1:
+            zi = lfilter_zi(b, a)[:, None] * M[:1]
+            M = lfilter(b, a, M, axis=0, zi=zi)[0]
+    if "delay" in theta:
+        s = theta["delay"]["T"] / dt
+        k = int(math.floor(s))
+        f = s - k
+        idx = np.arange(M.shape[0])
+        a0 = M[np.clip(idx - k, 0, None)]
+        a1 = M[np.clip(idx - k - 1, 0, None)]
+        M = (1 - f) * a0 + f * a1
+    return M
+
+
+class Problem:
+    """The data of one diagnosis: the fit recording's chain, its measured ``y`` and the rows that
+    may be used to fit (``rows``)."""
+
+    def __init__(self, chain: Chain, y: np.ndarray, w0: np.ndarray):
+        self.chain, self.y, self.w0 = chain, y, np.asarray(w0, float)
+        self.T = float(chain.t[-1] - chain.t[0])
+        self.taus = creep_taus(chain.dt, self.T)
+        self.period = chain.model.encoder.signal_period
+        self.wscale = float(np.ptp(y)) / (float(np.ptp(chain.v)) or 1.0) or 1.0
+
+    # ---------------------------------------------------------------- one linear solve
+    def solve(self, names: frozenset, theta: dict, rows: np.ndarray, prev: np.ndarray | None = None) -> Fit:
+        """Fit the linear part of candidate ``names`` at nonlinear parameters ``theta`` on ``rows``.
+        ``prev``: a previous chain prediction (no offset), to linearise asymmetry and encoder error."""
+        chain = self.chain
+        bw = theta.get("bandwidth", {}).get("f_c")
+        ch = chain.with_bandwidth(bw)
+        t, v, dt = ch.t, ch.v, ch.dt
+        if "rate_dependence" in theta:
+            P = rate_plays(t, v, ch.r, **theta["rate_dependence"])
+        else:
+            P = ch.plays
+        free_w = "weights" in names
+        cols_in = [P] if free_w else [(P @ self.w0)[:, None]]
+        groups: list[tuple[str, int]] = [("w", P.shape[1] if free_w else 0)]
+        if not free_w:
+            groups = [("w_fixed", 1)]
+        if "creep" in names:
+            C = np.column_stack(
+                [Creep(gains=[1.0], taus=[tau]).apply(t, v, np.zeros_like(v)) for tau in self.taus]
+            )
+            cols_in.append(C)
+            groups.append(("creep", C.shape[1]))
+        levels = None
+        if "asymmetry" in names and prev is not None:
+            lo, hi = float(np.min(prev)), float(np.max(prev))
+            levels = [lo + f * (hi - lo) for f in (0.25, 0.5, 0.75)]
+            ypi = prev  # the position before the output stage, approximately
+            cols_in.append(np.column_stack([np.maximum(ypi - d, 0.0) for d in levels]))
+            groups.append(("asymmetry", 3))
+        M = np.hstack(cols_in)
+        M = _output_filter(theta, dt, M)
+        extra = []
+        if "drift" in names:
+            extra.append(("drift", (t - t[0])[:, None]))
+        if "encoder_error" in names and prev is not None:
+            extra.append(("encoder_error", InterpolationError.columns(prev, self.period)))
+        for g, E in extra:
+            M = np.hstack([M, E])
+            groups.append((g, E.shape[1]))
+        M = ch.shift(M)
+        target = self.y.copy()
+        if not free_w:
+            target = target - M[:, 0]
+            M = M[:, 1:]
+            groups = groups[1:]
+        A = np.hstack([M, np.ones((M.shape[0], 1))])
+        At = A[rows]
+        scale = np.linalg.norm(At, axis=0)
+        scale[scale == 0] = 1.0
+        lb = np.full(A.shape[1], -np.inf)
+        ub = np.full(A.shape[1], np.inf)
+        if free_w:
+            lb[: P.shape[1]] = 0.0
+            lb[0] = 1e-4 * self.wscale * scale[0]  # w1 > 0: the inverse needs a positive first slope
+        try:
+            sol = (
+                lsq_linear(At / scale, target[rows], bounds=(lb, ub), method="bvls", lsmr_tol=None).x / scale
+            )
+        except (ValueError, np.linalg.LinAlgError):
+            sol = np.linalg.lstsq(At / scale, target[rows], rcond=None)[0] / scale
+        # the effect objects from the coefficients
+        i = 0
+        weights, effects = self.w0, []
+        for g, k in groups:
+            c = sol[i : i + k]
+            i += k
+            if g == "w":
+                weights = c.copy()
+            elif g == "creep":
+                effects.append(Creep(gains=[float(x) for x in c], taus=list(self.taus)))
+            elif g == "asymmetry":
+                effects.append(Asymmetry(levels=list(levels), gains=[float(x) for x in c]))
+            elif g == "drift":
+                effects.append(Drift(rate=float(c[0]), offset=0.0))
+            elif g == "encoder_error":
+                effects.append(InterpolationError.from_coefficients(c, self.period))
+        if "dynamics" in theta:
+            effects.append(Dynamics(**theta["dynamics"]))
+        if "delay" in theta:
+            effects.append(Delay(**theta["delay"]))
+        if "rate_dependence" in theta:
+            effects.append(RateDependence(**theta["rate_dependence"]))
+        lin_pred = A @ sol
+        n_par = int(sum(k for _, k in groups)) + sum(len(theta[k]) for k in theta)
+        fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw, lin_pred)
+        return fit
+
+    def sse_linear(self, fit: Fit, rows) -> float:
+        r = self.y[rows] - fit.pred[rows]
+        return float(r @ r)
+
+    def finish(self, fit: Fit, rows: np.ndarray) -> Fit:
+        """The chain's own prediction for ``fit`` and its offset on ``rows``."""
+        y = fit.predict(self.chain)
+        fit.offset = float(np.mean(self.y[rows] - y[rows]))
+        fit.pred = y + fit.offset
+        return fit
+
+    # ---------------------------------------------------------------- one candidate
+    def fit(self, names: frozenset, rows: np.ndarray, fixed_theta: dict, hint: dict | None = None) -> Fit:
+        """Fit candidate ``names``: the nonlinear parameters of names not in ``fixed_theta`` by a
+        grid and a local refinement, the linear part at each point."""
+        names = frozenset(names)
+        theta = {k: v for k, v in fixed_theta.items() if k in names}
+        search = [k for k in names if k in NONLINEAR and k not in theta]
+        needs_prev = bool({"asymmetry", "encoder_error"} & names)
+        for name in search:
+            best, best_sse, ranked = None, math.inf, []
+            for th in theta_grid(name, self.chain, hint or {}):
+                f = self.solve(names, {**theta, name: th}, rows)
+                sse = self.sse_linear(f, rows)
+                ranked.append((sse, th))
+                if sse < best_sse:
+                    best, best_sse = th, sse
+            ranked.sort(key=lambda x: x[0])
+            for _, th0 in ranked[:2]:
+                th1, sse1 = self._refine(names, theta, name, th0, rows)
+                if sse1 < best_sse:
+                    best, best_sse = th1, sse1
+            theta[name] = best
+        fit = self.solve(names, theta, rows)
+        if needs_prev:
+            for _ in range(2):
+                prev = self.finish(fit, rows).pred - fit.offset
+                fit = self.solve(names, theta, rows, prev=prev)
+        return self.finish(fit, rows)
+
+    def _refine(self, names, theta, name, th0, rows):
+        keys = list(th0)
+        dt = self.chain.dt
+        fs = 1.0 / dt
+
+        def to_x(th):
+            return np.array([math.log(max(th[k], 1e-12)) if k != "T" else th[k] / dt for k in keys])
+
+        def from_x(x):
+            th = {}
+            for k, xi in zip(keys, x, strict=True):
+                val = float(xi * dt) if k == "T" else float(math.exp(xi))
+                lo, hi = _BOUNDS[name].get(k, (None, None))
+                if k == "T":
+                    val = min(max(val, 0.0), 40 * dt)
+                if k == "f_n" or k == "f_c":
+                    val = min(val, 0.45 * fs)
+                if lo is not None and k != "T":
+                    val = max(val, lo)
+                if hi is not None and k != "T":
+                    val = min(val, hi)
+                th[k] = val
+            return th
+
+        def cost(x):
+            try:
+                f = self.solve(names, {**theta, name: from_x(x)}, rows)
+            except ValueError:
+                return math.inf
+            return self.sse_linear(f, rows)
+
+        x0 = to_x(th0)
+        step = np.where(np.array([k == "T" for k in keys]), 0.3, 0.15)
+        simplex = np.vstack([x0] + [x0 + np.eye(len(keys))[i] * step[i] for i in range(len(keys))])
+        res = minimize(
+            cost, x0, method="Nelder-Mead", options={"maxfev": 30 * len(keys), "initial_simplex": simplex}
+        )
+        return from_x(res.x), float(res.fun)

@@ -44,7 +44,7 @@ def _rate_play_matrix(u, rate, r, widen_max, rate_scale, p, x, out):  # pragma: 
             out[k, j] = xj
 
 
-def rate_plays(t, u, r, widen_max: float, rate_scale: float, p: float = 1.0) -> np.ndarray:
+def rate_plays(t, u, r, widen_max: float, rate_scale: float, exponent: float = 1.0) -> np.ndarray:
     """Outputs ``(len(u), N)`` of the rate-widened play operators (thresholds ``r`` [V]) from the
     virgin state: the regressors of a PI model with this rate dependence."""
     u = np.ascontiguousarray(u, float)
@@ -52,7 +52,7 @@ def rate_plays(t, u, r, widen_max: float, rate_scale: float, p: float = 1.0) -> 
     out = np.empty((u.size, r.size))
     if u.size:
         x = virgin_state(float(u[0]), r)
-        _rate_play_matrix(u, _rate(t, u), r, float(widen_max), float(rate_scale), float(p), x, out)
+        _rate_play_matrix(u, _rate(t, u), r, float(widen_max), float(rate_scale), float(exponent), x, out)
     return out
 
 

@@ -1,0 +1,192 @@
+"""``diagnose``: replay, where, which and how far, wired together (see ``hil.diagnose``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
+from hil.diagnose.result import Diagnosis, augmented
+from hil.diagnose.roles import check_recording, check_warmup, make_roles
+from hil.diagnose.search import AT_FLOOR, rms, search
+from hil.diagnose.where import by_regime, cross_correlation, integrated_time, noise_floor, spectrum, where
+from hil.errors import DiagnosisError
+from hil.model import Model
+from hil.recording import Recording
+
+NOISE_CORRELATION = 0.3  # a residual nothing explains that follows neither u nor its rate closer is noise
+
+
+def _gap(r: float, floor: float) -> float:
+    return math.sqrt(max(r * r - floor * floor, 0.0))
+
+
+def diagnose(
+    rec: Recording,
+    model: Model,
+    validate: Recording | None = None,
+    *,
+    warmup: float = 0.0,
+    min_shrink: float = 0.05,
+    candidates: tuple[str, ...] = CANDIDATES,
+    lag: int | None = None,
+) -> Diagnosis:
+    """Diagnose ``rec`` against ``model``; held-out figures on ``validate`` (another recording of
+    the same rig, any trajectory) or on the final block of ``rec``.
+
+    ``warmup`` [s]: the start of each recording, simulated (the model's memory builds up) but
+    neither fitted nor scored (a real recording starts in an unknown hysteresis state).
+    """
+    unknown = set(candidates) - set(CANDIDATES)
+    if unknown:
+        raise DiagnosisError(f"unknown candidate(s) {sorted(unknown)}; known: {', '.join(CANDIDATES)}")
+    check_recording(rec, model)
+    check_warmup(warmup, rec)
+    if validate is not None:
+        check_recording(validate, model, "validation recording")
+        check_warmup(warmup, validate)
+        dt, dtv = float(np.median(np.diff(rec.t))), float(np.median(np.diff(validate.t)))
+        if abs(dtv - dt) > 0.01 * dt:
+            raise DiagnosisError(
+                f"{validate.source}: sampled every {dtv:.6g} s, {rec.source} every {dt:.6g} s: "
+                "--validate needs a recording at the same rate"
+            )
+    lag = int(rec.meta.get("y_lag_samples", 0)) if lag is None else int(lag)
+    if lag < 0 or lag > rec.t.size // 10:
+        raise DiagnosisError(f"--lag must be between 0 and a tenth of the recording, got {lag}")
+    chain = Chain(model, rec.t, rec.u, lag)
+    y = rec.y
+    roles = make_roles(rec.t, warmup, None if validate is None else validate.t)
+    prob = Problem(chain, y, np.asarray(model.weights, float))
+    mrows = roles.model_rows
+
+    # the noise floor and the residual's correlation time from the fit recording, without report data
+    nominal0 = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), mrows)
+    resid0 = y - nominal0.pred
+    stop = int(mrows[-1]) + 1
+    start = int(mrows[0])
+    floor = noise_floor(resid0[start:stop], chain.dt, model.encoder.resolution)
+    tau = integrated_time(resid0[roles.fit])
+    n_eff = max(roles.fit.size / tau, 10.0)
+    spec0 = spectrum(resid0[start:stop], chain.dt, floor)
+    hint = {"peak_hz": spec0["peak_hz"]}
+
+    sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, n_eff=n_eff, floor=floor, hint=hint)
+
+    vchain = None
+    if validate is not None:
+        vchain = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
+
+    def report_rms(f: Fit) -> float:
+        if vchain is None:
+            return rms(y[roles.report] - f.pred[roles.report])
+        pv = f.predict(vchain)
+        off = float(np.mean(validate.y[roles.offset_validate] - pv[roles.offset_validate]))
+        idx = roles.report_validate
+        return rms(validate.y[idx] - pv[idx] - off)
+
+    def select_rms(f: Fit) -> float:
+        return rms(y[roles.select] - f.pred[roles.select])
+
+    # each accepted name's own contribution (fits on the fit samples: select and report both unseen)
+    names = sr.names
+    theta = sr.final.theta
+    contributions = []
+    for name in sorted(names):
+        if name == "weights":
+            alone, ref = sr.base, sr.nominal
+        else:
+            alone = prob.fit(frozenset({"weights", name}), roles.fit, theta, hint)
+            ref = sr.base
+        without = prob.fit(names - {name}, roles.fit, theta, hint)
+        contributions.append(
+            {
+                "effect": name,
+                "params": sr.final.params(name),
+                "alone_shrink_select": 1 - select_rms(alone) / select_rms(ref),
+                "alone_shrink_report": 1 - report_rms(alone) / report_rms(ref),
+                "loss_without_select": select_rms(without) / select_rms(sr.final) - 1,
+                "loss_without_report": report_rms(without) / report_rms(sr.final) - 1,
+            }
+        )
+    contributions.sort(key=lambda c: (c["effect"] == "weights", -c["loss_without_select"]))
+    effects = [c["effect"] for c in contributions]
+
+    # the chosen model refitted on fit and select together; report still untouched
+    final = prob.fit(names, mrows, theta, hint) if names else nominal0
+    base_m = prob.fit(frozenset({"weights"}), mrows, {}, hint)
+    rms_before, rms_after, rms_weights = report_rms(nominal0), report_rms(final), report_rms(base_m)
+
+    physical = [e for e in effects if e != "weights"]
+    sel_nominal = select_rms(sr.nominal)
+    xc = cross_correlation(resid0[start:stop], rec.u[start:stop], chain.dt)
+    follows_input = max(xc["u"]["max_abs"], xc["rate"]["max_abs"]) >= NOISE_CORRELATION
+    if physical:
+        verdict = physical[0]
+    elif "weights" in effects:
+        verdict = "weights"
+    elif sel_nominal <= AT_FLOOR * floor or not follows_input:
+        verdict = "none"
+    else:
+        verdict = "unexplained"
+
+    resid_after = y - final.pred
+    live = np.zeros(y.size, bool)
+    live[start:] = True
+    regions = where(rec.t, rec.u, np.where(live, resid0, 0.0))
+    rep = set(roles.report.tolist())
+    for reg in regions:
+        s, e = reg.pop("_slice")
+        reg["rms_after"] = rms(resid_after[s:e])
+        reg["report_fraction"] = float(np.mean([k in rep for k in range(s, e)])) if rep else 0.0
+    spec1 = spectrum(resid_after[start:stop], chain.dt, floor)
+    gap_before, gap_after = _gap(rms_before, floor), _gap(rms_after, floor)
+    how_far = {
+        "rms_before": rms_before,
+        "rms_weights_only": rms_weights,
+        "rms_after": rms_after,
+        "shrink": 1.0 - rms_after / rms_before if rms_before > 0 else 0.0,
+        "shrink_beyond_weights": 1.0 - rms_after / rms_weights if rms_weights > 0 else 0.0,
+        "noise_floor": floor,
+        "gap_before": gap_before,
+        "gap_after": gap_after,
+        "gap_closed": 1.0 - gap_after / gap_before if gap_before > 0 else 0.0,
+        "remaining_over_floor": rms_after / floor if floor > 0 else None,
+        "held_out": "validation recording"
+        if validate is not None
+        else "the final 20 % of the recording (no choice made on it)",
+        "by_regime_after": by_regime(rec.t, rec.u, resid_after),
+    }
+    held = roles.report if vchain is None else np.array([], int)
+    return Diagnosis(
+        verdict=verdict,
+        effects=effects,
+        candidates=sr.first_round,
+        steps=[*sr.steps, *([dict(sr.weights_row, step="weights refit needed?")] if sr.weights_row else [])],
+        contributions=contributions,
+        how_far=how_far,
+        roles=roles.summary(rec.t, None if validate is None else validate.t),
+        where=regions,
+        by_regime=by_regime(rec.t, rec.u, resid0),
+        spectrum={k: v for k, v in spec0.items() if k not in ("f", "psd")},
+        cross_correlation=xc,
+        offset_m=final.offset,
+        lag_samples=lag,
+        effective_samples=n_eff,
+        model=augmented(model, final),
+        arrays={
+            "t": rec.t,
+            "u": rec.u,
+            "y": y,
+            "y_nominal": nominal0.pred,
+            "y_after": final.pred,
+            "residual": resid0,
+            "residual_after": resid_after,
+            "f": spec0["f"],
+            "psd": spec0["psd"],
+            "psd_after": spec1["psd"],
+            "floor_psd": spec0["floor_psd"],
+            "held": held,
+        },
+    )

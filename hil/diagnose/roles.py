@@ -1,0 +1,153 @@
+"""The three roles of data in a diagnosis, and the checks a recording must pass first.
+
+- ``fit``: the samples every candidate's parameters are fitted on;
+- ``select``: interleaved blocks of the fit recording, never fitted, on which every choice is
+  made (which effect is accepted, the search, the model order);
+- ``report``: the samples the held-out figures come from, touched by no choice: the
+  ``--validate`` recording, or else the final block of the one recording.
+
+After the choices are made the accepted model is refitted on fit and select together (never on
+report). The sensor offset of a validation recording is estimated on its warm-up (or its first
+5 %), which is then not part of report; the noise floor comes from the fit recording.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.errors import DiagnosisError
+
+MIN_SAMPLES = 200
+
+
+def check_recording(rec, model, what: str = "recording") -> None:
+    """Refuse a recording the diagnosis cannot use: too short, not finite, unevenly sampled or
+    with gaps, or an input outside the model's amplifier range."""
+    t, u, y = rec.t, rec.u, rec.y
+    if t.size < MIN_SAMPLES:
+        raise DiagnosisError(f"{rec.source}: {t.size} samples are too few to diagnose (need {MIN_SAMPLES})")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise DiagnosisError(f"{rec.source}: the {what} has NaN or infinite samples")
+    d = np.diff(t)
+    dt = float(np.median(d))
+    if not dt > 0:
+        raise DiagnosisError(f"{rec.source}: time does not increase")
+    bad = np.abs(d - dt) > 0.25 * dt
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise DiagnosisError(
+            f"{rec.source}: uneven sampling or a gap at t = {t[k]:.6g} s (step {d[k]:.3g} s against "
+            f"{dt:.3g} s; {int(bad.sum())} such steps): the diagnosis needs evenly sampled data"
+        )
+    a = model.amplifier
+    lo, hi = float(np.min(u)), float(np.max(u))
+    tol = 0.01 * (a.v_max - a.v_min)
+    if lo < a.v_min - tol or hi > a.v_max + tol:
+        raise DiagnosisError(
+            f"{rec.source}: the recorded input spans [{lo:.4g}, {hi:.4g}] V, outside the model's "
+            f"amplifier range [{a.v_min}, {a.v_max}] V ({model.source}): wrong model file?"
+        )
+
+
+def check_warmup(warmup: float, rec) -> None:
+    if not math.isfinite(warmup) or warmup < 0:
+        raise DiagnosisError(f"--warmup must be a finite number of seconds >= 0, got {warmup}")
+    live = int(np.sum(rec.t - rec.t[0] >= warmup))
+    if live < MIN_SAMPLES:
+        raise DiagnosisError(
+            f"{rec.source}: --warmup {warmup:g} s leaves {live} samples of {rec.t.size} "
+            f"(need {MIN_SAMPLES}): the warm-up must be shorter than the recording"
+        )
+
+
+@dataclass
+class Roles:
+    """Sample indices of each role: ``fit``, ``select`` and (without a validation recording)
+    ``report`` in the fit recording; ``report_validate`` and ``offset_validate`` in the validation
+    recording."""
+
+    fit: np.ndarray
+    select: np.ndarray
+    report: np.ndarray
+    report_validate: np.ndarray | None = None
+    offset_validate: np.ndarray | None = None
+
+    @property
+    def model_rows(self) -> np.ndarray:
+        """Fit and select together: what the chosen model is finally refitted on."""
+        return np.union1d(self.fit, self.select)
+
+    def summary(self, t: np.ndarray, tv: np.ndarray | None) -> dict:
+        def spans(idx, tt):
+            if idx is None or idx.size == 0:
+                return []
+            cut = np.flatnonzero(np.diff(idx) > 1)
+            starts = np.concatenate([[idx[0]], idx[cut + 1]])
+            ends = np.concatenate([idx[cut], [idx[-1]]])
+            return [[float(tt[s]), float(tt[e])] for s, e in zip(starts, ends, strict=True)]
+
+        out = {
+            "fit": {"samples": int(self.fit.size), "t_spans": spans(self.fit, t)},
+            "select": {"samples": int(self.select.size), "t_spans": spans(self.select, t)},
+        }
+        if self.report_validate is None:
+            out["report"] = {
+                "recording": "this one",
+                "samples": int(self.report.size),
+                "t_spans": spans(self.report, t),
+            }
+        else:
+            out["report"] = {
+                "recording": "validation",
+                "samples": int(self.report_validate.size),
+                "t_spans": spans(self.report_validate, tv),
+            }
+            out["validation_offset"] = {
+                "samples": int(self.offset_validate.size),
+                "t_spans": spans(self.offset_validate, tv),
+            }
+        return out
+
+
+def make_roles(
+    t: np.ndarray,
+    warmup: float,
+    tv: np.ndarray | None = None,
+    *,
+    select_fraction: float = 0.25,
+    blocks: int = 4,
+    report_fraction: float = 0.2,
+) -> Roles:
+    """The roles of every sample (see the module docstring)."""
+    live = np.flatnonzero(t - t[0] >= warmup)
+    report = np.array([], int)
+    if tv is None:
+        n_rep = int(round(report_fraction * live.size))
+        report, live = live[live.size - n_rep :], live[: live.size - n_rep]
+    n = live.size
+    sel = np.zeros(n, bool)
+    length = int(round(select_fraction * n / blocks))
+    for b in range(blocks):
+        start = int(round((b + 0.5) * n / blocks - length / 2))
+        sel[max(0, start) : start + length] = True
+    roles = Roles(live[~sel], live[sel], report)
+    if min(roles.fit.size, roles.select.size) < MIN_SAMPLES // 2 or (
+        tv is None and report.size < MIN_SAMPLES // 2
+    ):
+        raise DiagnosisError(
+            f"the recording leaves {roles.fit.size} fit, {roles.select.size} select and "
+            f"{report.size} report samples after the warm-up: too few (need {MIN_SAMPLES // 2} each)"
+        )
+    if tv is not None:
+        lv = np.flatnonzero(tv - tv[0] >= warmup)
+        wu = np.flatnonzero(tv - tv[0] < warmup)
+        if wu.size < 20:  # no warm-up: the first 5 % give the validation recording's sensor zero
+            k = max(20, int(round(0.05 * tv.size)))
+            wu, lv = np.arange(k), lv[lv >= k]
+        if lv.size < MIN_SAMPLES // 2:
+            raise DiagnosisError(f"the validation recording leaves {lv.size} report samples: too few")
+        roles.report_validate, roles.offset_validate = lv, wu
+    return roles
