@@ -1,9 +1,11 @@
 """Classical PI identification (Kuhnen, the paper's ref. [9]): the baseline Procedure 2 competes with.
 
 Non-negative least squares of the weights on a recording ``(u, y)``: ``y ~ X w + y_0`` with ``X``
-the play outputs of ``u`` for the thresholds, ``w >= 0`` and a free offset ``y_0`` [m] (a position
-offset of the sensor). Thresholds default to ``N`` equidistant over ``[0, (max u - min u) / 2)``,
-which is ``[0, v_max)`` for the paper's symmetric input; their first is 0 (Assumption 5).
+the play outputs of ``u`` for the thresholds, ``w >= 0`` (``w_1`` kept above a ten-thousandth of the
+data's mean slope, so the model stays invertible: Theorem 6 needs ``w_1 > 0``) and a free offset
+``y_0`` [m] (a position offset of the sensor). Thresholds default to ``N`` equidistant over
+``[0, (max u - min u) / 2)``, which is ``[0, v_max)`` for the paper's symmetric input; their first
+is 0 (Assumption 5).
 """
 
 from __future__ import annotations
@@ -11,9 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
+from scipy.optimize import lsq_linear
 
+from hil.errors import BadInput
 from hil.hysteresis import PrandtlIshlinskii, check_thresholds
+
+MAX_ABS_U = 1e4  # V: beyond any piezo amplifier
+MAX_ABS_Y = 1.0  # m: beyond any piezo stroke
 
 
 @dataclass
@@ -56,10 +62,10 @@ class Identification:
 def default_thresholds(u: np.ndarray, n: int) -> list[float]:
     """``N`` thresholds equidistant over ``[0, (max u - min u) / 2)``."""
     if n < 1:
-        raise ValueError("need at least one threshold")
+        raise BadInput(f"--n must be at least 1, got {n}")
     half = 0.5 * float(np.max(u) - np.min(u))
     if half <= 0:
-        raise ValueError("the input is constant: nothing to identify")
+        raise BadInput("the input is constant: nothing to identify")
     return [half * j / n for j in range(n)]
 
 
@@ -72,19 +78,36 @@ def identify(u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float
     u = np.asarray(u, float)
     y = np.asarray(y, float)
     if u.shape != y.shape or u.ndim != 1 or u.size < 10:
-        raise ValueError("identification needs matching 1-D u and y with at least 10 samples")
+        raise BadInput("identification needs matching 1-D u and y with at least 10 samples")
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
-        raise ValueError("u or y contains NaN or infinite samples")
+        raise BadInput("u or y contains NaN or infinite samples")
+    if np.max(np.abs(u)) > MAX_ABS_U or np.max(np.abs(y)) > MAX_ABS_Y:
+        raise BadInput(
+            f"|u| up to {np.max(np.abs(u)):.3g} V, |y| up to {np.max(np.abs(y)):.3g} m: beyond "
+            f"{MAX_ABS_U:g} V or {MAX_ABS_Y:g} m, not a piezo recording in SI units"
+        )
+    if not np.ptp(y) > 0:
+        raise BadInput("the measured position y is constant: nothing to identify")
     if not 0 < train_fraction <= 1:
-        raise ValueError("train_fraction must be in (0, 1]")
+        raise BadInput(f"--train-fraction must be in (0, 1], got {train_fraction}")
     r = default_thresholds(u, n_thresholds) if thresholds is None else list(thresholds)
-    r_arr, _ = check_thresholds(r, np.ones(len(r)))
+    try:
+        r_arr, _ = check_thresholds(r, np.ones(len(r)))
+    except ValueError as exc:
+        raise BadInput(f"--thresholds: {exc}") from None
+    if r_arr[0] != 0:
+        raise BadInput(f"--thresholds: the first must be 0 (Assumption 5), got {r_arr[0]:g}")
     X = PrandtlIshlinskii(r_arr, np.ones(r_arr.size)).plays(u)
     n_train = max(int(round(train_fraction * u.size)), 2)
-    A = np.column_stack([X, np.ones(u.size), -np.ones(u.size)])  # offset = a+ - a-, both >= 0
-    sol, _ = nnls(A[:n_train], y[:n_train], maxiter=50 * A.shape[1])
+    A = np.column_stack([X, np.ones(u.size)])
+    scale = np.linalg.norm(A[:n_train], axis=0)
+    scale[scale == 0] = 1.0
+    lb = np.zeros(A.shape[1])
+    lb[-1] = -np.inf
+    lb[0] = 1e-4 * np.ptp(y) / np.ptp(u) * scale[0] if np.ptp(u) > 0 else 0.0
+    sol = lsq_linear(A[:n_train] / scale, y[:n_train], bounds=(lb, np.inf), method="bvls").x / scale
     w = sol[: r_arr.size]
-    offset = float(sol[-2] - sol[-1])
+    offset = float(sol[-1])
     pred = X @ w + offset
     fit = float(np.sqrt(np.mean((pred[:n_train] - y[:n_train]) ** 2)))
     held = None

@@ -184,7 +184,7 @@ def test_cli_identify_and_convert(tmp_path, capsys, real_data):
     assert main(["convert", str(real_data / "dbo_piezo_Model_Vi_Do.dat"), str(csv)]) == 0
     capsys.readouterr()
     out = tmp_path / "ident.toml"
-    assert main(["identify", str(csv), "--thresholds", "4", "--out", str(out), "--json"]) == 0
+    assert main(["identify", str(csv), "--n", "4", "--out", str(out), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["heldout_rms"] > 0 and load_model(out).thresholds == doc["thresholds"]
     bad = tmp_path / "bad.csv"

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from hil.cli.common import read_recording, trim, window_args
+from hil.errors import BadInput
 from hil.model import load_model
 
 
@@ -13,20 +15,22 @@ def add_parser(sub) -> None:
     g = sub.add_parser("diagnose", help="where and why a recording differs from the simulator")
     g.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
     g.add_argument("--model", required=True, help="the nominal model file")
-    g.add_argument("--validate", help="a second recording to score on (default: held-out blocks)")
+    g.add_argument("--validate", help="a second recording to report on (default: the final block)")
     g.add_argument(
         "--json", nargs="?", const="-", help="write the result as JSON to this file ('-' or no value: stdout)"
     )
-    g.add_argument("--report", help="folder for plots and a Markdown summary")
+    g.add_argument("--report", help="folder for plots, a Markdown summary and the augmented model")
     g.add_argument(
-        "--model-out", help="where to write the augmented model (default: RECORDING_augmented.toml)"
+        "--model-out",
+        help="where to write the augmented model (default: beside the recording, or into --report)",
     )
+    g.add_argument("--force", action="store_true", help="replace an existing augmented model file")
     g.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
     g.add_argument(
         "--warmup",
         type=float,
         default=0.0,
-        help="seconds at the start that are simulated but not fitted or scored (unknown initial state)",
+        help="seconds at the start of each recording that are simulated but not fitted or scored",
     )
     g.add_argument("--lag", type=int, help="samples by which y lags u (default: the sidecar's, else 0)")
     window_args(g)
@@ -34,37 +38,53 @@ def add_parser(sub) -> None:
 
 
 def main(a) -> int:
-    from hil.diagnose import diagnose, public, write_model
+    from hil.diagnose import diagnose
 
+    if not math.isfinite(a.warmup) or a.warmup < 0:
+        raise BadInput(f"--warmup must be a finite number of seconds >= 0, got {a.warmup}")
     model = load_model(a.model)
     rec = trim(read_recording(a.recording, a.format), a)
     val = read_recording(a.validate, a.format) if a.validate else None
+    src = Path(a.recording)
+    if a.model_out:
+        out_model = Path(a.model_out)
+    elif a.report:
+        out_model = Path(a.report) / "augmented_model.toml"
+    else:
+        out_model = src.with_name(src.stem + "_augmented.toml")
+    inputs = [a.recording, a.model, a.validate]
+    for p in (a.json if a.json not in (None, "-") else None, str(out_model)):
+        if p and any(
+            q and Path(q).exists() and Path(p).exists() and Path(p).resolve() == Path(q).resolve()
+            for q in inputs
+        ):
+            raise BadInput(f"{p}: an output would overwrite an input file")
+    if out_model.exists() and not a.force:
+        raise BadInput(f"{out_model} exists: give --model-out another name, or --force to replace it")
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
-    out_model = Path(
-        a.model_out
-        or (
-            Path(a.report) / "augmented_model.toml"
-            if a.report
-            else Path(a.recording).stem + "_augmented.toml"
-        )
-    )
-    out_model.parent.mkdir(parents=True, exist_ok=True)
-    doc = public(res)
-    doc["augmented_model"] = str(write_model(res, out_model))
-    if a.report:
-        from hil.diagnose.report import write_report
+    doc = res.to_json()
+    try:
+        doc["augmented_model"] = str(res.write_model(out_model, force=a.force, inputs=inputs))
+        if a.report:
+            from hil.diagnose.report import write_report
 
-        doc["report"] = [str(p) for p in write_report(res, a.report, Path(a.recording).name)]
-    text = json.dumps(doc, indent=2, default=float)
+            doc["report"] = [str(p) for p in write_report(res, a.report, src.name)]
+    except OSError as exc:
+        raise BadInput(f"cannot write the outputs ({exc.strerror or exc}: {exc.filename})") from None
+    text = json.dumps(doc, indent=2, allow_nan=False)
     if a.json == "-":
         print(text)
     else:
         if a.json:
-            Path(a.json).write_text(text)
-        hf = res["how_far"]
+            try:
+                Path(a.json).write_text(text)
+            except OSError as exc:
+                raise BadInput(f"--json {a.json}: cannot write ({exc.strerror or exc})") from None
+        hf = res.how_far
         print(
-            f"verdict: {res['verdict']} (effects: {', '.join(res['effects']) or 'none'}); held-out rms "
-            f"{hf['rms_before']:.3g} m -> {hf['rms_after']:.3g} m (shrink {hf['shrink']:.0%}), noise floor "
-            f"{hf['noise_floor']:.3g} m; augmented model {out_model}"
+            f"verdict: {res.verdict} (effects: {', '.join(res.effects) or 'none'}); report rms "
+            f"{hf['rms_before']:.3g} m -> {hf['rms_after']:.3g} m (shrink {hf['shrink']:.0%}; weights "
+            f"refit alone {hf['rms_weights_only']:.3g} m), noise floor {hf['noise_floor']:.3g} m; "
+            f"augmented model {out_model}"
         )
     return 0

@@ -3,36 +3,101 @@
 from __future__ import annotations
 
 import json
+import math
+from pathlib import Path
 
-from hil.cli.common import read_recording, trim, window_args
+import numpy as np
+
+from hil.cli.common import floats, read_recording, trim, window_args
+from hil.errors import BadInput
 from hil.model import load_model
 
 
 def add_parser(sub) -> None:
     i = sub.add_parser("identify", help="classical PI identification (non-negative least squares)")
     i.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
-    i.add_argument("--thresholds", type=int, default=4, help="number of thresholds N")
+    i.add_argument("--n", type=int, default=4, help="number of operators, thresholds equidistant (default 4)")
+    i.add_argument("--thresholds", help="comma-separated thresholds [V], the first 0 (instead of --n)")
     i.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
     i.add_argument("--train-fraction", type=float, default=0.7, help="the rest is held out")
     i.add_argument("--model", help="model file to take amplifier, encoder and controller from")
+    i.add_argument("--v-min", type=float, help="the amplifier's lowest output [V] (overrides --model)")
+    i.add_argument("--v-max", type=float, help="the amplifier's highest output [V] (overrides --model)")
     i.add_argument("--out", help="write the identified model file")
+    i.add_argument("--force", action="store_true", help="replace an existing --out file")
     i.add_argument("--json", action="store_true")
     window_args(i)
     i.set_defaults(fn=main)
+
+
+def amplifier_range(a, base, u) -> tuple[float, float]:
+    """The amplifier's range for the model file: ``--v-min/--v-max``, else ``--model``'s
+    ``[amplifier]``, else the default model's. Never the data's span: a recording rarely drives the
+    amplifier to its limits, and a model that carried the span would refuse every other recording."""
+    from hil.model import load_model as default
+
+    ref = base.amplifier if base is not None else default().amplifier
+    lo = ref.v_min if a.v_min is None else a.v_min
+    hi = ref.v_max if a.v_max is None else a.v_max
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise BadInput(f"--v-min/--v-max must be finite with v_min < v_max, got {lo}, {hi}")
+    if u.min() < lo - 1e-9 * (hi - lo) or u.max() > hi + 1e-9 * (hi - lo):
+        raise BadInput(
+            f"{a.recording}: the input spans [{u.min():.4g}, {u.max():.4g}] V, outside the amplifier "
+            f"range [{lo:g}, {hi:g}] V: give --v-min/--v-max"
+        )
+    return float(lo), float(hi)
 
 
 def main(a) -> int:
     from hil.identify import identify
     from hil.model import Amplifier
 
-    rec = trim(read_recording(a.recording, a.format), a)
-    ident = identify(rec.u, rec.y, a.thresholds, train_fraction=a.train_fraction)
-    summary = ident.summary()
     if a.out:
-        base = load_model(a.model) if a.model else None
-        amp = base.amplifier if base else Amplifier(float(min(0.0, rec.u.min())), float(rec.u.max()))
+        out = Path(a.out)
+        for src in (a.recording, a.model):
+            if src and Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
+                raise BadInput(f"--out {a.out}: would overwrite an input file")
+        if out.exists() and not a.force:
+            raise BadInput(f"--out {a.out} exists: give another name, or --force to replace it")
+    thresholds = floats(a.thresholds)
+    if thresholds is not None and not thresholds:
+        raise BadInput("--thresholds: give at least one threshold")
+    base = load_model(a.model) if a.model else None
+    rec = trim(read_recording(a.recording, a.format), a)
+    lo, hi = amplifier_range(a, base, rec.u)
+    if thresholds is not None and max(thresholds) >= hi:
+        raise BadInput(f"--thresholds: {max(thresholds):g} V is not below the amplifier's v_max {hi:g} V")
+    ident = identify(rec.u, rec.y, a.n, thresholds=thresholds, train_fraction=a.train_fraction)
+    if max(ident.thresholds) >= hi:
+        raise BadInput(
+            f"threshold {max(ident.thresholds):g} V is not below the amplifier's v_max {hi:g} V: "
+            "give --thresholds or a wider --v-min/--v-max"
+        )
+    from hil.hysteresis import check_inverse_model
+
+    try:
+        check_inverse_model(np.asarray(ident.thresholds), np.asarray(ident.weights))
+    except ValueError as exc:
+        raise BadInput(f"the identified model could not be inverted ({exc}); nothing written") from None
+    summary = ident.summary()
+    summary["amplifier"] = {"v_min": lo, "v_max": hi}
+    if a.out:
+        amp = base.amplifier if base else Amplifier(lo, hi)
+        amp.v_min, amp.v_max = lo, hi
         model = ident.to_model(amp, base, source=str(a.recording))
-        summary["model_file"] = str(model.save(a.out))
+        import tomllib
+
+        from hil.model import model_from_dict
+
+        model_from_dict(tomllib.loads(model.to_toml()), str(a.out))  # what hil run will load
+        tmp = out.with_name(out.name + ".tmp")
+        try:
+            model.save(tmp)
+            tmp.replace(out)
+        except OSError as exc:
+            raise BadInput(f"--out {a.out}: cannot write ({exc.strerror or exc})") from None
+        summary["model_file"] = str(out)
     if a.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -40,6 +105,7 @@ def main(a) -> int:
             f"weights {summary['weights']} m/V at thresholds {summary['thresholds']} V, offset "
             f"{ident.offset:.4g} m; fit rms {ident.fit_rms:.3g} m "
             f"({summary['fit_rms_pct_of_span']:.2f} % of span), held-out rms "
-            f"{ident.heldout_rms if ident.heldout_rms is None else f'{ident.heldout_rms:.3g} m'}"
+            f"{ident.heldout_rms if ident.heldout_rms is None else f'{ident.heldout_rms:.3g} m'}; "
+            f"amplifier [{lo:g}, {hi:g}] V"
         )
     return 0

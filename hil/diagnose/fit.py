@@ -97,6 +97,7 @@ class Fit:
     n_params: int
     bandwidth: float | None = None
     pred: np.ndarray = field(repr=False, default=None)  # chain prediction on the fit recording + offset
+    sse: float = math.inf  # of the linear solve on its rows
 
     def predict(self, chain: Chain) -> np.ndarray:
         """The chain's position on another recording (no offset)."""
@@ -118,22 +119,22 @@ def jsonable(params: dict) -> dict:
 
 
 def creep_taus(dt: float, duration: float) -> list[float]:
-    """Relaxation times from three samples to half the record, log-spaced (a log-law creep is a
-    sum of such modes, one or two per decade)."""
-    return [float(x) for x in np.geomspace(3 * dt, max(0.5 * duration, 30 * dt), N_CREEP)]
+    """Relaxation times from three samples to a quarter of the record, log-spaced (a log-law creep
+    is a sum of such modes, about one per decade)."""
+    return [float(x) for x in np.geomspace(3 * dt, max(0.25 * duration, 30 * dt), N_CREEP)]
 
 
 def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
     """The dense grid of nonlinear parameters of candidate ``name``."""
     fs, T = 1.0 / ch.dt, float(ch.t[-1] - ch.t[0])
     if name == "delay":
-        return [{"T": k * 0.25 * ch.dt} for k in range(1, 161)]
+        return [{"T": k * 0.5 * ch.dt} for k in range(1, 81)]
     if name == "dynamics":
         fmin = max(0.5, 4.0 / T)
-        fs_ = list(np.geomspace(fmin, 0.45 * fs, 56))
+        fs_ = list(np.geomspace(fmin, 0.45 * fs, 44))
         if hint.get("peak_hz"):
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
-        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.03, 0.1, 0.3, 0.7)]
+        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, 0.6)]
     if name == "bandwidth":
         return [{"f_c": f} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
     if name == "rate_dependence":
@@ -185,9 +186,21 @@ class Problem:
         self.taus = creep_taus(chain.dt, self.T)
         self.period = chain.model.encoder.signal_period
         self.wscale = float(np.ptp(y)) / (float(np.ptp(chain.v)) or 1.0) or 1.0
+        self._cache: dict[int, np.ndarray] = {}
+
+    def _creep_columns(self, ch: Chain) -> np.ndarray:
+        key = id(ch)
+        if key not in self._cache:
+            z = np.zeros_like(ch.v)
+            self._cache[key] = np.column_stack(
+                [Creep(gains=[1.0], taus=[tau]).apply(ch.t, ch.v, z) for tau in self.taus]
+            )
+        return self._cache[key]
 
     # ---------------------------------------------------------------- one linear solve
-    def solve(self, names: frozenset, theta: dict, rows: np.ndarray, prev: np.ndarray | None = None) -> Fit:
+    def solve(
+        self, names: frozenset, theta: dict, rows: np.ndarray, prev: np.ndarray | None = None, quick=True
+    ) -> Fit:
         """Fit the linear part of candidate ``names`` at nonlinear parameters ``theta`` on ``rows``.
         ``prev``: a previous chain prediction (no offset), to linearise asymmetry and encoder error."""
         chain = self.chain
@@ -204,9 +217,7 @@ class Problem:
         if not free_w:
             groups = [("w_fixed", 1)]
         if "creep" in names:
-            C = np.column_stack(
-                [Creep(gains=[1.0], taus=[tau]).apply(t, v, np.zeros_like(v)) for tau in self.taus]
-            )
+            C = self._creep_columns(ch)
             cols_in.append(C)
             groups.append(("creep", C.shape[1]))
         levels = None
@@ -234,19 +245,30 @@ class Problem:
             groups = groups[1:]
         A = np.hstack([M, np.ones((M.shape[0], 1))])
         At = A[rows]
+        yt = target[rows]
         scale = np.linalg.norm(At, axis=0)
         scale[scale == 0] = 1.0
+        As = At / scale
         lb = np.full(A.shape[1], -np.inf)
-        ub = np.full(A.shape[1], np.inf)
         if free_w:
             lb[: P.shape[1]] = 0.0
             lb[0] = 1e-4 * self.wscale * scale[0]  # w1 > 0: the inverse needs a positive first slope
-        try:
-            sol = (
-                lsq_linear(At / scale, target[rows], bounds=(lb, ub), method="bvls", lsmr_tol=None).x / scale
-            )
-        except (ValueError, np.linalg.LinAlgError):
-            sol = np.linalg.lstsq(At / scale, target[rows], rcond=None)[0] / scale
+        i0 = 0
+        for g, k in groups:
+            if g == "creep":  # creep relaxes towards the input: non-negative gains on every mode
+                lb[i0 : i0 + k] = 0.0
+            i0 += k
+        # the normal equations' Cholesky factor R: |A x - y|^2 = |R x - c|^2 + (|y|^2 - |c|^2)
+        G = As.T @ As
+        G[np.diag_indices_from(G)] += 1e-10 * np.trace(G)
+        R = np.linalg.cholesky(G).T
+        c = np.linalg.solve(R.T, As.T @ yt)
+        x = np.linalg.solve(R, c)
+        if np.any(x < lb):
+            x = lsq_linear(R, c, bounds=(lb, np.inf), method="bvls").x
+        rc = R @ x - c
+        sse = float(yt @ yt - c @ c + rc @ rc)
+        sol = x / scale
         # the effect objects from the coefficients
         i = 0
         weights, effects = self.w0, []
@@ -269,14 +291,14 @@ class Problem:
             effects.append(Delay(**theta["delay"]))
         if "rate_dependence" in theta:
             effects.append(RateDependence(**theta["rate_dependence"]))
-        lin_pred = A @ sol
         n_par = int(sum(k for _, k in groups)) + sum(len(theta[k]) for k in theta)
-        fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw, lin_pred)
+        fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw)
+        fit.sse = max(sse, 0.0)
         return fit
 
-    def sse_linear(self, fit: Fit, rows) -> float:
-        r = self.y[rows] - fit.pred[rows]
-        return float(r @ r)
+    @staticmethod
+    def sse_linear(fit: Fit, rows) -> float:
+        return fit.sse
 
     def finish(self, fit: Fit, rows: np.ndarray) -> Fit:
         """The chain's own prediction for ``fit`` and its offset on ``rows``."""
@@ -286,24 +308,35 @@ class Problem:
         return fit
 
     # ---------------------------------------------------------------- one candidate
-    def fit(self, names: frozenset, rows: np.ndarray, fixed_theta: dict, hint: dict | None = None) -> Fit:
+    def fit(
+        self,
+        names: frozenset,
+        rows: np.ndarray,
+        fixed_theta: dict,
+        hint: dict | None = None,
+        start: dict | None = None,
+    ) -> Fit:
         """Fit candidate ``names``: the nonlinear parameters of names not in ``fixed_theta`` by a
-        grid and a local refinement, the linear part at each point."""
+        grid (or from ``start``) and a local refinement, the linear part at each point."""
         names = frozenset(names)
         theta = {k: v for k, v in fixed_theta.items() if k in names}
         search = [k for k in names if k in NONLINEAR and k not in theta]
         needs_prev = bool({"asymmetry", "encoder_error"} & names)
+        # the grid and its refinement on every k-th row (the cost landscape is the same)
+        coarse = rows[:: max(1, rows.size // 8000)]
         for name in search:
+            if start and name in start:
+                theta[name] = start[name]
+                continue
             best, best_sse, ranked = None, math.inf, []
             for th in theta_grid(name, self.chain, hint or {}):
-                f = self.solve(names, {**theta, name: th}, rows)
-                sse = self.sse_linear(f, rows)
+                sse = self.solve(names, {**theta, name: th}, coarse).sse
                 ranked.append((sse, th))
                 if sse < best_sse:
                     best, best_sse = th, sse
             ranked.sort(key=lambda x: x[0])
             for _, th0 in ranked[:2]:
-                th1, sse1 = self._refine(names, theta, name, th0, rows)
+                th1, sse1 = self._refine(names, theta, name, th0, coarse)
                 if sse1 < best_sse:
                     best, best_sse = th1, sse1
             theta[name] = best
@@ -340,7 +373,7 @@ class Problem:
 
         def cost(x):
             try:
-                f = self.solve(names, {**theta, name: from_x(x)}, rows)
+                f = self.solve(names, {**theta, name: from_x(x)}, rows, quick=True)
             except ValueError:
                 return math.inf
             return self.sse_linear(f, rows)

@@ -9,10 +9,10 @@ import numpy as np
 from hil.plots import plt  # the Agg backend, set once there
 
 
-def write_report(result: dict, out: str | Path, title: str = "") -> list[Path]:
+def write_report(result, out: str | Path, title: str = "") -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    a = result["_arrays"]
+    a = result.arrays
     t, u, y = a["t"], a["u"], a["y"]
     files = []
     # residual over time, regions marked
@@ -22,7 +22,7 @@ def write_report(result: dict, out: str | Path, title: str = "") -> list[Path]:
     held = a["held"]
     if held.size:
         ax.plot(t[held], np.full(held.size, ax.get_ylim()[0]), "|", color="0.5", ms=3, label="held out")
-    for i, reg in enumerate(result["where"][:5]):
+    for i, reg in enumerate(result.where[:5]):
         ax.axvspan(reg["t_start"], reg["t_end"], color="orange", alpha=0.15)
         ax.text(reg["t_start"], ax.get_ylim()[1] * 0.9, str(i + 1), fontsize=7)
     ax.set_xlabel("t [s]")
@@ -66,13 +66,11 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def summary_markdown(result: dict, title: str = "") -> str:
-    hf = result["how_far"]
+def summary_markdown(result, title: str = "") -> str:
+    hf = result.how_far
     nm = 1e9
     lines = [f"# Sim-to-real diagnosis{': ' + title if title else ''}", ""]
-    lines.append(
-        f"**Verdict: {result['verdict']}**; accepted effects: {', '.join(result['effects']) or 'none'}."
-    )
+    lines.append(f"**Verdict: {result.verdict}**; accepted effects: {', '.join(result.effects) or 'none'}.")
     lines.append("")
     lines.append(
         f"Held-out RMS ({hf['held_out']}): {hf['rms_before'] * nm:.3g} nm with the nominal model, "
@@ -80,14 +78,23 @@ def summary_markdown(result: dict, title: str = "") -> str:
         f"{hf['noise_floor'] * nm:.3g} nm; {hf['gap_closed']:.0%} of the gap above the floor closed; "
         f"what remains is {hf['remaining_over_floor']:.2f}x the floor."
     )
+    lines.append("")
+    lines.append(
+        "Own contribution of each accepted effect (alone beyond a weight refit; lost without it): "
+        + "; ".join(
+            f"{c['effect']} {c['alone_shrink_report']:.0%} / {c['loss_without_report']:.0%}"
+            for c in result.contributions
+        )
+        + "."
+    )
     lines += [
         "",
-        "## Candidates (each alone, on held-out data)",
+        "## Candidates (weights refit, and each effect beyond it, on select data)",
         "",
         "| effect | RMS before [nm] | RMS after [nm] | shrink | dBIC | accepted |",
         "|---|---|---|---|---|---|",
     ]
-    for c in result["candidates"]:
+    for c in result.candidates:
         if "error" in c:
             lines.append(f"| {c['effect']} | - | - | - | - | fit failed: {c['error']} |")
             continue
@@ -102,12 +109,12 @@ def summary_markdown(result: dict, title: str = "") -> str:
         "| t [s] | regime | RMS [nm] | share | RMS after [nm] |",
         "|---|---|---|---|---|",
     ]
-    for r in result["where"]:
+    for r in result.where:
         lines.append(
             f"| {r['t_start']:.2f} - {r['t_end']:.2f} | {r['regime']} | {r['rms'] * nm:.3g} | "
             f"{r['share']:.0%} | {r['rms_after'] * nm:.3g} |"
         )
-    sp, xc = result["spectrum"], result["cross_correlation"]
+    sp, xc = result.spectrum, result.cross_correlation
     lines += [
         "",
         f"Spectrum: peak at {sp['peak_hz']:.3g} Hz, {sp['peak_over_floor']:.3g}x the noise floor. "

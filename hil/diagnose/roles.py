@@ -7,8 +7,9 @@
   ``--validate`` recording, or else the final block of the one recording.
 
 After the choices are made the accepted model is refitted on fit and select together (never on
-report). The sensor offset of a validation recording is estimated on its warm-up (or its first
-5 %), which is then not part of report; the noise floor comes from the fit recording.
+report). A validation recording has its own sensor zero: it is estimated on five short blocks
+spread over it (10 % of it, and its warm-up), which are then not part of report; the noise floor
+comes from the fit recording.
 """
 
 from __future__ import annotations
@@ -142,12 +143,15 @@ def make_roles(
             f"{report.size} report samples after the warm-up: too few (need {MIN_SAMPLES // 2} each)"
         )
     if tv is not None:
-        lv = np.flatnonzero(tv - tv[0] >= warmup)
-        wu = np.flatnonzero(tv - tv[0] < warmup)
-        if wu.size < 20:  # no warm-up: the first 5 % give the validation recording's sensor zero
-            k = max(20, int(round(0.05 * tv.size)))
-            wu, lv = np.arange(k), lv[lv >= k]
+        nv = tv.size
+        off = np.zeros(nv, bool)
+        off[tv - tv[0] < warmup] = True
+        length = max(4, int(round(0.02 * nv)))
+        for b in range(5):
+            start = int(round((b + 0.5) * nv / 5 - length / 2))
+            off[max(0, start) : start + length] = True
+        lv = np.flatnonzero(~off & (tv - tv[0] >= warmup))
         if lv.size < MIN_SAMPLES // 2:
             raise DiagnosisError(f"the validation recording leaves {lv.size} report samples: too few")
-        roles.report_validate, roles.offset_validate = lv, wu
+        roles.report_validate, roles.offset_validate = lv, np.flatnonzero(off & (tv - tv[0] >= warmup))
     return roles

@@ -95,7 +95,7 @@ def search(
         for name, f in pool.items():
             if current is not base:
                 try:
-                    f = prob.fit(current.names | {name}, fitrows, current.theta, hint)
+                    f = prob.fit(current.names | {name}, fitrows, current.theta, hint, start=fits[name].theta)
                 except (ValueError, np.linalg.LinAlgError, FloatingPointError):
                     continue
                 pool[name] = f

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 
 class AmplifierModel:
@@ -45,4 +46,35 @@ class AmplifierModel:
             v = np.clip(u, self.v_min, self.v_max)
             return np.round(v / self.q) * self.q if self.q > 0 else v
         self.v = 0.0 if not u.size else float(np.clip(u[0], self.v_min, self.v_max))
-        return np.array([self.step(x) for x in u])
+        out = np.empty(u.size)
+        self.v, clipped = _apply_kernel(
+            np.ascontiguousarray(u, float), self.v_min, self.v_max, self.q, self.max_step, self.a, self.v, out
+        )
+        self.clipped += clipped
+        return out
+
+
+@njit(cache=True, nogil=True)
+def _apply_kernel(u, v_min, v_max, q, max_step, a, v0, out):  # pragma: no cover - compiled
+    """``AmplifierModel.step`` over a record (the same arithmetic, compiled)."""
+    state = v0
+    clipped = 0
+    for k in range(u.shape[0]):
+        v = u[k]
+        if v > v_max:
+            v = v_max
+            clipped += 1
+        elif v < v_min:
+            v = v_min
+            clipped += 1
+        if q > 0:
+            v = np.round(v / q) * q
+        dv = v - state
+        if dv > max_step:
+            dv = max_step
+        elif dv < -max_step:
+            dv = -max_step
+        target = state + dv
+        state = target + a * (state - target) if a != 0.0 else target
+        out[k] = state
+    return state, clipped
