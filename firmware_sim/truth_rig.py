@@ -1,20 +1,27 @@
 """A "truth rig" for blind tests of the diagnosis: an actuator whose physics is written here
-independently of ``hil.effects`` and ``hil.hysteresis``, in other model forms, so that the
-diagnosis is never checked against its own candidate code with other numbers.
+independently of ``hil.effects`` and ``hil.hysteresis``, every effect in another form than the
+diagnosis candidate that should find it, so the diagnosis is never checked against its own code.
 
-Forms (against the diagnosis candidates in brackets):
-- ``weights``: the PI weights scaled per operator (candidate: the same PI, weights re-fitted);
-- ``creep``: a log-law creep ``gamma * sum_k dv_k log10(1 + (t - t_k) / tau0)``, by FFT convolution
-  (candidate: three first-order relaxation modes);
-- ``dynamics``: a continuous mass-spring-damper resonance in series with an amplifier pole,
-  simulated with ``scipy.signal.lsim`` (candidate: one bilinear second-order section);
-- ``delay``: a whole-sample transport delay by indexing (candidate: fractional delay by interpolation);
+Forms (the diagnosis candidate in brackets):
+- ``weights``: another PI model, twice as many operators at other thresholds, its weights bent
+  (candidate: the model's thresholds, weights re-fitted by bounded least squares);
+- ``creep``: a log-law creep ``gamma sum_k dv_k log10(1 + (t - t_k) / tau0)`` by FFT convolution,
+  or (odd seeds) a stretched-exponential relaxation with zero static gain, so fast moves fall short
+  and dwells creep back (candidate: six first-order relaxation modes, non-negative gains);
+- ``dynamics``: a lightly damped continuous resonance with an amplifier pole, ``scipy.signal.lsim``
+  (candidate: one bilinear second-order section);
+- ``delay``: a band-limited fractional delay by an FFT phase shift, from below one sample to several
+  (candidate: linear interpolation between samples);
 - ``drift``: an exponential thermal drift ``D (1 - exp(-t / tau_th))`` (candidate: a linear ramp);
-- ``rate_dependence``: thresholds that widen with the input rate, ``r_j + kappa |dv/dt|``
-  (candidate: a viscous term ``c du/dt`` added to the output);
-- ``asymmetry``: a quadratic output nonlinearity ``y + kappa y^2`` (candidate: ``a u^2``);
+- ``rate_dependence``: thresholds that widen with the logarithm of the smoothed rate, unbounded
+  (candidate: a Hill-law widening of the raw rate);
+- ``asymmetry``: a quadratic output nonlinearity ``y + kappa y^2`` (candidate: dead zones);
 - ``encoder_error``: sin/cos signals with offsets and a gain mismatch, interpolated by ``atan2``
-  (candidate: one sine per signal period).
+  (candidate: two harmonics of the signal period);
+- ``bandwidth``: an amplifier with two real poles, continuous (candidate: one discrete pole).
+
+Noise: white (``noise`` m rms) plus, for null cases, a coloured part (``coloured`` m rms, an AR(1)
+with a 0.3 s correlation time).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ TRUTH_EFFECTS = (
     "rate_dependence",
     "asymmetry",
     "encoder_error",
+    "bandwidth",
 )
 
 
@@ -85,41 +93,74 @@ def _plays(v, r, widen):
     return out
 
 
+def _fractional_delay(y: np.ndarray, d: float) -> np.ndarray:
+    """``y`` delayed by ``d`` samples, band-limited (FFT phase shift, the record padded by its ends)."""
+    pad = 64 + int(np.ceil(d))
+    z = np.concatenate([np.full(pad, y[0]), y, np.full(pad, y[-1])])
+    f = np.fft.rfftfreq(z.size)
+    out = np.fft.irfft(np.fft.rfft(z) * np.exp(-2j * np.pi * f * d), z.size)
+    return out[pad : pad + y.size]
+
+
 def truth_record(
-    model, effects: dict[str, float], *, duration: float = 20.0, seed: int = 0, noise: float = 1e-9
+    model,
+    effects: dict[str, float],
+    *,
+    duration: float = 20.0,
+    seed: int = 0,
+    noise: float = 1e-9,
+    coloured: float = 0.0,
+    traj_seed: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, u, y)`` of the truth rig with hidden ``effects`` ``{name: magnitude}`` (magnitude 0..1
-    scales each effect from barely visible to strong)."""
+    scales each effect from about the noise floor to strong). ``seed`` draws the effect's form and
+    the noise, ``traj_seed`` (default ``seed``) the trajectory, so a held-out recording of the same
+    rig can follow another trajectory."""
     rng = np.random.default_rng(1000 + seed)
     dt = 1e-3
-    t, u = excitation(duration, dt, seed, model.amplifier.v_max)
+    t, u = excitation(duration, dt, seed if traj_seed is None else traj_seed, model.amplifier.v_max)
     v = np.clip(u, model.amplifier.v_min, model.amplifier.v_max)
     r = np.asarray(model.thresholds, float)
     w = np.asarray(model.weights, float)
-    # the material responds to a smoothed rate (about 3 ms): no one-sample flips at reversals
+    if "bandwidth" in effects:
+        fc = 300.0 - 240.0 * effects["bandwidth"]  # Hz: the output stage's pole
+        p1, p2 = 2 * np.pi * fc, 2 * np.pi * 6 * fc  # and a faster one of the driver
+        _, v, _ = lsim(([p1 * p2], np.polymul([1.0, p1], [1.0, p2])), v - v[0], t)
+        v = v + np.clip(u[0], model.amplifier.v_min, model.amplifier.v_max)
+    # the material responds to a smoothed rate (about 3 ms)
     rate = lfilter([1 - np.exp(-dt / 3e-3)], [1, -np.exp(-dt / 3e-3)], np.gradient(v, dt))
+    widen = effects.get("rate_dependence", 0.0) * 0.8 * np.log1p(np.abs(rate) / 200.0)
     if "weights" in effects:
+        # another PI: operators half-way between the model's too, the weights bent along the loop
         m = effects["weights"]
-        w = w * (1 + m * rng.choice([-1, 1], w.size) * rng.uniform(0.5, 1.0, w.size) * 0.03)
-    # thresholds widen with rate, saturating: 4 V * magnitude at rates well above 500 V/s
-    widen = effects.get("rate_dependence", 0.0) * 4.0 * (1 - np.exp(-np.abs(rate) / 500.0))
-    y = _plays(v, r, widen) @ w
+        r2 = np.sort(np.concatenate([r, r[:-1] + np.diff(r) / 2, [r[-1] + (r[-1] - r[-2]) / 2]]))
+        w2 = np.interp(r2, r, w) * 0.5
+        bend = 1 + m * 0.06 * rng.choice([-1, 1]) * np.cos(np.pi * r2 / r2[-1] + rng.uniform(0, np.pi))
+        y = _plays(v, r2, widen) @ (w2 * bend)
+        y *= (w @ np.ones_like(w)) / (w2 @ np.ones_like(w2))
+    else:
+        y = _plays(v, r, widen) @ w
     if "creep" in effects:
-        gamma = effects["creep"] * 3e-10  # m/V per decade
-        dv = np.diff(v, prepend=0.0)
-        kernel = np.log10(1.0 + t / 0.01)
-        y = y + gamma * fftconvolve(dv, kernel)[: v.size]
+        dv = np.diff(v, prepend=v[0])
+        if seed % 2 == 0:  # log law: keeps growing
+            gamma = effects["creep"] * 3e-10  # m/V per decade
+            y = y + gamma * fftconvolve(dv, np.log10(1.0 + t / 0.01))[: v.size]
+        else:  # zero static gain: the model was identified on slow data
+            c = effects["creep"] * 8e-10  # m/V
+            relax = np.exp(-((t / 0.3) ** 0.6))
+            y = y - c * fftconvolve(dv, relax)[: v.size]
     if "asymmetry" in effects:
         y = y + effects["asymmetry"] * 5e2 * y * y  # 1/m: 50 nm at 10 um for magnitude 1
     if "dynamics" in effects:
-        fn = 250.0 - 150.0 * effects["dynamics"]  # Hz: a lower, more visible resonance when stronger
-        wn, z, pole = 2 * np.pi * fn, 0.08, 2 * np.pi * 2000.0
+        fn = 260.0 - 200.0 * effects["dynamics"]  # Hz: lower, more visible when stronger
+        wn, z, pole = 2 * np.pi * fn, 0.03 + 0.04 * rng.uniform(), 2 * np.pi * 2000.0
         num = [wn * wn * pole]
         den = np.polymul([1.0, 2 * z * wn, wn * wn], [1.0, pole])
-        _, y, _ = lsim((num, den), y, t, X0=None)
+        y0 = y[0]
+        _, y, _ = lsim((num, den), y - y0, t, X0=None)
+        y = y + y0
     if "delay" in effects:
-        d = max(1, int(round(2 + 10 * effects["delay"])))
-        y = np.concatenate([np.full(d, y[0]), y[:-d]])
+        y = _fractional_delay(y, 0.4 + 6.0 * effects["delay"] ** 1.5)
     if "drift" in effects:
         y = y + effects["drift"] * 60e-9 * (1 - np.exp(-t / 15.0))
     p = model.encoder.signal_period
@@ -128,9 +169,12 @@ def truth_record(
         th = 2 * np.pi * y / p
         s = (1 + 0.02 * m) * np.sin(th) + 0.1 * m
         c = np.cos(th) + 0.05 * m
-        # the interpolator's phase error, with the period count kept right
         err = np.angle(np.exp(1j * (np.arctan2(s, c) - th)))
         y = y + err * p / (2 * np.pi)
     y = y + noise * rng.standard_normal(y.size)
+    if coloured:
+        a = np.exp(-dt / 0.3)
+        e = lfilter([np.sqrt(1 - a * a)], [1, -a], rng.standard_normal(y.size))
+        y = y + coloured * e
     res = p / model.encoder.interpolation
     return t, u, np.round(y / res) * res

@@ -1,21 +1,29 @@
 #!/usr/bin/env python
-"""Blind proof of the sim-to-real diagnosis on withheld effects, and its speed.
+"""Benchmark v2 of the sim-to-real diagnosis: blind, on held-out recordings of other trajectories.
 
-Recordings come from the truth rig (``firmware_sim.truth_rig``: independent implementations and
-other model forms than the diagnosis candidates) with one hidden effect at a time (several
-magnitudes and seeds), pairs of effects, and null cases with none. Each is diagnosed blind against
-the nominal model; printed: the confusion matrix, the attribution accuracy, the false-alarm rate on
-the null cases, the median held-out shrink, and the time to diagnose a 40 s recording at 1 kHz.
+Recordings come from the truth rig (``firmware_sim.truth_rig``: independent code, every effect in
+another form than its candidate). Each case is a fit recording and a validation recording of the
+*same rig* driven along a *different trajectory*; the diagnosis fits and chooses on the first and
+reports on the second (``diagnose(rec, model, validate)``, as ``hil diagnose --validate``). Cases:
+every effect alone at magnitudes from about the noise floor to strong, pairs, and null cases (white
+noise, coloured noise, a small weight error). Scoring: a single is right when its effect is the
+verdict; a pair when both are found; a spurious effect is any accepted effect not hidden
+("weights" counts as spurious only where no weight error and no creep was hidden: a creep with
+zero static gain is a weight error at low rates); precision and recall per effect; shrink on the
+report recording only. Printed: the confusion matrix, and with ``--json`` everything as JSON.
 
-Goals (issue 6): at least 90 % correct attribution, no false alarm on null cases, median held-out
-shrink at least 70 %, a 40 s recording at 1 kHz within 60 s.
+Goals (issue 9): singles right >= 95 %, pairs both found >= 90 %, a spurious effect in <= 5 % of
+cases, no effect on any null case, median report shrink >= 80 %, a 40 s recording at 1 kHz
+diagnosed in <= 30 s.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -24,112 +32,163 @@ from hil.diagnose import diagnose
 from hil.model import load_model
 from hil.recording import Recording
 
-PAIRS = [("creep", "delay"), ("weights", "drift"), ("dynamics", "encoder_error"), ("asymmetry", "creep")]
+PAIRS = [
+    ("creep", "delay"),
+    ("weights", "drift"),
+    ("dynamics", "encoder_error"),
+    ("asymmetry", "creep"),
+    ("dynamics", "drift"),
+    ("rate_dependence", "delay"),
+]
+NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"weight_error": 1})]
 
 
 def cases(magnitudes, seeds, null_seeds):
     for eff in TRUTH_EFFECTS:
         for m in magnitudes:
             for s in seeds:
-                yield "single", {eff: m}, s
+                yield "single", {eff: m}, s, {}
     for a, b in PAIRS:
         for s in seeds:
-            yield "pair", {a: 0.7, b: 0.7}, s
-    for s in null_seeds:
-        yield "null", {}, 100 + s
+            yield "pair", {a: 0.7, b: 0.7}, s, {}
+    for name, opts in NULLS:
+        for s in null_seeds:
+            yield f"null: {name}", {}, 100 + s, opts
+
+
+def _rec(model, effects, seed, traj, duration, opts):
+    eff = dict(effects)
+    if opts.get("weight_error"):
+        eff["weights"] = 0.05  # a 0.3 % bend: below what matters
+    t, u, y = truth_record(
+        model, eff, duration=duration, seed=seed, traj_seed=traj, coloured=opts.get("coloured", 0.0)
+    )
+    return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
+
+
+def run_case(args):
+    kind, effects, seed, opts, duration = args
+    model = load_model()
+    fit = _rec(model, effects, seed, seed, duration, opts)
+    val = _rec(model, effects, seed, seed + 500, duration, opts)
+    t0 = time.process_time()
+    d = diagnose(fit, model, val)
+    hf = d.how_far
+    return {
+        "kind": kind,
+        "hidden": effects,
+        "seed": seed,
+        "verdict": d.verdict,
+        "effects": d.effects,
+        "shrink": hf["shrink"],
+        "rms_before": hf["rms_before"],
+        "rms_after": hf["rms_after"],
+        "noise_floor": hf["noise_floor"],
+        "cpu_s": time.process_time() - t0,
+    }
+
+
+def _spurious(row) -> list[str]:
+    hidden = set(row["hidden"])
+    allowed = hidden | ({"weights"} if hidden & {"weights", "creep"} else set())
+    return [e for e in row["effects"] if e not in allowed]
 
 
 def main() -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=20.0, help="length of each recording [s]")
-    ap.add_argument("--magnitudes", default="0.3,0.6,1.0")
+    ap.add_argument("--duration", type=float, default=12.0, help="length of each recording [s]")
+    ap.add_argument("--magnitudes", default="0.15,0.4,1.0")
     ap.add_argument("--seeds", type=int, default=2)
-    ap.add_argument("--null-seeds", type=int, default=8)
+    ap.add_argument("--null-seeds", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    model = load_model()
     mags = [float(x) for x in a.magnitudes.split(",")]
-    labels = [*TRUTH_EFFECTS, "none"]
-    verdicts = [*labels, "unexplained"]
-    confusion = {t: dict.fromkeys(verdicts, 0) for t in labels}
-    rows, shrinks = [], []
-    correct = total = false_alarms = pair_ok = pair_total = 0
+    todo = [(*c, a.duration) for c in cases(mags, range(a.seeds), range(a.null_seeds))]
     t_all = time.perf_counter()
-    for kind, effects, seed in cases(mags, range(a.seeds), range(a.null_seeds)):
-        t, u, y = truth_record(model, effects, duration=a.duration, seed=seed)
-        d = diagnose(Recording({"t": t, "u": u, "y": y}, {}, "truth rig"), model)
-        hf = d["how_far"]
-        row = {
-            "kind": kind,
-            "hidden": effects,
-            "seed": seed,
-            "verdict": d["verdict"],
-            "effects": d["effects"],
-            "shrink": hf["shrink"],
-            "rms_before": hf["rms_before"],
-            "rms_after": hf["rms_after"],
-            "noise_floor": hf["noise_floor"],
-        }
-        if kind == "single":
-            (truth,) = effects
-            confusion[truth][d["verdict"]] += 1
-            ok = d["verdict"] == truth
-            shrinks.append(hf["shrink"])
-        elif kind == "pair":
-            ok = set(effects) <= set(d["effects"])
-            pair_total += 1
-            pair_ok += ok
-            shrinks.append(hf["shrink"])
-        else:
-            confusion["none"][d["verdict"]] += 1
-            ok = d["verdict"] == "none" and not d["effects"]
-            false_alarms += not ok
-        row["correct"] = bool(ok)
-        correct += ok
-        total += 1
-        rows.append(row)
+    with ProcessPoolExecutor(a.workers) as ex:
+        rows = list(ex.map(run_case, todo))
     elapsed = time.perf_counter() - t_all
-    # speed: a 40 s recording at 1 kHz, all candidates
-    t, u, y = truth_record(model, {"creep": 0.6, "delay": 0.6}, duration=40.0, seed=5)
+    labels = list(TRUTH_EFFECTS)
+    verdicts = [*labels, "none", "unexplained"]
+    confusion = {t: dict.fromkeys(verdicts, 0) for t in [*labels, "none"]}
+    singles = [r for r in rows if r["kind"] == "single"]
+    pairs = [r for r in rows if r["kind"] == "pair"]
+    nulls = [r for r in rows if r["kind"].startswith("null")]
+    for r in singles:
+        (truth,) = r["hidden"]
+        confusion[truth][r["verdict"]] += 1
+        r["correct"] = r["verdict"] == truth
+    for r in pairs:
+        r["correct"] = set(r["hidden"]) <= set(r["effects"])
+    for r in nulls:
+        confusion["none"][r["verdict"]] += 1
+        r["correct"] = not [e for e in r["effects"] if e != "weights" or r["kind"] != "null: weight error"]
+    for r in rows:
+        r["spurious"] = (
+            _spurious(r)
+            if not r["kind"].startswith("null")
+            else [e for e in r["effects"] if not (e == "weights" and r["kind"] == "null: weight error")]
+        )
+    per_effect = {}
+    for e in labels:
+        tp = sum(1 for r in rows if e in r["hidden"] and e in r["effects"])
+        fn = sum(1 for r in rows if e in r["hidden"] and e not in r["effects"])
+        fp = sum(1 for r in rows if e in r["spurious"])
+        per_effect[e] = {
+            "precision": tp / (tp + fp) if tp + fp else None,
+            "recall": tp / (tp + fn) if tp + fn else None,
+        }
+    shrinks = [r["shrink"] for r in singles + pairs]
+    # speed: a 40 s recording at 1 kHz, validated on another 40 s trajectory
+    model = load_model()
+    fit = _rec(model, {"creep": 0.6, "delay": 0.6}, 5, 5, 40.0, {})
+    val = _rec(model, {"creep": 0.6, "delay": 0.6}, 5, 505, 40.0, {})
     t0 = time.perf_counter()
-    diagnose(Recording({"t": t, "u": u, "y": y}, {}, "truth rig 40 s"), model)
+    diagnose(fit, model, val)
     t40 = time.perf_counter() - t0
-    n_null = a.null_seeds
+    n_spurious = sum(1 for r in rows if r["spurious"])
     out = {
-        "cases": total,
-        "attribution_accuracy": correct / total,
-        "single_accuracy": sum(confusion[e][e] for e in TRUTH_EFFECTS)
-        / (len(TRUTH_EFFECTS) * len(mags) * a.seeds),
-        "pair_accuracy": pair_ok / pair_total if pair_total else None,
-        "false_alarm_rate": false_alarms / n_null if n_null else None,
-        "median_heldout_shrink": float(np.median(shrinks)),
+        "cases": len(rows),
+        "single_accuracy": float(np.mean([r["correct"] for r in singles])),
+        "pair_both_found": float(np.mean([r["correct"] for r in pairs])) if pairs else None,
+        "spurious_case_rate": n_spurious / len(rows),
+        "null_cases_with_an_effect": sum(1 for r in nulls if not r["correct"]),
+        "null_cases": len(nulls),
+        "median_report_shrink": float(np.median(shrinks)),
+        "per_effect": per_effect,
         "confusion": confusion,
         "diagnose_40s_1kHz_s": t40,
-        "mean_case_s": elapsed / total,
-        "goals": {
-            "accuracy>=0.9": correct / total >= 0.9,
-            "no_false_alarm": false_alarms == 0,
-            "median_shrink>=0.7": float(np.median(shrinks)) >= 0.7,
-            "40s_recording<=60s": t40 <= 60,
-        },
+        "mean_case_cpu_s": float(np.mean([r["cpu_s"] for r in rows])),
+        "elapsed_s": elapsed,
         "rows": rows,
+    }
+    out["goals"] = {
+        "singles>=0.95": out["single_accuracy"] >= 0.95,
+        "pairs>=0.90": (out["pair_both_found"] or 0) >= 0.90,
+        "spurious<=0.05": out["spurious_case_rate"] <= 0.05,
+        "no_effect_on_null": out["null_cases_with_an_effect"] == 0,
+        "median_shrink>=0.8": out["median_report_shrink"] >= 0.8,
+        "40s_recording<=30s": t40 <= 30,
     }
     if a.json:
         print(json.dumps(out, indent=2))
     else:
         print(
-            f"{total} cases: accuracy {out['attribution_accuracy']:.1%} (single "
-            f"{out['single_accuracy']:.1%}, pairs {out['pair_accuracy']:.1%}), false alarms "
-            f"{false_alarms}/{n_null}, median held-out shrink {out['median_heldout_shrink']:.1%}, "
-            f"40 s recording in {t40:.1f} s"
+            f"{len(rows)} cases: singles {out['single_accuracy']:.1%}, pairs both found "
+            f"{out['pair_both_found']:.1%}, spurious effect in {out['spurious_case_rate']:.1%} of cases, "
+            f"null cases with an effect {out['null_cases_with_an_effect']}/{len(nulls)}, median report "
+            f"shrink {out['median_report_shrink']:.1%}, 40 s recording in {t40:.1f} s"
         )
-        print("confusion (rows: hidden, columns: verdict)")
-        print(" " * 16 + " ".join(f"{v[:7]:>7s}" for v in verdicts))
-        for tr in labels:
-            print(f"{tr:16s}" + " ".join(f"{confusion[tr][v]:7d}" for v in verdicts))
-        for r in rows:
-            if not r["correct"]:
-                print("  missed:", r["hidden"], "seed", r["seed"], "->", r["verdict"], r["effects"])
+    print("confusion (rows: hidden, columns: verdict)", file=__import__("sys").stderr)
+    w = 8
+    lines = [" " * 16 + " ".join(f"{v[:w]:>{w}s}" for v in verdicts)]
+    for tr in confusion:
+        lines.append(f"{tr:16s}" + " ".join(f"{confusion[tr][v]:{w}d}" for v in verdicts))
+    for r in rows:
+        if not r["correct"] or r["spurious"]:
+            lines.append(f"  {r['kind']}: {r['hidden']} seed {r['seed']} -> {r['verdict']} {r['effects']}")
+    print("\n".join(lines), file=__import__("sys").stderr)
     return out
 
 

@@ -2,9 +2,9 @@
 
 Every candidate is a re-identification: the PI weights and the effect fitted jointly (``fit.py``).
 ``weights`` alone is the base every effect must beat: an effect is accepted only when, added to the
-set already in, it lowers the RMS on the select samples by ``min_shrink`` or more *and* improves the
-Bayesian information criterion on the fit samples (counted with the effective number of independent
-samples of the autocorrelated residual). Effects are added greedily while one pays. Whether the
+set already in, it lowers the RMS on the select samples by ``min_shrink`` or more (and in at least
+three of every four select blocks) *and* improves the Bayesian information criterion on the fit
+samples (counted with the effective number of independent samples of the autocorrelated residual). Effects are added greedily while one pays. Whether the
 weights themselves needed a refit is then asked the same way (the final set with the nominal
 weights against it with refitted ones).
 """
@@ -57,10 +57,17 @@ def search(
         s2 = float(r @ r) / r.size + 1e-300
         return n_eff * math.log(s2) + (f.n_params + 1) * math.log(n_eff)
 
+    cut = np.flatnonzero(np.diff(sel) > 1)
+    blocks = np.split(sel, cut + 1)
+
+    def blocks_paying(f: Fit, parent: Fit) -> int:
+        return sum(1 for b in blocks if rms(y[b] - f.pred[b]) < rms(y[b] - parent.pred[b]))
+
     def row(f: Fit, parent: Fit, name: str) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         d_bic = bic(f) - bic(parent)
+        paying = blocks_paying(f, parent)
         return {
             "effect": name,
             "params": f.params(name),
@@ -69,7 +76,8 @@ def search(
             "shrink": shrink,
             "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
-            "accepted": bool(shrink >= min_shrink and d_bic < 0),
+            "select_blocks_paying": f"{paying}/{len(blocks)}",
+            "accepted": bool(shrink >= min_shrink and d_bic < 0 and paying >= math.ceil(0.75 * len(blocks))),
         }
 
     nominal = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), fitrows)
