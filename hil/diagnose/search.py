@@ -4,9 +4,9 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
 ``weights`` alone is the base every effect must beat: an effect is accepted only when, added to the
 set already in, it lowers the RMS on the select samples by ``min_shrink`` or more (and in at least
 three of every four select blocks) *and* improves the Bayesian information criterion on the fit
-samples (counted with the effective number of independent samples of the autocorrelated residual). Effects are added greedily while one pays. Whether the
-weights themselves needed a refit is then asked the same way (the final set with the nominal
-weights against it with refitted ones).
+samples (counted with the effective number of independent samples of the autocorrelated residual).
+Effects are added greedily while one pays. Whether the weights themselves needed a refit is then
+asked the same way (the final set with the nominal weights against it with refitted ones).
 """
 
 from __future__ import annotations
