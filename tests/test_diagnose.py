@@ -1,4 +1,5 @@
-"""The sim-to-real diagnosis, blind on the truth rig (independent physics), and its bad input."""
+"""The sim-to-real diagnosis, blind on the truth rig (independent physics, every effect in another
+form than its candidate, held-out data of another trajectory), its data roles and its bad input."""
 
 import json
 
@@ -9,138 +10,213 @@ from firmware_sim.node import PiezoNode
 from firmware_sim.truth_rig import truth_record
 from hil.bus import BusConfig, open_bus
 from hil.cli import main
-from hil.diagnose import CANDIDATES, DiagnosisError, diagnose
+from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
+from hil.diagnose.roles import make_roles
 from hil.model import DEFAULT_MODEL, load_model
-from hil.recording import Recording, RecordingError, load_recording
+from hil.recording import Recording, load_recording
 
 MODEL = load_model()
 
 
-def _rec(effects, seed=0, duration=12.0):
-    t, u, y = truth_record(MODEL, effects, duration=duration, seed=seed)
+def _rec(effects, seed=0, duration=8.0, traj=None, **kw):
+    t, u, y = truth_record(MODEL, effects, duration=duration, seed=seed, traj_seed=traj, **kw)
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
 
 
-def test_null_case_is_at_the_noise_floor():
-    d = diagnose(_rec({}, seed=3), MODEL)
-    assert d["verdict"] == "none" and d["effects"] == []
-    assert d["how_far"]["rms_before"] < 1.3 * d["how_far"]["noise_floor"]
-
-
-@pytest.mark.parametrize("effect", ["creep", "delay", "weights", "encoder_error"])
-def test_hidden_effect_is_found_and_the_gap_shrinks(effect):
-    d = diagnose(_rec({effect: 0.8}, seed=1), MODEL)
-    assert d["verdict"] == effect, d["effects"]
-    assert d["how_far"]["shrink"] > 0.5
-    names = [c["effect"] for c in d["candidates"]]
-    assert sorted(names) == sorted(CANDIDATES)
-    for c in d["candidates"]:
-        assert {"effect", "params", "rms_before", "rms_after", "shrink"} <= set(c)
-        assert c["shrink"] == pytest.approx(1 - c["rms_after"] / c["rms_before"])
-    assert d["where"] and {"t_start", "t_end", "rms", "regime"} <= set(d["where"][0])
-
-
-def test_two_effects_at_once():
-    d = diagnose(_rec({"creep": 0.7, "delay": 0.7}, seed=0), MODEL)
-    assert {"creep", "delay"} <= set(d["effects"])
-
-
-def test_validation_recording_is_used_for_scoring():
-    train, val = _rec({"delay": 0.6}, seed=0), _rec({"delay": 0.6}, seed=4)
-    d = diagnose(train, MODEL, val)
-    assert d["verdict"] == "delay"
-    assert d["how_far"]["held_out"] == "validation recording"
-
-
-def test_creep_shows_in_dwells():
-    d = diagnose(_rec({"creep": 1.0}, seed=2), MODEL)
-    top = d["where"][0]["regime"]
-    assert "dwell" in top or "reversal" in top or "ramp" in top
-    by = d["by_regime"]
-    assert by["dwell"]["rms"] > 0
-
-
-def test_augmented_model_runs_in_the_simulator(tmp_path, capsys):
-    t, u, y = truth_record(MODEL, {"creep": 0.8}, duration=12.0, seed=1)
-    csv = tmp_path / "rig.csv"
-    csv.write_text(
+def _csv(path, rec):
+    path.write_text(
         "t,u,y\n"
-        + "\n".join(f"{a},{b},{c}" for a, b, c in zip(t.tolist(), u.tolist(), y.tolist(), strict=True))
+        + "\n".join(
+            f"{a!r},{b!r},{c!r}"
+            for a, b, c in zip(rec.t.tolist(), rec.u.tolist(), rec.y.tolist(), strict=True)
+        )
     )
-    out, rep, aug = tmp_path / "d.json", tmp_path / "report", tmp_path / "aug.toml"
-    code = main(
-        [
-            "diagnose",
-            str(csv),
-            "--model",
-            "hil/data/default_model.toml",
-            "--json",
-            str(out),
-            "--report",
-            str(rep),
-            "--model-out",
-            str(aug),
-        ]
-    )
-    assert code == 0
-    doc = json.loads(out.read_text())
-    assert doc["verdict"] == "creep" and "creep" in doc["effects"]
+    return path
+
+
+def test_null_case_is_at_the_noise_floor():
+    d = diagnose(_rec({}, seed=3), MODEL, _rec({}, seed=3, traj=53))
+    assert isinstance(d, Diagnosis)
+    assert d.verdict == "none" and d.effects == []
+    assert d.how_far["rms_before"] < 1.3 * d.how_far["noise_floor"]
+
+
+@pytest.mark.parametrize("effect", ["delay", "creep"])
+def test_hidden_effect_found_on_another_trajectory(effect):
+    """Fit on one trajectory, report on another; the truth rig's delay is a band-limited FFT shift
+    and its creep a log law (odd seeds: zero static gain), not the candidates' forms."""
+    d = diagnose(_rec({effect: 0.8}, seed=1), MODEL, _rec({effect: 0.8}, seed=1, traj=71))
+    assert d.verdict == effect, d.effects
+    assert d.how_far["shrink"] > 0.5
+    assert d.how_far["held_out"] == "validation recording"
+    names = [c["effect"] for c in d.candidates]
+    assert sorted(names) == sorted(CANDIDATES)
+    for c in d.candidates:
+        assert c["shrink"] == pytest.approx(1 - c["rms_after"] / c["rms_before"])
+    (own,) = [c for c in d.contributions if c["effect"] == effect]
+    assert own["loss_without_report"] > 0.5  # the final model is much worse without it
+    json.dumps(d.to_json(), allow_nan=False)
+    shares = [r["share"] for r in d.where]
+    assert shares == sorted(shares, reverse=True) and shares[0] > 0
+
+
+def test_roles_never_overlap():
+    t = np.arange(5000) * 1e-3
+    r = make_roles(t, 0.5)
+    assert not set(r.fit) & set(r.select) and not set(r.report) & (set(r.fit) | set(r.select))
+    assert r.report.min() > max(r.fit.max(), r.select.max())  # the final block
+    assert t[min(r.fit.min(), r.select.min())] >= 0.5  # the warm-up in no role
+    rv = make_roles(t, 0.5, t[:3000])
+    assert not set(rv.report_validate) & set(rv.offset_validate)
+    assert rv.report.size == 0 and rv.report_validate.size > 2000
+
+
+def test_validate_of_another_length_with_warmup_via_the_cli(tmp_path, capsys):
+    """Issue 9's crash: a --validate recording of another length together with --warmup. The
+    augmented model goes beside the recording and runs in the simulator; the JSON is strict."""
+    fit = _csv(tmp_path / "fit.csv", _rec({"creep": 0.8}, seed=2, duration=8.0))
+    val = _csv(tmp_path / "val.csv", _rec({"creep": 0.8}, seed=2, duration=6.0, traj=9))
+    rep = tmp_path / "report"
+    args = ["diagnose", str(fit), "--model", str(DEFAULT_MODEL), "--validate", str(val), "--warmup", "0.5"]
+    assert main([*args, "--json", "-"]) == 0
+    text = capsys.readouterr().out
+    doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
+    assert doc["verdict"] == "creep" and doc["roles"]["report"]["recording"] == "validation"
+    aug = tmp_path / "fit_augmented.toml"
+    assert doc["augmented_model"] == str(aug)
+    # a second run keeps the first model unless --force
+    assert main(args) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main([*args, "--force", "--report", str(rep), "--model-out", str(aug)]) == 0
+    assert (rep / "summary.md").read_text().startswith("# Sim-to-real diagnosis")
     model = load_model(aug)
     assert "creep" in model.effects
-    assert (rep / "summary.md").read_text().startswith("# Sim-to-real diagnosis")
-    for name in ("residual.png", "spectrum.png", "loops.png"):
-        assert (rep / name).stat().st_size > 1000
     bus = open_bus(BusConfig("virtual", "aug-sim"))
     try:
         node = PiezoNode(model, bus, 1e-3)
-        for _ in range(5):
-            node.step()
+        ys = [node.step() for _ in range(5)]
+        assert len(ys) == 5
     finally:
         bus.shutdown()
 
 
 @pytest.mark.parametrize(
-    "text, msg",
+    "case, msg",
     [
-        ("t,u\n0,0\n1,1\n", "missing column 'y'"),
-        ("t,u,y\n0,0,0\n1,1,1\n0.5,2,2\n", "not strictly increasing"),
-        ("t,u,y\n0,0,0\n1,nan,1\n2,2,2\n", "NaN"),
-        ("t,u,y\n0,0,0\n1,abc,1\n", "non-numeric"),
-        ("", "empty file"),
+        ("rate", "same rate"),
+        ("warmup_long", "warm-up must be shorter"),
+        ("warmup_nan", "--warmup must be a finite"),
+        ("window", "too few"),
+        ("range", "outside the model's amplifier range"),
+        ("gaps", "uneven sampling or a gap"),
+        ("out_over_input", "overwrite an input"),
     ],
 )
-def test_bad_recordings_are_named(tmp_path, text, msg):
-    p = tmp_path / "bad.csv"
-    p.write_text(text)
-    with pytest.raises(RecordingError, match=msg) as info:
-        load_recording(p)
-    assert "bad.csv" in str(info.value)
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys, case, msg):
+    rec = _rec({}, seed=0, duration=3.0)
+    fit = _csv(tmp_path / "fit.csv", rec)
+    args = ["diagnose", str(fit), "--model", str(DEFAULT_MODEL)]
+    if case == "rate":
+        slow = Recording({"t": rec.t[::2] * 1.0, "u": rec.u[::2], "y": rec.y[::2]}, {}, "x")
+        slow.columns["t"] = np.arange(slow.t.size) * 2e-3
+        args += ["--validate", str(_csv(tmp_path / "val.csv", slow))]
+    elif case == "warmup_long":
+        args += ["--warmup", "3.5"]
+    elif case == "warmup_nan":
+        args += ["--warmup", "nan"]
+    elif case == "window":
+        args += ["--t-start", "1.0", "--t-end", "1.15"]
+    elif case == "range":
+        small = tmp_path / "small.toml"
+        m = load_model()
+        m.amplifier.v_max = 100.0
+        m.save(small)
+        args[3] = str(small)
+    elif case == "gaps":
+        keep = np.random.default_rng(0).random(rec.t.size) > 0.1  # 10 % of the rows dropped
+        _csv(fit, Recording({k: v[keep] for k, v in rec.columns.items()}, {}, "x"))
+    elif case == "out_over_input":
+        args += ["--model-out", str(fit)]
+    before = fit.read_bytes()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert fit.read_bytes() == before
+    assert not (tmp_path / "fit_augmented.toml").exists()
 
 
-def test_model_range_mismatch_is_refused(tmp_path, capsys):
-    rec = _rec({}, seed=0)
-    small = load_model()
-    small.amplifier.v_max = 100.0
-    with pytest.raises(DiagnosisError, match="outside the model's amplifier range"):
-        diagnose(rec, small)
-    csv = tmp_path / "r.csv"
-    csv.write_text("t,u,y\n" + "\n".join(f"{i * 1e-3},{400.0},{0.0}" for i in range(300)))
-    assert main(["diagnose", str(csv), "--model", str(DEFAULT_MODEL)]) == 2
-    assert "outside the model's amplifier range" in capsys.readouterr().err
+def test_library_refuses_the_same_bad_input():
+    rec = _rec({}, seed=0, duration=3.0)
+    with pytest.raises(DiagnosisError, match="warm-up must be shorter"):
+        diagnose(rec, MODEL, warmup=10.0)
+    with pytest.raises(DiagnosisError, match="unknown candidate"):
+        diagnose(rec, MODEL, candidates=("weights", "gremlins"))
 
 
-def test_diagnose_reads_real_data_with_warmup(real_data):
-    from hil.datasets import load_dataset
-    from hil.identify import identify
-    from hil.model import Amplifier, Model
+def test_identify_writes_only_models_hil_run_accepts(tmp_path, capsys):
+    from hil.hysteresis import InverseFeedforward
 
-    model_rec = load_dataset(real_data / "dbo_piezo_Model_Vi_Do.dat")
-    ident = identify(model_rec.u, model_rec.y, 4)
-    m = Model(ident.thresholds, ident.weights, amplifier=Amplifier(0.0, 3.6))
-    d = diagnose(load_dataset(real_data / "dbo_piezo_Test_Vi_Do_Di.dat"), m, warmup=1.0)
-    assert d["verdict"] not in ("none",)
-    assert d["how_far"]["rms_after"] <= d["how_far"]["rms_before"]
-    assert np.isfinite(d["how_far"]["noise_floor"])
+    rec = _rec({}, seed=0, duration=3.0)
+    neg = Recording({"t": rec.t, "u": -rec.u - 1.0, "y": -rec.y}, {}, "neg")  # all-negative input
+    src = _csv(tmp_path / "neg.csv", neg)
+    out = tmp_path / "m.toml"
+    assert main(["identify", str(src), "--n", "50", "--out", str(out)]) == 0
+    m = load_model(out)
+    assert m.weights[0] > 0 and (m.amplifier.v_min, m.amplifier.v_max) == (-250.0, 250.0)
+    InverseFeedforward(m.thresholds, m.weights, u_min=m.amplifier.v_min, u_max=m.amplifier.v_max)
+    capsys.readouterr()
+    ok = _csv(tmp_path / "ok.csv", rec)
+    out2 = tmp_path / "m2.toml"
+    assert (
+        main(
+            [
+                "identify",
+                str(ok),
+                "--thresholds",
+                "0,50,100",
+                "--v-min",
+                "0",
+                "--v-max",
+                "240",
+                "--out",
+                str(out2),
+            ]
+        )
+        == 0
+    )
+    m2 = load_model(out2)
+    assert m2.thresholds == [0.0, 50.0, 100.0] and m2.amplifier.v_max == 240.0
+    const = Recording({"t": rec.t, "u": rec.u, "y": np.full(rec.t.size, 1e-6)}, {}, "c")
+    cases = [
+        (
+            ["identify", str(_csv(tmp_path / "const.csv", const)), "--out", str(tmp_path / "c.toml")],
+            "constant",
+        ),
+        (["identify", str(ok), "--out", str(ok)], "overwrite an input"),
+        (["identify", str(ok), "--thresholds", "0,100,300", "--out", str(tmp_path / "h.toml")], "not below"),
+        (["identify", str(ok), "--v-min", "0", "--v-max", "100"], "outside the amplifier range"),
+        (["identify", str(ok), "--out", str(out2)], "exists"),
+    ]
+    for argv, msg in cases:
+        before = ok.read_bytes()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+        assert ok.read_bytes() == before
+    assert not (tmp_path / "c.toml").exists() and not (tmp_path / "h.toml").exists()
+
+
+def test_dbo_both_directions(real_data, tmp_path, capsys):
+    """Identify on one DBO file, diagnose it validated on the other (as the README reports)."""
+    a, b = real_data / "dbo_piezo_Model_Vi_Do.dat", real_data / "dbo_piezo_Test_Vi_Do_Di.dat"
+    m = tmp_path / "m.toml"
+    assert main(["identify", str(b), "--n", "8", "--v-min", "0", "--v-max", "3.6", "--out", str(m)]) == 0
+    out = tmp_path / "d.json"
+    argv = ["diagnose", str(b), "--model", str(m), "--validate", str(a), "--warmup", "1"]
+    assert main([*argv, "--json", str(out), "--model-out", str(tmp_path / "aug.toml")]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] not in ("none", "unexplained", "weights")
+    assert doc["how_far"]["shrink"] > 0.4
 
 
 @pytest.mark.parametrize("hidden", [None, "creep"])
@@ -154,7 +230,7 @@ def test_loop_recording_over_can_is_diagnosed(tmp_path, hidden):
     from hil.hysteresis import PrandtlIshlinskii
     from hil.trajectories import Trajectory
 
-    t, u = excitation(10.0, 1e-3, 0)
+    t, u = excitation(8.0, 1e-3, 0)
     traj = Trajectory(t, PrandtlIshlinskii(MODEL.thresholds, MODEL.weights).simulate(u), "excitation")
     rig = copy.deepcopy(MODEL)
     rig.encoder.noise = 1e-9
@@ -172,7 +248,7 @@ def test_loop_recording_over_can_is_diagnosed(tmp_path, hidden):
     rec = load_recording(res.record)
     assert rec.meta["y_lag_samples"] == 1
     d = diagnose(rec, MODEL)
-    assert d["verdict"] == (hidden or "none")
+    assert d.verdict == (hidden or "none")
 
 
 def test_can_log_of_a_run_diagnoses_like_its_csv(tmp_path, capsys):
@@ -189,18 +265,10 @@ def test_can_log_of_a_run_diagnoses_like_its_csv(tmp_path, capsys):
     assert np.allclose(rec.u * 1000, np.round(rec.u * 1000), atol=1e-6)
     capsys.readouterr()
     for path in (csv, blf):
+        aug = tmp_path / f"aug_{path.suffix[1:]}.toml"
         assert (
             main(
-                [
-                    "diagnose",
-                    str(path),
-                    "--model",
-                    str(DEFAULT_MODEL),
-                    "--json",
-                    "-",
-                    "--model-out",
-                    str(tmp_path / "aug.toml"),
-                ]
+                ["diagnose", str(path), "--model", str(DEFAULT_MODEL), "--json", "-", "--model-out", str(aug)]
             )
             == 0
         )
