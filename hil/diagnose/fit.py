@@ -45,6 +45,7 @@ EFFECT_CANDIDATES = (
 CANDIDATES = ("weights", *EFFECT_CANDIDATES)
 NONLINEAR = ("dynamics", "delay", "rate_dependence", "bandwidth")
 N_CREEP = 6  # relaxation times of the creep basis
+RIDGE = 1e-3  # pull of the weights towards the model's, relative to their columns' energy
 
 
 class Chain:
@@ -258,16 +259,24 @@ class Problem:
             if g == "creep":  # creep relaxes towards the input: non-negative gains on every mode
                 lb[i0 : i0 + k] = 0.0
             i0 += k
-        # the normal equations' Cholesky factor R: |A x - y|^2 = |R x - c|^2 + (|y|^2 - |c|^2)
-        G = As.T @ As
-        G[np.diag_indices_from(G)] += 1e-10 * np.trace(G)
-        R = np.linalg.cholesky(G).T
-        c = np.linalg.solve(R.T, As.T @ yt)
+        # the normal equations with a light ridge pulling the weights towards the model's (a weight
+        # the fit data hardly excite stays where it was); their Cholesky factor R turns the bounded
+        # problem into a small one: |R x - c|^2
+        H = As.T @ As
+        g = As.T @ yt
+        Hr = H.copy()
+        gr = g.copy()
+        if free_w:
+            k = P.shape[1]
+            Hr[np.arange(k), np.arange(k)] += RIDGE
+            gr[:k] += RIDGE * self.w0 * scale[:k]
+        Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
+        R = np.linalg.cholesky(Hr).T
+        c = np.linalg.solve(R.T, gr)
         x = np.linalg.solve(R, c)
         if np.any(x < lb):
             x = lsq_linear(R, c, bounds=(lb, np.inf), method="bvls").x
-        rc = R @ x - c
-        sse = float(yt @ yt - c @ c + rc @ rc)
+        sse = float(yt @ yt - 2 * x @ g + x @ H @ x)
         sol = x / scale
         # the effect objects from the coefficients
         i = 0

@@ -60,14 +60,18 @@ def search(
     cut = np.flatnonzero(np.diff(sel) > 1)
     blocks = np.split(sel, cut + 1)
 
-    def blocks_paying(f: Fit, parent: Fit) -> int:
-        return sum(1 for b in blocks if rms(y[b] - f.pred[b]) < rms(y[b] - parent.pred[b]))
+    def blocks_paying(f: Fit, parent: Fit) -> tuple[int, int]:
+        """Select blocks (above the noise floor) where ``f`` beats ``parent``, and their number."""
+        seen = [b for b in blocks if rms(y[b] - parent.pred[b]) > 1.5 * floor] or blocks
+        return sum(1 for b in seen if rms(y[b] - f.pred[b]) < rms(y[b] - parent.pred[b])), len(seen)
 
     def row(f: Fit, parent: Fit, name: str) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         d_bic = bic(f) - bic(parent)
-        paying = blocks_paying(f, parent)
+        paying, seen = blocks_paying(f, parent)
+        # a trend must show everywhere; any other effect in three of every four blocks
+        need = seen if name == "drift" else math.ceil(0.75 * seen)
         return {
             "effect": name,
             "params": f.params(name),
@@ -76,8 +80,8 @@ def search(
             "shrink": shrink,
             "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
-            "select_blocks_paying": f"{paying}/{len(blocks)}",
-            "accepted": bool(shrink >= min_shrink and d_bic < 0 and paying >= math.ceil(0.75 * len(blocks))),
+            "select_blocks_paying": f"{paying}/{seen}",
+            "accepted": bool(shrink >= min_shrink and d_bic < 0 and paying >= need),
         }
 
     nominal = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), fitrows)
