@@ -6,8 +6,9 @@ model, reported on another recording the identification and every choice never s
 - DBO micromanipulator, both directions: identify on the Model file (1 Hz sine) and report on the
   Test file (other trajectories, minor loops, compensated segments), and the other way round;
   amplifier range 0-3.6 V (the data set's README), 1 s warm-up for the unknown initial state.
-- SmartHysteresis: identify on the first 6.5 s, diagnose them, report on the last 3.5 s
-  (``--validate`` of a window written to a temporary file), 1 s warm-up.
+- SmartHysteresis: identify on the first 6.5 s (``--t-end``), diagnose the whole recording with
+  its report on its final 20 % (8.3-10 s, which the identification never saw), 1 s warm-up. (A
+  window cut out of the recording would start the simulator's memory mid-motion.)
 """
 
 from __future__ import annotations
@@ -20,16 +21,15 @@ import tempfile
 from pathlib import Path
 
 from hil.cli import main as hil
-from hil.datasets import load_dataset, write_recording
 
 REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "real"
 
 
-def direction(fit: Path, report: Path, n: int, v: tuple[float, float], tmp: Path, name: str) -> dict:
+def direction(fit: Path, report, n: int, v: tuple[float, float], tmp: Path, name: str, extra=()) -> dict:
     model = tmp / f"{name}.toml"
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        argv = ["identify", str(fit), "--n", str(n), "--v-min", str(v[0]), "--v-max", str(v[1])]
+        argv = ["identify", str(fit), "--n", str(n), "--v-min", str(v[0]), "--v-max", str(v[1]), *extra]
         if hil([*argv, "--out", str(model), "--json"]) != 0:
             raise SystemExit(f"identify failed on {fit}")
     ident = json.loads(buf.getvalue())
@@ -40,8 +40,7 @@ def direction(fit: Path, report: Path, n: int, v: tuple[float, float], tmp: Path
             str(fit),
             "--model",
             str(model),
-            "--validate",
-            str(report),
+            *(["--validate", str(report)] if report else []),
             "--warmup",
             "1",
             "--json",
@@ -55,7 +54,7 @@ def direction(fit: Path, report: Path, n: int, v: tuple[float, float], tmp: Path
     d = json.loads(out.read_text())
     return {
         "identified_on": fit.name,
-        "reported_on": report.name,
+        "reported_on": report.name if report else "its final 20 %",
         "identification_fit_rms_pct_of_span": ident["fit_rms_pct_of_span"],
         "verdict": d["verdict"],
         "effects": d["effects"],
@@ -77,13 +76,18 @@ def main():
     m, t = data / "dbo_piezo_Model_Vi_Do.dat", data / "dbo_piezo_Test_Vi_Do_Di.dat"
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        smart = load_dataset(data / "smarthysteresis_piezo_v150_1hz.csv")
-        s_fit = write_recording(smart.window(None, 6.5), tmp / "smart_fit.csv")
-        s_rep = write_recording(smart.window(6.5, None), tmp / "smart_report.csv")
         out = {
             "dbo_model_to_test": direction(m, t, a.n, (0.0, 3.6), tmp, "dbo_m"),
             "dbo_test_to_model": direction(t, m, a.n, (0.0, 3.6), tmp, "dbo_t"),
-            "smarthysteresis": direction(s_fit, s_rep, a.n, (-250.0, 250.0), tmp, "smart"),
+            "smarthysteresis": direction(
+                data / "smarthysteresis_piezo_v150_1hz.csv",
+                None,
+                a.n,
+                (-250.0, 250.0),
+                tmp,
+                "smart",
+                ["--t-end", "6.5"],
+            ),
         }
     if a.json:
         print(json.dumps(out, indent=2))
