@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus import BusConfig, open_bus
+from hil.canlog import CanLog
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
-from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock
+from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock, node_filters
 from hil.model import Model
 from hil.protocol import Codec
-from hil.recording import CanLog, RecordingWriter
+from hil.recording import RecordingWriter
 from hil.trajectories import Trajectory
 
 
@@ -73,12 +74,13 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     cfg = exp.bus.resolved()
     virtual = cfg.interface == "virtual"
     codec = Codec()
-    host_bus = open_bus(cfg)
+    # receive filters for the node's frames (the virtual bus hands no one their own frames back)
+    host_bus = open_bus(cfg, can_filters=None if virtual else node_filters(codec))
     node_bus = node = None
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:
         if virtual:
-            node_bus = open_bus(cfg, preserve_timestamps=True)
+            node_bus = open_bus(cfg, preserve_timestamps=True, can_filters=PiezoNode.receive_filters(codec))
             node = PiezoNode(
                 exp.sim_model or model,
                 node_bus,
@@ -86,6 +88,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                 codec=codec,
                 faults=exp.faults or FaultConfig(),
                 seed=exp.seed,
+                min_period=min(1e-4, dt),
             )
             if exp.node_thread and realtime:
                 node.start()
@@ -110,8 +113,10 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                     "bus": cfg.as_dict(),
                     "clock": "realtime" if realtime else "lockstep",
                     "simulated": virtual,
-                    # y[k] is the encoder frame read at tick k, before u[k] is sent: it answers u[k-1]
+                    # y[k] is the EncoderPosition answering the AmpCommand of tick k-1 (its
+                    # SyncCounter): the synchronised exchange of dbc/README.md
                     "y_lag_samples": 1,
+                    "exchange": "sync",
                     **exp.meta,
                 },
             )
@@ -128,7 +133,8 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             recorder=recorder,
             canlog=CanLog(exp.log) if exp.log else None,
             stale_ticks=exp.stale_ticks,
-            bitrate=cfg.bitrate or 1e6,
+            bitrate=cfg.nominal_bitrate or 1e6,
+            bus_name=cfg.describe(),
         )
         error = None
         try:

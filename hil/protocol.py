@@ -14,13 +14,28 @@ import os
 import zlib
 from collections import Counter as _Tally
 from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 
+import can
 import cantools
 
 from hil.errors import ProtocolError
 
-REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
+
+def _shipped_dbc() -> Path:
+    """The DBC shipped in the distribution as ``hil.dbc`` (mapped onto the repository's ``dbc/``),
+    else, in a checkout or an editable install, the repository's ``dbc/piezo_hil.dbc``."""
+    try:
+        p = Path(str(resources.files("hil.dbc").joinpath("piezo_hil.dbc")))
+    except ModuleNotFoundError:
+        p = None
+    if p is not None and p.is_file():
+        return p
+    return Path(__file__).resolve().parent.parent / "dbc" / "piezo_hil.dbc"
+
+
+REPO_DBC = _shipped_dbc()
 LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
 
 # value tables of the DBC, mirrored as constants for readable code (checked against the DBC in tests)
@@ -30,7 +45,7 @@ FAULT_BAD_CRC, FAULT_BAD_COUNTER, FAULT_BAD_DLC, FAULT_AMPLIFIER = 4, 5, 6, 7
 
 
 def dbc_path() -> Path:
-    """The DBC: ``$PIEZO_HIL_DBC`` if set, else the repository's ``dbc/piezo_hil.dbc``."""
+    """The DBC: ``$PIEZO_HIL_DBC`` if set, else the one shipped with the package (``REPO_DBC``)."""
     env = os.environ.get("PIEZO_HIL_DBC")
     return Path(env) if env else REPO_DBC
 
@@ -52,8 +67,12 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
     return db
 
 
-def layout_hash(db) -> int:
-    """CRC-32 of the frame layouts (ids, lengths, signal positions and scalings)."""
+def layout_fingerprint(db) -> int:
+    """16 bits of a CRC-32 of the frame layouts (ids, lengths, signal positions and scalings).
+
+    Only for the repository's own check that the DBC's ``LayoutId`` attribute was updated with a
+    layout change (``tests/test_protocol.py``); the wire carries the attribute, which a third
+    party reads from the DBC (dbc/README.md)."""
     parts = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
         parts.append(f"{m.frame_id}:{m.name}:{m.length}")
@@ -61,7 +80,13 @@ def layout_hash(db) -> int:
             parts.append(
                 f"{s.name}:{s.start}:{s.length}:{s.byte_order}:{s.is_signed}:{s.scale!r}:{s.offset!r}"
             )
-    return zlib.crc32(";".join(parts).encode())
+    return zlib.crc32(";".join(parts).encode()) & 0xFFFF
+
+
+def layout_id(db) -> int:
+    """The ``LayoutId`` attribute of the database: what the node's heartbeat must carry."""
+    attr = db.dbc.attributes.get("LayoutId") if db.dbc else None
+    return int(attr.value) if attr is not None else 0
 
 
 def protocol_version(db) -> int:
@@ -112,7 +137,7 @@ class Codec:
         self.messages = {m.name: m for m in self.db.messages}
         self.by_id = {m.frame_id: m for m in self.db.messages}
         self.version = protocol_version(self.db)
-        self.layout_hash = layout_hash(self.db)
+        self.layout_id = layout_id(self.db)
 
     def message(self, name: str):
         try:
@@ -289,14 +314,24 @@ def _generate(msg, encode: bool):
 class E2EReceiver:
     """Counter checks on received frames (the CRC is checked by the fast decoder).
 
-    A counter that does not step by one (mod 16) rejects the frame; the next frame is judged
-    against the rejected one, so a single loss costs one frame. Rejections are tallied by reason.
+    AUTOSAR E2E's initial state: the first frame of an id after the receiver's start (or after
+    ``restart(frame_id)``: a sender's restart, an enable edge) is accepted whatever its counter,
+    and the counter is checked from there. A counter that does not step by one (mod 16) rejects
+    the frame; the next frame is judged against the rejected one, so a single loss costs one
+    frame. Rejections are tallied by reason.
     """
 
     def __init__(self):
         self.last: dict[int, int] = {}
         self.rejected: _Tally = _Tally()
         self.accepted = 0
+
+    def restart(self, frame_id: int | None = None) -> None:
+        """Back to the initial state (one id, or all): the next frame sets the counter."""
+        if frame_id is None:
+            self.last.clear()
+        else:
+            self.last.pop(frame_id, None)
 
     def check_counter(self, frame_id: int, counter: int) -> bool:
         prev = self.last.get(frame_id)
@@ -313,3 +348,33 @@ class E2EReceiver:
     @property
     def total_rejected(self) -> int:
         return sum(self.rejected.values())
+
+
+# --------------------------------------------------------------------------- frames on the bus
+
+
+class Frame(can.Message):
+    """A ``can.Message`` whose deep copy is shallow: the in-process virtual bus deep-copies every
+    frame it delivers, the lock-step loop's largest cost; frames here are never mutated after
+    sending (the data bytes are shared by the copies)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> Frame:
+        new = _new(Frame)
+        new.timestamp, new.arbitration_id, new.is_extended_id = (
+            self.timestamp,
+            self.arbitration_id,
+            self.is_extended_id,
+        )
+        new.is_remote_frame, new.is_error_frame, new.channel = (
+            self.is_remote_frame,
+            self.is_error_frame,
+            self.channel,
+        )
+        new.dlc, new.data, new.is_fd, new.is_rx = self.dlc, self.data, self.is_fd, self.is_rx
+        new.bitrate_switch, new.error_state_indicator = self.bitrate_switch, self.error_state_indicator
+        return new
+
+
+_new = object.__new__

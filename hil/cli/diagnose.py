@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
         help="where to write the augmented model (default: beside the recording, or into --report)",
     )
     g.add_argument("--force", action="store_true", help="replace an existing augmented model file")
-    g.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    g.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     g.add_argument(
         "--warmup",
         type=float,
@@ -43,8 +43,8 @@ def main(a) -> int:
     if not math.isfinite(a.warmup) or a.warmup < 0:
         raise BadInput(f"--warmup must be a finite number of seconds >= 0, got {a.warmup}")
     model = load_model(a.model)
-    rec = trim(read_recording(a.recording, a.format), a)
-    val = read_recording(a.validate, a.format) if a.validate else None
+    rec = trim(read_recording(a.recording, a.format, model), a)
+    val = read_recording(a.validate, a.format, model) if a.validate else None
     src = Path(a.recording)
     if a.model_out:
         out_model = Path(a.model_out)

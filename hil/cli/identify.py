@@ -18,9 +18,11 @@ def add_parser(sub) -> None:
     i.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
     i.add_argument("--n", type=int, default=4, help="number of operators, thresholds equidistant (default 4)")
     i.add_argument("--thresholds", help="comma-separated thresholds [V], the first 0 (instead of --n)")
-    i.add_argument("--format", help="smarthysteresis or dbo, for the real data sets")
+    i.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     i.add_argument("--train-fraction", type=float, default=0.7, help="the rest is held out")
-    i.add_argument("--model", help="model file to take amplifier, encoder and controller from")
+    i.add_argument(
+        "--model", help="model file to take amplifier, encoder (a CAN log's resolution) and controller from"
+    )
     i.add_argument("--v-min", type=float, help="the amplifier's lowest output [V] (overrides --model)")
     i.add_argument("--v-max", type=float, help="the amplifier's highest output [V] (overrides --model)")
     i.add_argument("--out", help="write the identified model file")
@@ -64,7 +66,7 @@ def main(a) -> int:
     if thresholds is not None and not thresholds:
         raise BadInput("--thresholds: give at least one threshold")
     base = load_model(a.model) if a.model else None
-    rec = trim(read_recording(a.recording, a.format), a)
+    rec = trim(read_recording(a.recording, a.format, base), a)
     lo, hi = amplifier_range(a, base, rec.u)
     if thresholds is not None and max(thresholds) >= hi:
         raise BadInput(f"--thresholds: {max(thresholds):g} V is not below the amplifier's v_max {hi:g} V")
