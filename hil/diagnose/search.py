@@ -70,8 +70,8 @@ def search(
         shrink = 1.0 - after / before if before > 0 else 0.0
         d_bic = bic(f) - bic(parent)
         paying, seen = blocks_paying(f, parent)
-        # an effect must pay in three of every four blocks
-        need = math.ceil(0.75 * seen)
+        # a trend must show everywhere; any other effect in three of every four blocks
+        need = seen if name == "drift" else math.ceil(0.75 * seen)
         return {
             "effect": name,
             "params": f.params(name),
