@@ -72,6 +72,7 @@ def diagnose(
     spec0 = spectrum(resid0[start:stop], chain.dt, floor)
     hint = {"peak_hz": spec0["peak_hz"]}
 
+    prob.select = roles.select
     sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, n_eff=n_eff, floor=floor, hint=hint)
 
     vchain = None
@@ -114,8 +115,8 @@ def diagnose(
     effects = [c["effect"] for c in contributions]
 
     # the chosen model refitted on fit and select together; report still untouched
-    final = prob.fit(names, mrows, theta, hint) if names else nominal0
-    base_m = prob.fit(frozenset({"weights"}), mrows, {}, hint)
+    final = prob.fit(names, mrows, theta, hint, ridge=sr.final.ridge) if names else nominal0
+    base_m = prob.fit(frozenset({"weights"}), mrows, {}, hint, ridge=sr.base.ridge)
     rms_before, rms_after, rms_weights = report_rms(nominal0), report_rms(final), report_rms(base_m)
 
     physical = [e for e in effects if e != "weights"]

@@ -99,6 +99,7 @@ class Fit:
     bandwidth: float | None = None
     pred: np.ndarray = field(repr=False, default=None)  # chain prediction on the fit recording + offset
     sse: float = math.inf  # of the linear solve on its rows
+    ridge: float = 0.0  # pull of the weights towards the model's
 
     def predict(self, chain: Chain) -> np.ndarray:
         """The chain's position on another recording (no offset)."""
@@ -188,6 +189,7 @@ class Problem:
         self.period = chain.model.encoder.signal_period
         self.wscale = float(np.ptp(y)) / (float(np.ptp(chain.v)) or 1.0) or 1.0
         self._cache: dict[int, np.ndarray] = {}
+        self.select: np.ndarray | None = None  # rows on which the ridge is chosen
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
         key = id(ch)
@@ -200,7 +202,13 @@ class Problem:
 
     # ---------------------------------------------------------------- one linear solve
     def solve(
-        self, names: frozenset, theta: dict, rows: np.ndarray, prev: np.ndarray | None = None, quick=True
+        self,
+        names: frozenset,
+        theta: dict,
+        rows: np.ndarray,
+        prev: np.ndarray | None = None,
+        quick=True,
+        ridge: float = RIDGE,
     ) -> Fit:
         """Fit the linear part of candidate ``names`` at nonlinear parameters ``theta`` on ``rows``.
         ``prev``: a previous chain prediction (no offset), to linearise asymmetry and encoder error."""
@@ -268,8 +276,8 @@ class Problem:
         gr = g.copy()
         if free_w:
             k = P.shape[1]
-            Hr[np.arange(k), np.arange(k)] += RIDGE
-            gr[:k] += RIDGE * self.w0 * scale[:k]
+            Hr[np.arange(k), np.arange(k)] += ridge
+            gr[:k] += ridge * self.w0 * scale[:k]
         Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
         R = np.linalg.cholesky(Hr).T
         c = np.linalg.solve(R.T, gr)
@@ -303,6 +311,7 @@ class Problem:
         n_par = int(sum(k for _, k in groups)) + sum(len(theta[k]) for k in theta)
         fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw)
         fit.sse = max(sse, 0.0)
+        fit.ridge = ridge
         return fit
 
     @staticmethod
@@ -324,6 +333,7 @@ class Problem:
         fixed_theta: dict,
         hint: dict | None = None,
         start: dict | None = None,
+        ridge: float | None = None,
     ) -> Fit:
         """Fit candidate ``names``: the nonlinear parameters of names not in ``fixed_theta`` by a
         grid (or from ``start``) and a local refinement, the linear part at each point."""
@@ -349,12 +359,22 @@ class Problem:
                 if sse1 < best_sse:
                     best, best_sse = th1, sse1
             theta[name] = best
-        fit = self.solve(names, theta, rows)
-        if needs_prev:
-            for _ in range(2):
-                prev = self.finish(fit, rows).pred - fit.offset
-                fit = self.solve(names, theta, rows, prev=prev)
-        return self.finish(fit, rows)
+        # the ridge (model order of the weights): given, or chosen on the select rows
+        choices = [ridge] if ridge is not None else ([RIDGE, 0.0] if self.select is not None else [RIDGE])
+        best_fit, best_rms = None, math.inf
+        for rg in choices:
+            fit = self.solve(names, theta, rows, ridge=rg)
+            if needs_prev:
+                for _ in range(2):
+                    prev = self.finish(fit, rows).pred - fit.offset
+                    fit = self.solve(names, theta, rows, prev=prev, ridge=rg)
+            fit = self.finish(fit, rows)
+            if len(choices) == 1:
+                return fit
+            r = self.y[self.select] - fit.pred[self.select]
+            if float(r @ r) < best_rms:
+                best_fit, best_rms = fit, float(r @ r)
+        return best_fit
 
     def _refine(self, names, theta, name, th0, rows):
         keys = list(th0)
