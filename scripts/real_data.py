@@ -34,21 +34,22 @@ def direction(fit: Path, report, n: int, v: tuple[float, float], tmp: Path, name
             raise SystemExit(f"identify failed on {fit}")
     ident = json.loads(buf.getvalue())
     out = tmp / f"{name}.json"
-    code = hil(
-        [
-            "diagnose",
-            str(fit),
-            "--model",
-            str(model),
-            *(["--validate", str(report)] if report else []),
-            "--warmup",
-            "1",
-            "--json",
-            str(out),
-            "--model-out",
-            str(tmp / f"{name}_augmented.toml"),
-        ]
-    )
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = hil(
+            [
+                "diagnose",
+                str(fit),
+                "--model",
+                str(model),
+                *(["--validate", str(report)] if report else []),
+                "--warmup",
+                "1",
+                "--json",
+                str(out),
+                "--model-out",
+                str(tmp / f"{name}_augmented.toml"),
+            ]
+        )
     if code != 0:
         raise SystemExit(f"diagnose failed on {fit}")
     d = json.loads(out.read_text())
