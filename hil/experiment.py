@@ -19,6 +19,7 @@ from hil.loop import HilLoop, LockStepClock, LoopStats, RealTimeClock, node_filt
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import RecordingWriter
+from hil.safety import Watchdog, error_bound
 from hil.trajectories import Trajectory
 
 
@@ -135,6 +136,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             stale_ticks=exp.stale_ticks,
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
+            watchdog=Watchdog(dt, error_bound(model, ref)),
         )
         error = None
         try:

@@ -16,8 +16,10 @@ counted or used). At start-up the node's heartbeat must show this DBC's protocol
 ``LayoutId`` and a ``MinCyclePeriod`` no longer than the loop's period.
 
 Safety: a stale encoder, an amplifier fault, a non-finite value, a bus error, a protocol mismatch,
-Ctrl-C or SIGTERM stop the loop with a typed ``LoopError``; on every exit path the output is
-commanded to 0 V and disabled first.
+an unstable loop or an error beyond the stroke (``hil.safety``), SIGINT, SIGTERM or SIGHUP
+(``hil.signals``) and any unexpected error stop the loop with a typed ``LoopError`` (or
+``BusError``) and its name in ``stats.stop_reason``; on every exit path the output is commanded to
+0 V and disabled first, then the recording is closed.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from hil.clocks import Clock, LockStepClock, RealTimeClock
 from hil.errors import (
     AmplifierFault,
     BusError,
+    ErrorBound,
     Interrupted,
     LoopError,
     NodeNotFound,
@@ -42,9 +45,12 @@ from hil.errors import (
     NonFiniteValue,
     ProtocolMismatch,
     StaleEncoder,
+    UnexpectedStop,
+    Unstable,
 )
 from hil.hysteresis import warm_up
-from hil.signals import StopRequest
+from hil.safety import Watchdog
+from hil.signals import STOP, signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
 __all__ = [
@@ -63,6 +69,9 @@ __all__ = [
     "NodeNotFound",
     "NodeTooSlow",
     "Interrupted",
+    "Unstable",
+    "ErrorBound",
+    "UnexpectedStop",
     "node_filters",
 ]
 
@@ -102,6 +111,7 @@ class HilLoop:
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
+        watchdog: Watchdog | None = None,
         bus_name: str | None = None,
     ):
         self.bus = bus
@@ -118,6 +128,7 @@ class HilLoop:
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
+        self.watchdog = watchdog or Watchdog(clock.dt)
         self.bus_name = bus_name or str(getattr(bus, "channel_info", "the bus"))
         c = self.codec
         self._id_cmd = c.message("AmpCommand").frame_id
@@ -305,27 +316,30 @@ class HilLoop:
         )
 
     def run(self) -> LoopStats:
-        """Run the whole reference; always ends with 0 V and the output disabled."""
-        self._stop = StopRequest()
-        self._stop.install()
-        try:
+        """Run the whole reference; always ends with 0 V and the output disabled, and the
+        recording closed with the true ``stop_reason``."""
+        stop = self._stop = STOP
+        with stop.installed():
             try:
                 if self.require_heartbeat:
-                    self.connect()
-                self._run()
+                    self.connect()  # output disabled: a signal here raises at once
+                with stop.deferred():  # output driven: a signal stops at the next tick boundary
+                    self._run()
             except KeyboardInterrupt:
-                self.stats.stop_reason = "interrupted"
-                raise Interrupted("stopped by Ctrl-C or SIGTERM; output at 0 V and disabled") from None
-            except LoopError as exc:
+                self.stats.stop_reason = "interrupted: SIGINT"
+                raise Interrupted("stopped by Ctrl-C; output at 0 V and disabled") from None
+            except Interrupted as exc:
+                self.stats.stop_reason = f"interrupted: {signal_name(stop.signum)}"
+                raise exc from None
+            except (LoopError, BusError) as exc:
                 self.stats.stop_reason = f"{type(exc).__name__}: {exc}"
                 raise
-            except BusError as exc:
-                self.stats.stop_reason = f"BusError: {exc}"
-                raise
+            except Exception as exc:  # noqa: BLE001 - whatever it is, the output goes to 0 V first
+                self.stats.stop_reason = f"UnexpectedStop: {type(exc).__name__}: {exc}"
+                raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
-                self.safe_stop()
-        finally:
-            self._stop.restore()
+                with stop.deferred():
+                    self.safe_stop()
         return self.stats
 
     def safe_stop(self) -> None:
@@ -365,6 +379,9 @@ class HilLoop:
         perf = time.perf_counter
         clock = self.clock
         stop = self._stop
+        wd = self.watchdog
+        wd_clipped = wd.clipped
+        e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
         gc.collect()
@@ -380,7 +397,7 @@ class HilLoop:
                 if k >= n:
                     break
                 if stop.signum is not None:
-                    raise KeyboardInterrupt
+                    raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
                 t0 = perf()
                 got = self._receive()
                 age = 0 if got else age + 1
@@ -392,6 +409,8 @@ class HilLoop:
                 y = self.counts * res
                 y_ref = ref[k]
                 e = y_ref - y
+                if e > e_max or e < -e_max:
+                    wd.error(k, e)
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got
@@ -403,10 +422,12 @@ class HilLoop:
                     u = v_max
                     fb.limit(u - u_ff)
                     clipped += 1
+                    wd_clipped(k, 1)
                 elif u < v_min:
                     u = v_min
                     fb.limit(u - u_ff)
                     clipped += 1
+                    wd_clipped(k, -1)
                 self._send(u, 1)
                 self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
@@ -438,13 +459,14 @@ class HilLoop:
         s.clipped = clipped
         s.rejected = dict(self.e2e.rejected)
         s.rejected_total = self.e2e.total_rejected
+        if s.ticks + s.missed:
+            s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         if idx.size < 2:
             return
         ts = t_start[idx]
         span = ts[-1] - ts[0]
         s.duration_s = float(span)
         s.rate_hz = float((idx.size - 1) / span) if span > 0 else 0.0
-        s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         # period jitter: deviation of consecutive executed ticks from their nominal spacing
         nominal = np.diff(idx) * dt
         jit = np.abs(np.diff(ts) - nominal) * 1e6

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import sys
 
+from hil import validate as V
 from hil.cli.common import bus_args, bus_config
 from hil.model import load_model
 
@@ -14,13 +15,13 @@ def add_parser(sub) -> None:
     s.add_argument("--model", help="actuator model file (TOML)")
     s.add_argument(
         "--rate",
-        type=float,
+        type=V.rate,
         default=4000.0,
         help="the fastest loop rate the node answers [Hz], advertised as MinCyclePeriod (default 4000)",
     )
-    s.add_argument("--duration", type=float, help="stop after this many seconds")
+    s.add_argument("--duration", type=V.seconds, help="stop after this many seconds (default: Ctrl-C)")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
-    s.add_argument("--seed", type=int, default=0, help="encoder noise seed")
+    s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
     s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     bus_args(s)
     s.set_defaults(fn=main)
@@ -33,6 +34,7 @@ def main(a) -> int:
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
     from hil.canlog import CanLog, LoggedBus
+    from hil.errors import Interrupted
     from hil.protocol import Codec
 
     if not a.rate > 0:
@@ -61,7 +63,7 @@ def main(a) -> int:
     )
     try:
         node.serve(stop, duration=a.duration)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGHUP: the way to stop it
         pass
     finally:
         signal.signal(signal.SIGTERM, old)
