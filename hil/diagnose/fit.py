@@ -207,7 +207,6 @@ class Problem:
         theta: dict,
         rows: np.ndarray,
         prev: np.ndarray | None = None,
-        quick=True,
         ridge: float = RIDGE,
     ) -> Fit:
         """Fit the linear part of candidate ``names`` at nonlinear parameters ``theta`` on ``rows``.
@@ -402,7 +401,7 @@ class Problem:
 
         def cost(x):
             try:
-                f = self.solve(names, {**theta, name: from_x(x)}, rows, quick=True)
+                f = self.solve(names, {**theta, name: from_x(x)}, rows)
             except ValueError:
                 return math.inf
             return self.sse_linear(f, rows)
