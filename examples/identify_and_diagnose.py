@@ -43,6 +43,6 @@ ident.to_model(model.amplifier, base=model, source=str(res.record)).save(OUT / "
 
 # the diagnosis: replay the recording through the nominal model and name what it lacks
 d = diagnose(rec, model)
-far = d["how_far"]
-print(f"verdict: {d['verdict']}; effects: {d['effects']}")
+far = d.how_far
+print(f"verdict: {d.verdict}; effects: {d.effects}")
 print(f"held-out rms {far['rms_before'] * 1e9:.1f} nm -> {far['rms_after'] * 1e9:.1f} nm with the effect in")
