@@ -44,7 +44,11 @@ def node():
         stderr=subprocess.PIPE,
         text=True,
     )
-    assert "ready" in proc.stderr.readline()
+    line = proc.stderr.readline()
+    if "ready" not in line:
+        proc.kill()  # never leave a node process behind a failed start
+        proc.wait(5)
+        raise AssertionError(f"the conformance node did not start: {line!r}")
     yield channel, port
     proc.terminate()
     proc.wait(5)

@@ -48,7 +48,9 @@ class Sim:
         cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, *args]
         self.proc = subprocess.Popen(cmd, env=self.env, stderr=subprocess.PIPE, text=True)
         self.banner = self.proc.stderr.readline()  # printed once the bus is open
-        assert "bus udp_multicast" in self.banner and "piezo node simulator" in self.banner, self.banner
+        if not ("bus udp_multicast" in self.banner and "piezo node simulator" in self.banner):
+            self.close()  # never leave a node process behind a failed start
+            raise AssertionError(f"hil sim did not start: {self.banner!r}")
 
     def bus(self, **kw) -> can.BusABC:
         return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, **kw)
