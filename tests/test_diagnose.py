@@ -6,12 +6,13 @@ import json
 import numpy as np
 import pytest
 
-from firmware_sim.node import PiezoNode
 from firmware_sim.truth_rig import truth_record
-from hil.bus import BusConfig, open_bus
+from hil import trajectories as T
+from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
 from hil.diagnose.roles import make_roles
+from hil.experiment import Experiment, run
 from hil.model import DEFAULT_MODEL, load_model
 from hil.recording import Recording, load_recording
 
@@ -91,13 +92,15 @@ def test_validate_of_another_length_with_warmup_via_the_cli(tmp_path, capsys):
     assert (rep / "summary.md").read_text().startswith("# Sim-to-real diagnosis")
     model = load_model(aug)
     assert "creep" in model.effects
-    bus = open_bus(BusConfig("virtual", "aug-sim"))
-    try:
-        node = PiezoNode(model, bus, 1e-3)
-        ys = [node.step() for _ in range(5)]
-        assert len(ys) == 5
-    finally:
-        bus.shutdown()
+    # the augmented model runs in the simulator: a closed-loop step on it completes, and the creep it
+    # carries shows as a tracking error the nominal rig does not have
+    nominal = load_model(DEFAULT_MODEL)
+    runs = [
+        run(Experiment(nominal, T.step(2e-6, 0.6), sim_model=m, bus=BusConfig("virtual", f"aug-{i}")))
+        for i, m in enumerate((model, nominal))
+    ]
+    assert [r.stats.stop_reason for r in runs] == ["completed", "completed"]
+    assert runs[0].stats.rms_error_m > 3 * runs[1].stats.rms_error_m
 
 
 @pytest.mark.parametrize(
