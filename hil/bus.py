@@ -8,6 +8,7 @@ the options or from the python-can configuration (``~/.canrc``, ``can.rc``, ``CA
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import select
@@ -92,10 +93,17 @@ class BusConfig:
         """``interface:channel``, the bit rate and every option, e.g. for the first line a command
         prints."""
         c = self.resolved()
-        text = f"{c.interface}:{c.channel if c.channel is not None else '(default channel)'}"
+        defaults = backend_defaults(c.interface)
+        channel = c.channel if c.channel is not None else defaults.get("channel", "")
+        text = f"{c.interface}:{channel}"
         if c.bitrate:
             text += f" at {_rate(c.bitrate)}"
-        extra = [f"{k}={_text(k, v)}" for k, v in sorted(c.options.items())]
+        # what python-can fills in is named too: two udp_multicast rigs on one machine must
+        # differ in their port (the group alone does not keep them apart on Linux)
+        extra = ["default channel"] if c.channel is None else []
+        extra += [f"{k}={_text(k, v)}" for k, v in sorted(c.options.items())]
+        if "port" in defaults and "port" not in c.options:
+            extra.append(f"default port={defaults['port']}")
         return text + (f" ({', '.join(extra)})" if extra else "")
 
     def as_dict(self) -> dict:
@@ -112,6 +120,26 @@ class BusConfig:
         if c.bitrate is not None:
             out["bitrate"] = c.bitrate
         return out
+
+
+@functools.cache
+def backend_defaults(interface: str | None) -> dict[str, Any]:
+    """python-can's defaults of a back end's ``channel`` and ``port`` where it has them (e.g.
+    ``udp_multicast``'s group and port 43113); empty when it has none or cannot be imported."""
+    import importlib
+    import inspect
+
+    try:
+        module, name = can.interfaces.BACKENDS[interface]  # type: ignore[index]
+        params = inspect.signature(getattr(importlib.import_module(module), name).__init__).parameters
+    except Exception:  # noqa: BLE001 - an unknown or unimportable back end: nothing to name
+        return {}
+    out: dict[str, Any] = {}
+    for key in ("channel", "port"):
+        default = params[key].default if key in params else None
+        if isinstance(default, str | int) and not isinstance(default, bool) and default != "":
+            out[key] = default
+    return out
 
 
 def user_config(context: str | None = None, interface: str | None = None) -> dict[str, Any]:

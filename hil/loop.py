@@ -159,6 +159,8 @@ class HilLoop:
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
         self.seen: dict[str, int] = {}  # frames per kind, for the handshake's error
+        self.bad: dict[tuple[str, str], int] = {}  # (frame name, reason): rejected frames, ditto
+        self.answers = 0  # valid answers taken during the handshake
         self.heartbeat_seen = False
         self.counts: int | None = None
         self.enabled = False  # commands with OutputEnable = 1 sent (amplifier faults count from then)
@@ -233,13 +235,13 @@ class HilLoop:
         if fid == self._id_enc:
             f = self._dec_enc(msg.data)
             if f is None:
-                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
+                self._reject("EncoderPosition", "crc" if len(msg.data) == 8 else "dlc")
             elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
-                pass
+                self._tally("EncoderPosition", "counter")
             elif f[self._i_sync] != self._expect:
-                e2e.reject("duplicate" if f[self._i_sync] == self._answered else "stale")
+                self._reject("EncoderPosition", "duplicate" if f[self._i_sync] == self._answered else "stale")
             elif f[self._i_lost] or f[self._i_over]:
-                e2e.reject("encoder_flag")
+                self._reject("EncoderPosition", "encoder_flag")
             else:
                 self.counts = f[self._i_counts]
                 self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
@@ -251,12 +253,10 @@ class HilLoop:
             self.seen["status"] = self.seen.get("status", 0) + 1
             f = self._dec_status(msg.data)
             if f is None:
-                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
-            elif (
-                e2e.check_counter(fid, f[self._i_st_ctr])
-                and f[self._i_state] == P.STATE_FAULT
-                and self.enabled
-            ):
+                self._reject("AmpStatus", "crc" if len(msg.data) == 8 else "dlc")
+            elif not e2e.check_counter(fid, f[self._i_st_ctr]):
+                self._tally("AmpStatus", "counter")
+            elif f[self._i_state] == P.STATE_FAULT and self.enabled:
                 code = int(f[self._i_fault])
                 name = _fault_name(self.codec, code)
                 raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
@@ -265,12 +265,21 @@ class HilLoop:
             self.seen["heartbeat"] = self.seen.get("heartbeat", 0) + 1
             f = self._dec_hb(msg.data)
             if f is None:
-                e2e.reject("crc" if len(msg.data) == 8 else "dlc")
+                self._reject("Heartbeat", "crc" if len(msg.data) == 8 else "dlc")
                 return False
             self._check_heartbeat(f)
             return False
         self.seen["other"] = self.seen.get("other", 0) + 1
         return False
+
+    def _reject(self, frame: str, reason: str) -> None:
+        """A received frame not used: tallied by reason (the statistics) and by frame."""
+        self.e2e.reject(reason)
+        self._tally(frame, reason)
+
+    def _tally(self, frame: str, reason: str) -> None:
+        key = (frame, reason)
+        self.bad[key] = self.bad.get(key, 0) + 1
 
     def _check_heartbeat(self, f) -> None:
         ver, lid = int(f[self._i_ver]), int(f[self._i_layout])
@@ -311,23 +320,49 @@ class HilLoop:
         clock.start()
         budget = clock.handshake_budget()
         for _ in range(budget):
-            self._receive()
+            self.answers += self._receive()
             if self.heartbeat_seen and self.counts is not None:
                 self._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
                 return
             self._send(0.0, 0)
             clock.wait()
-        what = "heartbeat" if not self.heartbeat_seen else "answer to a command (EncoderPosition)"
-        seen = self.seen
-        rej = self.e2e.rejected
         raise NodeNotFound(
-            f"no {what} from the piezo node on {self.bus_name} after {budget} commands "
-            f"({budget * clock.dt:.1f} s); frames seen: {seen.get('heartbeat', 0)} heartbeat, "
-            f"{int(self.counts is not None)} valid answers, "
-            f"{seen.get('status', 0)} status, {seen.get('other', 0)} of other ids; rejected: "
-            f"{rej.get('crc', 0)} CRC, {rej.get('counter', 0)} counter, {rej.get('dlc', 0)} DLC, "
-            f"{rej.get('stale', 0) + rej.get('duplicate', 0)} stale or duplicate answers"
+            f"{self._missing()} from the piezo node on {self.bus_name} after {budget} commands "
+            f"({budget * clock.dt:.1f} s); frames seen: {self._frames_seen()}"
         )
+
+    def _missing(self) -> str:
+        """What the handshake did not get: a valid heartbeat, a valid answer, or both."""
+        missing = []
+        if not self.heartbeat_seen:
+            n = self.seen.get("heartbeat", 0)
+            # a heartbeat that decodes is checked at once (ProtocolMismatch, NodeTooSlow): the
+            # ones seen here all failed their CRC or DLC
+            missing.append(
+                f"no valid Heartbeat ({n} seen: {self._failed('Heartbeat')})" if n else "no Heartbeat"
+            )
+        if self.counts is None:
+            missing.append("no valid answer to a command (EncoderPosition)")
+        return " and ".join(missing)
+
+    def _failed(self, frame: str) -> str:
+        """``frame``'s rejections by reason, e.g. ``15 failed the CRC``; empty when none."""
+        bad = sorted((r, n) for (f, r), n in self.bad.items() if f == frame)
+        return ", ".join(f"{n} {_REASONS.get(r, r)}" for r, n in bad)
+
+    def _frames_seen(self) -> str:
+        """Each of the node's frames: how many came, and why the rejected ones were."""
+        enc = self.answers + sum(n for (f, _), n in self.bad.items() if f == "EncoderPosition")
+        parts = []
+        for frame, n in (
+            ("Heartbeat", self.seen.get("heartbeat", 0)),
+            ("EncoderPosition", enc),
+            ("AmpStatus", self.seen.get("status", 0)),
+        ):
+            why = [f"{self.answers} valid answers"] if frame == "EncoderPosition" else []
+            why += [self._failed(frame)] if self._failed(frame) else []
+            parts.append(f"{frame} {n}" + (f" ({'; '.join(why)})" if why else ""))
+        return ", ".join(parts) + f", {self.seen.get('other', 0)} of other ids"
 
     def run(self) -> LoopStats:
         """Run the whole reference; always ends with 0 V and the output disabled, and the
@@ -418,8 +453,8 @@ class HilLoop:
                 age = 0 if got else age + 1
                 if age > stale_limit:
                     raise StaleEncoder(
-                        f"no valid encoder frame for {age} ticks ({age * dt * 1e3:.1f} ms); "
-                        f"rejected so far: {dict(self.e2e.rejected)}"
+                        f"no valid encoder frame for {age} ticks in a row ({age * dt * 1e3:.1f} ms), "
+                        f"more than the limit of {stale_limit}; rejected so far: {dict(self.e2e.rejected)}"
                     )
                 y = self.counts * res  # type: ignore[operator]  # set by connect()
                 y_ref = ref[k]
@@ -505,6 +540,16 @@ class HilLoop:
             return
         s.max_abs_error_m = float(np.max(np.abs(e)))
         s.rms_error_m = float(np.sqrt(np.mean(e * e)))
+
+
+_REASONS = {
+    "crc": "failed the CRC",
+    "dlc": "with a DLC other than 8",
+    "counter": "with a counter out of step",
+    "stale": "stale, i.e. answers to an older command (late)",
+    "duplicate": "duplicate answers",
+    "encoder_flag": "with SignalLost or Overspeed",
+}
 
 
 def _fault_name(codec: P.Codec, code: int) -> str:

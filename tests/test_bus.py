@@ -170,3 +170,13 @@ def test_bus_load_above_70_percent_warns(no_user_config, tmp_path, capsys):
     assert len(warning) == 1 and "of 125 kbit/s" in warning[0]
     measured = json.loads(out.out)["frames_per_s"]
     assert measured == pytest.approx(fps, rel=0.05)  # the estimate is what the loop then sends
+
+
+def test_description_names_what_python_can_fills_in():
+    # the first line a command prints says which multicast group and port it is on, so two
+    # rigs on one machine can be told apart (and kept apart by their port)
+    text = BusConfig("udp_multicast").describe()
+    group = can.interfaces.udp_multicast.UdpMulticastBus.DEFAULT_GROUP_IPv6
+    assert text == f"udp_multicast:{group} (default channel, default port=43113)"
+    text = BusConfig("udp_multicast", "239.74.163.3", options={"port": 45000}).describe()
+    assert text == "udp_multicast:239.74.163.3 (port=45000)"

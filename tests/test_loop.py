@@ -305,9 +305,15 @@ def test_handshake_failure_names_the_bus_and_counts_crc_failures(tmp_path):
     res = run(exp, raise_errors=False)
     assert isinstance(res.error, NodeNotFound)
     text = str(res.error)
-    assert "no heartbeat" in text and "virtual:loop-crcfail" in text
-    n_crc = int(re.search(r"rejected: (\d+) CRC", text).group(1))
-    assert n_crc > 900  # every answer, status and heartbeat of the 1 s handshake failed its CRC
+    assert "virtual:loop-crcfail" in text
+    # heartbeats came but failed their CRC: said so, by frame name, never "no heartbeat"
+    assert "no Heartbeat" not in text and "no valid answer" in text
+    n_hb = int(re.search(r"no valid Heartbeat \((\d+) seen: \1 failed the CRC\)", text).group(1))
+    assert n_hb >= 9  # one at start, then every 100 ms of the 1 s handshake
+    assert re.search(rf"frames seen: Heartbeat {n_hb} \({n_hb} failed the CRC\)", text), text
+    n_enc = re.search(r"EncoderPosition (\d+) \(0 valid answers; \1 failed the CRC\)", text)
+    n_st = re.search(r"AmpStatus (\d+) \(\1 failed the CRC\)", text)
+    assert int(n_enc.group(1)) > 900 and int(n_st.group(1)) >= 90, text  # each of 1 s failed
 
 
 def test_node_on_its_own_thread_answers_each_command(tmp_path):

@@ -139,6 +139,8 @@ def main(a: argparse.Namespace) -> int:
         print(
             json.dumps({**stats, "record": str(res.record) if res.record else None, "plot": plot}, indent=2)
         )
+    elif not stats["ticks"]:  # stopped at start-up: no figures to give (the reason follows)
+        print("0 ticks: the loop did not start" + (f"; recording {res.record}" if res.record else ""))
     else:
         print(
             f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
