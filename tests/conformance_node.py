@@ -87,6 +87,8 @@ class Node:
             if not enable:
                 self.state, self.v = 0, 0.0
             elif self.state != 2 or rising:
+                if rising:
+                    self.fault = 0  # the enabling edge: FaultCode back to NONE
                 self.state, self.v = 1, float(s["VoltageSetpoint"])
         # the answer: one sample period T under the new output, then the position
         period = float(s["CyclePeriod"]) or 0.001
