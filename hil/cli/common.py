@@ -17,7 +17,11 @@ def bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--interface", type=V.interface, help="python-can interface, e.g. socketcan, virtual, pcan"
     )
-    g.add_argument("--channel", help="channel, e.g. can0 or vcan0")
+    g.add_argument(
+        "--channel",
+        help="channel, e.g. can0, vcan0 or a udp_multicast group (two rigs on one machine: "
+        "give each its own --bus-option port=N)",
+    )
     g.add_argument("--bitrate", type=V.bitrate, help="(nominal) bit rate [bit/s]; also the bus load's base")
     g.add_argument("--bus-context", help="section of your python-can configuration (default: [default])")
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")

@@ -18,15 +18,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
     r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
-    r.add_argument("--trajectory", default="triangle", help="triangle, staircase, step or FILE.csv")
-    r.add_argument("--duration", type=V.positive, default=4.0, help="[s]")
+    r.add_argument("--trajectory", default="triangle", help="triangle (default), staircase, step or FILE.csv")
+    r.add_argument("--duration", type=V.positive, default=4.0, help="[s] (default 4)")
     r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
-    r.add_argument("--record", default="run.csv", help="recording (CSV, with a JSON sidecar)")
+    r.add_argument(
+        "--record", default="run.csv", help="recording (CSV, with a JSON sidecar; default run.csv)"
+    )
     r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
     r.add_argument("--force", action="store_true", help="overwrite an existing recording or log")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
-    r.add_argument("--fault", help="fault injection on the simulated node, e.g. drop=0.01,delay=0.002")
+    r.add_argument(
+        "--fault",
+        help="fault injection on the simulated node, e.g. drop=0.01,corrupt=0.001 "
+        "(a delay beyond 1.25 periods makes every answer stale)",
+    )
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
     r.add_argument(
         "--stale-ticks",
