@@ -80,7 +80,7 @@ def diagnose(
         vchain = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
 
     def report_rms(f: Fit) -> float:
-        if vchain is None:
+        if validate is None or vchain is None:  # both or neither
             return rms(y[roles.report] - f.pred[roles.report])
         pv = f.predict(vchain)
         off = float(np.mean(validate.y[roles.offset_validate] - pv[roles.offset_validate]))

@@ -15,6 +15,7 @@ effect objects, so what is scored is what the augmented model file will do.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -30,6 +31,7 @@ from hil.effects.dynamics import Dynamics
 from hil.effects.interpolation_error import InterpolationError
 from hil.effects.rate_dependence import RateDependence, rate_plays
 from hil.hysteresis import PrandtlIshlinskii
+from hil.model import Model
 from hil.physics import Actuator, AmplifierModel
 
 EFFECT_CANDIDATES = (
@@ -52,7 +54,9 @@ class Chain:
     """The nominal chain for one recording: ``y = Actuator(v = Amplifier(u))``, lagged by ``lag``
     samples (a loop recording measures ``y[k]`` before it sends ``u[k]``)."""
 
-    def __init__(self, model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: float | None = None):
+    def __init__(
+        self, model: Model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: float | None = None
+    ):
         self.model = model
         self.t = np.asarray(t, float)
         self.u = np.asarray(u, float)
@@ -78,7 +82,12 @@ class Chain:
             return y
         return np.concatenate([np.repeat(y[:1], self.lag, axis=0), y[: -self.lag]])
 
-    def run(self, weights, effects=(), bandwidth: float | None = None) -> np.ndarray:
+    def run(
+        self,
+        weights: np.ndarray | Sequence[float],
+        effects: Iterable[Effect] = (),
+        bandwidth: float | None = None,
+    ) -> np.ndarray:
         """The chain's position [m] (no offset) for ``weights`` and extra ``effects``."""
         ch = self.with_bandwidth(bandwidth)
         w = np.asarray(weights, float)
@@ -97,7 +106,8 @@ class Fit:
     theta: dict  # nonlinear parameters by candidate name
     n_params: int
     bandwidth: float | None = None
-    pred: np.ndarray = field(repr=False, default=None)  # chain prediction on the fit recording + offset
+    # the chain prediction on the fit recording + offset: set by ``Problem.finish``, absent before
+    pred: np.ndarray = field(init=False, repr=False)
     sse: float = math.inf  # of the linear solve on its rows
     ridge: float = 0.0  # pull of the weights towards the model's
 
@@ -109,6 +119,7 @@ class Fit:
         if name == "weights":
             return {"weights": [float(w) for w in self.weights]}
         if name == "bandwidth":
+            assert self.bandwidth is not None, "a fit with 'bandwidth' in its names has one"
             return {"f_c": float(self.bandwidth)}
         return jsonable(next(e.params for e in self.effects if e.name == name))
 
@@ -151,7 +162,8 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
     return [{}]
 
 
-_BOUNDS = {
+# (low, high) of each nonlinear parameter, None: unbounded on that side
+_BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
     "delay": {"T": (0.0, 40.0)},  # in samples
     "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 2.0)},
     "bandwidth": {"f_c": (None, None)},
@@ -228,7 +240,7 @@ class Problem:
             C = self._creep_columns(ch)
             cols_in.append(C)
             groups.append(("creep", C.shape[1]))
-        levels = None
+        levels: list[float] = []  # the dead zones' positions, when asymmetry is fitted
         if "asymmetry" in names and prev is not None:
             lo, hi = float(np.min(prev)), float(np.max(prev))
             levels = [lo + f * (hi - lo) for f in (0.25, 0.5, 0.75)]
@@ -287,7 +299,8 @@ class Problem:
         sol = x / scale
         # the effect objects from the coefficients
         i = 0
-        weights, effects = self.w0, []
+        weights = self.w0
+        effects: list[Effect] = []
         for g, k in groups:
             c = sol[i : i + k]
             i += k
@@ -314,7 +327,7 @@ class Problem:
         return fit
 
     @staticmethod
-    def sse_linear(fit: Fit, rows) -> float:
+    def sse_linear(fit: Fit, rows: np.ndarray) -> float:
         return fit.sse
 
     def finish(self, fit: Fit, rows: np.ndarray) -> Fit:
@@ -373,18 +386,22 @@ class Problem:
             r = self.y[self.select] - fit.pred[self.select]
             if float(r @ r) < best_rms:
                 best_fit, best_rms = fit, float(r @ r)
+        # None only when both select residuals are NaN (a fit that diverged)
+        assert best_fit is not None, "no finite select residual for any ridge"
         return best_fit
 
-    def _refine(self, names, theta, name, th0, rows):
+    def _refine(
+        self, names: frozenset[str], theta: dict, name: str, th0: dict[str, float], rows: np.ndarray
+    ) -> tuple[dict[str, float], float]:
         keys = list(th0)
         dt = self.chain.dt
         fs = 1.0 / dt
 
-        def to_x(th):
+        def to_x(th: dict[str, float]) -> np.ndarray:
             return np.array([math.log(max(th[k], 1e-12)) if k != "T" else th[k] / dt for k in keys])
 
-        def from_x(x):
-            th = {}
+        def from_x(x: np.ndarray) -> dict[str, float]:
+            th: dict[str, float] = {}
             for k, xi in zip(keys, x, strict=True):
                 val = float(xi * dt) if k == "T" else float(math.exp(xi))
                 lo, hi = _BOUNDS[name].get(k, (None, None))
@@ -399,7 +416,7 @@ class Problem:
                 th[k] = val
             return th
 
-        def cost(x):
+        def cost(x: np.ndarray) -> float:
             try:
                 f = self.solve(names, {**theta, name: from_x(x)}, rows)
             except ValueError:

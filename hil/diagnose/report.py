@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
+from hil.diagnose.result import Diagnosis
 from hil.plots import plt  # the Agg backend, set once there
 
 
-def write_report(result, out: str | Path, title: str = "") -> list[Path]:
+def write_report(result: Diagnosis, out: str | Path, title: str = "") -> list[Path]:
+    """The figures and ``summary.md`` of ``result`` in directory ``out``; the files written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     a = result.arrays
@@ -60,13 +63,14 @@ def write_report(result, out: str | Path, title: str = "") -> list[Path]:
     return files
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
-def summary_markdown(result, title: str = "") -> str:
+def summary_markdown(result: Diagnosis, title: str = "") -> str:
+    """The Markdown summary of ``result``: verdict, figures, candidates, where."""
     hf = result.how_far
     nm = 1e9
     lines = [f"# Sim-to-real diagnosis{': ' + title if title else ''}", ""]

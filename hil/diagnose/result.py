@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +38,7 @@ class Diagnosis:
     model: Model = field(repr=False)
     arrays: dict = field(repr=False, default_factory=dict)
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """A strict JSON document (no NaN or infinity: ``null`` instead)."""
         doc = {
             k: getattr(self, k)
@@ -59,7 +61,9 @@ class Diagnosis:
         }
         return _strict(doc)
 
-    def write_model(self, path: str | Path, *, force: bool = False, inputs=()) -> Path:
+    def write_model(
+        self, path: str | Path, *, force: bool = False, inputs: Iterable[str | Path | None] = ()
+    ) -> Path:
         """Write the augmented model file; never over an input, nor over an existing file unless
         ``force``."""
         p = Path(path)
@@ -75,7 +79,8 @@ class Diagnosis:
         return p
 
 
-def _strict(x):
+def _strict(x: Any) -> Any:
+    """``x`` with numpy scalars and arrays as Python ones, non-finite floats as None."""
     if isinstance(x, dict):
         return {str(k): _strict(v) for k, v in x.items()}
     if isinstance(x, list | tuple):

@@ -16,15 +16,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from hil.errors import DiagnosisError
+from hil.model import Model
+from hil.recording import Recording
 
 MIN_SAMPLES = 200
 
 
-def check_recording(rec, model, what: str = "recording") -> None:
+def check_recording(rec: Recording, model: Model, what: str = "recording") -> None:
     """Refuse a recording the diagnosis cannot use: too short, not finite, unevenly sampled or
     with gaps, or an input outside the model's amplifier range."""
     t, u, y = rec.t, rec.u, rec.y
@@ -53,7 +56,7 @@ def check_recording(rec, model, what: str = "recording") -> None:
         )
 
 
-def check_warmup(warmup: float, rec) -> None:
+def check_warmup(warmup: float, rec: Recording) -> None:
     if not math.isfinite(warmup) or warmup < 0:
         raise DiagnosisError(f"--warmup must be a finite number of seconds >= 0, got {warmup}")
     live = int(np.sum(rec.t - rec.t[0] >= warmup))
@@ -81,16 +84,19 @@ class Roles:
         """Fit and select together: what the chosen model is finally refitted on."""
         return np.union1d(self.fit, self.select)
 
-    def summary(self, t: np.ndarray, tv: np.ndarray | None) -> dict:
-        def spans(idx, tt):
+    def summary(self, t: np.ndarray, tv: np.ndarray | None) -> dict[str, dict[str, Any]]:
+        """Each role's sample count and time spans [s] (``tv``: the validation recording's times)."""
+
+        def spans(idx: np.ndarray | None, tt: np.ndarray | None) -> list[list[float]]:
             if idx is None or idx.size == 0:
                 return []
+            assert tt is not None, "validation roles come with the validation recording's times"
             cut = np.flatnonzero(np.diff(idx) > 1)
             starts = np.concatenate([[idx[0]], idx[cut + 1]])
             ends = np.concatenate([idx[cut], [idx[-1]]])
             return [[float(tt[s]), float(tt[e])] for s, e in zip(starts, ends, strict=True)]
 
-        out = {
+        out: dict[str, dict[str, Any]] = {
             "fit": {"samples": int(self.fit.size), "t_spans": spans(self.fit, t)},
             "select": {"samples": int(self.select.size), "t_spans": spans(self.select, t)},
         }
@@ -101,6 +107,7 @@ class Roles:
                 "t_spans": spans(self.report, t),
             }
         else:
+            assert self.offset_validate is not None, "make_roles sets both validation roles together"
             out["report"] = {
                 "recording": "validation",
                 "samples": int(self.report_validate.size),

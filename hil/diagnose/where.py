@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.signal import correlate, welch
 
@@ -87,11 +89,11 @@ def regimes(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[tuple[int, i
     return label, out
 
 
-def where(t, u, residual, top: int = 8) -> list[dict]:
+def where(t: np.ndarray, u: np.ndarray, residual: np.ndarray, top: int = 8) -> list[dict[str, Any]]:
     """Segments ranked by their share of the squared residual."""
     _, segs = regimes(t, u)
     total = float(np.sum(residual**2)) or 1.0
-    rows = []
+    rows: list[dict[str, Any]] = []  # JSON rows, plus the private ``_slice`` the caller pops
     for s, e, name in segs:
         r = residual[s:e]
         rows.append(
@@ -108,12 +110,12 @@ def where(t, u, residual, top: int = 8) -> list[dict]:
     return rows[:top]
 
 
-def by_regime(t, u, residual) -> dict[str, dict]:
+def by_regime(t: np.ndarray, u: np.ndarray, residual: np.ndarray) -> dict[str, dict[str, float]]:
     """Residual RMS and share per regime kind (dwell, ramp up, ...)."""
     label, _ = regimes(t, u)
     names = {0: "dwell", 1: "ramp up", 2: "ramp down", 3: "near reversal"}
     total = float(np.sum(residual**2)) or 1.0
-    out = {}
+    out: dict[str, dict[str, float]] = {}
     for k, name in names.items():
         m = label == k
         if m.any():
@@ -141,10 +143,12 @@ def spectrum(residual: np.ndarray, dt: float, floor_rms: float) -> dict:
     }
 
 
-def cross_correlation(residual, u, dt, max_lag_s: float = 0.5) -> dict:
+def cross_correlation(
+    residual: np.ndarray, u: np.ndarray, dt: float, max_lag_s: float = 0.5
+) -> dict[str, dict[str, float]]:
     """Normalised cross-correlation of the residual with the input and with its rate."""
     rate = np.gradient(u, dt)
-    out = {}
+    out: dict[str, dict[str, float]] = {}
     n = residual.size
     L = min(int(max_lag_s / dt), n // 4)
     r = (residual - residual.mean()) / (residual.std() or 1.0)
