@@ -77,7 +77,7 @@ __all__ = [
 ]
 
 
-def node_filters(codec: P.Codec | None = None) -> list[dict]:
+def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` for the host: the node's frames only (never its own echo)."""
     c = codec or P.Codec()
     names = ("AmpStatus", "EncoderPosition", "Heartbeat")
@@ -223,7 +223,7 @@ class HilLoop:
             if not (msg.is_error_frame or msg.is_remote_frame) and self._handle(msg):
                 return True
 
-    def _handle(self, msg) -> bool:
+    def _handle(self, msg: can.Message) -> bool:
         """One received frame; True when it is the valid answer to the last command."""
         fid = msg.arbitration_id
         if fid == self._id_cmd:
@@ -281,7 +281,7 @@ class HilLoop:
         key = (frame, reason)
         self.bad[key] = self.bad.get(key, 0) + 1
 
-    def _check_heartbeat(self, f) -> None:
+    def _check_heartbeat(self, f: tuple[float, ...]) -> None:
         ver, lid = int(f[self._i_ver]), int(f[self._i_layout])
         c = self.codec
         if ver != c.version or lid != c.layout_id:
@@ -502,7 +502,16 @@ class HilLoop:
             self.stats.answer_p50_us, self.stats.answer_p99_us = _pct(ans, 50), _pct(ans, 99)
 
     def _finish_stats(
-        self, t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0
+        self,
+        t_start: np.ndarray,
+        t_begin: np.ndarray,
+        t_done: np.ndarray,
+        latency: np.ndarray,
+        executed: np.ndarray,
+        fresh: np.ndarray,
+        err: np.ndarray,
+        clipped: int,
+        frames0: int,
     ) -> None:
         s = self.stats
         dt = self.clock.dt
