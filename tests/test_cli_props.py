@@ -199,7 +199,9 @@ def test_run(data):
                 mostly(st.sampled_from(["r.log", "r.asc"]), st.sampled_from(["r.csv", "traj.csv", "r.txt"]))
             )
             argv += ["--log", str(d / log)]
-        _hil(argv, [model, traj])
+        # the command's inputs are never modified; with --force an existing file that is not one of
+        # them may be overwritten (that is what --force says)
+        _hil(argv, [p for p in (model, traj) if str(p) in argv or "--force" not in argv])
 
 
 @PROPS
