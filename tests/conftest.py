@@ -5,8 +5,10 @@ import pytest
 from can.interfaces import virtual
 from hypothesis import settings
 
-settings.register_profile("ci", max_examples=60, deadline=None)
-settings.register_profile("dev", max_examples=40, deadline=None)
+# CI draws the same examples every run (a green main stays green); HYPOTHESIS_PROFILE=dev explores
+# new ones at random, more of them
+settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True, database=None)
+settings.register_profile("dev", max_examples=200, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
