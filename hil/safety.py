@@ -38,6 +38,7 @@ class Watchdog:
         self.swings, self.within = int(swings), int(within)
         self._side = 0
         self._k_last = -(10**9)
+        self._k_swing = -(10**9)  # tick of the last change of side
         self._count = 0
 
     def clipped(self, k: int, side: int) -> None:
@@ -45,7 +46,10 @@ class Watchdog:
         if k - self._k_last > self.within:
             self._count = 0  # a pause: the swings so far were not a limit cycle
         elif side != self._side:
+            if k - self._k_swing > self.within:
+                self._count = 0  # clipped at one limit since the last swing: not a limit cycle
             self._count += 1
+            self._k_swing = k
             if self._count >= self.swings:
                 raise Unstable(
                     f"the command swung between the amplifier's limits {self._count} times in a row, "

@@ -278,3 +278,14 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     with pytest.raises(BadInput, match="exists"):
         check_outputs({"--out": p})
     check_outputs({"--out": p}, force=True)
+
+
+def test_square_wave_beyond_reach_clipped_at_each_rail_in_turn_is_not_unstable():
+    from hil.safety import Watchdog
+
+    wd = Watchdog(1e-3)  # unstable: 20 swings in a row, each within 5 ticks of the last
+    for k in range(2000):  # held at one limit for 50 ticks, then at the other: 39 swings, 50 apart
+        wd.clipped(k, 1 if (k // 50) % 2 == 0 else -1)
+    with pytest.raises(Unstable):  # a limit cycle at the rails after it is still stopped
+        for k in range(2000, 2100):
+            wd.clipped(k, 1 if k % 4 < 2 else -1)
