@@ -402,10 +402,12 @@ class HilLoop:
             if self.stats.stop_reason == "completed":
                 self.stats.stop_reason = f"could not command 0 V: {exc}"
         finally:
-            if self.recorder is not None:
-                self.recorder.close(statistics=self.stats.as_dict())
-            if self.canlog is not None:
-                self.canlog.close()
+            try:
+                if self.recorder is not None:
+                    self.recorder.close(statistics=self.stats.as_dict())
+            finally:  # the CAN log is closed (its last frames written) even if the recording failed
+                if self.canlog is not None:
+                    self.canlog.close()
 
     def _run(self) -> None:
         ref = self.reference

@@ -289,3 +289,17 @@ def test_square_wave_beyond_reach_clipped_at_each_rail_in_turn_is_not_unstable()
     with pytest.raises(Unstable):  # a limit cycle at the rails after it is still stopped
         for k in range(2000, 2100):
             wd.clipped(k, 1 if k % 4 < 2 else -1)
+
+
+def test_can_log_is_closed_when_closing_the_recording_fails(tmp_path, monkeypatch):
+    from hil.recording import RecordingWriter
+
+    def full(self, **extra):
+        raise OSError(28, "No space left on device", str(self.path))
+
+    monkeypatch.setattr(RecordingWriter, "close", full)
+    log = tmp_path / "full.log"
+    with pytest.raises(OSError):
+        run(_exp(tmp_path, "full", duration=0.2, log=log))
+    last = _last_command(log)  # the log has every frame up to the stop: 0 V, disabled
+    assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
