@@ -278,3 +278,28 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     with pytest.raises(BadInput, match="exists"):
         check_outputs({"--out": p})
     check_outputs({"--out": p}, force=True)
+
+
+def test_square_wave_beyond_reach_clipped_at_each_rail_in_turn_is_not_unstable():
+    from hil.safety import Watchdog
+
+    wd = Watchdog(1e-3)  # unstable: 20 swings in a row, each within 5 ticks of the last
+    for k in range(2000):  # held at one limit for 50 ticks, then at the other: 39 swings, 50 apart
+        wd.clipped(k, 1 if (k // 50) % 2 == 0 else -1)
+    with pytest.raises(Unstable):  # a limit cycle at the rails after it is still stopped
+        for k in range(2000, 2100):
+            wd.clipped(k, 1 if k % 4 < 2 else -1)
+
+
+def test_can_log_is_closed_when_closing_the_recording_fails(tmp_path, monkeypatch):
+    from hil.recording import RecordingWriter
+
+    def full(self, **extra):
+        raise OSError(28, "No space left on device", str(self.path))
+
+    monkeypatch.setattr(RecordingWriter, "close", full)
+    log = tmp_path / "full.log"
+    with pytest.raises(OSError):
+        run(_exp(tmp_path, "full", duration=0.2, log=log))
+    last = _last_command(log)  # the log has every frame up to the stop: 0 V, disabled
+    assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
