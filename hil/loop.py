@@ -539,7 +539,7 @@ class HilLoop:
         s.jitter_max_us = float(jit.max())
         comp = (t_done[idx] - t_begin[idx]) * 1e6
         s.compute_p50_us, s.compute_p99_us = _pct(comp, 50), _pct(comp, 99)
-        lat = latency[idx] * 1e6
+        lat = latency[executed & fresh] * 1e6  # a tick without a fresh answer measures an old frame
         s.latency_p50_us, s.latency_p99_us = _pct(lat, 50), _pct(lat, 99)
         sim_time = (idx[-1] - idx[0] + 1) * dt
         s.frames_per_s = float((self.frames - frames0) / sim_time)

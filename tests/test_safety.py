@@ -280,6 +280,25 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     check_outputs({"--out": p}, force=True)
 
 
+def test_atomic_write_keeps_the_file_mode(tmp_path):
+    """A rewritten file keeps its permission bits; a new one gets what the umask gives (mkstemp's
+    temporary file is 0600)."""
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        fresh = atomic_write_text(tmp_path / "new.toml", "x")
+        assert stat.S_IMODE(fresh.stat().st_mode) == 0o644
+        kept = tmp_path / "kept.toml"
+        kept.write_text("old")
+        kept.chmod(0o640)
+        atomic_write_text(kept, "new")
+        assert stat.S_IMODE(kept.stat().st_mode) == 0o640 and kept.read_text() == "new"
+    finally:
+        os.umask(old)
+
+
 def test_square_wave_beyond_reach_clipped_at_each_rail_in_turn_is_not_unstable():
     from hil.safety import Watchdog
 
