@@ -87,6 +87,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     # receive filters for the node's frames (the virtual bus hands no one their own frames back)
     host_bus = open_bus(cfg, can_filters=None if virtual else node_filters(codec))
     node_bus = node = None
+    canlog: CanLog | None = None
     realtime = (not virtual) if exp.realtime is None else exp.realtime
     try:
         if virtual:
@@ -112,6 +113,8 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             clock = LockStepClock(dt, node.step)
         ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
         fb = Feedback.from_model(model.controller, dt, exp.discretisation)
+        # the CAN log first: if it cannot be opened, no recording is left half begun
+        canlog = CanLog(exp.log) if exp.log else None
         recorder: Recorder | None = None
         if exp.record is not None:
             recorder = RecordingWriter(
@@ -147,7 +150,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             resolution=model.encoder.resolution,
             codec=codec,
             recorder=recorder,
-            canlog=CanLog(exp.log) if exp.log else None,
+            canlog=canlog,
             stale_ticks=exp.stale_ticks,
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
@@ -184,6 +187,8 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             loop.errors,
         )
     finally:
+        if canlog is not None:
+            canlog.close()  # closed by the loop's stop already, unless the set-up failed before it
         if node is not None:
             node.stop()
         host_bus.shutdown()

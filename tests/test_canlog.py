@@ -205,3 +205,21 @@ def test_real_data_sets_through_the_registry(real_data):
     smart = load_recording(real_data / "smarthysteresis_piezo_v150_1hz.csv")
     assert dbo.meta["source_format"] == "dbo" and smart.meta["source_format"] == "smarthysteresis"
     assert np.ptp(dbo.y) > 1e-6 and np.ptp(smart.y) > 1e-6  # metres, not micrometres
+
+
+def test_can_log_is_closed_when_the_recording_cannot_be_opened(tmp_path):
+    """The set-up fails after the CAN log is open (the recording is a folder): the log is closed,
+    a valid file, not left open."""
+    import can
+
+    from hil import trajectories as T
+    from hil.bus import BusConfig
+    from hil.experiment import Experiment, run
+    from hil.model import load_model
+
+    m = load_model()
+    log = tmp_path / "setup.blf"
+    exp = Experiment(m, T.step(1e-6, 0.1), bus=BusConfig("virtual", "log-setup"), record=tmp_path, log=log)
+    with pytest.raises(OSError):
+        run(exp)
+    assert list(can.LogReader(str(log))) == []  # a complete, empty BLF file
