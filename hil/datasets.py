@@ -66,7 +66,7 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     import json
 
     from hil.files import atomic_write_text
-    from hil.recording import COLUMNS, _jsonable, _units, package_versions, sidecar_path
+    from hil.recording import COLUMNS, _units, package_versions, sidecar_path, strict_json
 
     cols = [c for c in COLUMNS if c in rec.columns]
     data = np.column_stack([rec.columns[c] for c in cols])
@@ -80,5 +80,5 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
         "finished": True,
         "rows": int(data.shape[0]),
     }
-    atomic_write_text(sidecar_path(path), json.dumps(_jsonable(meta), indent=2))
+    atomic_write_text(sidecar_path(path), json.dumps(strict_json(meta), indent=2))
     return Path(path)

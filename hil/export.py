@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.errors import BadInput
-from hil.recording import Recording, _jsonable, _units
+from hil.recording import Recording, _units, strict_json
 
 LOG = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ def write_mat(rec: Recording, path: str | Path) -> Path:
         raise BadInput(f"{path}: column names {bad} cannot be MATLAB variables")
     doc: dict[str, object] = {c: np.asarray(rec.columns[c], float) for c in cols}
     doc["units"] = _units(cols)
-    doc["meta"] = json.dumps(_jsonable(rec.meta))
+    doc["meta"] = json.dumps(strict_json(rec.meta))
     savemat(str(path), doc, oned_as="column", do_compression=True)
     return Path(path)
 
@@ -69,7 +69,7 @@ def write_mdf(rec: Recording, path: str | Path) -> Path:
         for c, v in rec.columns.items()
         if c != "t"
     ]
-    mdf.append(signals, comment=json.dumps(_jsonable(rec.meta))[:4000])
+    mdf.append(signals, comment=json.dumps(strict_json(rec.meta))[:4000])
     mdf.save(str(path), overwrite=True)
     mdf.close()
     return Path(path)

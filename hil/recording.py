@@ -74,7 +74,7 @@ class RecordingWriter:
 
         self.meta.update(extra)
         self.meta["rows"] = self.rows if self.meta.get("finished") else None
-        atomic_write_text(sidecar_path(self.path), json.dumps(_jsonable(self.meta), indent=2))
+        atomic_write_text(sidecar_path(self.path), json.dumps(strict_json(self.meta), indent=2))
 
     def close(self, **extra) -> None:
         if not self._f.closed:
@@ -93,11 +93,14 @@ def _units(cols: Iterable[str]) -> dict[str, str]:
     return {c: u.get(c, "") for c in cols}
 
 
-def _jsonable(x: Any) -> Any:
+def strict_json(x: Any) -> Any:
+    """``x`` for strict JSON: numpy scalars and arrays as Python ones, non-finite floats as None."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): strict_json(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [strict_json(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [strict_json(v) for v in x.tolist()]
     if isinstance(x, np.generic):
         x = x.item()
     if isinstance(x, float) and not math.isfinite(x):

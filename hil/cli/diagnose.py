@@ -39,6 +39,7 @@ def add_parser(sub) -> None:
 
 def main(a) -> int:
     from hil.diagnose import diagnose
+    from hil.files import check_outputs
 
     if not math.isfinite(a.warmup) or a.warmup < 0:
         raise BadInput(f"--warmup must be a finite number of seconds >= 0, got {a.warmup}")
@@ -52,19 +53,15 @@ def main(a) -> int:
         out_model = Path(a.report) / "augmented_model.toml"
     else:
         out_model = src.with_name(src.stem + "_augmented.toml")
-    inputs = [a.recording, a.model, a.validate]
-    for p in (a.json if a.json not in (None, "-") else None, str(out_model)):
-        if p and any(
-            q and Path(q).exists() and Path(p).exists() and Path(p).resolve() == Path(q).resolve()
-            for q in inputs
-        ):
-            raise BadInput(f"{p}: an output would overwrite an input file")
-    if out_model.exists() and not a.force:
-        raise BadInput(f"{out_model} exists: give --model-out another name, or --force to replace it")
+    inputs = {"the recording": a.recording, "--model": a.model, "--validate": a.validate}
+    json_file = a.json if a.json not in (None, "-") else None
+    # the augmented model is kept unless --force; the --json file is rewritten, never over an input
+    check_outputs({"the augmented model": out_model}, inputs, force=a.force)
+    check_outputs({"--json": json_file}, {**inputs, "the augmented model": out_model}, force=True)
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
     doc = res.to_json()
     try:
-        doc["augmented_model"] = str(res.write_model(out_model, force=a.force, inputs=inputs))
+        doc["augmented_model"] = str(res.write_model(out_model, force=a.force, inputs=inputs.values()))
         if a.report:
             from hil.diagnose.report import write_report
 

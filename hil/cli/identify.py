@@ -56,12 +56,10 @@ def main(a) -> int:
     from hil.model import Amplifier
 
     if a.out:
+        from hil.files import check_outputs
+
         out = Path(a.out)
-        for src in (a.recording, a.model):
-            if src and Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
-                raise BadInput(f"--out {a.out}: would overwrite an input file")
-        if out.exists() and not a.force:
-            raise BadInput(f"--out {a.out} exists: give another name, or --force to replace it")
+        check_outputs({"--out": out}, {"the recording": a.recording, "--model": a.model}, force=a.force)
     thresholds = floats(a.thresholds)
     if thresholds is not None and not thresholds:
         raise BadInput("--thresholds: give at least one threshold")
@@ -93,10 +91,8 @@ def main(a) -> int:
         from hil.model import model_from_dict
 
         model_from_dict(tomllib.loads(model.to_toml()), str(a.out))  # what hil run will load
-        tmp = out.with_name(out.name + ".tmp")
         try:
-            model.save(tmp)
-            tmp.replace(out)
+            model.save(out)  # atomic
         except OSError as exc:
             raise BadInput(f"--out {a.out}: cannot write ({exc.strerror or exc})") from None
         summary["model_file"] = str(out)

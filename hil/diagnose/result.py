@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hil.diagnose.fit import Fit, jsonable
-from hil.errors import DiagnosisError
 from hil.model import Model
+from hil.recording import strict_json
 
 
 @dataclass
@@ -59,41 +56,20 @@ class Diagnosis:
                 "effective_samples",
             )
         }
-        return _strict(doc)
+        return strict_json(doc)
 
     def write_model(
         self, path: str | Path, *, force: bool = False, inputs: Iterable[str | Path | None] = ()
     ) -> Path:
         """Write the augmented model file; never over an input, nor over an existing file unless
         ``force``."""
+        from hil.files import check_outputs
+
         p = Path(path)
-        for src in inputs:
-            if src is not None and Path(src).exists() and p.exists() and p.resolve() == Path(src).resolve():
-                raise DiagnosisError(f"{p}: the augmented model would overwrite an input file")
-        if p.exists() and not force:
-            raise DiagnosisError(f"{p} exists: give --model-out another name, or --force to replace it")
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        self.model.save(tmp)
-        tmp.replace(p)
-        return p
-
-
-def _strict(x: Any) -> Any:
-    """``x`` with numpy scalars and arrays as Python ones, non-finite floats as None."""
-    if isinstance(x, dict):
-        return {str(k): _strict(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_strict(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_strict(v) for v in x.tolist()]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, int | np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(float(x)) else None
-    return x
+        check_outputs(
+            {"the augmented model": p}, {f"input {i + 1}": s for i, s in enumerate(inputs)}, force=force
+        )
+        return self.model.save(p)  # atomic
 
 
 def augmented(model: Model, fit: Fit) -> Model:
