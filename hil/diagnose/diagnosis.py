@@ -10,7 +10,7 @@ from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
 from hil.diagnose.result import Diagnosis, augmented
 from hil.diagnose.roles import check_recording, check_warmup, make_roles
 from hil.diagnose.search import AT_FLOOR, rms, search
-from hil.diagnose.where import by_regime, cross_correlation, integrated_time, noise_floor, spectrum, where
+from hil.diagnose.where import by_regime, cross_correlation, noise_floor, spectrum, where
 from hil.errors import DiagnosisError
 from hil.model import Model
 from hil.recording import Recording
@@ -67,13 +67,12 @@ def diagnose(
     stop = int(mrows[-1]) + 1
     start = int(mrows[0])
     floor = noise_floor(resid0[start:stop], chain.dt, model.encoder.resolution)
-    tau = integrated_time(resid0[roles.fit])
-    n_eff = max(roles.fit.size / tau, 10.0)
     spec0 = spectrum(resid0[start:stop], chain.dt, floor)
     hint = {"peak_hz": spec0["peak_hz"]}
 
     prob.select = roles.select
-    sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, n_eff=n_eff, floor=floor, hint=hint)
+    sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, floor=floor, hint=hint)
+    n_eff = sr.n_eff
 
     vchain = None
     if validate is not None:
@@ -164,7 +163,11 @@ def diagnose(
         verdict=verdict,
         effects=effects,
         candidates=sr.first_round,
-        steps=[*sr.steps, *([dict(sr.weights_row, step="weights refit needed?")] if sr.weights_row else [])],
+        steps=[
+            *sr.steps,
+            *sr.eliminated,
+            *([dict(sr.weights_row, step="weights refit needed?")] if sr.weights_row else []),
+        ],
         contributions=contributions,
         how_far=how_far,
         roles=roles.summary(rec.t, None if validate is None else validate.t),

@@ -1,12 +1,27 @@
 """The search over candidate sets, judged on the select samples only.
 
 Every candidate is a re-identification: the PI weights and the effect fitted jointly (``fit.py``).
-``weights`` alone is the base every effect must beat: an effect is accepted only when, added to the
-set already in, it lowers the RMS on the select samples by ``min_shrink`` or more (and in at least
-three of every four select blocks) *and* improves the Bayesian information criterion on the fit
-samples (counted with the effective number of independent samples of the autocorrelated residual).
-Effects are added greedily while one pays. Whether the weights themselves needed a refit is then
-asked the same way (the final set with the nominal weights against it with refitted ones).
+``weights`` alone is the base every effect must beat. A name (an effect, or the weights' own refit)
+*pays* beyond a parent set when, on the select samples:
+
+- it is **real**: the drop of the select mean square error is at least ``Z_MIN`` standard errors
+  of what noise could do (``mse_drop``: the child's residual against the correction it makes,
+  inflated by the autocorrelation time, so slow coloured noise is not taken for an effect);
+- it **matters**: it closes at least ``min_shrink`` of the remaining gap above the noise floor,
+  ``sqrt(mse - floor^2)`` (far above the floor this is a ``min_shrink`` cut of the RMS; near the
+  floor a second effect that removes most of what is left still counts);
+- it is **everywhere**: it beats the parent in three of every four select blocks above the floor
+  (a drift in all of them);
+- it is **worth its parameters**: it improves the BIC on the fit samples, counted with the
+  effective number of independent samples of the child's residual (its autocorrelation time: the
+  noise left once the effect is in).
+
+Effects are added greedily while one pays. Among those that pay in a round, the one chosen is the
+most parsimonious whose select error is within one standard error of the best (the one-standard-
+error rule of cross-validation), ties by BIC. Last, a backward elimination: every name in the set
+(``weights`` too) must still pay against the set without it; the one that pays least is dropped
+until all pay and none can go with the rest still at the noise floor (a weight refit that a
+physical effect has made unnecessary goes).
 """
 
 from __future__ import annotations
@@ -18,12 +33,40 @@ import numpy as np
 
 from hil.diagnose.fit import Fit, Problem
 from hil.diagnose.roles import Roles
+from hil.diagnose.where import integrated_time
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
+Z_MIN = 3.0  # standard errors a select improvement must reach to be real
 
 
 def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else 0.0
+
+
+def gap(mse: float, floor: float) -> float:
+    """The RMS above the noise floor [m]: ``sqrt(max(mse - floor^2, 0))``."""
+    return math.sqrt(max(mse - floor * floor, 0.0))
+
+
+def mse_drop(r_parent: np.ndarray, r_child: np.ndarray) -> tuple[float, float]:
+    """The drop of the mean square error from ``r_parent`` to ``r_child`` (same held-out samples)
+    and its standard error.
+
+    With ``delta = r_parent - r_child`` (what the child explains) the drop is
+    ``mean(2 r_child delta + delta^2)``: only the cross term is random. Its standard error is that
+    of ``2 r_child delta``, the child's residual (the noise left) against the correction,
+    inflated by the integrated autocorrelation time of that product (slow noise counts for less).
+    Where the correction is not in the data (``r_parent`` is the noise) the drop is negative on
+    average, so the test is conservative."""
+    n = r_child.size
+    if n < 2:
+        return 0.0, math.inf
+    delta = r_parent - r_child
+    cross = r_child * delta
+    drop = float(np.mean(r_parent * r_parent - r_child * r_child))
+    tau = integrated_time(cross) if np.any(cross) else 1.0
+    se = 2.0 * math.sqrt(float(np.mean(cross * cross)) * tau / n)
+    return drop, se
 
 
 @dataclass
@@ -35,6 +78,8 @@ class SearchResult:
     steps: list[dict]
     weights_row: dict | None
     names: frozenset
+    eliminated: list[dict]
+    n_eff: float  # effective independent samples of the final model's fit residual
 
 
 def search(
@@ -43,19 +88,25 @@ def search(
     candidates: tuple[str, ...],
     *,
     min_shrink: float,
-    n_eff: float,
     floor: float,
     hint: dict,
 ) -> SearchResult:
     y, sel, fitrows = prob.y, roles.select, roles.fit
+    neff_cache: dict[int, float] = {}
 
     def sel_rms(f: Fit) -> float:
         return rms(y[sel] - f.pred[sel])
 
-    def bic(f: Fit) -> float:
+    def n_eff(f: Fit) -> float:
+        if id(f) not in neff_cache:
+            r = y[fitrows] - f.pred[fitrows]
+            neff_cache[id(f)] = max(fitrows.size / integrated_time(r), 10.0)
+        return neff_cache[id(f)]
+
+    def bic(f: Fit, n: float) -> float:
         r = y[fitrows] - f.pred[fitrows]
         s2 = float(r @ r) / r.size + 1e-300
-        return n_eff * math.log(s2) + (f.n_params + 1) * math.log(n_eff)
+        return n * math.log(s2) + (f.n_params + 1) * math.log(n)
 
     cut = np.flatnonzero(np.diff(sel) > 1)
     blocks = np.split(sel, cut + 1)
@@ -68,7 +119,12 @@ def search(
     def row(f: Fit, parent: Fit, name: str) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
-        d_bic = bic(f) - bic(parent)
+        g0, g1 = gap(before * before, floor), gap(after * after, floor)
+        gap_closed = 1.0 - g1 / g0 if g0 > 0 else 0.0
+        drop, se = mse_drop(y[sel] - parent.pred[sel], y[sel] - f.pred[sel])
+        z = drop / se if se > 0 else (math.inf if drop > 0 else 0.0)
+        n = n_eff(f)  # the noise left once the effect is in
+        d_bic = bic(f, n) - bic(parent, n)
         paying, seen = blocks_paying(f, parent)
         # a trend must show everywhere; any other effect in three of every four blocks
         need = seen if name == "drift" else math.ceil(0.75 * seen)
@@ -78,11 +134,16 @@ def search(
             "rms_before": before,
             "rms_after": after,
             "shrink": shrink,
+            "gap_closed": gap_closed,
+            "z": min(z, 1e6),
             "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
             "select_blocks_paying": f"{paying}/{seen}",
-            "accepted": bool(shrink >= min_shrink and d_bic < 0 and paying >= need),
+            "accepted": bool(z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and paying >= need),
         }
+
+    def refit(names: frozenset, like: Fit) -> Fit:
+        return prob.fit(names, fitrows, like.theta, hint)
 
     nominal = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), fitrows)
     effects = [c for c in candidates if c != "weights"]
@@ -100,9 +161,21 @@ def search(
         r["of"] = "weights"
         r["shrink_vs_nominal"] = 1.0 - sel_rms(f) / sel_rms(nominal) if sel_rms(nominal) > 0 else 0.0
         first_round.append(r)
+
+    def choose(paying: list[tuple[dict, Fit]]) -> tuple[dict, Fit]:
+        """The most parsimonious of those within one standard error of the best select error."""
+        best_r, best_f = min(paying, key=lambda x: x[0]["rms_after"])
+        near = []
+        for r, f in paying:
+            drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel])
+            if f is best_f or drop <= se:
+                near.append((f.n_params, bic(f, n_eff(f)), r, f))
+        near.sort(key=lambda x: (x[0], x[1]))
+        return near[0][2], near[0][3]
+
     current, steps = base, []
     pool = dict(fits)
-    while pool and sel_rms(current) > AT_FLOOR * floor:
+    while pool:
         rows = []
         for name, f in pool.items():
             if current is not base:
@@ -115,19 +188,37 @@ def search(
         paying = [(r, f) for r, f in rows if r["accepted"]]
         if not paying:
             break
-        r, f = min(paying, key=lambda x: x[0]["rms_after"])
+        r, f = choose(paying)
         steps.append(r)
         current = f
         pool.pop(r["effect"])
-    names = current.names
-    weights_row = None
-    if names != {"weights"} or steps:
-        fixed = prob.fit(names - {"weights"}, fitrows, current.theta, hint)
-        weights_row = row(current, fixed, "weights")
-        if not weights_row["accepted"]:
-            current, names = fixed, fixed.names
-    else:
+
+    # backward elimination: every name must still pay against the set without it
+    weights_row: dict | None = None
+    eliminated: list[dict] = []
+    if current is base:
         weights_row = first_round[0]
         if not weights_row["accepted"]:
-            current, names = nominal, frozenset()
-    return SearchResult(current, nominal, base, first_round, steps, weights_row, names)
+            current = nominal
+    while current.names:
+        tests = []
+        for name in sorted(current.names):
+            if current.names == {"weights"}:
+                tests.append((first_round[0], nominal))
+                break
+            without = refit(current.names - {name}, current)
+            tests.append((row(current, without, name), without))
+        for r, _ in tests:
+            if r["effect"] == "weights":
+                weights_row = r
+        # a name the rest reaches the noise floor without is not needed either (the forward search
+        # would not have added it)
+        failing = [(r, w) for r, w in tests if not r["accepted"] or sel_rms(w) <= AT_FLOOR * floor]
+        if not failing:
+            break
+        r, without = min(failing, key=lambda x: x[0]["z"])
+        eliminated.append(dict(r, step="dropped: no longer pays beyond the rest"))
+        current = without
+    return SearchResult(
+        current, nominal, base, first_round, steps, weights_row, current.names, eliminated, n_eff(current)
+    )
