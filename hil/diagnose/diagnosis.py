@@ -165,6 +165,7 @@ def diagnose(
         candidates=sr.first_round,
         steps=[
             *sr.steps,
+            *sr.tried,
             *sr.eliminated,
             *([dict(sr.weights_row, step="weights refit needed?")] if sr.weights_row else []),
         ],

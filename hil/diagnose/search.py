@@ -5,8 +5,7 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
 *pays* beyond a parent set when, on the select samples:
 
 - it is **real**: the drop of the select mean square error is at least ``Z_MIN`` standard errors
-  of what noise could do (``mse_drop``: the child's residual against the correction it makes,
-  inflated by the autocorrelation time, so slow coloured noise is not taken for an effect);
+  of what the sensor noise could do (``mse_drop``);
 - it **matters**: it closes at least ``min_shrink`` of the remaining gap above the noise floor,
   ``sqrt(mse - floor^2)`` (far above the floor this is a ``min_shrink`` cut of the RMS; near the
   floor a second effect that removes most of what is left still counts);
@@ -14,9 +13,11 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   (a drift in all of them);
 - it is **worth its parameters**: it improves the BIC on the fit samples, counted with the
   effective number of independent samples of the child's residual (its autocorrelation time: the
-  noise left once the effect is in).
+  noise left once the effect is in, so slow coloured noise counts for few samples).
 
-Effects are added greedily while one pays. Among those that pay in a round, the one chosen is the
+Effects are added greedily while one pays; when none does and the select RMS is still above
+``AT_FLOOR`` times the floor, every pair of the rest is tried as one step (two effects that only
+pay together, one masking the other's fit). Among those that pay in a round, the one chosen is the
 most parsimonious whose select error is within one standard error of the best (the one-standard-
 error rule of cross-validation), ties by BIC. Last, a backward elimination: every name in the set
 (``weights`` too) must still pay against the set without it; the one that pays least is dropped
@@ -26,12 +27,13 @@ physical effect has made unnecessary goes).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from hil.diagnose.fit import Fit, Problem
+from hil.diagnose.fit import NONLINEAR, Fit, Problem
 from hil.diagnose.roles import Roles
 from hil.diagnose.where import integrated_time
 
@@ -48,24 +50,21 @@ def gap(mse: float, floor: float) -> float:
     return math.sqrt(max(mse - floor * floor, 0.0))
 
 
-def mse_drop(r_parent: np.ndarray, r_child: np.ndarray) -> tuple[float, float]:
+def mse_drop(r_parent: np.ndarray, r_child: np.ndarray, floor: float) -> tuple[float, float]:
     """The drop of the mean square error from ``r_parent`` to ``r_child`` (same held-out samples)
-    and its standard error.
+    and the standard error white sensor noise of RMS ``floor`` gives it.
 
-    With ``delta = r_parent - r_child`` (what the child explains) the drop is
-    ``mean(2 r_child delta + delta^2)``: only the cross term is random. Its standard error is that
-    of ``2 r_child delta``, the child's residual (the noise left) against the correction,
-    inflated by the integrated autocorrelation time of that product (slow noise counts for less).
-    Where the correction is not in the data (``r_parent`` is the noise) the drop is negative on
-    average, so the test is conservative."""
+    With ``delta = r_parent - r_child`` (the child's correction) the drop is
+    ``mean(2 r_child delta + delta^2)``; were the correction not in the data, ``r_parent`` would be
+    the noise ``e`` and the drop ``mean(2 e delta - delta^2)``: negative on average, with the
+    standard error ``2 floor rms(delta) / sqrt(n)``. (Slow, coloured noise is left to the BIC,
+    counted with the child's effective samples, and to the select blocks.)"""
     n = r_child.size
     if n < 2:
         return 0.0, math.inf
     delta = r_parent - r_child
-    cross = r_child * delta
     drop = float(np.mean(r_parent * r_parent - r_child * r_child))
-    tau = integrated_time(cross) if np.any(cross) else 1.0
-    se = 2.0 * math.sqrt(float(np.mean(cross * cross)) * tau / n)
+    se = 2.0 * floor * math.sqrt(float(np.mean(delta * delta)) / n)
     return drop, se
 
 
@@ -79,6 +78,7 @@ class SearchResult:
     weights_row: dict | None
     names: frozenset
     eliminated: list[dict]
+    tried: list[dict]  # the rows of each round that were not chosen
     n_eff: float  # effective independent samples of the final model's fit residual
 
 
@@ -117,20 +117,28 @@ def search(
         return sum(1 for b in seen if rms(y[b] - f.pred[b]) < rms(y[b] - parent.pred[b])), len(seen)
 
     def row(f: Fit, parent: Fit, name: str) -> dict:
+        if "+" in name:  # a pair added together
+            a, b = name.split("+")
+            return {
+                **row_stats(f, parent, "drift" in (a, b)),
+                "effect": name,
+                "params": {a: f.params(a), b: f.params(b)},
+            }
+        return {"effect": name, "params": f.params(name), **row_stats(f, parent, name == "drift")}
+
+    def row_stats(f: Fit, parent: Fit, trend: bool) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         g0, g1 = gap(before * before, floor), gap(after * after, floor)
         gap_closed = 1.0 - g1 / g0 if g0 > 0 else 0.0
-        drop, se = mse_drop(y[sel] - parent.pred[sel], y[sel] - f.pred[sel])
+        drop, se = mse_drop(y[sel] - parent.pred[sel], y[sel] - f.pred[sel], floor)
         z = drop / se if se > 0 else (math.inf if drop > 0 else 0.0)
         n = n_eff(f)  # the noise left once the effect is in
         d_bic = bic(f, n) - bic(parent, n)
         paying, seen = blocks_paying(f, parent)
         # a trend must show everywhere; any other effect in three of every four blocks
-        need = seen if name == "drift" else math.ceil(0.75 * seen)
+        need = seen if trend else math.ceil(0.75 * seen)
         return {
-            "effect": name,
-            "params": f.params(name),
             "rms_before": before,
             "rms_after": after,
             "shrink": shrink,
@@ -167,13 +175,14 @@ def search(
         best_r, best_f = min(paying, key=lambda x: x[0]["rms_after"])
         near = []
         for r, f in paying:
-            drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel])
+            drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel], floor)
             if f is best_f or drop <= se:
                 near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
         return near[0][2], near[0][3]
 
     current, steps = base, []
+    tried: list[dict] = []  # every other row of each round
     pool = dict(fits)
     while pool:
         rows = []
@@ -186,12 +195,29 @@ def search(
                 pool[name] = f
             rows.append((row(f, current, name), f))
         paying = [(r, f) for r, f in rows if r["accepted"]]
+        if not paying and len(pool) > 1 and sel_rms(current) > AT_FLOOR * floor:
+            # no one effect pays but much is left: two that only pay together (one masks the
+            # other's fit, e.g. a drift under a resonance), the nonlinear one searched afresh
+            tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
+            rows = []
+            for a, b in itertools.combinations(sorted(pool), 2):
+                both_nl = a in NONLINEAR and b in NONLINEAR
+                start = {n: fits[n].theta[n] for n in (a, b) if n in fits[n].theta} if both_nl else None
+                try:
+                    f = prob.fit(current.names | {a, b}, fitrows, current.theta, hint, start=start)
+                except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                    continue
+                rows.append((row(f, current, f"{a}+{b}"), f))
+            paying = [(r, f) for r, f in rows if r["accepted"]]
         if not paying:
+            tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
             break
         r, f = choose(paying)
-        steps.append(r)
+        tried.extend(dict(x, round=len(steps) + 1) for x, _ in rows if x is not r)
+        steps.append(dict(r, round=len(steps) + 1, chosen=True))
         current = f
-        pool.pop(r["effect"])
+        for name in r["effect"].split("+"):
+            pool.pop(name)
 
     # backward elimination: every name must still pay against the set without it
     weights_row: dict | None = None
@@ -220,5 +246,14 @@ def search(
         eliminated.append(dict(r, step="dropped: no longer pays beyond the rest"))
         current = without
     return SearchResult(
-        current, nominal, base, first_round, steps, weights_row, current.names, eliminated, n_eff(current)
+        current,
+        nominal,
+        base,
+        first_round,
+        steps,
+        weights_row,
+        current.names,
+        eliminated,
+        tried,
+        n_eff(current),
     )
