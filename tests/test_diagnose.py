@@ -276,3 +276,45 @@ def test_can_log_of_a_run_diagnoses_like_its_csv(tmp_path, capsys):
             == 0
         )
         assert json.loads(capsys.readouterr().out)["verdict"] == "none"
+
+
+def test_a_select_improvement_must_beat_what_noise_could_do():
+    """``mse_drop``: a correction that is in the data is many standard errors; one fitted to other
+    noise (not in these samples) gives a drop below zero on average, never three errors."""
+    from hil.diagnose.search import mse_drop
+
+    rng = np.random.default_rng(0)
+    n, floor = 3000, 1e-9
+    e = floor * rng.standard_normal(n)
+    signal = 0.3e-9 * np.sin(np.linspace(0, 20, n))  # a third of the noise, but in the data
+    drop, se = mse_drop(e + signal, e, floor)
+    assert drop / se > 4  # about sqrt(n) rms(signal) / (2 floor) = 5.8
+    zs = []
+    for k in range(20):
+        fitted = 0.3e-9 * np.sin(np.linspace(0, 20, n) + k)  # a correction the data do not have
+        drop, se = mse_drop(e, e - fitted, floor)
+        zs.append(drop / se)
+    assert max(zs) < 3 and np.mean(zs) < 0
+
+
+def test_pair_second_effect_found():
+    """A drift under a resonance: neither pays alone beyond the weight refit (each one's fit is
+    spoilt by the other), the two together do; both are found and the refit that stood in for
+    them is dropped."""
+    e = {"dynamics": 0.7, "drift": 0.7}
+    d = diagnose(_rec(e, seed=1, duration=6.0), MODEL, _rec(e, seed=1, duration=6.0, traj=501))
+    assert {"dynamics", "drift"} <= set(d.effects), d.effects
+    assert "weights" not in d.effects
+    assert d.how_far["shrink"] > 0.6
+
+
+def test_ride_along_weights_dropped_by_elimination():
+    """An output nonlinearity: the weight refit pays first (it absorbs most of ``y + k y^2``), the
+    asymmetry beyond it; once the asymmetry is in the refit no longer pays and is eliminated."""
+    e = {"asymmetry": 1.0}
+    d = diagnose(_rec(e, seed=1, duration=6.0), MODEL, _rec(e, seed=1, duration=6.0, traj=501))
+    assert d.candidates[0]["effect"] == "weights" and d.candidates[0]["accepted"]
+    assert d.effects == ["asymmetry"] and d.verdict == "asymmetry"
+    dropped = [s for s in d.steps if str(s.get("step", "")).startswith("dropped")]
+    assert [s["effect"] for s in dropped] == ["weights"]
+    assert d.how_far["rms_after"] < d.how_far["rms_weights_only"]
