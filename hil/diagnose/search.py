@@ -181,7 +181,8 @@ def search(
         near.sort(key=lambda x: (x[0], x[1]))
         return near[0][2], near[0][3]
 
-    current, steps = base, []
+    current = base
+    steps: list[dict] = []
     tried: list[dict] = []  # every other row of each round
     pool = dict(fits)
     while pool:
