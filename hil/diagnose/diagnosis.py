@@ -107,6 +107,8 @@ def diagnose(
                 "alone_shrink_select": 1 - select_rms(alone) / select_rms(ref),
                 "alone_shrink_report": 1 - report_rms(alone) / report_rms(ref),
                 "loss_without_select": select_rms(without) / select_rms(sr.final) - 1,
+                # its own part of the select RMS [m]: what the rest leaves that it explains
+                "own_select_rms": math.sqrt(max(select_rms(without) ** 2 - select_rms(sr.final) ** 2, 0.0)),
                 "loss_without_report": report_rms(without) / report_rms(sr.final) - 1,
             }
         )

@@ -11,6 +11,11 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   floor a second effect that removes most of what is left still counts);
 - it is **everywhere**: it beats the parent in three of every four select blocks above the floor
   (a drift in all of them);
+- beside another physical effect, it **owns at least the noise floor**: its own part of the select
+  RMS, ``sqrt(mse_without - mse_with)``, is at least the floor's RMS. The candidates are
+  approximations of the physics; what one effect's form leaves near the noise is its misfit, which
+  another candidate (the weight refit above all: N free slopes) can always absorb in part. A first
+  effect, alone beyond the weights, is held to the other rules only, so a weak single is found;
 - it is **worth its parameters**: it improves the BIC on the fit samples, counted with the
   effective number of independent samples of the child's residual (its autocorrelation time: the
   noise left once the effect is in, so slow coloured noise counts for few samples).
@@ -117,16 +122,14 @@ def search(
         return sum(1 for b in seen if rms(y[b] - f.pred[b]) < rms(y[b] - parent.pred[b])), len(seen)
 
     def row(f: Fit, parent: Fit, name: str) -> dict:
-        if "+" in name:  # a pair added together
-            a, b = name.split("+")
-            return {
-                **row_stats(f, parent, "drift" in (a, b)),
-                "effect": name,
-                "params": {a: f.params(a), b: f.params(b)},
-            }
-        return {"effect": name, "params": f.params(name), **row_stats(f, parent, name == "drift")}
+        parts = name.split("+")  # a pair added together: "a+b"
+        beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
+        stats = row_stats(f, parent, "drift" in parts, beside)
+        if len(parts) == 2:
+            return {"effect": name, "params": {p: f.params(p) for p in parts}, **stats}
+        return {"effect": name, "params": f.params(name), **stats}
 
-    def row_stats(f: Fit, parent: Fit, trend: bool) -> dict:
+    def row_stats(f: Fit, parent: Fit, trend: bool, beside: bool) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         g0, g1 = gap(before * before, floor), gap(after * after, floor)
@@ -138,6 +141,7 @@ def search(
         paying, seen = blocks_paying(f, parent)
         # a trend must show everywhere; any other effect in three of every four blocks
         need = seen if trend else math.ceil(0.75 * seen)
+        own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
         return {
             "rms_before": before,
             "rms_after": after,
@@ -147,7 +151,14 @@ def search(
             "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
             "select_blocks_paying": f"{paying}/{seen}",
-            "accepted": bool(z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and paying >= need),
+            "own_rms": own,
+            "accepted": bool(
+                z >= Z_MIN
+                and gap_closed >= min_shrink
+                and d_bic < 0
+                and paying >= need
+                and (own >= floor or not beside)
+            ),
         }
 
     def refit(names: frozenset, like: Fit) -> Fit:
