@@ -318,3 +318,15 @@ def test_ride_along_weights_dropped_by_elimination():
     dropped = [s for s in d.steps if str(s.get("step", "")).startswith("dropped")]
     assert [s["effect"] for s in dropped] == ["weights"]
     assert d.how_far["rms_after"] < d.how_far["rms_weights_only"]
+
+
+def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
+    """An exponential drift fitted as a ramp: the weight refit mends the form's misfit on the fit
+    trajectory (significant, in every select block, a better BIC) but owns less than the sensor
+    noise of the select RMS, so it is not claimed beside the drift."""
+    e = {"drift": 1.0}
+    d = diagnose(_rec(e, seed=0, duration=10.0), MODEL, _rec(e, seed=0, duration=10.0, traj=500))
+    assert d.effects == ["drift"] and d.verdict == "drift"
+    (w,) = [s for s in d.steps if s["effect"] == "weights" and str(s.get("step", "")).startswith("dropped")]
+    assert w["z"] >= 3 and w["delta_bic"] < 0 and w["gap_closed"] >= 0.05  # it pays by every other rule
+    assert w["own_rms"] < d.how_far["noise_floor"]
