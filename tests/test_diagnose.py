@@ -12,6 +12,7 @@ from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
 from hil.diagnose.roles import make_roles
+from hil.diagnose.search import AT_FLOOR
 from hil.experiment import Experiment, run
 from hil.model import DEFAULT_MODEL, load_model
 from hil.recording import Recording, load_recording
@@ -298,11 +299,16 @@ def test_a_select_improvement_must_beat_what_noise_could_do():
 
 
 def test_pair_second_effect_found():
-    """A drift under a resonance: neither pays alone beyond the weight refit (each one's fit is
-    spoilt by the other), the two together do; both are found and the refit that stood in for
-    them is dropped."""
+    """A drift under a resonance: beyond the weight refit neither pays alone (each one's fit is
+    spoilt by the other), tried as a pair the two pay together. Both are found and the refit that
+    stood in for them is dropped."""
     e = {"dynamics": 0.7, "drift": 0.7}
-    d = diagnose(_rec(e, seed=1, duration=6.0), MODEL, _rec(e, seed=1, duration=6.0, traj=501))
+    cands = ("weights", "dynamics", "drift", "delay")  # fewer pairs to try: a lean test
+    d = diagnose(
+        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+    )
+    (first,) = [s for s in d.steps if s.get("chosen") and s["round"] == 1]
+    assert first["effect"] == "drift+dynamics"
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     assert "weights" not in d.effects
     assert d.how_far["shrink"] > 0.6
@@ -325,8 +331,9 @@ def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     trajectory (significant, in every select block, a better BIC) but owns less than the sensor
     noise of the select RMS, so it is not claimed beside the drift."""
     e = {"drift": 1.0}
-    d = diagnose(_rec(e, seed=0, duration=10.0), MODEL, _rec(e, seed=0, duration=10.0, traj=500))
+    d = diagnose(_rec(e, seed=0, duration=12.0), MODEL, _rec(e, seed=0, duration=12.0, traj=500))
     assert d.effects == ["drift"] and d.verdict == "drift"
     (w,) = [s for s in d.steps if s["effect"] == "weights" and str(s.get("step", "")).startswith("dropped")]
     assert w["z"] >= 3 and w["delta_bic"] < 0 and w["gap_closed"] >= 0.05  # it pays by every other rule
     assert w["own_rms"] < d.how_far["noise_floor"]
+    assert w["rms_before"] > AT_FLOOR * d.how_far["noise_floor"]  # not dropped as "at the floor"
