@@ -165,7 +165,7 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
 # (low, high) of each nonlinear parameter, None: unbounded on that side
 _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
     "delay": {"T": (0.0, 40.0)},  # in samples
-    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 1.0)},  # a mode; overdamped is a bandwidth
+    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.707)},  # a resonant peak: zeta < 1/sqrt 2
     "bandwidth": {"f_c": (None, None)},
     "rate_dependence": {"widen_max": (0.0, None), "rate_scale": (None, None), "exponent": (0.2, 6.0)},
 }
