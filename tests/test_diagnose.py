@@ -337,3 +337,19 @@ def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     assert w["z"] >= 3 and w["delta_bic"] < 0 and w["gap_closed"] >= 0.05  # it pays by every other rule
     assert w["own_rms"] < d.how_far["noise_floor"]
     assert w["rms_before"] > AT_FLOOR * d.how_far["noise_floor"]  # not dropped as "at the floor"
+
+
+def test_of_two_that_explain_the_same_the_simpler_is_taken():
+    """A 3.9-sample delay under creep: a resonance mimics the delay to within 2 % of its select RMS.
+    Closer than an effect must pay, the two explain the same thing; the one with fewer parameters
+    (the delay) is taken, and it is what the report recording confirms."""
+    e = {"creep": 0.7, "delay": 0.7}
+    cands = ("weights", "delay", "dynamics")
+    d = diagnose(
+        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+    )
+    first = {c["effect"]: c for c in d.candidates}
+    assert (
+        first["dynamics"]["rms_after"] < first["delay"]["rms_after"] < 1.05 * first["dynamics"]["rms_after"]
+    )
+    assert d.verdict == "delay" and "dynamics" not in d.effects

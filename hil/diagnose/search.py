@@ -24,10 +24,11 @@ Effects are added greedily while one pays; when none does and the select RMS is 
 ``AT_FLOOR`` times the floor, every pair of the rest is tried as one step (two effects that only
 pay together, one masking the other's fit). Among those that pay in a round, the one chosen is the
 most parsimonious whose select error is within one standard error of the best (the one-standard-
-error rule of cross-validation), ties by BIC. Last, a backward elimination: every name in the set
-(``weights`` too) must still pay against the set without it; the one that pays least is dropped
-until all pay and none can go with the rest still at the noise floor (a weight refit that a
-physical effect has made unnecessary goes).
+error rule of cross-validation) or whose select RMS is within ``min_shrink`` of it (closer than an
+effect must pay to count: the two explain the same thing), ties by BIC. Last, a backward
+elimination: every name in the set (``weights`` too) must still pay against the set without it; the
+one that pays least is dropped until all pay and none can go with the rest still at the noise floor
+(a weight refit that a physical effect has made unnecessary goes).
 """
 
 from __future__ import annotations
@@ -182,12 +183,13 @@ def search(
         first_round.append(r)
 
     def choose(paying: list[tuple[dict, Fit]]) -> tuple[dict, Fit]:
-        """The most parsimonious of those within one standard error of the best select error."""
+        """The most parsimonious of those within one standard error of the best select error, or
+        within ``min_shrink`` of its RMS (closer than an effect must pay: they explain the same)."""
         best_r, best_f = min(paying, key=lambda x: x[0]["rms_after"])
         near = []
         for r, f in paying:
             drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel], floor)
-            if f is best_f or drop <= se:
+            if f is best_f or drop <= se or r["rms_after"] <= (1 + min_shrink) * best_r["rms_after"]:
                 near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
         return near[0][2], near[0][3]
