@@ -59,7 +59,10 @@ def cases(magnitudes, seeds, null_seeds):
 def _rec(model, effects, seed, traj, duration, opts):
     eff = dict(effects)
     if opts.get("weight_error"):
-        eff["weights"] = 0.05  # a 0.3 % bend: below what matters
+        # a 0.3 % bend of the weights; but the truth rig's weights form always runs its own PI (twice
+        # the operators, at other thresholds), which no refit at the model's thresholds reaches:
+        # 100-200 nm are left after the refit (3.6 % of the stroke before it)
+        eff["weights"] = 0.05
     t, u, y = truth_record(
         model, eff, duration=duration, seed=seed, traj_seed=traj, coloured=opts.get("coloured", 0.0)
     )
