@@ -257,7 +257,8 @@ def search(
         if not failing:
             break
         r, without = min(failing, key=lambda x: x[0]["z"])
-        eliminated.append(dict(r, step="dropped: no longer pays beyond the rest"))
+        why = "no longer pays beyond the rest" if not r["accepted"] else "the rest is at the noise floor"
+        eliminated.append(dict(r, step=f"dropped: {why}"))
         current = without
     return SearchResult(
         current,
