@@ -18,6 +18,7 @@ deterministic, as fast as the CPU allows), or ``serve()`` on the wall clock (``h
 from __future__ import annotations
 
 import heapq
+import logging
 import threading
 import time
 
@@ -27,6 +28,8 @@ from firmware_sim.faults import FaultConfig, FaultInjector
 from hil import protocol as P
 from hil.bus import drain
 from hil.physics import Actuator, AmplifierModel, EncoderModel
+
+LOG = logging.getLogger(__name__)
 
 
 class PiezoNode:
@@ -95,6 +98,7 @@ class PiezoNode:
         self._next_status = self._status_period
         self._next_hb = 0.0
         self.commands = 0
+        self.bus_errors = 0  # failed sends and receives while serving (counted, then served on)
         # frames carry the node's own time on a wall-clock epoch; on the virtual bus the bus must
         # be opened with preserve_timestamps=True for them to survive
         self.wall0 = time.time()
@@ -320,14 +324,16 @@ class PiezoNode:
                 due = min(due, self._last_valid + self.watchdog + 1e-4)
             try:
                 msg = recv(max(0.0, due - now))
-            except can.CanError:
-                continue
-            self.now = perf() - t0
-            while msg is not None:
-                if msg.arbitration_id == cmd_id and not (msg.is_error_frame or msg.is_remote_frame):
-                    self._handle_command(bytes(msg.data))
-                msg = recv(0.0)
-            self._timers()
+                self.now = perf() - t0
+                while msg is not None:
+                    if msg.arbitration_id == cmd_id and not (msg.is_error_frame or msg.is_remote_frame):
+                        self._handle_command(bytes(msg.data))
+                    msg = recv(0.0)
+                self._timers()
+            except can.CanError as exc:  # a real node counts a bus error and serves on
+                self.bus_errors += 1
+                if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+                    LOG.warning("piezo node: CAN error %d while serving: %s", self.bus_errors, exc)
 
     run_realtime = serve
 

@@ -7,13 +7,19 @@ simulated node once) for tests, tuning sweeps and CI. Periods in seconds.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import errno
+import os
 import sys
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+
+from hil.errors import BadInput
 
 PR_SET_TIMERSLACK = 29
+RT_PRIORITY_MAX = 99  # SCHED_FIFO priorities are 1..99 on Linux
 
 
 def precise_sleep() -> bool:
@@ -26,6 +32,48 @@ def precise_sleep() -> bool:
         return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def _fifo_refused(priority: int, exc: OSError) -> BadInput:
+    why = (
+        "not permitted: needs root, CAP_SYS_NICE or a real-time limit (ulimit -r, "
+        "/etc/security/limits.conf rtprio)"
+        if exc.errno == errno.EPERM
+        else (exc.strerror or str(exc))
+    )
+    return BadInput(f"--rt-priority {priority}: the kernel refused SCHED_FIFO: {why}; run without it")
+
+
+def check_rt_priority(priority: int | None) -> None:
+    """Raise ``BadInput`` naming the reason when this thread may not run SCHED_FIFO at
+    ``priority`` (tried and undone at once): a real-time run is refused before anything moves."""
+    if priority is None:
+        return
+    with rt_priority(priority):
+        pass
+
+
+@contextlib.contextmanager
+def rt_priority(priority: int | None) -> Iterator[None]:
+    """Run the calling thread under SCHED_FIFO at ``priority`` (1..99) and restore its policy
+    after: the kernel then wakes it ahead of every ordinary task, so another process's load no
+    longer delays its deadlines (what a HIL rig's loop and node run as). ``None``: unchanged."""
+    if priority is None:
+        yield
+        return
+    if not sys.platform.startswith("linux") or not hasattr(os, "sched_setscheduler"):
+        raise BadInput(f"--rt-priority {priority}: SCHED_FIFO is Linux only")
+    if not 1 <= priority <= RT_PRIORITY_MAX:
+        raise BadInput(f"--rt-priority must be 1..{RT_PRIORITY_MAX}, got {priority}")
+    old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        raise _fifo_refused(priority, exc) from None
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, old_policy, old_param)
 
 
 class Clock(ABC):
@@ -51,6 +99,9 @@ class Clock(ABC):
     def settle(self) -> None:  # noqa: B027 - optional hook, nothing to do by default
         """Let the last command reach the node (used when stopping)."""
 
+    def stop(self) -> None:  # noqa: B027 - optional hook, nothing to do by default
+        """The run is over (however it ended): undo what ``start`` changed in this thread."""
+
     def handshake_budget(self) -> int:
         """How many waits to allow for the node's first heartbeat."""
         return max(1, int(1.0 / self.dt))
@@ -68,6 +119,9 @@ class RealTimeClock(Clock):
 
     ``on_tick`` (optional) runs once per elapsed tick right after the deadline, in this thread:
     a simulated node stepped on the wall clock without a second thread competing for the GIL.
+
+    ``priority`` (1..99, optional): the waiting thread runs SCHED_FIFO from ``start`` to
+    ``stop`` (``rt_priority``), so another process's load does not delay its ticks.
     """
 
     def __init__(
@@ -78,8 +132,11 @@ class RealTimeClock(Clock):
         spin_min: float = 2e-5,
         spin_max: float | None = None,
         answer_wait: float | None = None,
+        priority: int | None = None,
     ):
         self.dt = float(dt)
+        self.priority = priority
+        self._rt: contextlib.ExitStack | None = None
         self.adaptive = spin is None
         self.spin_min = spin_min
         self.spin_max = 0.2 * self.dt if spin_max is None else spin_max
@@ -93,6 +150,10 @@ class RealTimeClock(Clock):
 
     def start(self) -> None:
         self.precise = precise_sleep()  # per thread: the one that waits
+        if self.priority is not None and self._rt is None:
+            rt = contextlib.ExitStack()
+            rt.enter_context(rt_priority(self.priority))
+            self._rt = rt
         self.t0 = time.perf_counter()
         self.k = -1
 
@@ -133,6 +194,11 @@ class RealTimeClock(Clock):
             self.on_tick()
         else:
             time.sleep(2 * self.dt)
+
+    def stop(self) -> None:
+        rt, self._rt = self._rt, None
+        if rt is not None:
+            rt.close()
 
 
 class LockStepClock(Clock):

@@ -48,10 +48,11 @@ class Experiment:
     log: str | Path | None = None
     faults: Any = None  # firmware_sim.faults.FaultConfig, on the virtual bus only
     seed: int = 0
-    stale_ticks: int = 5
+    stale_ticks: int | None = None  # default: the ticks in 10 ms, at least 5 (hil.loop)
     discretisation: str = "tustin"
     node_thread: bool = False  # real time on the virtual bus: node on its own thread and clock
     publish_status: bool | None = None  # LoopStatus frames for monitors; default: in real time only
+    rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
     meta: dict = field(default_factory=dict)
 
 
@@ -106,7 +107,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
         clock: Clock
         if realtime:
             on_tick = node.step if (node is not None and not exp.node_thread) else None
-            clock = RealTimeClock(dt, on_tick=on_tick)
+            clock = RealTimeClock(dt, on_tick=on_tick, priority=exp.rt_priority)
         else:
             if node is None:
                 raise BadInput(f"lock-step needs the simulated node on the virtual bus, not {cfg.describe()}")

@@ -77,6 +77,17 @@ __all__ = [
 ]
 
 
+STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
+
+
+def default_stale_ticks(dt: float) -> int:
+    """The default stale limit at period ``dt`` [s]: the ticks in ``STALE_TIME_S`` (at least 5).
+    A time, not a tick count: an operating system (or a virtual machine's host) can stall a
+    process for several milliseconds, whatever the loop rate, and a piezo on its feedforward
+    with the feedback held is safe for that long; 5 ticks at 2 kHz (2.5 ms) was not."""
+    return max(5, math.ceil(STALE_TIME_S / dt - 1e-9))
+
+
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` for the host: the node's frames only (never its own echo)."""
     c = codec or P.Codec()
@@ -108,7 +119,7 @@ class HilLoop:
         codec: P.Codec | None = None,
         recorder: seams.Recorder | None = None,
         canlog: seams.CanLogger | None = None,
-        stale_ticks: int = 5,
+        stale_ticks: int | None = None,
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
@@ -125,7 +136,7 @@ class HilLoop:
         self.codec = codec or P.Codec()
         self.recorder = recorder
         self.canlog = canlog
-        self.stale_ticks = int(stale_ticks)
+        self.stale_ticks = default_stale_ticks(clock.dt) if stale_ticks is None else int(stale_ticks)
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
@@ -388,7 +399,10 @@ class HilLoop:
                 raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
                 with stop.deferred():
-                    self.safe_stop()
+                    try:
+                        self.safe_stop()
+                    finally:
+                        self.clock.stop()  # e.g. the thread's real-time priority undone
         return self.stats
 
     def safe_stop(self) -> None:
@@ -436,20 +450,21 @@ class HilLoop:
         e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        clock.start()
         age = 0
         clipped = 0
         frames0 = self.frames
         try:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            clock.start()
             while True:
                 k = clock.wait()
-                if k >= n:
-                    break
+                # a signal during the last wait stops the run too: never reported as completed
                 if stop.signum is not None:
                     raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
+                if k >= n:
+                    break
                 t0 = perf()
                 got = self._receive()
                 age = 0 if got else age + 1
@@ -517,6 +532,7 @@ class HilLoop:
     ) -> None:
         s = self.stats
         dt = self.clock.dt
+        s.rt_priority = getattr(self.clock, "priority", None)
         idx = np.flatnonzero(executed)
         s.ticks = int(idx.size)
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh))

@@ -30,6 +30,7 @@ class LoopStats:
     answer_p50_us: float = 0.0  # command sent to its answer's arrival (frame stamps: the round trip)
     answer_p99_us: float = 0.0
     node_min_period_s: float | None = None  # the node's MinCyclePeriod (its heartbeat)
+    rt_priority: int | None = None  # the loop thread's SCHED_FIFO priority (None: an ordinary task)
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
     clipped: int = 0

@@ -56,6 +56,7 @@ class Runner:
         faults: object | None = None,
         demag_cycles: int | None = None,
         demag_period: float = 0.05,
+        rt_priority: int | None = None,
     ) -> None:
         self.model = model
         self.out = Path(out_dir)
@@ -69,6 +70,7 @@ class Runner:
         self.log_suffix = log if isinstance(log, str) else ".blf"  # python-can's format, by suffix
         self.seed = seed
         self.kind = kind
+        self.rt_priority = rt_priority  # real-time runs: the loop's thread SCHED_FIFO at this priority
         self.faults = faults  # fault injection on the simulated node (tests, rehearsals)
         # cycles of the demagnetising sine before each experiment: 10 on a real bus, 0 on the
         # simulator (every experiment gets a fresh, virgin node); needs a bipolar amplifier
@@ -107,6 +109,7 @@ class Runner:
             log=(self.out / "experiments" / f"{name}{self.log_suffix}") if self.log else None,
             seed=self.seed + k,
             faults=self.faults,
+            rt_priority=self.rt_priority,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
         )
         try:

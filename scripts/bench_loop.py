@@ -15,6 +15,10 @@ Goals (issue 4): 1 kHz with at most 0.5 % missed and p99 jitter at most 100 us; 
 1 % missed; lock-step at least 20,000 ticks/s. Issue 10: across processes 1 and 2 kHz complete with
 <= 0.1 % stale and <= 0.5 % missed ticks (idle machine), 1 kHz completes with one core loaded; host
 CPU <= 25 % at 1 kHz and <= 40 % at 2 kHz with p99 jitter <= 50 us.
+
+Real-time priority: where the kernel allows it (root, CAP_SYS_NICE), the loop's thread runs
+SCHED_FIFO (``--rt-priority``, default 80) and ``hil sim`` one above it, as a rig would run them;
+``--rt-priority 0`` measures them as ordinary tasks. The JSON says which (``rt_priority``).
 """
 
 from __future__ import annotations
@@ -30,15 +34,23 @@ import time
 
 from hil import trajectories
 from hil.bus import BusConfig
+from hil.clocks import check_rt_priority
+from hil.errors import BadInput
 from hil.experiment import Experiment, run
 from hil.loop import FRAME_BITS
 from hil.model import load_model
 
 
-def measure(model, rate, seconds, realtime, channel):
+def measure(model, rate, seconds, realtime, channel, priority=None):
     traj = trajectories.by_name("triangle", model, seconds)
     exp = Experiment(
-        model, traj, rate=rate, duration=seconds, realtime=realtime, bus=BusConfig("virtual", channel)
+        model,
+        traj,
+        rate=rate,
+        duration=seconds,
+        realtime=realtime,
+        bus=BusConfig("virtual", channel),
+        rt_priority=priority if realtime else None,
     )
     c0, w0 = time.process_time(), time.perf_counter()
     res = run(exp)
@@ -52,13 +64,16 @@ def _spin(stop) -> None:
         pass
 
 
-def measure_process(model, rate, seconds, load=False) -> dict:
-    """The loop against ``hil sim`` in another process over udp_multicast (own group and port)."""
+def measure_process(model, rate, seconds, load=False, priority=None) -> dict:
+    """The loop against ``hil sim`` in another process over udp_multicast (own group and port);
+    with ``priority``, the loop's thread SCHED_FIFO at it and the node's one above."""
     channel = f"239.76.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
     port = random.randrange(20000, 60000)
     env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
     cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
     cmd += ["sim", "--interface", "udp_multicast", "--channel", channel]
+    if priority:
+        cmd += ["--rt-priority", str(priority + 1)]
     sim = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     sim.stderr.readline()
     hog = stop = None
@@ -70,7 +85,14 @@ def measure_process(model, rate, seconds, load=False) -> dict:
     os.environ["CAN_CONFIG"] = env["CAN_CONFIG"]
     try:
         traj = trajectories.by_name("triangle", model, seconds)
-        exp = Experiment(model, traj, rate=rate, duration=seconds, bus=BusConfig("udp_multicast", channel))
+        exp = Experiment(
+            model,
+            traj,
+            rate=rate,
+            duration=seconds,
+            bus=BusConfig("udp_multicast", channel),
+            rt_priority=priority,
+        )
         c0, w0 = time.process_time(), time.perf_counter()
         res = run(exp, raise_errors=False)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
@@ -110,15 +132,26 @@ def main() -> dict:
     ap.add_argument("--lockstep-seconds", type=float, default=20.0, help="simulated time [s] at 1 kHz")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-load", action="store_true", help="skip the run with one core loaded")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=80,
+        help="SCHED_FIFO priority of the loop (the node one above) where permitted; 0: none",
+    )
     a = ap.parse_args()
     model = load_model()
-    out: dict = {"realtime": {}, "process": {}, "lockstep": {}, "bus": {}}
+    prio = a.rt_priority or None
+    try:
+        check_rt_priority(prio)
+    except BadInput:
+        prio = None  # not permitted here: measured as ordinary tasks, and the JSON says so
+    out: dict = {"rt_priority": prio, "realtime": {}, "process": {}, "lockstep": {}, "bus": {}}
     for rate in (1000, 2000):
-        out["process"][str(rate)] = measure_process(model, rate, a.seconds)
+        out["process"][str(rate)] = measure_process(model, rate, a.seconds, priority=prio)
     if not a.no_load:
-        out["process_loaded"] = {"1000": measure_process(model, 1000, a.seconds, load=True)}
+        out["process_loaded"] = {"1000": measure_process(model, 1000, a.seconds, load=True, priority=prio)}
     for rate in (1000, 2000):
-        s, cpu, wall = measure(model, rate, a.seconds, True, f"bench-rt-{rate}")
+        s, cpu, wall = measure(model, rate, a.seconds, True, f"bench-rt-{rate}", priority=prio)
         out["realtime"][str(rate)] = {
             "rate_hz": s.rate_hz,
             "missed_pct": s.missed_pct,

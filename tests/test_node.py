@@ -294,3 +294,38 @@ def test_node_serves_on_the_wall_clock_answering_each_command():
         stop.set()
         th.join(2)
         h.close()
+
+
+def test_a_failed_send_while_serving_is_counted_and_the_node_serves_on():
+    import threading
+
+    h = Host()
+    real_send = h.node.bus.send
+    failures = iter(range(3))
+
+    def flaky_send(msg, timeout=None):
+        if next(failures, None) is not None:  # the first three sends fail (a full TX queue)
+            raise can.CanOperationError("transmit buffer full")
+        real_send(msg, timeout)
+
+    h.node.bus.send = flaky_send
+    stop = threading.Event()
+    th = threading.Thread(target=h.node.serve, args=(stop,), daemon=True)
+    th.start()
+    try:
+        got = []
+        for k in range(10):
+            if not th.is_alive():
+                break
+            h.send(5.0, counter=k & 0xF)
+            for _ in range(50):  # the answer, past status and heartbeat frames
+                m = h.bus.recv(0.1)
+                if m is not None and m.arbitration_id == 0x102:
+                    got.append(CODEC.decode("EncoderPosition", m.data)["SyncCounter"])
+                    break
+        assert th.is_alive() and h.node.bus_errors >= 1
+        assert got[-5:] == [5, 6, 7, 8, 9]  # answering again after the failures
+    finally:
+        stop.set()
+        th.join(2)
+        h.close()

@@ -322,3 +322,53 @@ def test_can_log_is_closed_when_closing_the_recording_fails(tmp_path, monkeypatc
         run(_exp(tmp_path, "full", duration=0.2, log=log))
     last = _last_command(log)  # the log has every frame up to the stop: 0 V, disabled
     assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
+
+
+def test_a_signal_during_the_last_wait_is_not_reported_completed(tmp_path, monkeypatch):
+    """SIGTERM arriving while the loop waits for the tick past the end: the run says it was
+    interrupted (exit 1 at the CLI), not completed; the output still ends at 0 V."""
+    import hil.experiment as E
+    from hil.clocks import LockStepClock
+    from hil.errors import Interrupted
+
+    n = 50
+
+    class LastWaitSignalled(LockStepClock):
+        def wait(self) -> int:
+            k = super().wait()
+            if k == n:  # the wait that would end the run
+                os.kill(os.getpid(), signal.SIGTERM)
+            return k
+
+    monkeypatch.setattr(E, "LockStepClock", LastWaitSignalled)
+    exp = Experiment(
+        MODEL, T.by_name("triangle", MODEL, n / 1000), rate=1000.0, bus=BusConfig("virtual", "last-wait")
+    )
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, Interrupted), res.error
+    assert res.stats.stop_reason == "interrupted: SIGTERM" and res.stats.ticks == n
+    assert res.node.v_out == 0.0 and res.node.state != STATE_ENABLED
+
+
+def test_a_failure_before_tick_0_leaves_the_garbage_collector_as_it_was(monkeypatch):
+    import gc
+
+    import hil.experiment as E
+    from hil.clocks import LockStepClock
+
+    class FailsAtTheStart(LockStepClock):
+        starts = 0
+
+        def start(self) -> None:
+            FailsAtTheStart.starts += 1
+            if FailsAtTheStart.starts == 2:  # the handshake's start passed, the run's fails
+                raise OSError("clock refused")
+            super().start()
+
+    monkeypatch.setattr(E, "LockStepClock", FailsAtTheStart)
+    assert gc.isenabled()
+    frozen = gc.get_freeze_count()
+    exp = Experiment(MODEL, T.by_name("triangle", MODEL, 0.05), rate=1000.0, bus=BusConfig("virtual", "gc-0"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, UnexpectedStop) and "clock refused" in str(res.error)
+    assert gc.isenabled() and gc.get_freeze_count() == frozen

@@ -38,6 +38,16 @@ def bus_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def rt_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--rt-priority",
+        type=V.rt_priority,
+        metavar="N",
+        help="run the real-time thread SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE): "
+        "another process's load then no longer delays its ticks (what a rig should use)",
+    )
+
+
 def bus_config(a) -> BusConfig:
     """The ``BusConfig`` of the bus options."""
     options: dict = {}

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from hil import validate as V
-from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, rt_args, warn
 from hil.model import load_model
 
 DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
@@ -37,9 +37,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument(
         "--stale-ticks",
         type=V.nonnegative_int,
-        default=5,
         metavar="N",
-        help="stop when no valid encoder frame came for more than N ticks in a row (default 5)",
+        help="stop when no valid encoder frame came for more than N ticks in a row "
+        "(default: the ticks in 10 ms, at least 5: 10 at 1 kHz, 20 at 2 kHz)",
     )
     r.add_argument(
         "--demag",
@@ -62,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="do not publish LoopStatus frames (the tracking error hil monitor shows; real time only)",
     )
     r.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    rt_args(r)
     bus_args(r)
     r.set_defaults(fn=main)
 
@@ -82,7 +83,7 @@ def main(a: argparse.Namespace) -> int:
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate if a.rate is not None else model.controller.rate
-    if a.stale_ticks < 0:
+    if a.stale_ticks is not None and a.stale_ticks < 0:
         raise ValueError(f"--stale-ticks must be 0 or more, got {a.stale_ticks}")
     if a.demag < 0:
         raise ValueError(f"--demag must be 0 or more cycles, got {a.demag}")
@@ -96,6 +97,10 @@ def main(a: argparse.Namespace) -> int:
         bitrate=bus.nominal_bitrate,
         rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
     )
+    if a.rt_priority is not None:
+        from hil.clocks import check_rt_priority
+
+        check_rt_priority(a.rt_priority)
     faults = FaultConfig.parse(a.fault) if a.fault else None
     traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
     check_outputs(
@@ -128,6 +133,7 @@ def main(a: argparse.Namespace) -> int:
         faults=faults,
         realtime=True if a.realtime else None,
         publish_status=False if a.no_status else None,
+        rt_priority=a.rt_priority,
         meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
     )
     announce("run", bus)

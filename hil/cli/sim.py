@@ -6,7 +6,7 @@ import signal
 import sys
 
 from hil import validate as V
-from hil.cli.common import bus_args, bus_config
+from hil.cli.common import bus_args, bus_config, rt_args
 from hil.model import load_model
 
 
@@ -23,17 +23,20 @@ def add_parser(sub) -> None:
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
     s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
     s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
+    rt_args(s)
     bus_args(s)
     s.set_defaults(fn=main)
 
 
 def main(a) -> int:
+    import gc
     import threading
 
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
     from hil.canlog import CanLog, LoggedBus
+    from hil.clocks import check_rt_priority, rt_priority
     from hil.errors import Interrupted
     from hil.protocol import Codec
 
@@ -41,6 +44,7 @@ def main(a) -> int:
         raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
     model = load_model(a.model)
     faults = FaultConfig.parse(a.fault) if a.fault else None
+    check_rt_priority(a.rt_priority)  # refused before the bus opens
     cfg = bus_config(a)
     log = CanLog(a.log) if a.log else None
     codec = Codec()
@@ -62,7 +66,10 @@ def main(a) -> int:
         flush=True,
     )
     try:
-        node.serve(stop, duration=a.duration)
+        gc.collect()
+        gc.freeze()  # the start-up's objects are never scanned again: short collections while serving
+        with rt_priority(a.rt_priority):
+            node.serve(stop, duration=a.duration)
     except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGHUP: the way to stop it
         pass
     finally:

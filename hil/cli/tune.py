@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from hil import validate as V
-from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, warn
+from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, rt_args, warn
 from hil.model import load_model
 
 
@@ -58,6 +58,7 @@ def add_parser(sub) -> None:
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true")
+    rt_args(t)
     bus_args(t)
     t.set_defaults(fn=main)
 
@@ -84,6 +85,10 @@ def main(a) -> int:
     check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
     if (Path(a.out) / "tuning.json").exists() and not a.force:
         raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
+    if a.rt_priority is not None:
+        from hil.clocks import check_rt_priority
+
+        check_rt_priority(a.rt_priority)
     announce("tune", bus)
     warn("tune", expected_load_warning(rate, bus))
     runner = Runner(
@@ -96,6 +101,7 @@ def main(a) -> int:
         progress=not a.no_progress,
         kind=a.what,
         demag_cycles=a.demag,
+        rt_priority=a.rt_priority,
     )
     try:
         if a.what == "spring":
