@@ -17,8 +17,9 @@ from collections.abc import Sequence
 from typing import Literal, overload
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from hil.jit import njit
 
 __all__ = [
     "play",

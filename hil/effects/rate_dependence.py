@@ -12,10 +12,10 @@ ramp persists into the dwell that follows (the widened dead band keeps its memor
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from hil.effects.base import Effect
 from hil.hysteresis import clamp, virgin_state
+from hil.jit import njit
 
 
 @njit(cache=True, nogil=True)
