@@ -122,6 +122,16 @@ def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
     _assert_safe(exp, res)
 
 
+def test_the_default_stale_limit_is_10_ms_of_ticks_at_least_5(tmp_path):
+    from hil.loop import default_stale_ticks
+
+    assert [default_stale_ticks(1 / r) for r in (100, 500, 1000, 2000, 4000)] == [5, 5, 10, 20, 40]
+    # a silent node at 2 kHz: the run stops after 20 stale ticks, not 5
+    exp = _exp(tmp_path, 1.0, "stale-2k", rate=2000.0, faults=FaultConfig.parse("silent_at=0.3"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, StaleEncoder) and "for 21 ticks in a row (10.5 ms)" in str(res.error)
+
+
 def test_answers_later_than_a_period_are_stale_and_named_at_start_up(tmp_path):
     # the synchronised exchange never uses an answer to an older command: a node whose answers
     # always arrive a tick late is refused at the handshake, with what was seen
