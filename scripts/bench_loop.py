@@ -59,6 +59,35 @@ def measure(model, rate, seconds, realtime, channel, priority=None):
     return s, cpu, wall
 
 
+def machine_baseline(seconds: float, priority=None) -> dict:
+    """What the machine gives any loop: a plain 1 ms sleep to absolute deadlines (1 ns timer
+    slack, the loop's own ``rt_priority``), no CAN, no work. Its overshoot bounds the loop's
+    jitter from below; its stalls are the ones the stale limit must ride out."""
+    import numpy as np
+
+    from hil.clocks import precise_sleep, rt_priority
+
+    over = []
+    with rt_priority(priority):
+        precise_sleep()
+        t0 = time.perf_counter()
+        for k in range(1, int(seconds * 1000) + 1):
+            deadline = t0 + k * 1e-3
+            left = deadline - time.perf_counter()
+            if left > 0:
+                time.sleep(left)
+            over.append(time.perf_counter() - deadline)
+    o = np.array(over) * 1e6
+    return {
+        "sleep_overshoot_p50_us": float(np.percentile(o, 50)),
+        "sleep_overshoot_p99_us": float(np.percentile(o, 99)),
+        "sleep_overshoot_p999_us": float(np.percentile(o, 99.9)),
+        "sleep_overshoot_max_us": float(o.max()),
+        "stalls_over_3ms": int(np.count_nonzero(o > 3000)),
+        "seconds": seconds,
+    }
+
+
 def _spin(stop) -> None:
     while not stop.is_set():
         pass
@@ -146,6 +175,7 @@ def main() -> dict:
     except BadInput:
         prio = None  # not permitted here: measured as ordinary tasks, and the JSON says so
     out: dict = {"rt_priority": prio, "realtime": {}, "process": {}, "lockstep": {}, "bus": {}}
+    out["machine"] = machine_baseline(min(10.0, a.seconds), prio)
     for rate in (1000, 2000):
         out["process"][str(rate)] = measure_process(model, rate, a.seconds, priority=prio)
     if not a.no_load:
