@@ -64,6 +64,10 @@ class NodeTooSlow(ProtocolMismatch):
     """The node's heartbeat says it cannot answer commands at the loop's rate."""
 
 
+class SecondNode(LoopError):
+    """More than one node answers the commands on the bus: the positions would be mixed."""
+
+
 class NodeNotFound(LoopError):
     """No heartbeat or encoder frame from the node at start-up."""
 

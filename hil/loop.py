@@ -45,6 +45,7 @@ from hil.errors import (
     NodeTooSlow,
     NonFiniteValue,
     ProtocolMismatch,
+    SecondNode,
     StaleEncoder,
     UnexpectedStop,
     Unstable,
@@ -69,6 +70,7 @@ __all__ = [
     "ProtocolMismatch",
     "NodeNotFound",
     "NodeTooSlow",
+    "SecondNode",
     "Interrupted",
     "Unstable",
     "ErrorBound",
@@ -77,6 +79,8 @@ __all__ = [
 ]
 
 
+HANDSHAKE_ANSWERS = 5  # synchronised exchanges with the output disabled before the run starts
+SECOND_ANSWERS = 20  # commands answered twice, differently, before a second node is named (and 5 %)
 STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
 
 
@@ -166,6 +170,8 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self.taken = 0  # valid answers taken, handshake and run
+        self.second_answers = 0  # commands answered a second time before the next command
         self._sent_stamp = 0.0  # time stamp of the last command sent
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
@@ -247,6 +253,8 @@ class HilLoop:
             f = self._dec_enc(msg.data)
             if f is None:
                 self._reject("EncoderPosition", "crc" if len(msg.data) == 8 else "dlc")
+            elif f[self._i_sync] == self._answered and self._expect < 0:
+                self._second_answer()  # answered already, and no command since: another node
             elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
                 self._tally("EncoderPosition", "counter")
             elif f[self._i_sync] != self._expect:
@@ -258,6 +266,7 @@ class HilLoop:
                 self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
                 self.enc_arrival = time.perf_counter()
                 self._answered, self._expect = self._expect, -1
+                self.taken += 1
                 return True
             return False
         if fid == self._id_status:
@@ -282,6 +291,21 @@ class HilLoop:
             return False
         self.seen["other"] = self.seen.get("other", 0) + 1
         return False
+
+    def _second_answer(self) -> None:
+        """A second answer to the command just answered, before the next command went out:
+        another node (a second simulator, a second amplifier on this bus and port) answers
+        too, and the positions of two actuators would be mixed. A node repeating a frozen frame
+        repeats it after the next command, not here. A few are tolerated (a very late answer can
+        carry the current SyncCounter after its 4-bit wrap); many stop the run."""
+        self._reject("EncoderPosition", "second_answer")
+        self.second_answers += 1
+        n = self.second_answers
+        if n > SECOND_ANSWERS and n > 0.05 * self.taken:
+            raise SecondNode(
+                f"more than one node answers on {self.bus_name}: {n} of {self.taken} commands were "
+                "answered twice (two simulators or two amplifiers on one bus and port?)"
+            )
 
     def _reject(self, frame: str, reason: str) -> None:
         """A received frame not used: tallied by reason (the statistics) and by frame."""
@@ -332,7 +356,13 @@ class HilLoop:
         budget = clock.handshake_budget()
         for _ in range(budget):
             self.answers += self._receive()
-            if self.heartbeat_seen and self.counts is not None:
+            if self.heartbeat_seen and self.answers >= HANDSHAKE_ANSWERS:
+                if self.second_answers:  # before anything is driven
+                    raise SecondNode(
+                        f"more than one node answers on {self.bus_name}: {self.second_answers} of "
+                        f"{self.answers} start-up commands were answered twice (two simulators or two "
+                        "amplifiers on one bus and port?)"
+                    )
                 self._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
                 return
             self._send(0.0, 0)
@@ -575,6 +605,7 @@ _REASONS = {
     "counter": "with a counter out of step",
     "stale": "stale, i.e. answers to an older command (late)",
     "duplicate": "duplicate answers",
+    "second_answer": "second answers to one command (another node)",
     "encoder_flag": "with SignalLost or Overspeed",
 }
 

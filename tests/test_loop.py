@@ -347,3 +347,50 @@ def test_can_log_pairs_each_answer_with_its_command_and_the_csv_lags_one_tick(tm
     csv_pairs = set(zip(np.round(csv.u[:-1], 3), np.round(csv.y[1:] / RES), strict=True))
     log_pairs = set(zip(np.round(log.u, 3), np.round(log.y / RES), strict=True))
     assert len(csv_pairs) > 200 and csv_pairs <= log_pairs
+
+
+def _second_node(channel: str, delay: float = 0.0):
+    """Another simulated node on the same bus, serving on its own thread after ``delay`` [s]."""
+    from firmware_sim.node import PiezoNode
+    from hil.bus import open_bus
+
+    bus = open_bus(BusConfig("virtual", channel), preserve_timestamps=True)
+    node = PiezoNode(MODEL, bus, seed=7)
+    timer = threading.Timer(delay, node.start)
+    timer.start()
+
+    def close():
+        timer.cancel()
+        node.stop()
+        bus.shutdown()
+
+    return node, close
+
+
+def test_a_second_node_answering_is_named_at_start_up_before_anything_is_driven(tmp_path):
+    from hil.errors import SecondNode
+
+    exp = _exp(tmp_path, 0.5, "two-nodes", realtime=True, node_thread=True, stale_ticks=100)
+    other, close = _second_node(exp.bus.channel)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        close()
+    assert isinstance(res.error, SecondNode), res.error
+    assert "more than one node answers on virtual:loop-two-nodes" in str(res.error)
+    assert res.stats.ticks == 0  # stopped in the handshake: nothing was ever enabled
+    assert other.state != STATE_ENABLED and res.node.state != STATE_ENABLED and res.node.v_out == 0.0
+
+
+def test_a_second_node_appearing_mid_run_stops_it(tmp_path):
+    from hil.errors import SecondNode
+
+    exp = _exp(tmp_path, 3.0, "late-node", realtime=True, node_thread=True, stale_ticks=100)
+    other, close = _second_node(exp.bus.channel, delay=1.5)  # the handshake is long over
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        close()
+    assert isinstance(res.error, SecondNode), res.error
+    assert res.stats.ticks > 100 and res.stats.rejected.get("second_answer", 0) > 20
+    _assert_safe(exp, res)
