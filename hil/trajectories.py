@@ -1,8 +1,9 @@
 """Reference trajectories ``y_ref(t)`` [m]: step, piecewise constant (Fig. 2), the Procedure 2
 staircase (Fig. 7), triangles (Fig. 8), and a reference read from a CSV file.
 
-Each is a plain ``Trajectory``: sample times [s] and values [m], evaluated by holding the last
-sample (a sampled reference, as the loop sees it).
+Each is a plain ``Trajectory``: breakpoint times [s] and values [m], interpolated linearly
+between breakpoints, so that it is sampled at any loop rate without stair-steps; a jump is two
+breakpoints at the same time (the value is the second from that time on).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ if TYPE_CHECKING:
 
 @dataclass
 class Trajectory:
-    """A sampled reference; ``segments`` lists ``(t_start, t_end)`` of constant parts, if any."""
+    """A reference through breakpoints ``(t, y)``, linear between them (a jump: two breakpoints at
+    one time); ``segments`` lists ``(t_start, t_end)`` of constant parts, if any."""
 
     t: np.ndarray
     y: np.ndarray
@@ -34,18 +36,24 @@ class Trajectory:
         return float(self.t[-1]) if self.t.size else 0.0
 
     def sample(self, dt: float, duration: float | None = None) -> np.ndarray:
-        """Values at ``k dt`` for ``k = 0 .. duration/dt - 1`` (zero-order hold)."""
+        """Values at ``k dt`` for ``k = 0 .. duration/dt - 1``: linear between breakpoints, the
+        later value at a jump, the last value after the end."""
         d = self.duration if duration is None else duration
         n = max(1, int(round(d / dt)))
         tk = np.arange(n) * dt
-        idx = np.clip(np.searchsorted(self.t, tk + 1e-12, side="right") - 1, 0, self.t.size - 1)
-        return self.y[idx]
+        t, y = self.t, self.y
+        i = np.clip(np.searchsorted(t, tk + 1e-12, side="right") - 1, 0, t.size - 1)
+        j = np.minimum(i + 1, t.size - 1)
+        span = t[j] - t[i]
+        w = np.clip((tk - t[i]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+        return y[i] + np.where(span > 0, w, 0.0) * (y[j] - y[i])
 
     def then(self, other: Trajectory) -> Trajectory:
-        """This reference followed by ``other`` (its times and segments shifted)."""
+        """This reference followed by ``other`` (its times and segments shifted; a jump where
+        ``other`` starts elsewhere than this one ends)."""
         shift = self.duration
-        t = np.concatenate([self.t, other.t[1:] + shift])
-        y = np.concatenate([self.y, other.y[1:]])
+        t = np.concatenate([self.t, other.t + shift])
+        y = np.concatenate([self.y, other.y])
         segs = self.segments + [(a + shift, b + shift) for a, b in other.segments]
         return Trajectory(t, y, f"{self.name}+{other.name}", segs)
 
@@ -74,22 +82,25 @@ def piecewise_constant(
     levels = np.asarray(levels, float)
     if hold <= 0:
         raise ValueError("hold must be positive")
-    t = np.arange(levels.size) * hold
-    segs = [(float(a), float(a + hold)) for a in t]
-    return Trajectory(np.append(t, levels.size * hold), np.append(levels, levels[-1]), name, segs)
+    starts = np.arange(levels.size) * hold
+    segs = [(float(a), float(a + hold)) for a in starts]
+    t = np.concatenate([[0.0], np.repeat(starts[1:], 2), [levels.size * hold]])  # a jump at each start
+    return Trajectory(t, np.repeat(levels, 2), name, segs)
 
 
 def step(amplitude: float, duration: float = 1.0, t_step: float = 0.1) -> Trajectory:
     """A step to ``amplitude`` [m] at ``t_step`` [s]."""
-    t = np.array([0.0, t_step, duration])
-    return Trajectory(t, np.array([0.0, amplitude, amplitude]), "step", [(t_step, duration)])
+    t = np.array([0.0, t_step, t_step, duration])
+    return Trajectory(t, np.array([0.0, 0.0, amplitude, amplitude]), "step", [(t_step, duration)])
 
 
 def triangle(
     amplitude: float, period: float, duration: float, offset: float = 0.0, dt: float = 1e-3
 ) -> Trajectory:
-    """A triangle from ``offset`` up to ``offset + amplitude`` [m] and back, ``period`` [s]."""
-    t = np.arange(0.0, duration + dt / 2, dt)
+    """A triangle from ``offset`` up to ``offset + amplitude`` [m] and back, ``period`` [s]:
+    breakpoints at its corners, exact at any sample rate (``dt`` is kept for callers; unused)."""
+    corners = np.arange(0.0, duration, period / 2)
+    t = np.append(corners, duration) if corners.size == 0 or corners[-1] < duration else corners
     phase = (t / period) % 1.0
     tri = np.where(phase < 0.5, 2 * phase, 2 - 2 * phase)
     return Trajectory(t, offset + amplitude * tri, "triangle")
@@ -129,7 +140,7 @@ def demagnetise(amplitude: float, cycles: int, period: float, dt: float = 1e-3) 
     """A sine of ``amplitude`` [m] decaying linearly to zero over ``cycles`` periods [s]: it wipes
     the actuator's hysteresis memory down to about ``amplitude / cycles``, close to the virgin state,
     so that an experiment starts where the feedforward's virgin initial state assumes."""
-    t = np.arange(0.0, cycles * period + dt / 2, dt)
+    t = np.arange(0.0, cycles * period + dt / 2, min(dt, period / 40))  # linear between: < 0.4 % off
     y = amplitude * (1 - t / t[-1]) * np.sin(2 * np.pi * t / period)
     y[-1] = 0.0
     return Trajectory(t, y, "demagnetise")

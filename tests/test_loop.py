@@ -394,3 +394,27 @@ def test_a_second_node_appearing_mid_run_stops_it(tmp_path):
     assert isinstance(res.error, SecondNode), res.error
     assert res.stats.ticks > 100 and res.stats.rejected.get("second_answer", 0) > 20
     _assert_safe(exp, res)
+
+
+@pytest.mark.parametrize("rate", [700.0, 2000.0, 4000.0])
+def test_the_reference_is_sampled_at_the_loop_rate_not_stair_stepped(tmp_path, rate):
+    """A triangle run at 2 kHz changed only every second tick (sampled at 1 kHz, then held)."""
+    exp = _exp(tmp_path, 1.0, f"rate-{int(rate)}", rate=rate)
+    res = run(exp)
+    y_ref = load_recording(res.record).columns["y_ref"]
+    dt = 1.0 / rate
+    top = T.by_name("triangle", MODEL, 1.0).y.max()
+    k = np.arange(y_ref.size)
+    slope = top / 0.25  # a 1 s run's triangle has a 0.5 s period: up in 0.25 s [m/s]
+    rising = k * dt < 0.25 - dt
+    assert np.count_nonzero(np.diff(y_ref[rising]) == 0) == 0
+    assert np.allclose(y_ref[rising], slope * k[rising] * dt, rtol=0, atol=1e-12)
+
+
+def test_a_staircase_jumps_at_its_hold_boundaries_at_any_rate():
+    st = T.piecewise_constant([0.0, 1e-6, 2e-6], 0.1)
+    for dt in (1e-3, 5e-4, 1.0 / 700):
+        y = st.sample(dt, 0.3)
+        t = np.arange(y.size) * dt
+        expected = np.where(t + 1e-12 < 0.1, 0.0, np.where(t + 1e-12 < 0.2, 1e-6, 2e-6))
+        assert np.array_equal(y, expected)
