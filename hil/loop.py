@@ -79,7 +79,7 @@ __all__ = [
 ]
 
 
-HANDSHAKE_ANSWERS = 5  # synchronised exchanges with the output disabled before the run starts
+HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
 SECOND_ANSWERS = 20  # commands answered twice, differently, before a second node is named (and 5 %)
 STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
 
@@ -170,6 +170,9 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self._sent = 0  # commands sent
+        self._answered_at = 0  # commands sent when that answer was taken
+        self._best_streak = 0  # the most start-up answers in a row
         self.taken = 0  # valid answers taken, handshake and run
         self.second_answers = 0  # commands answered a second time before the next command
         self._sent_stamp = 0.0  # time stamp of the last command sent
@@ -206,6 +209,7 @@ class HilLoop:
         except Exception as exc:
             raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
         self._expect = c
+        self._sent += 1
         self._sent_stamp = msg.timestamp
         self.frames += 1
         if self.canlog is not None:
@@ -258,7 +262,10 @@ class HilLoop:
             elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
                 self._tally("EncoderPosition", "counter")
             elif f[self._i_sync] != self._expect:
-                self._reject("EncoderPosition", "duplicate" if f[self._i_sync] == self._answered else "stale")
+                # the counter has 4 bits: one naming the last answered command 8 or more commands
+                # after its answer is a late answer 16 commands old, not a duplicate
+                again = f[self._i_sync] == self._answered and self._sent - self._answered_at < 8
+                self._reject("EncoderPosition", "duplicate" if again else "stale")
             elif f[self._i_lost] or f[self._i_over]:
                 self._reject("EncoderPosition", "encoder_flag")
             else:
@@ -266,6 +273,7 @@ class HilLoop:
                 self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
                 self.enc_arrival = time.perf_counter()
                 self._answered, self._expect = self._expect, -1
+                self._answered_at = self._sent
                 self.taken += 1
                 return True
             return False
@@ -354,9 +362,13 @@ class HilLoop:
         clock = self.clock
         clock.start()
         budget = clock.handshake_budget()
+        streak = 0  # answers in a row: one stale answer matching by its counter's wrap is not enough
         for _ in range(budget):
-            self.answers += self._receive()
-            if self.heartbeat_seen and self.answers >= HANDSHAKE_ANSWERS:
+            got = self._receive()
+            self.answers += got
+            streak = streak + 1 if got else 0
+            self._best_streak = max(self._best_streak, streak)
+            if self.heartbeat_seen and streak >= HANDSHAKE_ANSWERS:
                 if self.second_answers:  # before anything is driven
                     raise SecondNode(
                         f"more than one node answers on {self.bus_name}: {self.second_answers} of "
@@ -384,6 +396,11 @@ class HilLoop:
             )
         if self.counts is None:
             missing.append("no valid answer to a command (EncoderPosition)")
+        elif self._best_streak < HANDSHAKE_ANSWERS:
+            missing.append(
+                f"no {HANDSHAKE_ANSWERS} valid answers in a row (EncoderPosition; at most "
+                f"{self._best_streak})"
+            )
         return " and ".join(missing)
 
     def _failed(self, frame: str) -> str:
@@ -428,6 +445,11 @@ class HilLoop:
                 self.stats.stop_reason = f"UnexpectedStop: {type(exc).__name__}: {exc}"
                 raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
+                s = self.stats
+                s.rt_priority = getattr(self.clock, "priority", None)
+                if not s.ticks:  # stopped before tick 0: what the start-up rejected still counts
+                    s.rejected = dict(self.e2e.rejected)
+                    s.rejected_total = self.e2e.total_rejected
                 with stop.deferred():
                     try:
                         self.safe_stop()
@@ -562,7 +584,6 @@ class HilLoop:
     ) -> None:
         s = self.stats
         dt = self.clock.dt
-        s.rt_priority = getattr(self.clock, "priority", None)
         idx = np.flatnonzero(executed)
         s.ticks = int(idx.size)
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh))

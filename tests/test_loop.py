@@ -108,7 +108,7 @@ def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
         ("freeze_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
-        ("drop=0.9,seed=3", StaleEncoder, "no valid encoder frame"),
+        ("drop=0.3,seed=3", StaleEncoder, "no valid encoder frame"),
         ("signal_lost_at=0.3", StaleEncoder, "encoder_flag"),
     ],
 )
@@ -418,3 +418,68 @@ def test_a_staircase_jumps_at_its_hold_boundaries_at_any_rate():
         t = np.arange(y.size) * dt
         expected = np.where(t + 1e-12 < 0.1, 0.0, np.where(t + 1e-12 < 0.2, 1e-6, 2e-6))
         assert np.array_equal(y, expected)
+
+
+def test_a_node_losing_most_answers_is_refused_at_start_up_with_what_it_got(tmp_path):
+    exp = _exp(tmp_path, 1.0, "lossy", faults=FaultConfig.parse("drop=0.9,seed=3"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound) and res.stats.ticks == 0
+    assert re.match(
+        r"no 5 valid answers in a row \(EncoderPosition; at most [0-4]\) from the piezo node", str(res.error)
+    )
+    assert res.node.state != STATE_ENABLED
+
+
+def test_a_start_up_failure_keeps_its_rejections_in_the_statistics(tmp_path):
+    exp = _exp(tmp_path, 0.5, "late-stats", faults=FaultConfig.parse("delay=0.002"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound)
+    n = int(re.search(r"(\d+) stale", str(res.error)).group(1))
+    assert res.stats.ticks == 0 and res.stats.rejected.get("stale") == n > 100, (res.stats.rejected, n)
+
+
+def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_node():
+    """The SyncCounter has 4 bits: an answer naming the last answered command is a duplicate
+    only shortly after that answer; 16 commands later it is a late answer (wrapped counter)."""
+    import can
+
+    from hil.bus import open_bus
+    from hil.clocks import LockStepClock
+    from hil.control import Feedback, NoFeedforward
+    from hil.loop import HilLoop
+    from hil.protocol import Codec
+
+    codec = Codec()
+    bus = open_bus(BusConfig("virtual", "wrap-labels"))
+    try:
+        loop = HilLoop(
+            bus,
+            LockStepClock(1e-3, lambda: None),
+            np.zeros(10),
+            NoFeedforward(),
+            Feedback.from_model(MODEL.controller, 1e-3),
+            v_min=MODEL.amplifier.v_min,
+            v_max=MODEL.amplifier.v_max,
+            resolution=MODEL.encoder.resolution,
+            codec=codec,
+        )
+        enc = codec.fast_encoder("EncoderPosition")
+        counter = iter(range(1000))
+
+        def answer(sync: int) -> bool:
+            data = enc(
+                PositionCounts=0, SignalLost=0, Overspeed=0, SyncCounter=sync, Counter=next(counter) & 0xF
+            )
+            return loop._handle(can.Message(arbitration_id=0x102, data=data, is_extended_id=False))
+
+        loop._send(0.0, 0)  # command 0
+        assert answer(0)  # taken
+        loop._send(0.0, 0)  # command 1
+        assert not answer(0)  # the same command answered again, at once: a duplicate
+        assert loop.e2e.rejected == {"duplicate": 1}
+        for _ in range(16):  # commands 2..17, none answered
+            loop._send(0.0, 0)
+        assert not answer(0)  # command 16's answer, 2 commands late: its counter wrapped to 0
+        assert loop.e2e.rejected == {"duplicate": 1, "stale": 1} and loop.second_answers == 0
+    finally:
+        bus.shutdown()
