@@ -139,7 +139,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             )
         publish = realtime if exp.publish_status is None else exp.publish_status
         if publish and loopstatus.available(codec):
-            recorder = loopstatus.LoopStatusPublisher(host_bus, codec, dt, recorder)
+            recorder = loopstatus.LoopStatusPublisher(host_bus, codec, dt, recorder, canlog)
         loop = HilLoop(
             host_bus,
             clock,

@@ -464,6 +464,10 @@ class HilLoop:
                 self._send(0.0, 0)
                 self.clock.settle()
             self.stopped_safely = True
+            if self.canlog is not None:  # the node's answers to them, and its last status: logged
+                for msg in drain(self.bus):
+                    if msg.arbitration_id != self._id_cmd:
+                        self.canlog(msg)
         except Exception as exc:  # the bus may be the thing that failed
             if self.stats.stop_reason == "completed":
                 self.stats.stop_reason = f"could not command 0 V: {exc}"

@@ -10,11 +10,12 @@ own frames report bus faults). Nothing here reads the frame layout: the codec en
 from __future__ import annotations
 
 import logging
+import time
 
 import can
 
 from hil import protocol as P
-from hil.seams import Recorder
+from hil.seams import CanLogger, Recorder
 
 LOG = logging.getLogger(__name__)
 
@@ -33,9 +34,17 @@ def available(codec: P.Codec) -> bool:
 class LoopStatusPublisher:
     """A recorder that publishes ``LoopStatus`` every ``every`` ticks and forwards to ``inner``."""
 
-    def __init__(self, bus: can.BusABC, codec: P.Codec, dt: float, inner: Recorder | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: P.Codec,
+        dt: float,
+        inner: Recorder | None = None,
+        canlog: CanLogger | None = None,
+    ) -> None:
         msg = codec.message(MESSAGE)
         self.bus = bus
+        self.canlog = canlog  # the run's CAN log: the frames sent are in it, as the loop's are
         self.inner = inner
         self.every = max(1, round(P.cycle_time(codec.db, MESSAGE) / dt)) if msg.cycle_time else 1
         self._enc = codec.fast_encoder(MESSAGE)
@@ -66,7 +75,12 @@ class LoopStatusPublisher:
                 Reference=min(max(y_ref, rlo), rhi),
                 Counter=self._counter,
             )
-            self.bus.send(P.Frame(arbitration_id=self._id, data=data, is_extended_id=False))
+            frame = P.Frame(
+                arbitration_id=self._id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time()
+            )
+            self.bus.send(frame)
+            if self.canlog is not None:
+                self.canlog(frame)
         except Exception as exc:  # noqa: BLE001 - best effort, see the module docstring
             self.failed += 1
             if self.failed == 1:

@@ -223,3 +223,23 @@ def test_can_log_is_closed_when_the_recording_cannot_be_opened(tmp_path):
     with pytest.raises(OSError):
         run(exp)
     assert list(can.LogReader(str(log))) == []  # a complete, empty BLF file
+
+
+def test_run_log_holds_the_loop_status_frames_and_the_answers_to_the_last_commands(tmp_path):
+    log = tmp_path / "rt.blf"
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 0.3),
+        duration=0.3,
+        realtime=True,  # LoopStatus is published in real time
+        bus=BusConfig("virtual", "canlog-rt"),
+        log=log,
+    )
+    res = run(exp)
+    frames = list(can.LogReader(str(log)))
+    status = CODEC.message("LoopStatus").frame_id
+    sent_status = [m for m in frames if m.arbitration_id == status]
+    assert len(sent_status) >= 25 and all(not m.is_rx for m in sent_status)  # 10 ms over 0.3 s
+    n_cmd = sum(m.arbitration_id == CMD for m in frames)
+    n_enc = sum(m.arbitration_id == ENC for m in frames)
+    assert res.stats.stop_reason == "completed" and n_cmd == n_enc  # the 0 V stops' answers too
