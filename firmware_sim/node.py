@@ -119,7 +119,8 @@ class PiezoNode:
 
     def _reject(self, code: int) -> None:
         self.rejected += 1
-        self.fault_code = code
+        if self.state != P.STATE_FAULT:  # a latched fault keeps its own code (e.g. WATCHDOG)
+            self.fault_code = code
 
     def _handle_command(self, data: bytes) -> None:
         """Check and apply one command; every command with a good DLC and CRC is a SYNC."""

@@ -228,8 +228,7 @@ class LockStepClock(Clock):
         return answered + 1e-6
 
     def settle(self) -> None:
-        self.step_node()
-        self.step_node()
+        self.step_node()  # the node takes the command and answers it within the step
 
     def handshake_budget(self) -> int:
         return 1000

@@ -68,6 +68,14 @@ class SecondNode(LoopError):
     """More than one node answers the commands on the bus: the positions would be mixed."""
 
 
+class SecondHost(LoopError):
+    """Another host sends commands on the bus: two loops would drive one node."""
+
+
+class NodeDisabled(LoopError):
+    """The node reports its output disabled while the loop drives it."""
+
+
 class NodeNotFound(LoopError):
     """No heartbeat or encoder frame from the node at start-up."""
 

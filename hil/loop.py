@@ -24,6 +24,7 @@ an unstable loop or an error beyond the stroke (``hil.safety``), SIGINT, SIGTERM
 
 from __future__ import annotations
 
+import collections
 import gc
 import math
 import time
@@ -41,10 +42,12 @@ from hil.errors import (
     ErrorBound,
     Interrupted,
     LoopError,
+    NodeDisabled,
     NodeNotFound,
     NodeTooSlow,
     NonFiniteValue,
     ProtocolMismatch,
+    SecondHost,
     SecondNode,
     StaleEncoder,
     UnexpectedStop,
@@ -71,6 +74,8 @@ __all__ = [
     "NodeNotFound",
     "NodeTooSlow",
     "SecondNode",
+    "SecondHost",
+    "NodeDisabled",
     "Interrupted",
     "Unstable",
     "ErrorBound",
@@ -81,6 +86,8 @@ __all__ = [
 
 HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
 SECOND_ANSWERS = 20  # commands answered twice, differently, before a second node is named (and 5 %)
+LISTEN_S = 0.02  # start-up listens this long (at least 3 ticks) before its first command
+DISABLED_STATUSES = 2  # AmpStatus frames in a row saying DISABLED while driven: NodeDisabled
 STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
 
 
@@ -93,9 +100,10 @@ def default_stale_ticks(dt: float) -> int:
 
 
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
-    """python-can ``can_filters`` for the host: the node's frames only (never its own echo)."""
+    """python-can ``can_filters`` for the host: the node's frames, and commands (another host's
+    are noticed; the host's own echo, on a bus that returns it, is told apart and dropped)."""
     c = codec or P.Codec()
-    names = ("AmpStatus", "EncoderPosition", "Heartbeat")
+    names = ("AmpStatus", "EncoderPosition", "Heartbeat", "AmpCommand")
     return [{"can_id": c.message(n).frame_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
 
@@ -170,6 +178,11 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self._own: collections.deque[bytes] = collections.deque(maxlen=16)  # the last commands sent
+        self._dec_cmd = c.fast_decoder("AmpCommand")
+        self._enabled_at = -1  # commands sent when the first enabled one went out
+        self._disabled_seen = 0  # AmpStatus frames in a row saying DISABLED while driven
+        self._status_commands = max(2, round(2 * P.cycle_time(c.db, "AmpStatus") / clock.dt))
         self._sent = 0  # commands sent
         self._answered_at = 0  # commands sent when that answer was taken
         self._best_streak = 0  # the most start-up answers in a row
@@ -209,6 +222,7 @@ class HilLoop:
         except Exception as exc:
             raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
         self._expect = c
+        self._own.append(data)
         self._sent += 1
         self._sent_stamp = msg.timestamp
         self.frames += 1
@@ -248,7 +262,13 @@ class HilLoop:
         """One received frame; True when it is the valid answer to the last command."""
         fid = msg.arbitration_id
         if fid == self._id_cmd:
-            return False  # the host's own echo (a bus without receive filters): never counted
+            data = bytes(msg.data)
+            if data in self._own or self._dec_cmd(data) is None:
+                return False  # the host's own echo (a bus that returns it), or noise: never counted
+            raise SecondHost(
+                f"another host sends commands on {self.bus_name} (an AmpCommand this loop did not "
+                "send): two loops would drive one node; stop the other one"
+            )
         self.frames += 1
         if self.canlog is not None:
             self.canlog(msg)
@@ -288,6 +308,19 @@ class HilLoop:
                 code = int(f[self._i_fault])
                 name = _fault_name(self.codec, code)
                 raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
+            elif (
+                f[self._i_state] == P.STATE_DISABLED
+                and self.enabled
+                and self._sent - self._enabled_at > self._status_commands
+            ):
+                self._disabled_seen += 1
+                if self._disabled_seen >= DISABLED_STATUSES:
+                    raise NodeDisabled(
+                        f"the node on {self.bus_name} reports its output DISABLED while this loop drives "
+                        "it (another host sending disabled commands, or the node disabled itself)"
+                    )
+            else:
+                self._disabled_seen = 0
             return False
         if fid == self._id_hb:
             self.seen["heartbeat"] = self.seen.get("heartbeat", 0) + 1
@@ -362,6 +395,10 @@ class HilLoop:
         clock = self.clock
         clock.start()
         budget = clock.handshake_budget()
+        # listen before talking: another host's commands are found before this one sends any
+        for _ in range(max(3, math.ceil(LISTEN_S / clock.dt))):
+            self._receive()
+            clock.wait()
         streak = 0  # answers in a row: one stale answer matching by its counter's wrap is not enough
         for _ in range(budget):
             got = self._receive()
@@ -460,6 +497,9 @@ class HilLoop:
     def safe_stop(self) -> None:
         """Command 0 V, disabled, and let it reach the node; never raises."""
         try:
+            if not self._sent:  # it never commanded the node (e.g. another host found first):
+                self.stopped_safely = True  # nothing of this loop to undo, and no one to disturb
+                return
             for _ in range(3):
                 self._send(0.0, 0)
                 self.clock.settle()
@@ -554,6 +594,8 @@ class HilLoop:
                     clipped += 1
                     wd_clipped(k, -1)
                 self._send(u, 1)
+                if not self.enabled:
+                    self._enabled_at = self._sent
                 self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()

@@ -124,7 +124,9 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     frames = list(can.LogReader(str(tmp_path / f"t{rate:g}.asc")))
     sent = [m for m in frames if m.arbitration_id == 0x100]
     assert sent and all(not m.is_rx for m in sent)
-    assert all(m.is_rx for m in frames if m.arbitration_id != 0x100)
+    host = {0x100, CODEC.message("LoopStatus").frame_id}  # the commands, the loop's status
+    assert all(not m.is_rx for m in frames if m.arbitration_id in host)
+    assert all(m.is_rx for m in frames if m.arbitration_id not in host)
     counters = [CODEC.decode("AmpCommand", m.data)["Counter"] for m in sent]
     assert all(b == (a + 1) % 16 for a, b in zip(counters, counters[1:], strict=False))  # each once
     # E2E initial state: every run restarts its counter at 0 and no command is rejected

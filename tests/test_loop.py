@@ -483,3 +483,85 @@ def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_nod
         assert loop.e2e.rejected == {"duplicate": 1, "stale": 1} and loop.second_answers == 0
     finally:
         bus.shutdown()
+
+
+class _OtherHost:
+    """Another host on the bus: disabled 0 V commands every millisecond, from its own thread."""
+
+    def __init__(self, channel: str, delay: float = 0.0):
+        import can
+
+        from hil.bus import open_bus
+        from hil.protocol import Codec
+
+        self.bus = open_bus(BusConfig("virtual", channel))
+        self.enc = Codec().fast_encoder("AmpCommand")
+        self.stop = threading.Event()
+        self.can = can
+        self.thread = threading.Thread(target=self._serve, args=(delay,), daemon=True)
+        self.thread.start()
+
+    def _serve(self, delay: float) -> None:
+        self.stop.wait(delay)
+        k = 0
+        while not self.stop.wait(1e-3):
+            data = self.enc(VoltageSetpoint=0.0, OutputEnable=0, CyclePeriod=1e-3, Counter=k & 0xF)
+            self.bus.send(self.can.Message(arbitration_id=0x100, data=data, is_extended_id=False))
+            k += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.bus.shutdown()
+
+
+def test_another_host_on_the_bus_is_found_before_this_one_sends_anything(tmp_path):
+    import can
+
+    from hil.errors import SecondHost
+
+    log = tmp_path / "listen.blf"
+    exp = _exp(tmp_path, 0.5, "other-host", realtime=True, node_thread=True, log=log)
+    other = _OtherHost(exp.bus.channel)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert "another host sends commands on virtual:loop-other-host" in str(res.error)
+    sent = [m for m in can.LogReader(str(log)) if not m.is_rx]
+    assert res.stats.ticks == 0 and sent == []  # listened, found it, never talked
+
+
+def test_another_host_starting_mid_run_stops_the_run_safely(tmp_path):
+    from hil.errors import SecondHost
+
+    exp = _exp(tmp_path, 2.0, "host-late", realtime=True, node_thread=True, stale_ticks=100)
+    other = _OtherHost(exp.bus.channel, delay=0.8)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert res.stats.ticks > 300
+    _assert_safe(exp, res)
+
+
+def test_a_node_reporting_disabled_while_driven_stops_the_run(tmp_path, monkeypatch):
+    """A node that no longer applies the commands (its output disabled behind the loop's back)."""
+    from firmware_sim.node import PiezoNode
+    from hil.errors import NodeDisabled
+
+    real = PiezoNode._apply
+
+    def disables_itself_after_0_3_s(self, fields):
+        if self.t > 0.3:  # from here on the node keeps its output off, whatever it is told
+            self.state, self.v_cmd = 0, 0.0
+            return True
+        return real(self, fields)
+
+    monkeypatch.setattr(PiezoNode, "_apply", disables_itself_after_0_3_s)
+    exp = _exp(tmp_path, 1.0, "disabled")
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeDisabled), res.error
+    assert 300 <= res.stats.ticks < 340  # two status frames (10 ms apart) after it went off

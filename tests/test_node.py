@@ -329,3 +329,16 @@ def test_a_failed_send_while_serving_is_counted_and_the_node_serves_on():
         stop.set()
         th.join(2)
         h.close()
+
+
+def test_a_latched_watchdog_fault_keeps_its_code_whatever_is_rejected_after(host):
+    host.send(100.0)
+    host.tick()
+    host.tick(60)  # no command for 60 ms: the watchdog trips
+    host.send(100.0, counter=9)  # after the silence: the E2E initial state takes its counter
+    host.tick()
+    host.send(100.0, counter=3)  # then one out of step (another host's, say): rejected
+    host.tick()
+    st = host.status()
+    assert st["State"] == P.STATE_FAULT and st["FaultCode"] == P.FAULT_WATCHDOG
+    assert host.node.rejected >= 1
