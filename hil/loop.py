@@ -606,7 +606,7 @@ class HilLoop:
                 executed[k] = True
                 err[k] = e
                 if rec is not None:
-                    rec(k * dt, u, y, y_ref, e, u_ff, u_fb)
+                    rec(k * dt, u, y, y_ref, e, u_ff, u_fb, 1.0 if got else 0.0)
         finally:
             if gc_was_enabled:
                 gc.enable()

@@ -59,10 +59,12 @@ class LoopStatusPublisher:
         self.sent = 0
         self.failed = 0
 
-    def write(self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float) -> None:
+    def write(
+        self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float, fresh: float
+    ) -> None:
         """One tick: forward it, and every ``every`` ticks send the frame."""
         if self._inner_write is not None:
-            self._inner_write(t, u, y, y_ref, e, u_ff, u_fb)
+            self._inner_write(t, u, y, y_ref, e, u_ff, u_fb, fresh)
         self._k += 1
         if self._k < self.every:
             return

@@ -24,7 +24,7 @@ import numpy as np
 from hil.canlog import LOG_SUFFIXES, log_suffix
 from hil.errors import RecordingError
 
-COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb")
+COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb", "fresh")  # fresh: 1 measured, 0 held
 REQUIRED = ("t", "u", "y")
 
 
@@ -89,7 +89,7 @@ class RecordingWriter:
 
 
 def _units(cols: Iterable[str]) -> dict[str, str]:
-    u = {"t": "s", "u": "V", "y": "m", "y_ref": "m", "e": "m", "u_ff": "V", "u_fb": "V"}
+    u = {"t": "s", "u": "V", "y": "m", "y_ref": "m", "e": "m", "u_ff": "V", "u_fb": "V", "fresh": "1"}
     return {c: u.get(c, "") for c in cols}
 
 

@@ -37,11 +37,12 @@ class Feedback(Protocol):
 
 @runtime_checkable
 class Recorder(Protocol):
-    """``write(t, u, y, y_ref, e, u_ff, u_fb)`` once per tick; ``close(**extra)`` at the end
-    (the loop passes ``statistics=``)."""
+    """``write(t, u, y, y_ref, e, u_ff, u_fb, fresh)`` once per tick (``fresh`` 1 when ``y`` is
+    the tick's new measurement, 0 when no valid answer came and ``y`` is held);
+    ``close(**extra)`` at the end (the loop passes ``statistics=``)."""
 
     def write(
-        self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float, /
+        self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float, fresh: float, /
     ) -> None: ...
 
     def close(self, **extra: Any) -> None: ...

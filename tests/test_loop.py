@@ -565,3 +565,18 @@ def test_a_node_reporting_disabled_while_driven_stops_the_run(tmp_path, monkeypa
     res = run(exp, raise_errors=False)
     assert isinstance(res.error, NodeDisabled), res.error
     assert 300 <= res.stats.ticks < 340  # two status frames (10 ms apart) after it went off
+
+
+def test_the_recording_marks_held_samples_and_the_statistics_are_over_the_fresh_ones(tmp_path):
+    exp = _exp(tmp_path, 1.0, "fresh-col", faults=FaultConfig.parse("drop=0.2,seed=5"), stale_ticks=50)
+    res = run(exp)
+    rec = load_recording(res.record)
+    fresh = rec.columns["fresh"]
+    assert set(np.unique(fresh)) == {0.0, 1.0}
+    assert np.count_nonzero(fresh == 0) == res.stats.stale_ticks > 50
+    e = rec.columns["e"][fresh == 1]
+    assert res.stats.rms_error_m == pytest.approx(float(np.sqrt(np.mean(e * e))), rel=1e-9)
+    assert res.stats.max_abs_error_m == pytest.approx(float(np.max(np.abs(e))), rel=1e-9)
+    held = np.flatnonzero(fresh == 0)
+    held = held[held > 0]
+    assert np.array_equal(rec.y[held], rec.y[held - 1])  # a held row repeats the last measurement

@@ -92,7 +92,7 @@ def test_convert_to_mdf_reads_back_equal(recorded, tmp_path):
             sig = mdf.get(c)
             np.testing.assert_array_equal(sig.samples, rec[c])
             np.testing.assert_array_equal(sig.timestamps, rec.t)
-            assert sig.unit == {"u": "V", "u_ff": "V", "u_fb": "V"}.get(c, "m")
+            assert sig.unit == {"u": "V", "u_ff": "V", "u_fb": "V", "fresh": "1"}.get(c, "m")
 
 
 def test_convert_refuses_unknown_suffix_and_overwrite(recorded, tmp_path, capsys):
