@@ -656,6 +656,7 @@ class HilLoop:
         s.latency_p50_us, s.latency_p99_us = _pct(lat, 50), _pct(lat, 99)
         sim_time = (idx[-1] - idx[0] + 1) * dt
         s.frames_per_s = float((self.frames - frames0) / sim_time)
+        s.bus_load_base_bps = float(self.bitrate)
         s.bus_load_pct = 100.0 * s.frames_per_s * FRAME_BITS / self.bitrate
         s.bus_load_worst_pct = 100.0 * s.frames_per_s * FRAME_BITS_WORST / self.bitrate
         # tracking error over the ticks with a fresh measurement (a held one is not a measurement)

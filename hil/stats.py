@@ -37,6 +37,7 @@ class LoopStats:
     frames_per_s: float = 0.0
     bus_load_pct: float = 0.0
     bus_load_worst_pct: float = 0.0
+    bus_load_base_bps: float = 0.0  # the bit rate the loads are shares of (1 Mbit/s when not configured)
     stop_reason: str = "completed"
     stale_ticks: int = 0
     ff_saturated: int = 0  # samples where the feedforward needed a voltage outside the amplifier

@@ -577,6 +577,7 @@ def test_the_recording_marks_held_samples_and_the_statistics_are_over_the_fresh_
     e = rec.columns["e"][fresh == 1]
     assert res.stats.rms_error_m == pytest.approx(float(np.sqrt(np.mean(e * e))), rel=1e-9)
     assert res.stats.max_abs_error_m == pytest.approx(float(np.max(np.abs(e))), rel=1e-9)
+    assert res.stats.bus_load_base_bps == 1e6  # no bit rate configured: the load's base is stated
     held = np.flatnonzero(fresh == 0)
     held = held[held > 0]
     assert np.array_equal(rec.y[held], rec.y[held - 1])  # a held row repeats the last measurement
