@@ -69,11 +69,15 @@ def default_thresholds(u: np.ndarray, n: int) -> list[float]:
     return [half * j / n for j in range(n)]
 
 
-def identify(u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float = 0.7) -> Identification:
+def identify(
+    u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float = 0.7, measured=None
+) -> Identification:
     """Fit weights and offset on the first ``train_fraction`` of the record, score on the rest.
 
     The play states run over the whole record (from the paper's initial condition), so the held-out
-    part continues the memory of the training part, as a feedforward in use would.
+    part continues the memory of the training part, as a feedforward in use would. ``measured``
+    (optional, boolean per sample: a recording's ``fresh`` column) leaves out the samples whose
+    ``y`` was held, not measured, from the fit and the score.
     """
     u = np.asarray(u, float)
     y = np.asarray(y, float)
@@ -98,6 +102,13 @@ def identify(u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float
     if r_arr[0] != 0:
         raise BadInput(f"--thresholds: the first must be 0 (Assumption 5), got {r_arr[0]:g}")
     X = PrandtlIshlinskii(r_arr, np.ones(r_arr.size)).plays(u)
+    if measured is not None:
+        keep = np.asarray(measured, bool)
+        if keep.shape != u.shape:
+            raise BadInput("the measured-sample mask must match u")
+        if np.count_nonzero(keep) < 10:
+            raise BadInput("fewer than 10 measured (fresh) samples: nothing to identify")
+        X, y, u = X[keep], y[keep], u[keep]
     n_train = max(int(round(train_fraction * u.size)), 2)
     A = np.column_stack([X, np.ones(u.size)])
     scale = np.linalg.norm(A[:n_train], axis=0)

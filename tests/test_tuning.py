@@ -171,6 +171,21 @@ def test_identify_recovers_weights_on_simulated_recording():
     assert ident.heldout_rms < 2 * MODEL.encoder.resolution
 
 
+def test_identify_leaves_out_samples_whose_position_was_held():
+    t = np.arange(20000) * 1e-3
+    u = 240 * np.sin(2 * np.pi * 0.5 * t) * np.minimum(1, t / 4)
+    y = simulate_chain(MODEL, t, u)
+    measured = np.random.default_rng(3).random(t.size) > 0.3  # 30 % of the ticks had no answer
+    held = y.copy()
+    for k in np.flatnonzero(~measured):  # a loop recording holds the last measurement there
+        held[k] = held[k - 1] if k else 0.0
+    biased = identify(u, held, thresholds=MODEL.thresholds)
+    ident = identify(u, held, thresholds=MODEL.thresholds, measured=measured)
+    assert ident.train_samples + ident.heldout_samples == np.count_nonzero(measured)
+    np.testing.assert_allclose(ident.weights, TRUE_W, rtol=0.01)
+    assert ident.heldout_rms < 2 * MODEL.encoder.resolution < biased.heldout_rms
+
+
 @pytest.mark.parametrize(
     "name", ["dbo_piezo_Model_Vi_Do.dat", "dbo_piezo_Test_Vi_Do_Di.dat", "smarthysteresis_piezo_v150_1hz.csv"]
 )

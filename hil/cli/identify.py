@@ -68,7 +68,15 @@ def main(a) -> int:
     lo, hi = amplifier_range(a, base, rec.u)
     if thresholds is not None and max(thresholds) >= hi:
         raise BadInput(f"--thresholds: {max(thresholds):g} V is not below the amplifier's v_max {hi:g} V")
-    ident = identify(rec.u, rec.y, a.n, thresholds=thresholds, train_fraction=a.train_fraction)
+    fresh = rec.columns.get("fresh")  # a loop recording: held samples are not measurements
+    ident = identify(
+        rec.u,
+        rec.y,
+        a.n,
+        thresholds=thresholds,
+        train_fraction=a.train_fraction,
+        measured=None if fresh is None else fresh > 0.5,
+    )
     if max(ident.thresholds) >= hi:
         raise BadInput(
             f"threshold {max(ident.thresholds):g} V is not below the amplifier's v_max {hi:g} V: "
