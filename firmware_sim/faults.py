@@ -51,6 +51,8 @@ class FaultConfig:
             key, _, value = item.partition("=")
             if key not in names or not value:
                 raise BadInput(f"bad fault {item!r}; known: {', '.join(sorted(names))}")
+            if key in kw:  # which one was meant? neither is taken silently
+                raise BadInput(f"--fault {text!r}: {key} given twice; give each fault once")
             try:
                 kw[key] = int(value) if key == "seed" else float(value)
             except ValueError:

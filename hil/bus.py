@@ -8,17 +8,23 @@ the options or from the python-can configuration (``~/.canrc``, ``can.rc``, ``CA
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import ipaddress
 import json
+import logging
 import re
 import select
+import socket
+import traceback
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 
-from hil.errors import BadInput, BusError
+from hil.errors import BadInput, BusConfigError, BusError
+from hil.validate import one_line
 
 VIRTUAL_CHANNEL = "piezo-hil"
 # given as fields, never as free options
@@ -55,6 +61,8 @@ class BusConfig:
 
     def resolved(self) -> BusConfig:
         """The full configuration the bus is opened with."""
+        if self.context is not None:
+            check_context(self.context)
         user = {} if self.interface == "virtual" else user_config(self.context, self.interface)
         interface = self.interface or user.get("interface") or "virtual"
         channel = self.channel if self.channel is not None else user.get("channel")
@@ -67,12 +75,15 @@ class BusConfig:
         return BusConfig(interface, channel, bitrate, with_timing(opts), self.context)
 
     def checked(self) -> BusConfig:
-        """``self`` if python-can knows its interface, else ``BusError`` naming it."""
-        if self.resolved().interface not in can.VALID_INTERFACES:
+        """``self`` if python-can knows its interface, else ``BusError`` naming it; and if its
+        channel and port can exist on this machine, else ``BusConfigError`` (``_check_channel``)."""
+        c = self.resolved()
+        if c.interface not in can.VALID_INTERFACES:
             raise BusError(
-                f"unknown CAN interface {self.resolved().interface!r}; python-can knows: "
+                f"unknown CAN interface {c.interface!r}; python-can knows: "
                 + ", ".join(sorted(can.VALID_INTERFACES))
             )
+        _check_channel(c, "--channel" if self.channel is not None else "the configured channel")
         return self
 
     @property
@@ -161,6 +172,42 @@ def user_config(context: str | None = None, interface: str | None = None) -> dic
         raise BusError(f"cannot read your python-can configuration: {exc}") from None
 
 
+_CONTEXT_VARIABLES = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")  # can.util's
+
+
+def check_context(context: str) -> None:
+    """``BusConfigError`` unless the python-can configuration has the section ``context``: in one
+    of its files (``can.util.CONFIG_FILES``, read as ``can.util.load_file_config`` reads them) or
+    as a ``CAN_CONFIG_<context>`` (``CAN_INTERFACE_<context>``, ...) environment variable; python-can
+    itself silently falls back to ``[default]``, so a mistyped context would go unnoticed."""
+    import configparser
+    import os
+
+    if any(os.environ.get(f"{var}_{context}") for var in _CONTEXT_VARIABLES):
+        return
+    files = list(can.util.CONFIG_FILES)
+    found: list[str] = []
+    for name in files:
+        path = os.path.expanduser(name)
+        if not os.path.isfile(path):
+            continue
+        parser = configparser.ConfigParser()
+        try:
+            parser.read(path)
+        except configparser.Error as exc:
+            raise BusConfigError(
+                f"cannot read your python-can configuration {path}: {one_line(exc)}"
+            ) from None
+        if parser.has_section(context):
+            return
+        found.append(f"{name} [{', '.join(parser.sections())}]")
+    where = f"found: {'; '.join(found)}" if found else "none of them exists"
+    raise BusConfigError(
+        f"--bus-context {context}: no section [{context}] in the python-can configuration files "
+        f"{', '.join(files)} ({where}), nor a CAN_CONFIG_{context} variable"
+    )
+
+
 def _configured_interface(context: str | None) -> str | None:
     sources = [can.rc, can.util.load_environment_config(context), can.util.load_environment_config()]
     sources += [can.util.load_file_config(section=context or "default"), can.util.load_file_config()]
@@ -226,16 +273,101 @@ def parse_value(raw: str, what: str = "value") -> Any:
 
 def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
     """Open a python-can bus with exactly the resolved configuration (and ``kwargs``, e.g.
-    ``can_filters``); raise ``BusError`` naming the bus on failure."""
-    cfg = (config or BusConfig()).resolved().checked()
+    ``can_filters``). A bus that cannot exist as configured (no such channel, a keyword or value
+    the back end refuses) raises ``BusConfigError`` (bad input); one that fails to open (a driver
+    missing, hardware absent or down) ``BusError``; each one line naming the bus."""
+    cfg = (config or BusConfig()).checked().resolved()
     opts = {**cfg.kwargs(), **kwargs}
     if cfg.interface == "virtual":
         opts.setdefault("receive_own_messages", False)
-    try:
-        # the configuration is resolved already: python-can must not merge its files in again
-        return can.Bus(ignore_config=True, **opts)
-    except Exception as exc:
-        raise BusError(f"cannot open CAN bus {cfg.describe()}: {exc}") from exc
+    with _HeldLog() as held:  # what python-can logs while opening goes into the error, or after it
+        try:
+            # the configuration is resolved already: python-can must not merge its files in again
+            return can.Bus(ignore_config=True, **opts)
+        except Exception as exc:
+            _shut_half_built(exc)
+            said = held.fold()
+            text = f"cannot open CAN bus {cfg.describe()}: {exc}" + (f" (python-can: {said})" if said else "")
+            refused = isinstance(exc, TypeError | ValueError | OverflowError | socket.gaierror)
+            if refused and not isinstance(exc, can.CanError):
+                raise BusConfigError(text) from exc
+            raise BusError(text) from exc
+
+
+def _check_channel(cfg: BusConfig, what: str) -> None:
+    """Refuse, before python-can is asked, a channel or port that cannot exist on this machine:
+    a SocketCAN interface that is not there, a ``udp_multicast`` group that is no multicast address,
+    a UDP port outside 1-65535."""
+    ch = cfg.channel
+    if cfg.interface == "socketcan" and isinstance(ch, str) and ch and hasattr(socket, "if_nameindex"):
+        have = sorted(name for _, name in socket.if_nameindex())
+        if ch not in have:
+            raise BusConfigError(
+                f"CAN bus {cfg.describe()}: {what} {ch!r} is no network interface of this "
+                f"machine (it has: {', '.join(have) or 'none'})"
+            )
+    if cfg.interface == "udp_multicast":
+        if ch is not None:
+            try:
+                multicast = ipaddress.ip_address(str(ch)).is_multicast
+            except ValueError:
+                multicast = False
+            if not multicast:
+                raise BusConfigError(
+                    f"CAN bus {cfg.describe()}: {what} {ch!r} is not a multicast group "
+                    "address (udp_multicast needs IPv4 224.0.0.0/4 or IPv6 ff00::/8, e.g. 239.74.163.2)"
+                )
+        port = cfg.options.get("port")
+        if port is not None and (isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536):
+            raise BusConfigError(
+                f"CAN bus {cfg.describe()}: port {port!r} must be a whole number 1-65535 "
+                "(--bus-option port=N)"
+            )
+
+
+def _shut_half_built(exc: BaseException) -> None:
+    """Shut down the bus objects whose constructor raised ``exc``: python-can's ``BusABC.__del__``
+    would otherwise log "... was not properly shut down" when the error is freed, a second line
+    after the one that says why."""
+    for frame, _ in traceback.walk_tb(exc.__traceback__):
+        obj = frame.f_locals.get("self")
+        if isinstance(obj, can.BusABC) and not getattr(obj, "_is_shutdown", True):
+            with contextlib.suppress(Exception):
+                obj.shutdown()  # best effort, as __del__ would: the back end may be half set up
+            obj._is_shutdown = True
+
+
+class _HeldLog(logging.Handler):
+    """Holds what python-can's loggers say while a bus opens (a back end's import warnings, such as
+    a missing driver library): on failure its warnings are folded into the one-line error, the rest
+    handled as usual; on success everything is handled as usual."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.NOTSET)
+        self.records: list[logging.LogRecord] = []
+        self._log = logging.getLogger("can")
+        self._propagate = True
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def __enter__(self) -> _HeldLog:
+        self._propagate = self._log.propagate
+        self._log.addHandler(self)
+        self._log.propagate = False  # held, then handled once
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._log.removeHandler(self)
+        self._log.propagate = self._propagate
+        for record in self.records:
+            logging.getLogger(record.name).handle(record)
+
+    def fold(self) -> str:
+        """The held warnings as one text; they are no longer handled on exit."""
+        said = [r for r in self.records if r.levelno >= logging.WARNING]
+        self.records = [r for r in self.records if r.levelno < logging.WARNING]
+        return "; ".join(one_line(r.getMessage(), 200) for r in said)
 
 
 def _still_waiting(bus: can.BusABC) -> bool:

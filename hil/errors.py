@@ -40,6 +40,11 @@ class BusError(RunError):
     """A CAN bus that cannot be opened or used; the message names the interface and channel."""
 
 
+class BusConfigError(BadInput, BusError):
+    """A bus that cannot exist as configured (no such channel, a keyword or value the back end
+    refuses): bad input, exit code 2; an interface that exists but fails to open is a ``BusError``."""
+
+
 class LoopError(RunError):
     """The loop stopped on a fault; the output was driven to 0 V and disabled."""
 

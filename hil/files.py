@@ -2,7 +2,9 @@
 
 - ``check_outputs``: before a command writes anything, refuse an output that is one of its inputs
   or another of its outputs (always), an existing file (unless ``force``), a folder where a file is
-  meant (or the reverse), or a place that cannot be written; one ``BadInput`` line naming the option.
+  meant (or the reverse), a folder that does not exist (a file's, or an output folder's parent:
+  an output folder itself is created, nothing above it), or a place that cannot be written; one
+  ``BadInput`` line naming the option.
 - ``atomic_write_text``/``atomic_path``: write beside the target and rename over it, so a crash
   leaves the old file or the new one, never half of either.
 
@@ -37,9 +39,11 @@ def same(a: str | Path, b: str | Path) -> bool:
 
 
 def _writable_folder(folder: Path, what: str) -> None:
+    """``folder`` exists, is a folder, and lets us create files in it; never created here (a typo
+    in a path must not leave a tree of folders behind, nor a file somewhere unexpected)."""
     probe = _key(folder)
-    while not probe.exists():  # the first folder that exists must let us create the rest
-        probe = probe.parent
+    if not probe.exists():
+        raise BadInput(f"{what}: the folder {probe} does not exist; create it first")
     if not probe.is_dir():
         raise BadInput(f"{what}: {probe} is a file, not a folder")
     if not os.access(probe, os.W_OK | os.X_OK):
@@ -56,12 +60,14 @@ def check_outputs(
     """Refuse outputs that would destroy an input, each other, or an existing file.
 
     ``outputs`` and ``inputs`` map a name for the message (``"--record"``, ``"the input"``) to a
-    path (``None``: not given). Names in ``folders`` are output folders (created if missing;
-    their content is the command's business); the others are files.
+    path (``None``: not given). Names in ``folders`` are output folders: the command creates the
+    folder (its parent must exist) and its content is the command's business; the others are files,
+    whose folder must exist, or be one of the output folders (given before them).
     """
     ins = {k: Path(v) for k, v in (inputs or {}).items() if v is not None}
     outs = {k: Path(v) for k, v in outputs.items() if v is not None}
     seen: dict[str, Path] = {}
+    made: list[Path] = []  # output folders the command creates
     for name, p in outs.items():
         for iname, ip in ins.items():
             if same(p, ip):
@@ -73,11 +79,13 @@ def check_outputs(
         if name in folders:
             if p.exists() and not p.is_dir():
                 raise BadInput(f"{name} {p} is a file; give a folder")
-            _writable_folder(p, f"{name} {p}")
+            _writable_folder(p if p.exists() else p.parent, f"{name} {p}")
+            made.append(p)
             continue
         if p.is_dir():
             raise BadInput(f"{name} {p} is a folder; give a file name")
-        _writable_folder(p.parent, f"{name} {p}")
+        if not any(same(p.parent, f) for f in made if not f.exists()):
+            _writable_folder(p.parent, f"{name} {p}")
         if p.exists() and not force:
             raise BadInput(f"{name} {p} exists; give --force to overwrite it")
 
@@ -120,3 +128,19 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+def check_text(path: str | Path, what: str, kind: str) -> None:
+    """Refuse an input that is not UTF-8 text (an image given as a trajectory): one ``BadInput``
+    line naming ``what`` (the option), the file and the ``kind`` of file expected. A file that
+    cannot be read is left to its reader, which names the reason."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = "\0"
+    if "\0" in text:
+        raise BadInput(f"{what} {path}: not a {kind} (binary, or not UTF-8 text)")

@@ -246,6 +246,8 @@ def load_model(path: str | Path | None = None) -> Model:
         text = p.read_text()
     except OSError as exc:
         raise ModelFileError(f"{p}: cannot read model file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:  # an image or any binary file given as the model
+        raise ModelFileError(f"{p}: not a TOML model file (binary, or not UTF-8 text)") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

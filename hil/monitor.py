@@ -31,6 +31,8 @@ LOG = logging.getLogger(__name__)
 REASONS = ("crc", "counter", "dlc", "range")
 SILENCE = 0.05  # s: after this long without a frame of an id, its counter starts afresh (the node's
 # watchdog; dbc/README.md's E2E initial state), as it does for a disabled command
+STATUS_PERIODS = 3  # a loop is running while its LoopStatus frames keep coming: none for more than
+# this many of their DBC cycle times (30 ms) and it is not
 
 
 class _Stream:
@@ -80,6 +82,9 @@ class Monitor:
         senders = set(hb.senders) if hb is not None else set()
         self._node_ids = [m.frame_id for m in self.codec.db.messages if senders & set(m.senders)]
         self._uptime = math.inf
+        status_period = P.cycle_time(self.codec.db, "LoopStatus") if "LoopStatus" in self._id else 0.0
+        # [s] of silence after which the loop is not running (the window where the DBC sets no cycle)
+        self.status_timeout = STATUS_PERIODS * status_period if status_period > 0 else self.window
         self.started = time.monotonic()
 
     # ------------------------------------------------------------------ frames
@@ -201,7 +206,10 @@ class Monitor:
         counts = enc.get("PositionCounts")
         errs = [e for _, e in self._errors]
         rates = self.rates(now)
-        loop_running = bool(errs) and rates.get("LoopStatus", 0.0) > 0
+        loop_stream = self.streams.get(self._id.get("LoopStatus", -1))
+        loop_running = (
+            bool(errs) and loop_stream is not None and now - loop_stream.last_wall <= self.status_timeout
+        )
         return {
             "elapsed_s": now - self.started,
             "frames": self.frames,

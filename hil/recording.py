@@ -115,6 +115,7 @@ class Recording:
     columns: dict[str, np.ndarray]
     meta: dict = field(default_factory=dict)
     source: str = ""
+    notes: list[str] = field(default_factory=list)  # what the reader could read but says (one line each)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.columns[key]
@@ -275,21 +276,52 @@ def _load_csv(p: Path) -> Recording:
                 raise RecordingError(f"{p}: empty file, expected a header row")
             header = [h.strip() for h in header]
             rows = [r for r in reader if r]
+        with p.open("rb") as f:  # the writer ends every row with a line end, flushed with it
+            size = f.seek(0, 2)
+            if size:
+                f.seek(size - 1)
+            ended = not size or f.read(1) == b"\n"
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise RecordingError(f"{p}: not a text CSV file") from None
+    meta = {}
+    side = sidecar_path(p)
+    if side.exists():
+        try:
+            meta = json.loads(side.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise RecordingError(f"{side}: sidecar is not a JSON object")
+    notes = []
+    cut = bool(rows) and (len(rows[-1]) != len(header) or (bool(meta) and not ended))
+    if cut:
+        line = len(rows) + 1
+        n = len(rows[-1])
+        how = f"{n} of {len(header)} fields" if n != len(header) else "no line end, a number cut"
+        if meta.get("finished") is False:  # a killed run: what it wrote before stays readable
+            rows.pop()
+            notes.append(
+                f"{p}: the run did not finish (its sidecar says finished: false); the last row "
+                f"(line {line}) was cut short and is left out, {len(rows)} rows read"
+            )
+        else:
+            raise RecordingError(
+                f"{p}: the last row (line {line}) is cut short ({how}): the file is truncated"
+            )
+    elif meta.get("finished") is False:
+        notes.append(f"{p}: the run did not finish (its sidecar says finished: false); {len(rows)} rows read")
+    want = meta.get("rows")
+    if meta.get("finished") is True and isinstance(want, int) and want != len(rows):
+        raise RecordingError(
+            f"{p}: {len(rows)} rows, but its sidecar {side.name} says rows: {want} (finished): "
+            "the file is truncated or was changed after the run"
+        )
     try:
         data = np.array(rows, dtype=float) if rows else np.empty((0, len(header)))
     except ValueError:
         raise RecordingError(f"{p}: non-numeric value or ragged rows") from None
     if data.ndim != 2 or data.shape[1] != len(header):
         raise RecordingError(f"{p}: rows do not match the header's {len(header)} columns")
-    meta = {}
-    side = sidecar_path(p)
-    if side.exists():
-        try:
-            meta = json.loads(side.read_text())
-        except json.JSONDecodeError as exc:
-            raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
-    return Recording({h: data[:, i] for i, h in enumerate(header)}, meta, str(p))
+    return Recording({h: data[:, i] for i, h in enumerate(header)}, meta, str(p), notes)

@@ -23,6 +23,8 @@ from hil.trajectories import Trajectory, demagnetised
 
 LOG = logging.getLogger(__name__)
 
+DEMAG_PERIOD = 0.05  # s: the shortest cycle of the demagnetising sine (20 Hz)
+
 __all__ = ["Runner", "TuningStep"]
 
 
@@ -55,7 +57,7 @@ class Runner:
         kind: str = "tuning",
         faults: object | None = None,
         demag_cycles: int | None = None,
-        demag_period: float = 0.05,
+        demag_period: float = DEMAG_PERIOD,
         rt_priority: int | None = None,
     ) -> None:
         self.model = model
@@ -115,6 +117,8 @@ class Runner:
         try:
             res = run(exp)
         except (LoopError, BusError) as exc:
+            if isinstance(exc, BadInput):  # a bus that cannot exist as configured: no experiment ran
+                raise
             self.save()
             raise TuningError(
                 f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
@@ -130,7 +134,11 @@ class Runner:
         ``demag_period`` and ``hold`` seconds); ``traj`` itself when ``demag_cycles`` is 0."""
         if not self.demag_cycles:
             return traj
-        return demagnetised(traj, self.demag_cycles, max(hold, self.demag_period), 1.0 / self.rate)
+        from hil.validate import check_demag
+
+        period = max(hold, self.demag_period)
+        check_demag(self.demag_cycles, period, self.rate, traj.duration, duration_from="the experiment")
+        return demagnetised(traj, self.demag_cycles, period, 1.0 / self.rate)
 
     def record(self, step: TuningStep, e: np.ndarray) -> None:
         """Keep one judged experiment and rewrite ``tuning.json``."""

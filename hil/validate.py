@@ -192,3 +192,28 @@ def check_run(
                 f"{int(bitrate or MAX_BITRATE):,} bit/s (at most {top:.0f} Hz)"
             )
     return n
+
+
+def check_demag(
+    cycles: int,
+    period: float,
+    rate_hz: float,
+    duration: float = 0.0,
+    *,
+    what: str = "--demag",
+    duration_from: str = "--duration",
+) -> int:
+    """A run that starts with ``cycles`` demagnetising cycles of ``period`` [s] before ``duration``
+    [s] at ``rate_hz``: at most ``MAX_TICKS`` in all, checked before the prefix is built (it is
+    sampled at the loop's rate). Returns the number of ticks."""
+    c = number(cycles, what, lo=0, integer=True)
+    r = number(rate_hz, "the rate", lo=0.0, lo_open=True)
+    prefix = c * number(period, "the demagnetising period", lo=0.0)
+    n = round((prefix + number(duration, duration_from, lo=0.0)) * r)
+    if n > MAX_TICKS:
+        plus = f" plus {duration_from} {duration:g} s" if duration else ""
+        raise BadInput(
+            f"{what} {int(c)} cycles of {period * 1e3:g} ms ({prefix:g} s){plus} at {r:g} Hz is "
+            f"{n:,} ticks; at most {MAX_TICKS:,} in one run"
+        )
+    return n

@@ -23,7 +23,11 @@ def bus_args(p: argparse.ArgumentParser) -> None:
         "give each its own --bus-option port=N)",
     )
     g.add_argument("--bitrate", type=V.bitrate, help="(nominal) bit rate [bit/s]; also the bus load's base")
-    g.add_argument("--bus-context", help="section of your python-can configuration (default: [default])")
+    g.add_argument(
+        "--bus-context",
+        help="section of your python-can configuration (default: [default]); refused when no "
+        "configuration file (nor a CAN_CONFIG_<NAME> variable) has it",
+    )
     g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
     g.add_argument(
         "--data-bitrate", type=V.positive_int, help="CAN FD data-phase bit rate [bit/s] (implies --fd)"
@@ -104,6 +108,8 @@ def read_recording(path, fmt: str | None, model=None):
 
     default = model is None and choose_format(path, fmt).needs_model
     rec = load_recording(path, fmt, model=load_model() if default else model)
+    for note in rec.notes:  # e.g. a killed run's recording: readable, and said so
+        print(f"note: {note}", file=sys.stderr)
     if default:
         print(
             f"note: {path}: encoder counts scaled with the default model's resolution "

@@ -9,7 +9,11 @@ from hil import validate as V
 
 def add_parser(sub) -> None:
     d = sub.add_parser("demo", help="the whole story on the simulator, no hardware needed")
-    d.add_argument("--out", default="hil-demo-output", help="folder for the plots and recordings")
+    d.add_argument(
+        "--out",
+        default="hil-demo-output",
+        help="folder for the plots and recordings (created; its parent must exist)",
+    )
     d.add_argument("--seconds", type=V.seconds, default=4.0, help="length of each real-time run [s]")
     d.set_defaults(fn=main)
 

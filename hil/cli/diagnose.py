@@ -19,7 +19,10 @@ def add_parser(sub) -> None:
     g.add_argument(
         "--json", nargs="?", const="-", help="write the result as JSON to this file ('-' or no value: stdout)"
     )
-    g.add_argument("--report", help="folder for plots, a Markdown summary and the augmented model")
+    g.add_argument(
+        "--report",
+        help="folder for plots, a Markdown summary and the augmented model (created; its parent must exist)",
+    )
     g.add_argument(
         "--model-out",
         help="where to write the augmented model (default: beside the recording, or into --report)",
@@ -55,12 +58,17 @@ def main(a) -> int:
         out_model = src.with_name(src.stem + "_augmented.toml")
     inputs = {"the recording": a.recording, "--model": a.model, "--validate": a.validate}
     json_file = a.json if a.json not in (None, "-") else None
-    # the augmented model is kept unless --force; the --json file is rewritten, never over an input
-    check_outputs({"the augmented model": out_model}, inputs, force=a.force)
+    # the augmented model is kept unless --force; the --json file is rewritten, never over an input;
+    # the --report folder is created (its parent must exist), the augmented model may go into it
+    check_outputs(
+        {"--report": a.report, "the augmented model": out_model}, inputs, force=a.force, folders=("--report",)
+    )
     check_outputs({"--json": json_file}, {**inputs, "the augmented model": out_model}, force=True)
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
     doc = res.to_json()
     try:
+        if a.report:
+            Path(a.report).mkdir(exist_ok=True)  # before the augmented model, which may go into it
         doc["augmented_model"] = str(res.write_model(out_model, force=a.force, inputs=inputs.values()))
         if a.report:
             from hil.diagnose.report import write_report

@@ -46,8 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=V.nonnegative_int,
         default=0,
         metavar="N",
-        help="start with a decaying sine of N cycles (a known hysteresis state; needs v_min < 0); "
-        "it is part of the recording and the statistics",
+        help="start with a decaying sine of N cycles of 50 ms (a known hysteresis state; needs v_min < 0); "
+        "it is part of the recording, the statistics and the 10^7-tick limit",
     )
     r.add_argument(
         "--plot",
@@ -97,6 +97,7 @@ def main(a: argparse.Namespace) -> int:
         bitrate=bus.nominal_bitrate,
         rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
     )
+    V.check_demag(a.demag, DEMAG_PERIOD, rate, a.duration)  # the prefix is sampled: before it is built
     if a.rt_priority is not None:
         from hil.clocks import check_rt_priority
 
@@ -113,6 +114,10 @@ def main(a: argparse.Namespace) -> int:
         {"--model": a.model, "--sim-model": a.sim_model, "--trajectory": traj_file},
         force=a.force,
     )
+    if traj_file is not None:
+        from hil.files import check_text
+
+        check_text(traj_file, "--trajectory", "CSV trajectory text file")
     traj = trajectories.by_name(a.trajectory, model, a.duration)
     duration = a.duration
     if a.demag:

@@ -23,6 +23,7 @@ def add_parser(sub) -> None:
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
     s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
     s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     rt_args(s)
     bus_args(s)
     s.set_defaults(fn=main)
@@ -35,16 +36,20 @@ def main(a) -> int:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.bus import open_bus
-    from hil.canlog import CanLog, LoggedBus
+    from hil.canlog import CanLog, LoggedBus, check_log_path
     from hil.clocks import check_rt_priority, rt_priority
     from hil.errors import Interrupted
+    from hil.files import check_outputs
     from hil.protocol import Codec
 
     if not a.rate > 0:
         raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
+    if a.log:
+        check_log_path(a.log)
     model = load_model(a.model)
     faults = FaultConfig.parse(a.fault) if a.fault else None
     check_rt_priority(a.rt_priority)  # refused before the bus opens
+    check_outputs({"--log": a.log}, {"--model": a.model}, force=a.force)  # as hil run: before the bus
     cfg = bus_config(a)
     log = CanLog(a.log) if a.log else None
     codec = Codec()

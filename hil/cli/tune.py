@@ -48,7 +48,11 @@ def add_parser(sub) -> None:
         type=V.nonnegative_int,
         help="cycles of a decaying sine before each experiment (default: 10 on a rig, 0 simulated)",
     )
-    t.add_argument("--out", default="tuning", help="folder for recordings, tuned model and plot")
+    t.add_argument(
+        "--out",
+        default="tuning",
+        help="folder for recordings, tuned model and plot (created; its parent must exist)",
+    )
     t.add_argument("--force", action="store_true", help="reuse an --out folder that holds a tuning")
     t.add_argument(
         "--log",
@@ -68,6 +72,7 @@ def main(a) -> int:
 
     from hil.files import check_outputs
     from hil.tuning import Runner, tune_hysteresis, tune_spring
+    from hil.tuning_runner import DEMAG_PERIOD
 
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
@@ -80,6 +85,8 @@ def main(a) -> int:
     rate = a.rate if a.rate is not None else model.controller.rate
     if not bus.is_virtual and rate > V.max_realtime_rate(bus.nominal_bitrate):
         raise V.BadInput(f"--rate {rate:g} Hz is more than the bus carries on the real-time clock")
+    if a.demag:  # each experiment's prefix: cycles of at least 50 ms (longer when a level is held longer)
+        V.check_demag(a.demag, DEMAG_PERIOD, rate)
     if a.what == "hysteresis" and a.step is not None and a.step >= 1:
         raise V.BadInput(f"--step is a fraction of the start weight: must be < 1, got {a.step:g}")
     check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
