@@ -108,7 +108,7 @@ def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
         ("freeze_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
-        ("drop=0.9,seed=3", StaleEncoder, "no valid encoder frame"),
+        ("drop=0.3,seed=3", StaleEncoder, "no valid encoder frame"),
         ("signal_lost_at=0.3", StaleEncoder, "encoder_flag"),
     ],
 )
@@ -394,3 +394,174 @@ def test_a_second_node_appearing_mid_run_stops_it(tmp_path):
     assert isinstance(res.error, SecondNode), res.error
     assert res.stats.ticks > 100 and res.stats.rejected.get("second_answer", 0) > 20
     _assert_safe(exp, res)
+
+
+@pytest.mark.parametrize("rate", [700.0, 2000.0, 4000.0])
+def test_the_reference_is_sampled_at_the_loop_rate_not_stair_stepped(tmp_path, rate):
+    """A triangle run at 2 kHz changed only every second tick (sampled at 1 kHz, then held)."""
+    exp = _exp(tmp_path, 1.0, f"rate-{int(rate)}", rate=rate)
+    res = run(exp)
+    y_ref = load_recording(res.record).columns["y_ref"]
+    dt = 1.0 / rate
+    top = T.by_name("triangle", MODEL, 1.0).y.max()
+    k = np.arange(y_ref.size)
+    slope = top / 0.25  # a 1 s run's triangle has a 0.5 s period: up in 0.25 s [m/s]
+    rising = k * dt < 0.25 - dt
+    assert np.count_nonzero(np.diff(y_ref[rising]) == 0) == 0
+    assert np.allclose(y_ref[rising], slope * k[rising] * dt, rtol=0, atol=1e-12)
+
+
+def test_a_staircase_jumps_at_its_hold_boundaries_at_any_rate():
+    st = T.piecewise_constant([0.0, 1e-6, 2e-6], 0.1)
+    for dt in (1e-3, 5e-4, 1.0 / 700):
+        y = st.sample(dt, 0.3)
+        t = np.arange(y.size) * dt
+        expected = np.where(t + 1e-12 < 0.1, 0.0, np.where(t + 1e-12 < 0.2, 1e-6, 2e-6))
+        assert np.array_equal(y, expected)
+
+
+def test_a_node_losing_most_answers_is_refused_at_start_up_with_what_it_got(tmp_path):
+    exp = _exp(tmp_path, 1.0, "lossy", faults=FaultConfig.parse("drop=0.9,seed=3"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound) and res.stats.ticks == 0
+    assert re.match(
+        r"no 5 valid answers in a row \(EncoderPosition; at most [0-4]\) from the piezo node", str(res.error)
+    )
+    assert res.node.state != STATE_ENABLED
+
+
+def test_a_start_up_failure_keeps_its_rejections_in_the_statistics(tmp_path):
+    exp = _exp(tmp_path, 0.5, "late-stats", faults=FaultConfig.parse("delay=0.002"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound)
+    n = int(re.search(r"(\d+) stale", str(res.error)).group(1))
+    assert res.stats.ticks == 0 and res.stats.rejected.get("stale") == n > 100, (res.stats.rejected, n)
+
+
+def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_node():
+    """The SyncCounter has 4 bits: an answer naming the last answered command is a duplicate
+    only shortly after that answer; 16 commands later it is a late answer (wrapped counter)."""
+    import can
+
+    from hil.bus import open_bus
+    from hil.clocks import LockStepClock
+    from hil.control import Feedback, NoFeedforward
+    from hil.loop import HilLoop
+    from hil.protocol import Codec
+
+    codec = Codec()
+    bus = open_bus(BusConfig("virtual", "wrap-labels"))
+    try:
+        loop = HilLoop(
+            bus,
+            LockStepClock(1e-3, lambda: None),
+            np.zeros(10),
+            NoFeedforward(),
+            Feedback.from_model(MODEL.controller, 1e-3),
+            v_min=MODEL.amplifier.v_min,
+            v_max=MODEL.amplifier.v_max,
+            resolution=MODEL.encoder.resolution,
+            codec=codec,
+        )
+        enc = codec.fast_encoder("EncoderPosition")
+        counter = iter(range(1000))
+
+        def answer(sync: int) -> bool:
+            data = enc(
+                PositionCounts=0, SignalLost=0, Overspeed=0, SyncCounter=sync, Counter=next(counter) & 0xF
+            )
+            return loop._handle(can.Message(arbitration_id=0x102, data=data, is_extended_id=False))
+
+        loop._send(0.0, 0)  # command 0
+        assert answer(0)  # taken
+        loop._send(0.0, 0)  # command 1
+        assert not answer(0)  # the same command answered again, at once: a duplicate
+        assert loop.e2e.rejected == {"duplicate": 1}
+        for _ in range(16):  # commands 2..17, none answered
+            loop._send(0.0, 0)
+        assert not answer(0)  # command 16's answer, 2 commands late: its counter wrapped to 0
+        assert loop.e2e.rejected == {"duplicate": 1, "stale": 1} and loop.second_answers == 0
+    finally:
+        bus.shutdown()
+
+
+class _OtherHost:
+    """Another host on the bus: disabled 0 V commands every millisecond, from its own thread."""
+
+    def __init__(self, channel: str, delay: float = 0.0):
+        import can
+
+        from hil.bus import open_bus
+        from hil.protocol import Codec
+
+        self.bus = open_bus(BusConfig("virtual", channel))
+        self.enc = Codec().fast_encoder("AmpCommand")
+        self.stop = threading.Event()
+        self.can = can
+        self.thread = threading.Thread(target=self._serve, args=(delay,), daemon=True)
+        self.thread.start()
+
+    def _serve(self, delay: float) -> None:
+        self.stop.wait(delay)
+        k = 0
+        while not self.stop.wait(1e-3):
+            data = self.enc(VoltageSetpoint=0.0, OutputEnable=0, CyclePeriod=1e-3, Counter=k & 0xF)
+            self.bus.send(self.can.Message(arbitration_id=0x100, data=data, is_extended_id=False))
+            k += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.bus.shutdown()
+
+
+def test_another_host_on_the_bus_is_found_before_this_one_sends_anything(tmp_path):
+    import can
+
+    from hil.errors import SecondHost
+
+    log = tmp_path / "listen.blf"
+    exp = _exp(tmp_path, 0.5, "other-host", realtime=True, node_thread=True, log=log)
+    other = _OtherHost(exp.bus.channel)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert "another host sends commands on virtual:loop-other-host" in str(res.error)
+    sent = [m for m in can.LogReader(str(log)) if not m.is_rx]
+    assert res.stats.ticks == 0 and sent == []  # listened, found it, never talked
+
+
+def test_another_host_starting_mid_run_stops_the_run_safely(tmp_path):
+    from hil.errors import SecondHost
+
+    exp = _exp(tmp_path, 2.0, "host-late", realtime=True, node_thread=True, stale_ticks=100)
+    other = _OtherHost(exp.bus.channel, delay=0.8)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert res.stats.ticks > 300
+    _assert_safe(exp, res)
+
+
+def test_a_node_reporting_disabled_while_driven_stops_the_run(tmp_path, monkeypatch):
+    """A node that no longer applies the commands (its output disabled behind the loop's back)."""
+    from firmware_sim.node import PiezoNode
+    from hil.errors import NodeDisabled
+
+    real = PiezoNode._apply
+
+    def disables_itself_after_0_3_s(self, fields):
+        if self.t > 0.3:  # from here on the node keeps its output off, whatever it is told
+            self.state, self.v_cmd = 0, 0.0
+            return True
+        return real(self, fields)
+
+    monkeypatch.setattr(PiezoNode, "_apply", disables_itself_after_0_3_s)
+    exp = _exp(tmp_path, 1.0, "disabled")
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeDisabled), res.error
+    assert 300 <= res.stats.ticks < 340  # two status frames (10 ms apart) after it went off
