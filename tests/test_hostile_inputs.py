@@ -307,3 +307,14 @@ def test_readme_bus_rate_limit_is_the_tools():
 
     said = re.findall(r"([\d,]+) Hz at 1 Mbit/s", README.read_text())
     assert said and {int(s.replace(",", "")) for s in said} == {round(max_realtime_rate(1_000_000))}
+
+
+@pytest.mark.slow
+def test_readme_procedure_2_experiments_are_what_the_demo_prints(tmp_path):
+    """The Fig. 8 table's auto count is the demo's "Procedure 2 took N closed-loop experiments"
+    (the tuning is lock-step whatever the demo's final runs; their period does not enter it)."""
+    from hil.compare import compare
+
+    said = re.findall(r"Procedure 2 \(auto, (\d+) experiments\)", README.read_text())
+    res = compare(tmp_path, period=0.25, periods=1, realtime=False)
+    assert said == [str(res["tuning_experiments"])]
