@@ -49,11 +49,13 @@ def compare(
     realtime: bool | None = None,
     bus: BusConfig | None = None,
     progress: bool = False,
+    rt_priority: int | None = None,
 ) -> dict:
     """Identify, tune, then run the three cases; returns the table and writes the plot.
 
     ``realtime`` applies to the three final runs; identification and tuning run lock-step on the
-    in-process virtual bus (and in real time on any other bus).
+    in-process virtual bus (and in real time on any other bus); ``rt_priority`` is the real-time
+    runs' SCHED_FIFO priority (``hil.clocks.rt_priority``).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -77,6 +79,7 @@ def compare(
             record=out / f"{name}.csv",
             realtime=rt,
             seed=7,
+            rt_priority=rt_priority,
         )
         return run(exp)
 

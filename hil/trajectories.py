@@ -164,6 +164,8 @@ def from_csv(path: str | Path) -> Trajectory:
             rows = list(csv.DictReader(f))
     except OSError as exc:
         raise ValueError(f"{p}: cannot read trajectory ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a CSV trajectory text file (binary, or not UTF-8 text)") from None
     if not rows:
         raise ValueError(f"{p}: empty trajectory file")
     col = "y_ref" if "y_ref" in rows[0] else "y" if "y" in rows[0] else None
