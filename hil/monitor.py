@@ -35,6 +35,9 @@ STATUS_PERIODS = 3  # a loop is running while its LoopStatus frames keep coming:
 # this many of their DBC cycle times (30 ms) and it is not
 
 
+TWO_SOURCES = 1.5  # a frame rate this many times its cycle (or the commands') means two senders
+
+
 class _Stream:
     """One CAN id: arrival times within the window, the newest decoded signals."""
 
@@ -195,6 +198,26 @@ class Monitor:
             out[s.name] = (len(st) - 1) / span if (span > 0 and live) else 0.0
         return out
 
+    def warnings(self, rates: dict[str, float]) -> list[str]:
+        """What the rates say is wrong: a node frame coming at well over its DBC cycle (two nodes
+        sending it), or more encoder answers than commands (two nodes answering)."""
+        out = []
+        for name in ("AmpStatus", "Heartbeat"):
+            nominal = 1.0 / P.cycle_time(self.codec.db, name) if name in self._id else 0.0
+            hz = rates.get(name, 0.0)
+            if nominal > 0 and hz > TWO_SOURCES * nominal:
+                out.append(
+                    f"{name} at {hz:.0f} Hz, {hz / nominal:.1f}x its {nominal:.0f} Hz cycle: "
+                    "more than one node on the bus?"
+                )
+        enc = self.streams.get(self._id.get("EncoderPosition", -1))
+        answers = enc.count if enc is not None else 0  # every frame, valid or not
+        if self.commands >= 20 and answers > TWO_SOURCES * self.commands:
+            out.append(
+                f"{answers} EncoderPosition frames for {self.commands} commands: more than one node answers"
+            )
+        return out
+
     def snapshot(self, now: float | None = None) -> dict[str, Any]:
         """Everything the monitor knows, as plain data (JSON-able; ``None`` where nothing came)."""
         now = time.monotonic() if now is None else now
@@ -236,6 +259,7 @@ class Monitor:
                 "overspeed": _int(enc.get("Overspeed")),
             },
             "rates_hz": rates,
+            "warnings": self.warnings(rates),
             "rejected": dict(self.rejected),
             "rejected_by_message": dict(self.rejected_by_message),
             "stale_ticks": self.stale_ticks,
@@ -296,6 +320,7 @@ def render(snap: dict[str, Any]) -> list[str]:
         )
     else:
         lines.append("loop      no LoopStatus frames (no loop running, or it does not publish them)")
+    lines += [f"WARNING   {w}" for w in snap["warnings"]]
     rej = snap["rejected"]
     lines += [
         "rejected  "
@@ -322,7 +347,7 @@ def one_line(snap: dict[str, Any]) -> str:
         f"t={snap['elapsed_s']:.1f}s state={n['state']} fault={n['fault']} "
         f"v_out={_fmt(n['output_voltage_V'])}V y={_fmt(p['m'], 1e6, '.4f')}um "
         f"e={_fmt(lp['tracking_error_m'], 1e9, '.1f')}nm rates[{rates}] rejected[{rej}] "
-        f"stale={snap['stale_ticks']}"
+        f"stale={snap['stale_ticks']}" + "".join(f" WARNING: {w}" for w in snap["warnings"])
     )
 
 

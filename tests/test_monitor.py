@@ -205,3 +205,36 @@ def test_a_new_run_restarting_its_counter_is_not_a_rejection(tmp_path):
     snap = mon.snapshot()
     assert snap["rejected"] == {"crc": 0, "counter": 0, "dlc": 0, "range": 0}
     assert snap["command"]["count"] > 2 * 137
+
+
+def test_two_nodes_on_the_bus_are_warned_of(rig):
+    """Two simulated nodes answering one host: twice the status and answer rates, named."""
+    host, node_bus, listener = rig
+    second_bus = open_bus(BusConfig("virtual", "monitor-rig"), preserve_timestamps=True)
+    try:
+        nodes = [PiezoNode(MODEL, node_bus, 1e-3, seed=1), PiezoNode(MODEL, second_bus, 1e-3, seed=2)]
+        mon = Monitor(CODEC, RES, window=10.0)
+        wall = 0.0
+        for k in range(300):
+            _cmd(host, 5.0, k & 0xF)
+            for n in nodes:
+                n.step()
+            wall += 1e-3
+            for msg in drain(listener):
+                mon.feed(msg, wall=wall)
+            drain(host)
+        warnings = mon.snapshot(now=wall)["warnings"]
+        assert any(w.startswith("AmpStatus at") and "more than one node" in w for w in warnings), warnings
+        assert any("more than one node answers" in w for w in warnings), warnings
+        assert "WARNING" in one_line(mon.snapshot(now=wall))
+    finally:
+        second_bus.shutdown()
+    one = Monitor(CODEC, RES, window=10.0)  # and one node alone: no warning
+    wall = 0.0
+    for k in range(300):
+        _cmd(host, 5.0, k & 0xF)
+        nodes[0].step()
+        wall += 1e-3
+        for msg in drain(listener):
+            one.feed(msg, wall=wall)
+    assert one.snapshot(now=wall)["warnings"] == []
