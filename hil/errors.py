@@ -40,6 +40,11 @@ class BusError(RunError):
     """A CAN bus that cannot be opened or used; the message names the interface and channel."""
 
 
+class BusConfigError(BadInput, BusError):
+    """A bus that cannot exist as configured (no such channel, a keyword or value the back end
+    refuses): bad input, exit code 2; an interface that exists but fails to open is a ``BusError``."""
+
+
 class LoopError(RunError):
     """The loop stopped on a fault; the output was driven to 0 V and disabled."""
 
@@ -62,6 +67,18 @@ class ProtocolMismatch(LoopError):
 
 class NodeTooSlow(ProtocolMismatch):
     """The node's heartbeat says it cannot answer commands at the loop's rate."""
+
+
+class SecondNode(LoopError):
+    """More than one node answers the commands on the bus: the positions would be mixed."""
+
+
+class SecondHost(LoopError):
+    """Another host sends commands on the bus: two loops would drive one node."""
+
+
+class NodeDisabled(LoopError):
+    """The node reports its output disabled while the loop drives it."""
 
 
 class NodeNotFound(LoopError):

@@ -24,6 +24,7 @@ an unstable loop or an error beyond the stroke (``hil.safety``), SIGINT, SIGTERM
 
 from __future__ import annotations
 
+import collections
 import gc
 import math
 import time
@@ -41,10 +42,13 @@ from hil.errors import (
     ErrorBound,
     Interrupted,
     LoopError,
+    NodeDisabled,
     NodeNotFound,
     NodeTooSlow,
     NonFiniteValue,
     ProtocolMismatch,
+    SecondHost,
+    SecondNode,
     StaleEncoder,
     UnexpectedStop,
     Unstable,
@@ -69,6 +73,9 @@ __all__ = [
     "ProtocolMismatch",
     "NodeNotFound",
     "NodeTooSlow",
+    "SecondNode",
+    "SecondHost",
+    "NodeDisabled",
     "Interrupted",
     "Unstable",
     "ErrorBound",
@@ -77,10 +84,26 @@ __all__ = [
 ]
 
 
+HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
+SECOND_ANSWERS = 20  # commands answered twice, differently, before a second node is named (and 5 %)
+LISTEN_S = 0.02  # start-up listens this long (at least 3 ticks) before its first command
+DISABLED_STATUSES = 2  # AmpStatus frames in a row saying DISABLED while driven: NodeDisabled
+STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
+
+
+def default_stale_ticks(dt: float) -> int:
+    """The default stale limit at period ``dt`` [s]: the ticks in ``STALE_TIME_S`` (at least 5).
+    A time, not a tick count: an operating system (or a virtual machine's host) can stall a
+    process for several milliseconds, whatever the loop rate, and a piezo on its feedforward
+    with the feedback held is safe for that long; 5 ticks at 2 kHz (2.5 ms) was not."""
+    return max(5, math.ceil(STALE_TIME_S / dt - 1e-9))
+
+
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
-    """python-can ``can_filters`` for the host: the node's frames only (never its own echo)."""
+    """python-can ``can_filters`` for the host: the node's frames, and commands (another host's
+    are noticed; the host's own echo, on a bus that returns it, is told apart and dropped)."""
     c = codec or P.Codec()
-    names = ("AmpStatus", "EncoderPosition", "Heartbeat")
+    names = ("AmpStatus", "EncoderPosition", "Heartbeat", "AmpCommand")
     return [{"can_id": c.message(n).frame_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
 
@@ -108,7 +131,7 @@ class HilLoop:
         codec: P.Codec | None = None,
         recorder: seams.Recorder | None = None,
         canlog: seams.CanLogger | None = None,
-        stale_ticks: int = 5,
+        stale_ticks: int | None = None,
         bitrate: float = 1e6,
         require_heartbeat: bool = True,
         preview: int = 1,
@@ -125,7 +148,7 @@ class HilLoop:
         self.codec = codec or P.Codec()
         self.recorder = recorder
         self.canlog = canlog
-        self.stale_ticks = int(stale_ticks)
+        self.stale_ticks = default_stale_ticks(clock.dt) if stale_ticks is None else int(stale_ticks)
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
@@ -155,6 +178,16 @@ class HilLoop:
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
         self._answered = -1  # SyncCounter of the last answer taken
+        self._own: collections.deque[bytes] = collections.deque(maxlen=16)  # the last commands sent
+        self._dec_cmd = c.fast_decoder("AmpCommand")
+        self._enabled_at = -1  # commands sent when the first enabled one went out
+        self._disabled_seen = 0  # AmpStatus frames in a row saying DISABLED while driven
+        self._status_commands = max(2, round(2 * P.cycle_time(c.db, "AmpStatus") / clock.dt))
+        self._sent = 0  # commands sent
+        self._answered_at = 0  # commands sent when that answer was taken
+        self._best_streak = 0  # the most start-up answers in a row
+        self.taken = 0  # valid answers taken, handshake and run
+        self.second_answers = 0  # commands answered a second time before the next command
         self._sent_stamp = 0.0  # time stamp of the last command sent
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
@@ -189,6 +222,8 @@ class HilLoop:
         except Exception as exc:
             raise BusError(f"CAN send on {self.bus_name} failed: {exc}") from exc
         self._expect = c
+        self._own.append(data)
+        self._sent += 1
         self._sent_stamp = msg.timestamp
         self.frames += 1
         if self.canlog is not None:
@@ -227,7 +262,13 @@ class HilLoop:
         """One received frame; True when it is the valid answer to the last command."""
         fid = msg.arbitration_id
         if fid == self._id_cmd:
-            return False  # the host's own echo (a bus without receive filters): never counted
+            data = bytes(msg.data)
+            if data in self._own or self._dec_cmd(data) is None:
+                return False  # the host's own echo (a bus that returns it), or noise: never counted
+            raise SecondHost(
+                f"another host sends commands on {self.bus_name} (an AmpCommand this loop did not "
+                "send): two loops would drive one node; stop the other one"
+            )
         self.frames += 1
         if self.canlog is not None:
             self.canlog(msg)
@@ -236,10 +277,15 @@ class HilLoop:
             f = self._dec_enc(msg.data)
             if f is None:
                 self._reject("EncoderPosition", "crc" if len(msg.data) == 8 else "dlc")
+            elif f[self._i_sync] == self._answered and self._expect < 0:
+                self._second_answer()  # answered already, and no command since: another node
             elif not e2e.check_counter(fid, f[self._i_enc_ctr]):
                 self._tally("EncoderPosition", "counter")
             elif f[self._i_sync] != self._expect:
-                self._reject("EncoderPosition", "duplicate" if f[self._i_sync] == self._answered else "stale")
+                # the counter has 4 bits: one naming the last answered command 8 or more commands
+                # after its answer is a late answer 16 commands old, not a duplicate
+                again = f[self._i_sync] == self._answered and self._sent - self._answered_at < 8
+                self._reject("EncoderPosition", "duplicate" if again else "stale")
             elif f[self._i_lost] or f[self._i_over]:
                 self._reject("EncoderPosition", "encoder_flag")
             else:
@@ -247,6 +293,8 @@ class HilLoop:
                 self.enc_time = msg.timestamp  # the node's (or the interface's) stamp
                 self.enc_arrival = time.perf_counter()
                 self._answered, self._expect = self._expect, -1
+                self._answered_at = self._sent
+                self.taken += 1
                 return True
             return False
         if fid == self._id_status:
@@ -260,6 +308,19 @@ class HilLoop:
                 code = int(f[self._i_fault])
                 name = _fault_name(self.codec, code)
                 raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
+            elif (
+                f[self._i_state] == P.STATE_DISABLED
+                and self.enabled
+                and self._sent - self._enabled_at > self._status_commands
+            ):
+                self._disabled_seen += 1
+                if self._disabled_seen >= DISABLED_STATUSES:
+                    raise NodeDisabled(
+                        f"the node on {self.bus_name} reports its output DISABLED while this loop drives "
+                        "it (another host sending disabled commands, or the node disabled itself)"
+                    )
+            else:
+                self._disabled_seen = 0
             return False
         if fid == self._id_hb:
             self.seen["heartbeat"] = self.seen.get("heartbeat", 0) + 1
@@ -271,6 +332,21 @@ class HilLoop:
             return False
         self.seen["other"] = self.seen.get("other", 0) + 1
         return False
+
+    def _second_answer(self) -> None:
+        """A second answer to the command just answered, before the next command went out:
+        another node (a second simulator, a second amplifier on this bus and port) answers
+        too, and the positions of two actuators would be mixed. A node repeating a frozen frame
+        repeats it after the next command, not here. A few are tolerated (a very late answer can
+        carry the current SyncCounter after its 4-bit wrap); many stop the run."""
+        self._reject("EncoderPosition", "second_answer")
+        self.second_answers += 1
+        n = self.second_answers
+        if n > SECOND_ANSWERS and n > 0.05 * self.taken:
+            raise SecondNode(
+                f"more than one node answers on {self.bus_name}: {n} of {self.taken} commands were "
+                "answered twice (two simulators or two amplifiers on one bus and port?)"
+            )
 
     def _reject(self, frame: str, reason: str) -> None:
         """A received frame not used: tallied by reason (the statistics) and by frame."""
@@ -319,9 +395,23 @@ class HilLoop:
         clock = self.clock
         clock.start()
         budget = clock.handshake_budget()
+        # listen before talking: another host's commands are found before this one sends any
+        for _ in range(max(3, math.ceil(LISTEN_S / clock.dt))):
+            self._receive()
+            clock.wait()
+        streak = 0  # answers in a row: one stale answer matching by its counter's wrap is not enough
         for _ in range(budget):
-            self.answers += self._receive()
-            if self.heartbeat_seen and self.counts is not None:
+            got = self._receive()
+            self.answers += got
+            streak = streak + 1 if got else 0
+            self._best_streak = max(self._best_streak, streak)
+            if self.heartbeat_seen and streak >= HANDSHAKE_ANSWERS:
+                if self.second_answers:  # before anything is driven
+                    raise SecondNode(
+                        f"more than one node answers on {self.bus_name}: {self.second_answers} of "
+                        f"{self.answers} start-up commands were answered twice (two simulators or two "
+                        "amplifiers on one bus and port?)"
+                    )
                 self._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
                 return
             self._send(0.0, 0)
@@ -343,6 +433,11 @@ class HilLoop:
             )
         if self.counts is None:
             missing.append("no valid answer to a command (EncoderPosition)")
+        elif self._best_streak < HANDSHAKE_ANSWERS:
+            missing.append(
+                f"no {HANDSHAKE_ANSWERS} valid answers in a row (EncoderPosition; at most "
+                f"{self._best_streak})"
+            )
         return " and ".join(missing)
 
     def _failed(self, frame: str) -> str:
@@ -387,17 +482,32 @@ class HilLoop:
                 self.stats.stop_reason = f"UnexpectedStop: {type(exc).__name__}: {exc}"
                 raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
+                s = self.stats
+                s.rt_priority = getattr(self.clock, "priority", None)
+                if not s.ticks:  # stopped before tick 0: what the start-up rejected still counts
+                    s.rejected = dict(self.e2e.rejected)
+                    s.rejected_total = self.e2e.total_rejected
                 with stop.deferred():
-                    self.safe_stop()
+                    try:
+                        self.safe_stop()
+                    finally:
+                        self.clock.stop()  # e.g. the thread's real-time priority undone
         return self.stats
 
     def safe_stop(self) -> None:
         """Command 0 V, disabled, and let it reach the node; never raises."""
         try:
+            if not self._sent:  # it never commanded the node (e.g. another host found first):
+                self.stopped_safely = True  # nothing of this loop to undo, and no one to disturb
+                return
             for _ in range(3):
                 self._send(0.0, 0)
                 self.clock.settle()
             self.stopped_safely = True
+            if self.canlog is not None:  # the node's answers to them, and its last status: logged
+                for msg in drain(self.bus):
+                    if msg.arbitration_id != self._id_cmd:
+                        self.canlog(msg)
         except Exception as exc:  # the bus may be the thing that failed
             if self.stats.stop_reason == "completed":
                 self.stats.stop_reason = f"could not command 0 V: {exc}"
@@ -436,20 +546,21 @@ class HilLoop:
         e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        clock.start()
         age = 0
         clipped = 0
         frames0 = self.frames
         try:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            clock.start()
             while True:
                 k = clock.wait()
-                if k >= n:
-                    break
+                # a signal during the last wait stops the run too: never reported as completed
                 if stop.signum is not None:
                     raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
+                if k >= n:
+                    break
                 t0 = perf()
                 got = self._receive()
                 age = 0 if got else age + 1
@@ -483,6 +594,8 @@ class HilLoop:
                     clipped += 1
                     wd_clipped(k, -1)
                 self._send(u, 1)
+                if not self.enabled:
+                    self._enabled_at = self._sent
                 self.enabled = True
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()
@@ -493,7 +606,7 @@ class HilLoop:
                 executed[k] = True
                 err[k] = e
                 if rec is not None:
-                    rec(k * dt, u, y, y_ref, e, u_ff, u_fb)
+                    rec(k * dt, u, y, y_ref, e, u_ff, u_fb, 1.0 if got else 0.0)
         finally:
             if gc_was_enabled:
                 gc.enable()
@@ -543,6 +656,7 @@ class HilLoop:
         s.latency_p50_us, s.latency_p99_us = _pct(lat, 50), _pct(lat, 99)
         sim_time = (idx[-1] - idx[0] + 1) * dt
         s.frames_per_s = float((self.frames - frames0) / sim_time)
+        s.bus_load_base_bps = float(self.bitrate)
         s.bus_load_pct = 100.0 * s.frames_per_s * FRAME_BITS / self.bitrate
         s.bus_load_worst_pct = 100.0 * s.frames_per_s * FRAME_BITS_WORST / self.bitrate
         # tracking error over the ticks with a fresh measurement (a held one is not a measurement)
@@ -559,6 +673,7 @@ _REASONS = {
     "counter": "with a counter out of step",
     "stale": "stale, i.e. answers to an older command (late)",
     "duplicate": "duplicate answers",
+    "second_answer": "second answers to one command (another node)",
     "encoder_flag": "with SignalLost or Overspeed",
 }
 

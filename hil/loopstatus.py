@@ -10,11 +10,12 @@ own frames report bus faults). Nothing here reads the frame layout: the codec en
 from __future__ import annotations
 
 import logging
+import time
 
 import can
 
 from hil import protocol as P
-from hil.seams import Recorder
+from hil.seams import CanLogger, Recorder
 
 LOG = logging.getLogger(__name__)
 
@@ -33,9 +34,17 @@ def available(codec: P.Codec) -> bool:
 class LoopStatusPublisher:
     """A recorder that publishes ``LoopStatus`` every ``every`` ticks and forwards to ``inner``."""
 
-    def __init__(self, bus: can.BusABC, codec: P.Codec, dt: float, inner: Recorder | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: P.Codec,
+        dt: float,
+        inner: Recorder | None = None,
+        canlog: CanLogger | None = None,
+    ) -> None:
         msg = codec.message(MESSAGE)
         self.bus = bus
+        self.canlog = canlog  # the run's CAN log: the frames sent are in it, as the loop's are
         self.inner = inner
         self.every = max(1, round(P.cycle_time(codec.db, MESSAGE) / dt)) if msg.cycle_time else 1
         self._enc = codec.fast_encoder(MESSAGE)
@@ -50,10 +59,12 @@ class LoopStatusPublisher:
         self.sent = 0
         self.failed = 0
 
-    def write(self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float) -> None:
+    def write(
+        self, t: float, u: float, y: float, y_ref: float, e: float, u_ff: float, u_fb: float, fresh: float
+    ) -> None:
         """One tick: forward it, and every ``every`` ticks send the frame."""
         if self._inner_write is not None:
-            self._inner_write(t, u, y, y_ref, e, u_ff, u_fb)
+            self._inner_write(t, u, y, y_ref, e, u_ff, u_fb, fresh)
         self._k += 1
         if self._k < self.every:
             return
@@ -66,7 +77,12 @@ class LoopStatusPublisher:
                 Reference=min(max(y_ref, rlo), rhi),
                 Counter=self._counter,
             )
-            self.bus.send(P.Frame(arbitration_id=self._id, data=data, is_extended_id=False))
+            frame = P.Frame(
+                arbitration_id=self._id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time()
+            )
+            self.bus.send(frame)
+            if self.canlog is not None:
+                self.canlog(frame)
         except Exception as exc:  # noqa: BLE001 - best effort, see the module docstring
             self.failed += 1
             if self.failed == 1:

@@ -31,6 +31,11 @@ LOG = logging.getLogger(__name__)
 REASONS = ("crc", "counter", "dlc", "range")
 SILENCE = 0.05  # s: after this long without a frame of an id, its counter starts afresh (the node's
 # watchdog; dbc/README.md's E2E initial state), as it does for a disabled command
+STATUS_PERIODS = 3  # a loop is running while its LoopStatus frames keep coming: none for more than
+# this many of their DBC cycle times (30 ms) and it is not
+
+
+TWO_SOURCES = 1.5  # a frame rate this many times its cycle (or the commands') means two senders
 
 
 class _Stream:
@@ -80,6 +85,9 @@ class Monitor:
         senders = set(hb.senders) if hb is not None else set()
         self._node_ids = [m.frame_id for m in self.codec.db.messages if senders & set(m.senders)]
         self._uptime = math.inf
+        status_period = P.cycle_time(self.codec.db, "LoopStatus") if "LoopStatus" in self._id else 0.0
+        # [s] of silence after which the loop is not running (the window where the DBC sets no cycle)
+        self.status_timeout = STATUS_PERIODS * status_period if status_period > 0 else self.window
         self.started = time.monotonic()
 
     # ------------------------------------------------------------------ frames
@@ -190,6 +198,26 @@ class Monitor:
             out[s.name] = (len(st) - 1) / span if (span > 0 and live) else 0.0
         return out
 
+    def warnings(self, rates: dict[str, float]) -> list[str]:
+        """What the rates say is wrong: a node frame coming at well over its DBC cycle (two nodes
+        sending it), or more encoder answers than commands (two nodes answering)."""
+        out = []
+        for name in ("AmpStatus", "Heartbeat"):
+            nominal = 1.0 / P.cycle_time(self.codec.db, name) if name in self._id else 0.0
+            hz = rates.get(name, 0.0)
+            if nominal > 0 and hz > TWO_SOURCES * nominal:
+                out.append(
+                    f"{name} at {hz:.0f} Hz, {hz / nominal:.1f}x its {nominal:.0f} Hz cycle: "
+                    "more than one node on the bus?"
+                )
+        enc = self.streams.get(self._id.get("EncoderPosition", -1))
+        answers = enc.count if enc is not None else 0  # every frame, valid or not
+        if self.commands >= 20 and answers > TWO_SOURCES * self.commands:
+            out.append(
+                f"{answers} EncoderPosition frames for {self.commands} commands: more than one node answers"
+            )
+        return out
+
     def snapshot(self, now: float | None = None) -> dict[str, Any]:
         """Everything the monitor knows, as plain data (JSON-able; ``None`` where nothing came)."""
         now = time.monotonic() if now is None else now
@@ -201,7 +229,10 @@ class Monitor:
         counts = enc.get("PositionCounts")
         errs = [e for _, e in self._errors]
         rates = self.rates(now)
-        loop_running = bool(errs) and rates.get("LoopStatus", 0.0) > 0
+        loop_stream = self.streams.get(self._id.get("LoopStatus", -1))
+        loop_running = (
+            bool(errs) and loop_stream is not None and now - loop_stream.last_wall <= self.status_timeout
+        )
         return {
             "elapsed_s": now - self.started,
             "frames": self.frames,
@@ -228,6 +259,7 @@ class Monitor:
                 "overspeed": _int(enc.get("Overspeed")),
             },
             "rates_hz": rates,
+            "warnings": self.warnings(rates),
             "rejected": dict(self.rejected),
             "rejected_by_message": dict(self.rejected_by_message),
             "stale_ticks": self.stale_ticks,
@@ -288,6 +320,7 @@ def render(snap: dict[str, Any]) -> list[str]:
         )
     else:
         lines.append("loop      no LoopStatus frames (no loop running, or it does not publish them)")
+    lines += [f"WARNING   {w}" for w in snap["warnings"]]
     rej = snap["rejected"]
     lines += [
         "rejected  "
@@ -314,7 +347,7 @@ def one_line(snap: dict[str, Any]) -> str:
         f"t={snap['elapsed_s']:.1f}s state={n['state']} fault={n['fault']} "
         f"v_out={_fmt(n['output_voltage_V'])}V y={_fmt(p['m'], 1e6, '.4f')}um "
         f"e={_fmt(lp['tracking_error_m'], 1e9, '.1f')}nm rates[{rates}] rejected[{rej}] "
-        f"stale={snap['stale_ticks']}"
+        f"stale={snap['stale_ticks']}" + "".join(f" WARNING: {w}" for w in snap["warnings"])
     )
 
 

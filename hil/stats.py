@@ -30,12 +30,14 @@ class LoopStats:
     answer_p50_us: float = 0.0  # command sent to its answer's arrival (frame stamps: the round trip)
     answer_p99_us: float = 0.0
     node_min_period_s: float | None = None  # the node's MinCyclePeriod (its heartbeat)
+    rt_priority: int | None = None  # the loop thread's SCHED_FIFO priority (None: an ordinary task)
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
     clipped: int = 0
     frames_per_s: float = 0.0
     bus_load_pct: float = 0.0
     bus_load_worst_pct: float = 0.0
+    bus_load_base_bps: float = 0.0  # the bit rate the loads are shares of (1 Mbit/s when not configured)
     stop_reason: str = "completed"
     stale_ticks: int = 0
     ff_saturated: int = 0  # samples where the feedforward needed a voltage outside the amplifier

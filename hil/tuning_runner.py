@@ -23,6 +23,8 @@ from hil.trajectories import Trajectory, demagnetised
 
 LOG = logging.getLogger(__name__)
 
+DEMAG_PERIOD = 0.05  # s: the shortest cycle of the demagnetising sine (20 Hz)
+
 __all__ = ["Runner", "TuningStep"]
 
 
@@ -55,7 +57,8 @@ class Runner:
         kind: str = "tuning",
         faults: object | None = None,
         demag_cycles: int | None = None,
-        demag_period: float = 0.05,
+        demag_period: float = DEMAG_PERIOD,
+        rt_priority: int | None = None,
     ) -> None:
         self.model = model
         self.out = Path(out_dir)
@@ -69,6 +72,7 @@ class Runner:
         self.log_suffix = log if isinstance(log, str) else ".blf"  # python-can's format, by suffix
         self.seed = seed
         self.kind = kind
+        self.rt_priority = rt_priority  # real-time runs: the loop's thread SCHED_FIFO at this priority
         self.faults = faults  # fault injection on the simulated node (tests, rehearsals)
         # cycles of the demagnetising sine before each experiment: 10 on a real bus, 0 on the
         # simulator (every experiment gets a fresh, virgin node); needs a bipolar amplifier
@@ -107,11 +111,14 @@ class Runner:
             log=(self.out / "experiments" / f"{name}{self.log_suffix}") if self.log else None,
             seed=self.seed + k,
             faults=self.faults,
+            rt_priority=self.rt_priority,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
         )
         try:
             res = run(exp)
         except (LoopError, BusError) as exc:
+            if isinstance(exc, BadInput):  # a bus that cannot exist as configured: no experiment ran
+                raise
             self.save()
             raise TuningError(
                 f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
@@ -127,7 +134,11 @@ class Runner:
         ``demag_period`` and ``hold`` seconds); ``traj`` itself when ``demag_cycles`` is 0."""
         if not self.demag_cycles:
             return traj
-        return demagnetised(traj, self.demag_cycles, max(hold, self.demag_period), 1.0 / self.rate)
+        from hil.validate import check_demag
+
+        period = max(hold, self.demag_period)
+        check_demag(self.demag_cycles, period, self.rate, traj.duration, duration_from="the experiment")
+        return demagnetised(traj, self.demag_cycles, period, 1.0 / self.rate)
 
     def record(self, step: TuningStep, e: np.ndarray) -> None:
         """Keep one judged experiment and rewrite ``tuning.json``."""

@@ -108,7 +108,7 @@ def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
         ("freeze_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
-        ("drop=0.9,seed=3", StaleEncoder, "no valid encoder frame"),
+        ("drop=0.3,seed=3", StaleEncoder, "no valid encoder frame"),
         ("signal_lost_at=0.3", StaleEncoder, "encoder_flag"),
     ],
 )
@@ -120,6 +120,16 @@ def test_stopping_faults_stop_safely(tmp_path, fault, exc, text):
     assert isinstance(res.error, exc)
     assert 0 < res.stats.ticks < 1000
     _assert_safe(exp, res)
+
+
+def test_the_default_stale_limit_is_10_ms_of_ticks_at_least_5(tmp_path):
+    from hil.loop import default_stale_ticks
+
+    assert [default_stale_ticks(1 / r) for r in (100, 500, 1000, 2000, 4000)] == [5, 5, 10, 20, 40]
+    # a silent node at 2 kHz: the run stops after 20 stale ticks, not 5
+    exp = _exp(tmp_path, 1.0, "stale-2k", rate=2000.0, faults=FaultConfig.parse("silent_at=0.3"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, StaleEncoder) and "for 21 ticks in a row (10.5 ms)" in str(res.error)
 
 
 def test_answers_later_than_a_period_are_stale_and_named_at_start_up(tmp_path):
@@ -337,3 +347,237 @@ def test_can_log_pairs_each_answer_with_its_command_and_the_csv_lags_one_tick(tm
     csv_pairs = set(zip(np.round(csv.u[:-1], 3), np.round(csv.y[1:] / RES), strict=True))
     log_pairs = set(zip(np.round(log.u, 3), np.round(log.y / RES), strict=True))
     assert len(csv_pairs) > 200 and csv_pairs <= log_pairs
+
+
+def _second_node(channel: str, delay: float = 0.0):
+    """Another simulated node on the same bus, serving on its own thread after ``delay`` [s]."""
+    from firmware_sim.node import PiezoNode
+    from hil.bus import open_bus
+
+    bus = open_bus(BusConfig("virtual", channel), preserve_timestamps=True)
+    node = PiezoNode(MODEL, bus, seed=7)
+    timer = threading.Timer(delay, node.start)
+    timer.start()
+
+    def close():
+        timer.cancel()
+        node.stop()
+        bus.shutdown()
+
+    return node, close
+
+
+def test_a_second_node_answering_is_named_at_start_up_before_anything_is_driven(tmp_path):
+    from hil.errors import SecondNode
+
+    exp = _exp(tmp_path, 0.5, "two-nodes", realtime=True, node_thread=True, stale_ticks=100)
+    other, close = _second_node(exp.bus.channel)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        close()
+    assert isinstance(res.error, SecondNode), res.error
+    assert "more than one node answers on virtual:loop-two-nodes" in str(res.error)
+    assert res.stats.ticks == 0  # stopped in the handshake: nothing was ever enabled
+    assert other.state != STATE_ENABLED and res.node.state != STATE_ENABLED and res.node.v_out == 0.0
+
+
+def test_a_second_node_appearing_mid_run_stops_it(tmp_path):
+    from hil.errors import SecondNode
+
+    exp = _exp(tmp_path, 3.0, "late-node", realtime=True, node_thread=True, stale_ticks=100)
+    other, close = _second_node(exp.bus.channel, delay=1.5)  # the handshake is long over
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        close()
+    assert isinstance(res.error, SecondNode), res.error
+    assert res.stats.ticks > 100 and res.stats.rejected.get("second_answer", 0) > 20
+    _assert_safe(exp, res)
+
+
+@pytest.mark.parametrize("rate", [700.0, 2000.0, 4000.0])
+def test_the_reference_is_sampled_at_the_loop_rate_not_stair_stepped(tmp_path, rate):
+    """A triangle run at 2 kHz changed only every second tick (sampled at 1 kHz, then held)."""
+    exp = _exp(tmp_path, 1.0, f"rate-{int(rate)}", rate=rate)
+    res = run(exp)
+    y_ref = load_recording(res.record).columns["y_ref"]
+    dt = 1.0 / rate
+    top = T.by_name("triangle", MODEL, 1.0).y.max()
+    k = np.arange(y_ref.size)
+    slope = top / 0.25  # a 1 s run's triangle has a 0.5 s period: up in 0.25 s [m/s]
+    rising = k * dt < 0.25 - dt
+    assert np.count_nonzero(np.diff(y_ref[rising]) == 0) == 0
+    assert np.allclose(y_ref[rising], slope * k[rising] * dt, rtol=0, atol=1e-12)
+
+
+def test_a_staircase_jumps_at_its_hold_boundaries_at_any_rate():
+    st = T.piecewise_constant([0.0, 1e-6, 2e-6], 0.1)
+    for dt in (1e-3, 5e-4, 1.0 / 700):
+        y = st.sample(dt, 0.3)
+        t = np.arange(y.size) * dt
+        expected = np.where(t + 1e-12 < 0.1, 0.0, np.where(t + 1e-12 < 0.2, 1e-6, 2e-6))
+        assert np.array_equal(y, expected)
+
+
+def test_a_node_losing_most_answers_is_refused_at_start_up_with_what_it_got(tmp_path):
+    exp = _exp(tmp_path, 1.0, "lossy", faults=FaultConfig.parse("drop=0.9,seed=3"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound) and res.stats.ticks == 0
+    assert re.match(
+        r"no 5 valid answers in a row \(EncoderPosition; at most [0-4]\) from the piezo node", str(res.error)
+    )
+    assert res.node.state != STATE_ENABLED
+
+
+def test_a_start_up_failure_keeps_its_rejections_in_the_statistics(tmp_path):
+    exp = _exp(tmp_path, 0.5, "late-stats", faults=FaultConfig.parse("delay=0.002"))
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeNotFound)
+    n = int(re.search(r"(\d+) stale", str(res.error)).group(1))
+    assert res.stats.ticks == 0 and res.stats.rejected.get("stale") == n > 100, (res.stats.rejected, n)
+
+
+def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_node():
+    """The SyncCounter has 4 bits: an answer naming the last answered command is a duplicate
+    only shortly after that answer; 16 commands later it is a late answer (wrapped counter)."""
+    import can
+
+    from hil.bus import open_bus
+    from hil.clocks import LockStepClock
+    from hil.control import Feedback, NoFeedforward
+    from hil.loop import HilLoop
+    from hil.protocol import Codec
+
+    codec = Codec()
+    bus = open_bus(BusConfig("virtual", "wrap-labels"))
+    try:
+        loop = HilLoop(
+            bus,
+            LockStepClock(1e-3, lambda: None),
+            np.zeros(10),
+            NoFeedforward(),
+            Feedback.from_model(MODEL.controller, 1e-3),
+            v_min=MODEL.amplifier.v_min,
+            v_max=MODEL.amplifier.v_max,
+            resolution=MODEL.encoder.resolution,
+            codec=codec,
+        )
+        enc = codec.fast_encoder("EncoderPosition")
+        counter = iter(range(1000))
+
+        def answer(sync: int) -> bool:
+            data = enc(
+                PositionCounts=0, SignalLost=0, Overspeed=0, SyncCounter=sync, Counter=next(counter) & 0xF
+            )
+            return loop._handle(can.Message(arbitration_id=0x102, data=data, is_extended_id=False))
+
+        loop._send(0.0, 0)  # command 0
+        assert answer(0)  # taken
+        loop._send(0.0, 0)  # command 1
+        assert not answer(0)  # the same command answered again, at once: a duplicate
+        assert loop.e2e.rejected == {"duplicate": 1}
+        for _ in range(16):  # commands 2..17, none answered
+            loop._send(0.0, 0)
+        assert not answer(0)  # command 16's answer, 2 commands late: its counter wrapped to 0
+        assert loop.e2e.rejected == {"duplicate": 1, "stale": 1} and loop.second_answers == 0
+    finally:
+        bus.shutdown()
+
+
+class _OtherHost:
+    """Another host on the bus: disabled 0 V commands every millisecond, from its own thread."""
+
+    def __init__(self, channel: str, delay: float = 0.0):
+        import can
+
+        from hil.bus import open_bus
+        from hil.protocol import Codec
+
+        self.bus = open_bus(BusConfig("virtual", channel))
+        self.enc = Codec().fast_encoder("AmpCommand")
+        self.stop = threading.Event()
+        self.can = can
+        self.thread = threading.Thread(target=self._serve, args=(delay,), daemon=True)
+        self.thread.start()
+
+    def _serve(self, delay: float) -> None:
+        self.stop.wait(delay)
+        k = 0
+        while not self.stop.wait(1e-3):
+            data = self.enc(VoltageSetpoint=0.0, OutputEnable=0, CyclePeriod=1e-3, Counter=k & 0xF)
+            self.bus.send(self.can.Message(arbitration_id=0x100, data=data, is_extended_id=False))
+            k += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.bus.shutdown()
+
+
+def test_another_host_on_the_bus_is_found_before_this_one_sends_anything(tmp_path):
+    import can
+
+    from hil.errors import SecondHost
+
+    log = tmp_path / "listen.blf"
+    exp = _exp(tmp_path, 0.5, "other-host", realtime=True, node_thread=True, log=log)
+    other = _OtherHost(exp.bus.channel)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert "another host sends commands on virtual:loop-other-host" in str(res.error)
+    sent = [m for m in can.LogReader(str(log)) if not m.is_rx]
+    assert res.stats.ticks == 0 and sent == []  # listened, found it, never talked
+
+
+def test_another_host_starting_mid_run_stops_the_run_safely(tmp_path):
+    from hil.errors import SecondHost
+
+    exp = _exp(tmp_path, 2.0, "host-late", realtime=True, node_thread=True, stale_ticks=100)
+    other = _OtherHost(exp.bus.channel, delay=0.8)
+    try:
+        res = run(exp, raise_errors=False)
+    finally:
+        other.close()
+    assert isinstance(res.error, SecondHost), res.error
+    assert res.stats.ticks > 300
+    _assert_safe(exp, res)
+
+
+def test_a_node_reporting_disabled_while_driven_stops_the_run(tmp_path, monkeypatch):
+    """A node that no longer applies the commands (its output disabled behind the loop's back)."""
+    from firmware_sim.node import PiezoNode
+    from hil.errors import NodeDisabled
+
+    real = PiezoNode._apply
+
+    def disables_itself_after_0_3_s(self, fields):
+        if self.t > 0.3:  # from here on the node keeps its output off, whatever it is told
+            self.state, self.v_cmd = 0, 0.0
+            return True
+        return real(self, fields)
+
+    monkeypatch.setattr(PiezoNode, "_apply", disables_itself_after_0_3_s)
+    exp = _exp(tmp_path, 1.0, "disabled")
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, NodeDisabled), res.error
+    assert 300 <= res.stats.ticks < 340  # two status frames (10 ms apart) after it went off
+
+
+def test_the_recording_marks_held_samples_and_the_statistics_are_over_the_fresh_ones(tmp_path):
+    exp = _exp(tmp_path, 1.0, "fresh-col", faults=FaultConfig.parse("drop=0.2,seed=5"), stale_ticks=50)
+    res = run(exp)
+    rec = load_recording(res.record)
+    fresh = rec.columns["fresh"]
+    assert set(np.unique(fresh)) == {0.0, 1.0}
+    assert np.count_nonzero(fresh == 0) == res.stats.stale_ticks > 50
+    e = rec.columns["e"][fresh == 1]
+    assert res.stats.rms_error_m == pytest.approx(float(np.sqrt(np.mean(e * e))), rel=1e-9)
+    assert res.stats.max_abs_error_m == pytest.approx(float(np.max(np.abs(e))), rel=1e-9)
+    assert res.stats.bus_load_base_bps == 1e6  # no bit rate configured: the load's base is stated
+    held = np.flatnonzero(fresh == 0)
+    held = held[held > 0]
+    assert np.array_equal(rec.y[held], rec.y[held - 1])  # a held row repeats the last measurement
