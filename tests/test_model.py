@@ -74,11 +74,13 @@ def test_missing_model_file_is_named(tmp_path):
         load_model(tmp_path / "nothere.toml")
 
 
-@pytest.mark.parametrize("name", sorted(EFFECTS))
-def test_effect_streaming_equals_batch(name):
+@pytest.mark.parametrize(
+    "name, params", [(n, {}) for n in sorted(EFFECTS)] + [("rate_dependence", {"rate_tau": 3e-3})]
+)
+def test_effect_streaming_equals_batch(name, params):
     """Each effect's streaming form (the simulator's tick) equals its array form (the diagnosis)."""
     m = load_model()
-    eff = build_effects({name: {}})[0].bind(m.thresholds, m.weights)
+    eff = build_effects({name: params})[0].bind(m.thresholds, m.weights)
     dt = 1e-3
     t = np.arange(2000) * dt
     u = 100 * np.sin(2 * np.pi * 2 * t) + 20 * (t > 0.5)

@@ -154,10 +154,11 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
         span = float(np.ptp(ch.v)) or 1.0
         rmax = float(np.percentile(np.abs(np.diff(ch.v)), 99) / ch.dt) or 1.0
         return [
-            {"widen_max": wm * span, "rate_scale": rs * rmax, "exponent": p}
+            {"widen_max": wm * span, "rate_scale": rs * rmax, "exponent": p, "rate_tau": k * ch.dt}
             for wm in (0.003, 0.01, 0.03, 0.1)
             for rs in (0.05, 0.2, 0.7, 2.5, 10.0)
             for p in (0.5, 1.0, 2.0)
+            for k in (0.0, 2.0, 8.0)  # the material's rate: raw, or smoothed over a few samples
         ]
     return [{}]
 
@@ -167,7 +168,12 @@ _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
     "delay": {"T": (0.0, 40.0)},  # in samples
     "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.707)},  # a resonant peak: zeta < 1/sqrt 2
     "bandwidth": {"f_c": (None, None)},
-    "rate_dependence": {"widen_max": (0.0, None), "rate_scale": (None, None), "exponent": (0.2, 6.0)},
+    "rate_dependence": {
+        "widen_max": (0.0, None),
+        "rate_scale": (None, None),
+        "exponent": (0.2, 6.0),
+        "rate_tau": (0.0, None),
+    },
 }
 
 

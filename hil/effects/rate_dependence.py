@@ -4,6 +4,8 @@
 (the one with ``r_1 = 0`` too): a widening that grows with the rate and saturates at ``widen_max``
 [V] above ``rate_scale`` [V/s]. The law's exponent ``p`` [-] (a Hill function) spans a power law
 (rates well below ``rate_scale``), a soft saturation (``p = 1``) and a near step (large ``p``).
+The rate is the one the material responds to: the input's, smoothed by a first-order lag of
+``rate_tau`` [s] (0, the default: the raw rate).
 The effect is the difference between this rate-dependent PI model and the rate-independent one,
 with the weights of the model it is bound to. Unlike a delay, the lag it builds up during a fast
 ramp persists into the dwell that follows (the widened dead band keeps its memory).
@@ -12,8 +14,9 @@ ramp persists into the dwell that follows (the widened dead band keeps its memor
 from __future__ import annotations
 
 import numpy as np
+from scipy.signal import lfilter
 
-from hil.effects.base import Effect
+from hil.effects.base import Effect, sample_time
 from hil.hysteresis import clamp, virgin_state
 from hil.jit import njit
 
@@ -44,7 +47,9 @@ def _rate_play_matrix(u, rate, r, widen_max, rate_scale, p, x, out):  # pragma: 
             out[k, j] = xj
 
 
-def rate_plays(t, u, r, widen_max: float, rate_scale: float, exponent: float = 1.0) -> np.ndarray:
+def rate_plays(
+    t, u, r, widen_max: float, rate_scale: float, exponent: float = 1.0, rate_tau: float = 0.0
+) -> np.ndarray:
     """Outputs ``(len(u), N)`` of the rate-widened play operators (thresholds ``r`` [V]) from the
     virgin state: the regressors of a PI model with this rate dependence."""
     u = np.ascontiguousarray(u, float)
@@ -52,26 +57,32 @@ def rate_plays(t, u, r, widen_max: float, rate_scale: float, exponent: float = 1
     out = np.empty((u.size, r.size))
     if u.size:
         x = virgin_state(float(u[0]), r)
-        _rate_play_matrix(u, _rate(t, u), r, float(widen_max), float(rate_scale), float(exponent), x, out)
+        rate = _rate(t, u, rate_tau)
+        _rate_play_matrix(u, rate, r, float(widen_max), float(rate_scale), float(exponent), x, out)
     return out
 
 
-def _rate(t, u):
+def _rate(t, u, rate_tau: float = 0.0):
+    """The input rate [V/s] the material responds to: the backward difference, smoothed by a
+    first-order lag of ``rate_tau`` [s] (0: none), from rest."""
     rate = np.zeros_like(u)
     if u.size > 1:
         rate[1:] = np.diff(u) / np.diff(t)
+        if rate_tau > 0:
+            a = float(np.exp(-sample_time(t) / rate_tau))
+            rate = lfilter([1.0 - a], [1.0, -a], rate)
     return rate
 
 
 class RateDependence(Effect):
     name = "rate_dependence"
     stage = "input"
-    defaults = {"widen_max": 2.0, "rate_scale": 500.0, "exponent": 1.0}
+    defaults = {"widen_max": 2.0, "rate_scale": 500.0, "exponent": 1.0, "rate_tau": 0.0}
 
     def validate(self) -> None:
         p = self.params
-        if p["widen_max"] < 0 or p["rate_scale"] <= 0 or p["exponent"] <= 0:
-            raise ValueError("widen_max must be >= 0, rate_scale and exponent > 0")
+        if p["widen_max"] < 0 or p["rate_scale"] <= 0 or p["exponent"] <= 0 or p["rate_tau"] < 0:
+            raise ValueError("widen_max and rate_tau must be >= 0, rate_scale and exponent > 0")
         self.r = np.array([0.0])
         self.w = np.array([0.0])
 
@@ -85,7 +96,7 @@ class RateDependence(Effect):
         x = virgin_state(float(u[0]), self.r)
         _rate_plays(
             np.ascontiguousarray(u, float),
-            _rate(t, u),
+            _rate(t, u, float(self.params["rate_tau"])),
             self.r,
             self.w,
             float(widen_max),
@@ -109,6 +120,9 @@ class _RateStep:
     def __init__(self, eff: RateDependence, dt: float):
         self.eff, self.dt = eff, dt
         self.prev = None
+        tau = float(eff.params["rate_tau"])
+        self.a = float(np.exp(-dt / tau)) if tau > 0 else 0.0
+        self.rate = 0.0  # the smoothed rate
         self.x = self.x0 = None
         self.buf_u, self.buf_rate, self.buf_out = np.empty(1), np.empty(1), np.empty(1)
 
@@ -118,6 +132,7 @@ class _RateStep:
             self.x = virgin_state(float(u), e.r)
             self.x0 = self.x.copy()
         rate = 0.0 if self.prev is None else (u - self.prev) / self.dt
+        self.rate = rate = self.a * self.rate + (1.0 - self.a) * rate
         self.prev = u
         self.buf_u[0] = u
         self.buf_rate[0] = rate
