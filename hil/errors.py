@@ -81,6 +81,10 @@ class NodeDisabled(LoopError):
     """The node reports its output disabled while the loop drives it."""
 
 
+class StatusLost(LoopError):
+    """No valid AmpStatus (or Heartbeat) from the node for too long: its state is unknown."""
+
+
 class NodeNotFound(LoopError):
     """No heartbeat or encoder frame from the node at start-up."""
 

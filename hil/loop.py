@@ -50,6 +50,7 @@ from hil.errors import (
     SecondHost,
     SecondNode,
     StaleEncoder,
+    StatusLost,
     UnexpectedStop,
     Unstable,
 )
@@ -76,6 +77,7 @@ __all__ = [
     "SecondNode",
     "SecondHost",
     "NodeDisabled",
+    "StatusLost",
     "Interrupted",
     "Unstable",
     "ErrorBound",
@@ -85,7 +87,10 @@ __all__ = [
 
 
 HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
-SECOND_ANSWERS = 20  # commands answered twice, differently, before a second node is named (and 5 %)
+SECOND_ANSWERS = 20  # commands answered twice within SECOND_WINDOW commands: a second node
+SECOND_WINDOW = 100
+STATUS_CYCLES = 10  # AmpStatus cycles (10 ms) without a valid one that stop a run: 100 ms
+HEARTBEAT_CYCLES = 3  # Heartbeat cycles (100 ms) likewise: 300 ms
 LISTEN_S = 0.02  # start-up listens this long (at least 3 ticks) before its first command
 DISABLED_STATUSES = 2  # AmpStatus frames in a row saying DISABLED while driven: NodeDisabled
 STALE_TIME_S = 0.010  # the default stale limit: 10 ms without a valid answer, at least 5 ticks
@@ -170,6 +175,7 @@ class HilLoop:
         self._i_sync = c.signal_names("EncoderPosition").index("SyncCounter")
         names = c.signal_names("AmpStatus")
         self._i_state, self._i_fault = names.index("State"), names.index("FaultCode")
+        self._i_rejected = names.index("RejectedCount")
         self._i_st_ctr = names.index("Counter")
         names = c.signal_names("Heartbeat")
         self._i_ver, self._i_layout = names.index("ProtocolVersion"), names.index("LayoutId")
@@ -183,11 +189,18 @@ class HilLoop:
         self._enabled_at = -1  # commands sent when the first enabled one went out
         self._disabled_seen = 0  # AmpStatus frames in a row saying DISABLED while driven
         self._status_commands = max(2, round(2 * P.cycle_time(c.db, "AmpStatus") / clock.dt))
+        # supervision: a valid AmpStatus within 10 of its cycles, a valid Heartbeat within 3 (in
+        # commands sent, so lock-step and real time alike), else the node's state is unknown
+        self._status_at = self._heartbeat_at = 0
+        self._status_limit = math.ceil(STATUS_CYCLES * P.cycle_time(c.db, "AmpStatus") / clock.dt)
+        self._heartbeat_limit = math.ceil(HEARTBEAT_CYCLES * P.cycle_time(c.db, "Heartbeat") / clock.dt)
+        self._last_status: tuple[float, ...] | None = None
         self._sent = 0  # commands sent
         self._answered_at = 0  # commands sent when that answer was taken
         self._best_streak = 0  # the most start-up answers in a row
         self.taken = 0  # valid answers taken, handshake and run
         self.second_answers = 0  # commands answered a second time before the next command
+        self._second_recent = self._second_since = 0  # of them, in the current window
         self._sent_stamp = 0.0  # time stamp of the last command sent
         self._period = min(0.065535, round(clock.dt, 6))
         self.node_min_period: float | None = None
@@ -265,6 +278,8 @@ class HilLoop:
             data = bytes(msg.data)
             if data in self._own or self._dec_cmd(data) is None:
                 return False  # the host's own echo (a bus that returns it), or noise: never counted
+            if self.canlog is not None:
+                self.canlog(msg)  # the other host's command: the reason for the stop, in the log
             raise SecondHost(
                 f"another host sends commands on {self.bus_name} (an AmpCommand this loop did not "
                 "send): two loops would drive one node; stop the other one"
@@ -304,23 +319,26 @@ class HilLoop:
                 self._reject("AmpStatus", "crc" if len(msg.data) == 8 else "dlc")
             elif not e2e.check_counter(fid, f[self._i_st_ctr]):
                 self._tally("AmpStatus", "counter")
-            elif f[self._i_state] == P.STATE_FAULT and self.enabled:
-                code = int(f[self._i_fault])
-                name = _fault_name(self.codec, code)
-                raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
-            elif (
-                f[self._i_state] == P.STATE_DISABLED
-                and self.enabled
-                and self._sent - self._enabled_at > self._status_commands
-            ):
-                self._disabled_seen += 1
-                if self._disabled_seen >= DISABLED_STATUSES:
-                    raise NodeDisabled(
-                        f"the node on {self.bus_name} reports its output DISABLED while this loop drives "
-                        "it (another host sending disabled commands, or the node disabled itself)"
-                    )
             else:
-                self._disabled_seen = 0
+                self._status_at = self._sent  # supervised: the node's state is known
+                self._last_status = f
+                if f[self._i_state] == P.STATE_FAULT and self.enabled:
+                    code = int(f[self._i_fault])
+                    name = _fault_name(self.codec, code)
+                    raise AmplifierFault(f"amplifier reports a fault: {name} (code {code})")
+                if (
+                    f[self._i_state] == P.STATE_DISABLED
+                    and self.enabled
+                    and self._sent - self._enabled_at > self._status_commands
+                ):
+                    self._disabled_seen += 1
+                    if self._disabled_seen >= DISABLED_STATUSES:
+                        raise NodeDisabled(
+                            f"the node on {self.bus_name} reports its output DISABLED while this loop "
+                            "drives it (another host sending disabled commands, or the node disabled itself)"
+                        )
+                else:
+                    self._disabled_seen = 0
             return False
         if fid == self._id_hb:
             self.seen["heartbeat"] = self.seen.get("heartbeat", 0) + 1
@@ -329,9 +347,29 @@ class HilLoop:
                 self._reject("Heartbeat", "crc" if len(msg.data) == 8 else "dlc")
                 return False
             self._check_heartbeat(f)
+            self._heartbeat_at = self._sent
             return False
         self.seen["other"] = self.seen.get("other", 0) + 1
         return False
+
+    def _supervision_lost(self) -> None:
+        """No valid AmpStatus (or Heartbeat) for longer than its limit: the node's fault and enable
+        state are unknown, so its AmplifierFault and NodeDisabled guards would be blind."""
+        dt = self.clock.dt
+        for frame, at, limit, cycles in (
+            ("AmpStatus", self._status_at, self._status_limit, STATUS_CYCLES),
+            ("Heartbeat", self._heartbeat_at, self._heartbeat_limit, HEARTBEAT_CYCLES),
+        ):
+            n = self._sent - at
+            if n > limit:
+                seen = self.seen.get("status" if frame == "AmpStatus" else "heartbeat", 0)
+                bad = self._failed(frame)
+                raise StatusLost(
+                    f"no valid {frame} from the node on {self.bus_name} for {n * dt * 1e3:.0f} ms "
+                    f"(more than {cycles} of its cycles; {seen} seen in all"
+                    + (f": {bad}" if bad else "")
+                    + "): its fault and enable state are unknown"
+                )
 
     def _second_answer(self) -> None:
         """A second answer to the command just answered, before the next command went out:
@@ -341,11 +379,14 @@ class HilLoop:
         carry the current SyncCounter after its 4-bit wrap); many stop the run."""
         self._reject("EncoderPosition", "second_answer")
         self.second_answers += 1
-        n = self.second_answers
-        if n > SECOND_ANSWERS and n > 0.05 * self.taken:
+        if self._sent - self._second_since > SECOND_WINDOW:  # a new window of 100 commands
+            self._second_since, self._second_recent = self._sent, 0
+        self._second_recent += 1
+        if self._second_recent > SECOND_ANSWERS:
             raise SecondNode(
-                f"more than one node answers on {self.bus_name}: {n} of {self.taken} commands were "
-                "answered twice (two simulators or two amplifiers on one bus and port?)"
+                f"more than one node answers on {self.bus_name}: {self._second_recent} of the last "
+                f"{self._sent - self._second_since + 1} commands were answered twice "
+                f"({self.second_answers} in all; two simulators or two amplifiers on one bus and port?)"
             )
 
     def _reject(self, frame: str, reason: str) -> None:
@@ -405,7 +446,7 @@ class HilLoop:
             self.answers += got
             streak = streak + 1 if got else 0
             self._best_streak = max(self._best_streak, streak)
-            if self.heartbeat_seen and streak >= HANDSHAKE_ANSWERS:
+            if self.heartbeat_seen and self._last_status is not None and streak >= HANDSHAKE_ANSWERS:
                 if self.second_answers:  # before anything is driven
                     raise SecondNode(
                         f"more than one node answers on {self.bus_name}: {self.second_answers} of "
@@ -431,14 +472,30 @@ class HilLoop:
             missing.append(
                 f"no valid Heartbeat ({n} seen: {self._failed('Heartbeat')})" if n else "no Heartbeat"
             )
+        if self._last_status is None:
+            n = self.seen.get("status", 0)
+            missing.append(
+                f"no valid AmpStatus ({n} seen: {self._failed('AmpStatus')})" if n else "no AmpStatus"
+            )
         if self.counts is None:
-            missing.append("no valid answer to a command (EncoderPosition)")
+            missing.append("no valid answer to a command (EncoderPosition)" + self._node_complaint())
         elif self._best_streak < HANDSHAKE_ANSWERS:
             missing.append(
                 f"no {HANDSHAKE_ANSWERS} valid answers in a row (EncoderPosition; at most "
                 f"{self._best_streak})"
             )
         return " and ".join(missing)
+
+    def _node_complaint(self) -> str:
+        """What the node's own AmpStatus says of this host's commands, when it rejects them."""
+        f = self._last_status
+        if f is None or not f[self._i_rejected]:
+            return ""
+        code = int(f[self._i_fault])
+        return (
+            f"; the node's AmpStatus says FaultCode {_fault_name(self.codec, code)} ({code}), "
+            f"RejectedCount {int(f[self._i_rejected])}: it rejects this host's commands"
+        )
 
     def _failed(self, frame: str) -> str:
         """``frame``'s rejections by reason, e.g. ``15 failed the CRC``; empty when none."""
@@ -530,6 +587,7 @@ class HilLoop:
         q = self.codec.message("AmpCommand").get_signal_by_name("VoltageSetpoint").scale
         rec = self.recorder.write if self.recorder is not None else None
         stale_limit = self.stale_ticks
+        status_limit, heartbeat_limit = self._status_limit, self._heartbeat_limit
         t_start = np.zeros(n)
         t_done = np.zeros(n)
         t_begin = np.zeros(n)
@@ -563,11 +621,19 @@ class HilLoop:
                     break
                 t0 = perf()
                 got = self._receive()
+                sent = self._sent
+                if sent - self._status_at > status_limit or sent - self._heartbeat_at > heartbeat_limit:
+                    self._supervision_lost()
                 age = 0 if got else age + 1
                 if age > stale_limit:
                     raise StaleEncoder(
                         f"no valid encoder frame for {age} ticks in a row ({age * dt * 1e3:.1f} ms), "
                         f"more than the limit of {stale_limit}; rejected so far: {dict(self.e2e.rejected)}"
+                        + (
+                            f"; {self.second_answers} commands answered twice: another node on the bus?"
+                            if self.second_answers
+                            else ""
+                        )
                     )
                 y = self.counts * res  # type: ignore[operator]  # set by connect()
                 y_ref = ref[k]

@@ -155,7 +155,10 @@ def test_a_bus_that_is_not_the_simulator_is_said_so_before_anything_moves(
     code = main([*argv, "--interface", "udp_multicast", "--channel", "239.74.163.10"])
     err = capsys.readouterr().err.splitlines()
     assert code == 1  # nobody answers on that group
-    assert f"hil {argv[0]}: bus udp_multicast:239.74.163.10" in err[0] and "NOT the simulator" in err[0]
+    assert (
+        f"hil {argv[0]}: bus udp_multicast:239.74.163.10" in err[0]
+        and "NOT the in-process simulator" in err[0]
+    )
     assert "stopped" in err[-1]
 
 

@@ -581,3 +581,36 @@ def test_the_recording_marks_held_samples_and_the_statistics_are_over_the_fresh_
     held = np.flatnonzero(fresh == 0)
     held = held[held > 0]
     assert np.array_equal(rec.y[held], rec.y[held - 1])  # a held row repeats the last measurement
+
+
+def test_a_node_whose_status_stops_coming_is_stopped_after_100_ms(tmp_path, monkeypatch):
+    """Without a valid AmpStatus the node's faults and enable state are unknown."""
+    from firmware_sim.node import PiezoNode
+    from hil.errors import StatusLost
+
+    real = PiezoNode.send_status
+    monkeypatch.setattr(PiezoNode, "send_status", lambda self: real(self) if self.t < 0.3 else None)
+    exp = _exp(tmp_path, 1.0, "status-lost")
+    res = run(exp, raise_errors=False)
+    assert isinstance(res.error, StatusLost), res.error
+    assert re.match(
+        r"no valid AmpStatus from the node on virtual:loop-status-lost\S* for 10\d ms", str(res.error)
+    )
+    assert 380 <= res.stats.ticks <= 420
+    _assert_safe(exp, res)
+
+
+def test_start_up_needs_a_status_and_says_what_the_node_complains_of(tmp_path, monkeypatch):
+    from firmware_sim.node import PiezoNode
+    from hil.protocol import FAULT_BAD_CRC
+
+    monkeypatch.setattr(PiezoNode, "_handle_command", lambda self, data: self._reject(FAULT_BAD_CRC))
+    res = run(_exp(tmp_path, 0.3, "complains"), raise_errors=False)
+    assert isinstance(res.error, NodeNotFound), res.error
+    assert "the node's AmpStatus says FaultCode BAD_CRC" in str(res.error)
+    assert "it rejects this host's commands" in str(res.error)
+    monkeypatch.setattr(PiezoNode, "send_status", lambda self: None)
+    res = run(_exp(tmp_path, 0.3, "no-status"), raise_errors=False)
+    assert isinstance(res.error, NodeNotFound) and str(res.error).startswith(
+        "no AmpStatus and no valid answer"
+    )

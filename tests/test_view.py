@@ -2,6 +2,7 @@
 back equal, and the run options `--demag` and `--stale-ticks`."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -129,3 +130,14 @@ def test_the_library_logs_outside_the_hot_path(tmp_path, caplog):
         )
     text = caplog.text
     assert "lock-step clock" in text and "stopped: completed after 100 ticks" in text
+
+
+def test_run_summary_line_counts_stale_ticks_and_rejections(tmp_path, capsys):
+    from hil.cli import main
+
+    args = ["run", "--duration", "0.5", "--channel", "summary-wrong", "--record", str(tmp_path / "s.csv")]
+    assert main(args + ["--fault", "drop=0.05,seed=2"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert re.search(r"; \d+ stale ticks \(\d+\.\d\d %\), \d+ frames rejected \(counter \d+", line), line
+    assert main(args + ["--force"]) == 0  # a clean run says nothing of the kind
+    assert "stale" not in capsys.readouterr().out

@@ -71,7 +71,7 @@ def announce(command: str, cfg: BusConfig, drives: bool = True) -> None:
         print(f"hil {command}: bus {where} (in-process, simulated node)", file=sys.stderr)
     elif drives:
         print(
-            f"hil {command}: bus {where}: NOT the simulator, this drives the actuator on that bus",
+            f"hil {command}: bus {where}: NOT the in-process simulator, this drives the actuator on that bus",
             file=sys.stderr,
         )
     else:

@@ -70,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(a: argparse.Namespace) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
-    from hil.errors import Unstable
+    from hil.errors import AmplifierFault, NodeDisabled, SecondHost, SecondNode, StatusLost, Unstable
     from hil.experiment import Experiment, run
     from hil.files import check_outputs
     from hil.recording import sidecar_path
@@ -162,12 +162,14 @@ def main(a: argparse.Namespace) -> int:
         print(
             f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
+            + _wrong(stats)
             + (f"; recording {res.record}" if res.record else "")
             + (f"; plot {plot}" if plot else "")
         )
     if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
         warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
-    if (stats["ff_saturated"] or stats["clipped"]) and not isinstance(res.error, Unstable):
+    node_stop = isinstance(res.error, AmplifierFault | NodeDisabled | StatusLost | SecondHost | SecondNode)
+    if (stats["ff_saturated"] or stats["clipped"]) and not (isinstance(res.error, Unstable) or node_stop):
         print(
             f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
             f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "
@@ -178,6 +180,18 @@ def main(a: argparse.Namespace) -> int:
         print(f"hil run: stopped: {res.error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _wrong(stats: dict) -> str:
+    """What went wrong, counted, for the one-line summary: stale ticks and rejected frames."""
+    parts = []
+    if stats["stale_ticks"]:
+        pct = 100.0 * stats["stale_ticks"] / max(1, stats["ticks"])
+        parts.append(f"{stats['stale_ticks']} stale ticks ({pct:.2f} %)")
+    if stats["rejected_total"]:
+        by = ", ".join(f"{k} {v}" for k, v in sorted(stats["rejected"].items()))
+        parts.append(f"{stats['rejected_total']} frames rejected ({by})")
+    return "; " + ", ".join(parts) if parts else ""
 
 
 def _plot_path(a: argparse.Namespace) -> Path | None:
