@@ -53,7 +53,7 @@ def measure(model, rate, seconds, realtime, channel, priority=None):
         rt_priority=priority if realtime else None,
     )
     c0, w0 = time.process_time(), time.perf_counter()
-    res = run(exp)
+    res = run(exp, raise_errors=False)  # a stop is a figure too (its reason is reported)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     s = res.stats
     return s, cpu, wall
@@ -183,6 +183,8 @@ def main() -> dict:
     for rate in (1000, 2000):
         s, cpu, wall = measure(model, rate, a.seconds, True, f"bench-rt-{rate}", priority=prio)
         out["realtime"][str(rate)] = {
+            "completed": s.stop_reason == "completed",
+            "stop_reason": s.stop_reason,
             "rate_hz": s.rate_hz,
             "missed_pct": s.missed_pct,
             "jitter_p50_us": s.jitter_p50_us,
