@@ -198,7 +198,6 @@ class HilLoop:
         self._sent = 0  # commands sent
         self._answered_at = 0  # commands sent when that answer was taken
         self._best_streak = 0  # the most start-up answers in a row
-        self.taken = 0  # valid answers taken, handshake and run
         self.second_answers = 0  # commands answered a second time before the next command
         self._second_recent = self._second_since = 0  # of them, in the current window
         self._sent_stamp = 0.0  # time stamp of the last command sent
@@ -309,7 +308,6 @@ class HilLoop:
                 self.enc_arrival = time.perf_counter()
                 self._answered, self._expect = self._expect, -1
                 self._answered_at = self._sent
-                self.taken += 1
                 return True
             return False
         if fid == self._id_status:
