@@ -133,10 +133,8 @@ class RealTimeClock(Clock):
         spin_max: float | None = None,
         answer_wait: float | None = None,
         priority: int | None = None,
-        spin_quantile: float = 0.98,
     ):
         self.dt = float(dt)
-        self.spin_quantile = spin_quantile
         self.priority = priority
         self._rt: contextlib.ExitStack | None = None
         self.adaptive = spin is None
@@ -163,7 +161,7 @@ class RealTimeClock(Clock):
         over = self._over
         over.append(overshoot)
         if len(over) >= 256:
-            q = sorted(over)[int(self.spin_quantile * len(over))]
+            q = sorted(over)[int(0.98 * len(over))]
             self.spin = min(self.spin_max, max(self.spin_min, q + 1e-5))
             del over[:128]
 
