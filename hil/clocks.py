@@ -53,6 +53,16 @@ def check_rt_priority(priority: int | None) -> None:
         pass
 
 
+def permitted_rt_priority(priority: int | None) -> int | None:
+    """``priority`` where this thread may run SCHED_FIFO at it, else None (an ordinary task):
+    for runs that take real-time priority when they can and run anyway when they cannot."""
+    try:
+        check_rt_priority(priority)
+    except BadInput:
+        return None
+    return priority
+
+
 @contextlib.contextmanager
 def rt_priority(priority: int | None) -> Iterator[None]:
     """Run the calling thread under SCHED_FIFO at ``priority`` (1..99) and restore its policy

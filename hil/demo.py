@@ -7,24 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from hil import plots
+from hil.clocks import permitted_rt_priority
 from hil.compare import compare, print_table
 from hil.hysteresis import InverseFeedforward, PrandtlIshlinskii
 from hil.model import load_model
 
 DEMO_RT_PRIORITY = 50  # the real-time runs' SCHED_FIFO priority, where the kernel permits it
-
-
-def _rt_priority_if_permitted(priority: int) -> int | None:
-    """``priority`` where this process may run SCHED_FIFO (root, CAP_SYS_NICE), else None: the
-    demo's real-time runs then keep their ticks on a busy machine, and run anyway elsewhere."""
-    from hil.clocks import check_rt_priority
-    from hil.errors import BadInput
-
-    try:
-        check_rt_priority(priority)
-    except BadInput:
-        return None
-    return priority
 
 
 def demo(out: Path, seconds: float = 4.0) -> dict:
@@ -51,7 +39,7 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
         "    identification experiment and Procedure 2 tuning (auto mode), lock-step over the "
         "virtual CAN bus ..."
     )
-    prio = _rt_priority_if_permitted(DEMO_RT_PRIORITY)
+    prio = permitted_rt_priority(DEMO_RT_PRIORITY)  # where permitted (root, CAP_SYS_NICE)
     result = compare(out / "fig8", period=seconds / 2, periods=2, realtime=True, rt_priority=prio)
     how = f"SCHED_FIFO {prio}" if prio else "an ordinary task: no real-time priority permitted here"
     print(

@@ -34,8 +34,7 @@ import time
 
 from hil import trajectories
 from hil.bus import BusConfig
-from hil.clocks import check_rt_priority
-from hil.errors import BadInput
+from hil.clocks import permitted_rt_priority
 from hil.experiment import Experiment, run
 from hil.loop import FRAME_BITS
 from hil.model import load_model
@@ -169,11 +168,8 @@ def main() -> dict:
     )
     a = ap.parse_args()
     model = load_model()
-    prio = a.rt_priority or None
-    try:
-        check_rt_priority(prio)
-    except BadInput:
-        prio = None  # not permitted here: measured as ordinary tasks, and the JSON says so
+    # not permitted here: measured as ordinary tasks, and the JSON says so
+    prio = permitted_rt_priority(a.rt_priority or None)
     out: dict = {"rt_priority": prio, "realtime": {}, "process": {}, "lockstep": {}, "bus": {}}
     out["machine"] = machine_baseline(min(10.0, a.seconds), prio)
     for rate in (1000, 2000):

@@ -98,10 +98,9 @@ def main(a: argparse.Namespace) -> int:
         rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
     )
     V.check_demag(a.demag, DEMAG_PERIOD, rate, a.duration)  # the prefix is sampled: before it is built
-    if a.rt_priority is not None:
-        from hil.clocks import check_rt_priority
+    from hil.clocks import check_rt_priority
 
-        check_rt_priority(a.rt_priority)
+    check_rt_priority(a.rt_priority)  # None: nothing asked
     faults = FaultConfig.parse(a.fault) if a.fault else None
     traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
     check_outputs(

@@ -92,10 +92,9 @@ def main(a) -> int:
     check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
     if (Path(a.out) / "tuning.json").exists() and not a.force:
         raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
-    if a.rt_priority is not None:
-        from hil.clocks import check_rt_priority
+    from hil.clocks import check_rt_priority
 
-        check_rt_priority(a.rt_priority)
+    check_rt_priority(a.rt_priority)  # None: nothing asked
     announce("tune", bus)
     warn("tune", expected_load_warning(rate, bus))
     runner = Runner(
