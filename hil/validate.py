@@ -80,6 +80,7 @@ nonnegative_int = _argtype("nonnegative_int", lo=0, integer=True)
 fraction = _argtype("fraction", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
 rt_priority = _argtype("rt_priority", lo=1, hi=99, integer=True)  # SCHED_FIFO's range on Linux
 rate = _argtype("rate", lo=0.0, lo_open=True, hi=MAX_RATE_HZ)
+watchdog = _argtype("watchdog", lo=1e-3, hi=10.0)  # s: 1 ms to 10 s
 seconds = _argtype("seconds", lo=0.0, lo_open=True, hi=MAX_SECONDS)
 bitrate = _argtype("bitrate", lo=1, hi=MAX_BITRATE, integer=True)
 

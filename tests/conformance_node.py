@@ -4,7 +4,7 @@ cantools for the frames, python-can for the bus, the CRC-8 as the contract spell
 "actuator" is a first-order lag of the output voltage times a gain (a spring without hysteresis):
 enough for the host's loop to close. Usage:
 
-    python conformance_node.py DBC INTERFACE CHANNEL [SECONDS]
+    python conformance_node.py DBC INTERFACE CHANNEL [SECONDS [WATCHDOG]]
 
 (bus keyword arguments such as the udp_multicast port come from python-can's ``CAN_CONFIG``).
 """
@@ -19,7 +19,7 @@ import cantools
 
 GAIN = 4e-8  # m/V
 COUNTS_PER_M = 4096 / 0.5e-6  # the default model's encoder
-WATCHDOG = 0.05  # s
+WATCHDOG = 0.05  # s (the contract's); a test on a stalling machine may give a longer one
 MIN_PERIOD = 0.0004  # s: this node answers loops up to 2.5 kHz
 
 
@@ -134,6 +134,8 @@ class Node:
 def main() -> int:
     dbc, interface, channel = sys.argv[1:4]
     seconds = float(sys.argv[4]) if len(sys.argv) > 4 else 60.0
+    global WATCHDOG
+    WATCHDOG = float(sys.argv[5]) if len(sys.argv) > 5 else WATCHDOG
     db = cantools.database.load_file(dbc, strict=True)
     cmd_id = db.get_message_by_name("AmpCommand").frame_id
     bus = can.Bus(interface=interface, channel=channel, can_filters=[{"can_id": cmd_id, "can_mask": 0x7FF}])

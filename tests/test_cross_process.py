@@ -45,10 +45,12 @@ class Sim:
         self.channel, self.port = _group()
         self.env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": self.port})}
         cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
-        cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, *args]
+        # a watchdog of 0.5 s: this (virtual, 2-core) machine stalls a process for 50 ms at times,
+        # which trips the contract's 50 ms; the tests check behaviour, tests/test_node.py the watchdog
+        cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, "--watchdog", "0.5", *args]
         self.proc = subprocess.Popen(cmd, env=self.env, stderr=subprocess.PIPE, text=True)
         self.banner = self.proc.stderr.readline()  # printed once the bus is open
-        if not ("bus udp_multicast" in self.banner and "piezo node simulator" in self.banner):
+        if not ("bus udp_multicast" in self.banner and "watchdog 500 ms" in self.banner):
             self.close()  # never leave a node process behind a failed start
             raise AssertionError(f"hil sim did not start: {self.banner!r}")
 

@@ -208,6 +208,8 @@ def test_realtime_rate_limit_follows_the_bit_rate():
     [
         (["sim", "--rate", "-10"], "--rate"),
         (["sim", "--rate", "0"], "--rate"),
+        (["sim", "--watchdog", "0"], "--watchdog"),
+        (["sim", "--watchdog", "nan"], "--watchdog"),
         (["sim", "--rate", "1e9"], "--rate"),
         (["sim", "--duration", "nan"], "--duration"),
         (["run", "--rate", "-100"], "--rate"),

@@ -21,6 +21,13 @@ def add_parser(sub) -> None:
     )
     s.add_argument("--duration", type=V.seconds, help="stop after this many seconds (default: Ctrl-C)")
     s.add_argument("--fault", help="fault injection, e.g. drop=0.01,silent_at=5")
+    s.add_argument(
+        "--watchdog",
+        type=V.watchdog,
+        default=0.05,
+        help="the node's watchdog [s]: no accepted command for this long disables the output and "
+        "latches WATCHDOG (default 0.05, the contract's; a longer one only to emulate another node)",
+    )
     s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
     s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --log file")
@@ -56,7 +63,9 @@ def main(a) -> int:
     bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
     if log is not None:
         bus = LoggedBus(bus, log)  # type: ignore[assignment]  # a BusABC in all but name
-    node = PiezoNode(model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate)
+    node = PiezoNode(
+        model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate, watchdog=a.watchdog
+    )
     stop = threading.Event()
 
     def _stop(signum, frame):
@@ -66,7 +75,7 @@ def main(a) -> int:
     # printed once the bus is open: a script starting the node waits for this line
     print(
         f"hil sim: bus {cfg.describe()}: piezo node simulator answering loops up to "
-        f"{a.rate:g} Hz (Ctrl-C stops)",
+        f"{a.rate:g} Hz, watchdog {a.watchdog * 1e3:g} ms (Ctrl-C stops)",
         file=sys.stderr,
         flush=True,
     )
