@@ -362,21 +362,54 @@ class Problem:
         # the grid and its refinement on every k-th row (the cost landscape is the same)
         coarse = rows[:: max(1, rows.size // 8000)]
         for name in search:
+            # the grid always: an effect added beside others (a delay beside a rate dependence that
+            # has taken part of the lag) is rarely where it was fitted alone; ``start`` is one more point
+            grid = theta_grid(name, self.chain, hint or {})
+            rows_grid, n_refine = coarse, 2
             if start and name in start:
-                theta[name] = start[name]
-                continue
-            best, best_sse, ranked = None, math.inf, []
-            for th in theta_grid(name, self.chain, hint or {}):
-                sse = self.solve(names, {**theta, name: th}, coarse).sse
-                ranked.append((sse, th))
-                if sse < best_sse:
-                    best, best_sse = th, sse
+                # beside others: the grid on fewer rows, its best and the single fit's refined
+                rows_grid, n_refine = rows[:: max(1, rows.size // 2000)], 1
+            ranked = [(self.solve(names, {**theta, name: th}, rows_grid).sse, th) for th in grid]
             ranked.sort(key=lambda x: x[0])
-            for _, th0 in ranked[:2]:
-                th1, sse1 = self._refine(names, theta, name, th0, coarse)
+            starts = [th for _, th in ranked[:n_refine]]
+            if start and name in start:
+                starts.append(start[name])
+            best, best_sse = None, math.inf
+            for th0 in starts:
+                sse0 = self.solve(names, {**theta, name: th0}, coarse).sse
+                if sse0 < best_sse:
+                    best, best_sse = th0, sse0
+            for th0 in starts:
+                th1, sse1 = self._refine(names, theta, [name], {name: th0}, coarse)
                 if sse1 < best_sse:
-                    best, best_sse = th1, sse1
+                    best, best_sse = th1[name], sse1
             theta[name] = best
+        nonlinear = sorted(k for k in names if k in NONLINEAR)
+        if search and len(nonlinear) >= 2:
+            # the nonlinear parameters of every effect refined together: the one already in gives
+            # back what the new one explains better (a joint re-identification, not a stacking);
+            # from two starts: the set's own with the new one searched beside it, and the new one
+            # as fitted alone with the set's searched again beside it (which of two near-equivalent
+            # forms, a lag of the material or of the output, takes the common part)
+            starts = [dict(theta)]
+            held = [k for k in nonlinear if k not in search]
+            if start and held and all(k in start for k in search):
+                sparse = rows[:: max(1, rows.size // 2000)]
+                other = {k: start[k] for k in search}
+                for k in held:
+                    grid = theta_grid(k, self.chain, hint or {}) + [theta[k]]
+
+                    def cost(th, k=k):
+                        return self.solve(names, {**theta, **other, k: th}, sparse).sse
+
+                    other[k] = min(grid, key=cost)
+                starts.append({**theta, **other})
+            best_th, best_sse = theta, self.solve(names, theta, coarse).sse
+            for th0 in starts:
+                th1, sse1 = self._refine(names, th0, nonlinear, {k: th0[k] for k in nonlinear}, coarse)
+                if sse1 < best_sse:
+                    best_th, best_sse = {**th0, **th1}, sse1
+            theta = dict(best_th)
         # the ridge (model order of the weights): given, or chosen on the select rows
         choices = [ridge] if ridge is not None else ([RIDGE, 0.0] if self.select is not None else [RIDGE])
         best_fit, best_rms = None, math.inf
@@ -397,18 +430,25 @@ class Problem:
         return best_fit
 
     def _refine(
-        self, names: frozenset[str], theta: dict, name: str, th0: dict[str, float], rows: np.ndarray
-    ) -> tuple[dict[str, float], float]:
-        keys = list(th0)
+        self,
+        names: frozenset[str],
+        theta: dict,
+        which: list[str],
+        th0: dict[str, dict[str, float]],
+        rows: np.ndarray,
+    ) -> tuple[dict[str, dict[str, float]], float]:
+        """Nelder-Mead on the nonlinear parameters of the effects ``which`` (from ``th0``), the
+        others of ``theta`` held; the linear part solved at each point."""
+        keys = [(name, k) for name in which for k in th0[name]]
         dt = self.chain.dt
         fs = 1.0 / dt
 
-        def to_x(th: dict[str, float]) -> np.ndarray:
-            return np.array([math.log(max(th[k], 1e-12)) if k != "T" else th[k] / dt for k in keys])
+        def to_x(th: dict[str, dict[str, float]]) -> np.ndarray:
+            return np.array([math.log(max(th[n][k], 1e-12)) if k != "T" else th[n][k] / dt for n, k in keys])
 
-        def from_x(x: np.ndarray) -> dict[str, float]:
-            th: dict[str, float] = {}
-            for k, xi in zip(keys, x, strict=True):
+        def from_x(x: np.ndarray) -> dict[str, dict[str, float]]:
+            th: dict[str, dict[str, float]] = {n: {} for n in which}
+            for (name, k), xi in zip(keys, x, strict=True):
                 val = float(xi * dt) if k == "T" else float(math.exp(xi))
                 lo, hi = _BOUNDS[name].get(k, (None, None))
                 if k == "T":
@@ -419,18 +459,18 @@ class Problem:
                     val = max(val, lo)
                 if hi is not None and k != "T":
                     val = min(val, hi)
-                th[k] = val
+                th[name][k] = val
             return th
 
         def cost(x: np.ndarray) -> float:
             try:
-                f = self.solve(names, {**theta, name: from_x(x)}, rows)
+                f = self.solve(names, {**theta, **from_x(x)}, rows)
             except ValueError:
                 return math.inf
             return self.sse_linear(f, rows)
 
         x0 = to_x(th0)
-        step = np.where(np.array([k == "T" for k in keys]), 0.3, 0.15)
+        step = np.where(np.array([k == "T" for _, k in keys]), 0.3, 0.15)
         simplex = np.vstack([x0] + [x0 + np.eye(len(keys))[i] * step[i] for i in range(len(keys))])
         res = minimize(
             cost, x0, method="Nelder-Mead", options={"maxfev": 30 * len(keys), "initial_simplex": simplex}
