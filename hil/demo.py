@@ -9,6 +9,7 @@ import numpy as np
 from hil import plots
 from hil.clocks import permitted_rt_priority
 from hil.compare import compare, print_table
+from hil.files import claim_folder
 from hil.hysteresis import InverseFeedforward, PrandtlIshlinskii
 from hil.model import load_model
 
@@ -17,7 +18,8 @@ DEMO_RT_PRIORITY = 50  # the real-time runs' SCHED_FIFO priority, where the kern
 
 def demo(out: Path, seconds: float = 4.0) -> dict:
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    claim_folder(out)
     print(f"piezo-hil demo: plots and recordings go to {out.resolve()}/")
 
     # 1. the hysteresis core: Example 2 of the paper

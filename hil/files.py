@@ -4,7 +4,9 @@
   or another of its outputs (always), an existing file (unless ``force``), a folder where a file is
   meant (or the reverse), a folder that does not exist (a file's, or an output folder's parent:
   an output folder itself is created, nothing above it), or a place that cannot be written; one
-  ``BadInput`` line naming the option.
+  ``BadInput`` line naming the option. An output folder that exists already is written into only
+  when it is empty or one piezo-hil wrote (its ``.piezo-hil`` marker, ``claim_folder``), unless
+  ``force``: a demo pointed at a folder of the user's own files never overwrites them.
 - ``atomic_write_text``/``atomic_path``: write beside the target and rename over it, so a crash
   leaves the old file or the new one, never half of either.
 
@@ -50,6 +52,18 @@ def _writable_folder(folder: Path, what: str) -> None:
         raise BadInput(f"{what}: cannot write in {probe} (permission denied or read-only)")
 
 
+MARKER = ".piezo-hil"  # in every output folder a command made: a later run may write into it
+
+
+def claim_folder(path: str | Path) -> Path:
+    """Create the output folder ``path`` (its parent exists, checked by ``check_outputs``) and
+    mark it as piezo-hil's, so the next run may rewrite it."""
+    p = Path(path)
+    p.mkdir(exist_ok=True)
+    (p / MARKER).touch()
+    return p
+
+
 def check_outputs(
     outputs: Mapping[str, str | Path | None],
     inputs: Mapping[str, str | Path | None] | None = None,
@@ -80,6 +94,11 @@ def check_outputs(
             if p.exists() and not p.is_dir():
                 raise BadInput(f"{name} {p} is a file; give a folder")
             _writable_folder(p if p.exists() else p.parent, f"{name} {p}")
+            if p.is_dir() and not force and not (p / MARKER).exists() and any(p.iterdir()):
+                raise BadInput(
+                    f"{name} {p} holds files piezo-hil did not write; give another folder, or --force "
+                    "to write into it (files of the same names are overwritten)"
+                )
             made.append(p)
             continue
         if p.is_dir():

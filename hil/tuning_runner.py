@@ -16,7 +16,7 @@ import numpy as np
 from hil.bus import BusConfig
 from hil.errors import BadInput, BusError, LoopError, TuningError
 from hil.experiment import Experiment, run
-from hil.files import atomic_write_text
+from hil.files import atomic_write_text, claim_folder
 from hil.model import Controller, Model, load_model
 from hil.seams import Feedforward
 from hil.trajectories import Trajectory, demagnetised
@@ -62,7 +62,9 @@ class Runner:
     ) -> None:
         self.model = model
         self.out = Path(out_dir)
-        (self.out / "experiments").mkdir(parents=True, exist_ok=True)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        claim_folder(self.out)
+        (self.out / "experiments").mkdir(exist_ok=True)
         self.bus = bus or BusConfig()
         # on the virtual bus the simulated actuator is the default model unless told otherwise,
         # never the host's guess

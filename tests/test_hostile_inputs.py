@@ -132,6 +132,29 @@ def test_an_output_folder_is_created_but_not_its_parents(recording, tmp_path):
     assert (out / "augmented_model.toml").exists() and (out / "summary.md").exists()
 
 
+def test_an_output_folder_of_the_users_own_files_is_refused_unless_forced(recording, tmp_path, capsys):
+    """The demo, a tuning and a diagnosis report write into an existing folder only when it is
+    empty or one piezo-hil made (its marker), so the user's own files are never overwritten."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "summary.md").write_text("my notes")
+    args = ["diagnose", str(recording), "--model", str(DEFAULT_MODEL), "--report", str(mine)]
+    assert main(args) == 2
+    err = _err_line(capsys)
+    assert "--report" in err and "did not write" in err and "--force" in err
+    assert (mine / "summary.md").read_text() == "my notes"  # untouched
+    assert main(["demo", "--out", str(mine)]) == 2 and "--out" in _err_line(capsys)
+    assert main(["tune", "hysteresis", "--out", str(mine)]) == 2 and "--out" in _err_line(capsys)
+    assert (mine / "summary.md").read_text() == "my notes"
+    # a folder piezo-hil made may be rewritten: the same report twice; an empty one is fine too
+    ours = tmp_path / "report"
+    assert main([*args[:-1], str(ours)]) == 0 and (ours / ".piezo-hil").exists()
+    assert main([*args[:-1], str(ours), "--force"]) == 0  # --force: the augmented model rewritten
+    (tmp_path / "empty").mkdir()
+    assert main([*args[:-1], str(tmp_path / "empty")]) == 0
+    assert main([*args, "--force"]) == 0 and (mine / "summary.md").read_text() != "my notes"
+
+
 # --------------------------------------------------------------------------- 4. binary files
 
 

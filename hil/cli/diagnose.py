@@ -42,7 +42,7 @@ def add_parser(sub) -> None:
 
 def main(a) -> int:
     from hil.diagnose import diagnose
-    from hil.files import check_outputs
+    from hil.files import check_outputs, claim_folder
 
     if not math.isfinite(a.warmup) or a.warmup < 0:
         raise BadInput(f"--warmup must be a finite number of seconds >= 0, got {a.warmup}")
@@ -68,7 +68,7 @@ def main(a) -> int:
     doc = res.to_json()
     try:
         if a.report:
-            Path(a.report).mkdir(exist_ok=True)  # before the augmented model, which may go into it
+            claim_folder(a.report)  # before the augmented model, which may go into it
         doc["augmented_model"] = str(res.write_model(out_model, force=a.force, inputs=inputs.values()))
         if a.report:
             from hil.diagnose.report import write_report

@@ -89,7 +89,9 @@ def main(a) -> int:
         V.check_demag(a.demag, DEMAG_PERIOD, rate)
     if a.what == "hysteresis" and a.step is not None and a.step >= 1:
         raise V.BadInput(f"--step is a fraction of the start weight: must be < 1, got {a.step:g}")
-    check_outputs({"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",))
+    check_outputs(
+        {"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",), force=a.force
+    )
     if (Path(a.out) / "tuning.json").exists() and not a.force:
         raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
     from hil.clocks import check_rt_priority

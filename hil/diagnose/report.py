@@ -8,13 +8,15 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hil.diagnose.result import Diagnosis
+from hil.files import claim_folder
 from hil.plots import plt  # the Agg backend, set once there
 
 
 def write_report(result: Diagnosis, out: str | Path, title: str = "") -> list[Path]:
     """The figures and ``summary.md`` of ``result`` in directory ``out``; the files written."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    claim_folder(out)
     a = result.arrays
     t, u, y = a["t"], a["u"], a["y"]
     files = []
