@@ -177,23 +177,23 @@ _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
 }
 
 
-def _output_filter(theta: dict, dt: float, M: np.ndarray) -> np.ndarray:
-    """Apply the candidate output-stage LTI effects (resonance, delay) to columns ``M`` (n, m),
-    exactly as ``Dynamics.apply`` and ``Delay.apply`` do to one record."""
-    if "dynamics" in theta:
+def _output_filter(theta: dict, dt: float, M: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows ``rows`` of the columns ``M`` (n, m) through the candidate output-stage LTI effects
+    (resonance, delay), exactly as ``Dynamics.apply`` and ``Delay.apply`` do to one record."""
+    if "dynamics" in theta:  # recursive: the whole record
         b, a = Dynamics(**theta["dynamics"]).coeffs(dt)
         if a.size > 1:
             zi = lfilter_zi(b, a)[:, None] * M[:1]
             M = lfilter(b, a, M, axis=0, zi=zi)[0]
-    if "delay" in theta:
+    if "delay" in theta:  # linear interpolation between the samples k and k + 1 back, the first held
         s = theta["delay"]["T"] / dt
         k = int(math.floor(s))
         f = s - k
-        idx = np.arange(M.shape[0])
-        a0 = M[np.clip(idx - k, 0, None)]
-        a1 = M[np.clip(idx - k - 1, 0, None)]
-        M = (1 - f) * a0 + f * a1
-    return M
+        a0 = M[np.maximum(rows - k, 0)]
+        if f > 0:
+            return (1 - f) * a0 + f * M[np.maximum(rows - k - 1, 0)]
+        return a0
+    return M[rows]
 
 
 class Problem:
@@ -207,6 +207,7 @@ class Problem:
         self.period = chain.model.encoder.signal_period
         self.wscale = float(np.ptp(y)) / (float(np.ptp(chain.v)) or 1.0) or 1.0
         self._cache: dict[int, np.ndarray] = {}
+        self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
@@ -253,29 +254,38 @@ class Problem:
             ypi = prev  # the position before the output stage, approximately
             cols_in.append(np.column_stack([np.maximum(ypi - d, 0.0) for d in levels]))
             groups.append(("asymmetry", 3))
-        M = np.hstack(cols_in)
-        M = _output_filter(theta, dt, M)
+        if len(cols_in) == 1:
+            M = cols_in[0]
+        elif "rate_dependence" in theta or levels:
+            M = np.hstack(cols_in)
+        else:  # the same columns for every grid point of a delay, resonance or bandwidth: built once
+            key = (id(ch), free_w, "creep" in names)
+            if key not in self._stacks:
+                self._stacks[key] = np.hstack(cols_in)
+            M = self._stacks[key]
+        # only the rows that enter the solve are built: row i of the chain is row i - lag of the
+        # output (``Chain.shift``), which is the delayed output stage's (``_output_filter``)
+        src = np.maximum(rows - ch.lag, 0)
+        M = _output_filter(theta, dt, M, src)
         extra = []
         if "drift" in names:
-            extra.append(("drift", (t - t[0])[:, None]))
+            extra.append(("drift", (t - t[0])[src, None]))
         if "encoder_error" in names and prev is not None:
-            extra.append(("encoder_error", InterpolationError.columns(prev, self.period)))
+            extra.append(("encoder_error", InterpolationError.columns(prev[src], self.period)))
         for g, E in extra:
-            M = np.hstack([M, E])
             groups.append((g, E.shape[1]))
-        M = ch.shift(M)
-        target = self.y.copy()
+        if extra:
+            M = np.hstack([M, *(E for _, E in extra)])
+        yt = self.y[rows]
         if not free_w:
-            target = target - M[:, 0]
+            yt = yt - M[:, 0]
             M = M[:, 1:]
             groups = groups[1:]
-        A = np.hstack([M, np.ones((M.shape[0], 1))])
-        At = A[rows]
-        yt = target[rows]
+        At = np.hstack([M, np.ones((M.shape[0], 1))])
         scale = np.linalg.norm(At, axis=0)
         scale[scale == 0] = 1.0
         As = At / scale
-        lb = np.full(A.shape[1], -np.inf)
+        lb = np.full(At.shape[1], -np.inf)
         if free_w:
             lb[: P.shape[1]] = 0.0
             lb[0] = 1e-4 * self.wscale * scale[0]  # w1 > 0: the inverse needs a positive first slope
