@@ -211,16 +211,22 @@ def test_identify_writes_only_models_hil_run_accepts(tmp_path, capsys):
 
 
 def test_dbo_both_directions(real_data, tmp_path, capsys):
-    """Identify on one DBO file, diagnose it validated on the other (as the README reports)."""
-    a, b = real_data / "dbo_piezo_Model_Vi_Do.dat", real_data / "dbo_piezo_Test_Vi_Do_Di.dat"
-    m = tmp_path / "m.toml"
-    assert main(["identify", str(b), "--n", "8", "--v-min", "0", "--v-max", "3.6", "--out", str(m)]) == 0
-    out = tmp_path / "d.json"
-    argv = ["diagnose", str(b), "--model", str(m), "--validate", str(a), "--warmup", "1"]
-    assert main([*argv, "--json", str(out), "--model-out", str(tmp_path / "aug.toml")]) == 0
-    doc = json.loads(out.read_text())
-    assert doc["verdict"] not in ("none", "unexplained", "weights")
-    assert doc["how_far"]["shrink"] > 0.4
+    """Identify on one DBO file, diagnose it validated on the other, both ways (as the README
+    reports): a physical verdict and over 40 % held-out shrink each way, an effect found both."""
+    files = real_data / "dbo_piezo_Model_Vi_Do.dat", real_data / "dbo_piezo_Test_Vi_Do_Di.dat"
+    found = []
+    for fit, other in (files, files[::-1]):
+        m = tmp_path / f"{fit.stem}.toml"
+        argv = ["identify", str(fit), "--n", "8", "--v-min", "0", "--v-max", "3.6", "--out", str(m)]
+        assert main(argv) == 0
+        out = tmp_path / f"{fit.stem}.json"
+        argv = ["diagnose", str(fit), "--model", str(m), "--validate", str(other), "--warmup", "1"]
+        assert main([*argv, "--json", str(out), "--model-out", str(tmp_path / f"{fit.stem}_aug.toml")]) == 0
+        doc = json.loads(out.read_text())
+        assert doc["verdict"] not in ("none", "unexplained", "weights"), (fit.name, doc["verdict"])
+        assert doc["how_far"]["shrink"] > 0.4, (fit.name, doc["how_far"]["shrink"])
+        found.append(set(doc["effects"]) - {"weights"})
+    assert found[0] & found[1], found
 
 
 @pytest.mark.parametrize("hidden", [None, "creep"])

@@ -21,8 +21,11 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   noise left once the effect is in, so slow coloured noise counts for few samples).
 
 Effects are added greedily while one pays; when none does and the select RMS is still above
-``AT_FLOOR`` times the floor, every pair of the rest is tried as one step (two effects that only
-pay together, one masking the other's fit). Among those that pay in a round, the one chosen is the
+``AT_FLOOR`` times the floor, every pair of the rest with at most one nonlinear effect is tried as
+one step (two effects that only pay together, one masking the other's fit; two nonlinear ones
+searched at once fit one trajectory's select blocks by shape alone: on the real DBO data such a
+pair, a 3.4 Hz "resonance" with a rate dependence, made the other recording 10 % worse).
+Among those that pay in a round, the one chosen is the
 most parsimonious whose select error is within one standard error of the best (the one-standard-
 error rule of cross-validation) or whose select RMS is within ``min_shrink`` of it (closer than an
 effect must pay to count: the two explain the same thing), ties by BIC. Last, a backward
@@ -215,10 +218,10 @@ def search(
             tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
             rows = []
             for a, b in itertools.combinations(sorted(pool), 2):
-                both_nl = a in NONLINEAR and b in NONLINEAR
-                start = {n: fits[n].theta[n] for n in (a, b) if n in fits[n].theta} if both_nl else None
+                if a in NONLINEAR and b in NONLINEAR:
+                    continue  # two nonlinear searches at once: the least identifiable step, not taken
                 try:
-                    f = prob.fit(current.names | {a, b}, fitrows, current.theta, hint, start=start)
+                    f = prob.fit(current.names | {a, b}, fitrows, current.theta, hint)
                 except (ValueError, np.linalg.LinAlgError, FloatingPointError):
                     continue
                 rows.append((row(f, current, f"{a}+{b}"), f))
