@@ -1,12 +1,13 @@
 """Outputs that never destroy anything: overwrite guards and atomic writes.
 
 - ``check_outputs``: before a command writes anything, refuse an output that is one of its inputs
-  or another of its outputs (always), an existing file (unless ``force``), a folder where a file is
-  meant (or the reverse), a folder that does not exist (a file's, or an output folder's parent:
-  an output folder itself is created, nothing above it), or a place that cannot be written; one
-  ``BadInput`` line naming the option. An output folder that exists already is written into only
-  when it is empty or one piezo-hil wrote (its ``.piezo-hil`` marker, ``claim_folder``), unless
-  ``force``: a demo pointed at a folder of the user's own files never overwrites them.
+  (a CSV recording's JSON sidecar included) or another of its outputs (always, even with
+  ``force``), an existing file (unless ``force``), a folder where a file is meant (or the
+  reverse), a folder that does not exist (a file's, or an output folder's parent: an output folder
+  itself is created, nothing above it), or a place that cannot be written; one ``BadInput`` line
+  naming the option. An output folder that exists already is written into only when it is empty
+  or one piezo-hil wrote (its ``.piezo-hil`` marker, ``claim_folder``), unless ``force``: a demo
+  pointed at a folder of the user's own files never overwrites them.
 - ``atomic_write_text``/``atomic_path``: write beside the target and rename over it, so a crash
   leaves the old file or the new one, never half of either.
 
@@ -78,7 +79,12 @@ def check_outputs(
     folder (its parent must exist) and its content is the command's business; the others are files,
     whose folder must exist, or be one of the output folders (given before them).
     """
+    from hil.recording import sidecar_path
+
     ins = {k: Path(v) for k, v in (inputs or {}).items() if v is not None}
+    for k, v in list(ins.items()):  # a recording's sidecar is part of it (its y_lag_samples, rows)
+        if v.suffix.lower() == ".csv" and not any(same(sidecar_path(v), p) for p in ins.values()):
+            ins[f"{k}'s sidecar"] = sidecar_path(v)
     outs = {k: Path(v) for k, v in outputs.items() if v is not None}
     seen: dict[str, Path] = {}
     made: list[Path] = []  # output folders the command creates

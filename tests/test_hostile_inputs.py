@@ -341,3 +341,32 @@ def test_readme_procedure_2_experiments_are_what_the_demo_prints(tmp_path):
     said = re.findall(r"Procedure 2 \(auto, (\d+) experiments\)", README.read_text())
     res = compare(tmp_path, period=0.25, periods=1, realtime=False)
     assert said == [str(res["tuning_experiments"])]
+
+
+# --------------------------------------------------------------------------- 8. a later tester's findings
+
+
+def test_no_output_overwrites_an_input_or_its_sidecar_and_diagnose_json_needs_force(
+    recording, tmp_path, capsys
+):
+    """``--json REC.json`` once destroyed the recording's ``y_lag_samples``: a recording's sidecar
+    is part of the input for every command, ``--force`` or not; an existing --json file needs it."""
+    rec = _copy(recording, tmp_path / "rec.csv")
+    val = _copy(recording, tmp_path / "val.csv")
+    sides = {p: p.with_suffix(".json").read_text() for p in (rec, val)}
+    diag = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
+    for argv, says in [
+        ([*diag, "--json", str(rec.with_suffix(".json")), "--force"], "the recording's sidecar"),
+        ([*diag, "--json", str(val.with_suffix(".json")), "--force"], "--validate's sidecar"),
+        ([*diag, "--model-out", str(rec.with_suffix(".json")), "--force"], "the recording's sidecar"),
+        (["identify", str(rec), "--out", str(rec.with_suffix(".json")), "--force"], "sidecar"),
+        (["plot", str(rec), "--out", str(rec.with_suffix(".json")), "--force"], "sidecar"),
+    ]:
+        assert main(argv) == 2
+        err = _err_line(capsys)
+        assert says in err and "overwrite an input" in err, err
+    old = tmp_path / "old.json"
+    old.write_text("mine")
+    assert main([*diag[:4], "--json", str(old)]) == 2
+    assert "--json" in (err := _err_line(capsys)) and "--force" in err and old.read_text() == "mine"
+    assert {p: p.with_suffix(".json").read_text() for p in (rec, val)} == sides  # untouched

@@ -27,7 +27,7 @@ def add_parser(sub) -> None:
         "--model-out",
         help="where to write the augmented model (default: beside the recording, or into --report)",
     )
-    g.add_argument("--force", action="store_true", help="replace an existing augmented model file")
+    g.add_argument("--force", action="store_true", help="replace an existing augmented model or --json file")
     g.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     g.add_argument(
         "--warmup",
@@ -58,12 +58,12 @@ def main(a) -> int:
         out_model = src.with_name(src.stem + "_augmented.toml")
     inputs = {"the recording": a.recording, "--model": a.model, "--validate": a.validate}
     json_file = a.json if a.json not in (None, "-") else None
-    # the augmented model is kept unless --force; the --json file is rewritten, never over an input;
+    # the augmented model and the --json file are kept unless --force, never written over an input;
     # the --report folder is created (its parent must exist), the augmented model may go into it
     check_outputs(
         {"--report": a.report, "the augmented model": out_model}, inputs, force=a.force, folders=("--report",)
     )
-    check_outputs({"--json": json_file}, {**inputs, "the augmented model": out_model}, force=True)
+    check_outputs({"--json": json_file}, {**inputs, "the augmented model": out_model}, force=a.force)
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
     doc = res.to_json()
     try:
