@@ -5,9 +5,11 @@
   ``force``), an existing file (unless ``force``), a folder where a file is meant (or the
   reverse), a folder that does not exist (a file's, or an output folder's parent: an output folder
   itself is created, nothing above it), or a place that cannot be written; one ``BadInput`` line
-  naming the option. An output folder that exists already is written into only when it is empty
-  or one piezo-hil wrote (its ``.piezo-hil`` marker, ``claim_folder``), unless ``force``: a demo
-  pointed at a folder of the user's own files never overwrites them.
+  naming the option. An output folder that exists already is written into only when it is empty,
+  unless ``force``; a scratch folder (``scratch``: ``hil demo --out``, rewritten each run) also
+  when piezo-hil made it (its ``.piezo-hil`` marker, ``claim_folder``). A report or a tuning
+  folder the user may have edited is never rewritten without ``--force``, and a folder of the
+  user's own files never gets the marker, so one ``--force`` does not open it for good.
 - ``atomic_write_text``/``atomic_path``: write beside the target and rename over it, so a crash
   leaves the old file or the new one, never half of either.
 
@@ -53,15 +55,17 @@ def _writable_folder(folder: Path, what: str) -> None:
         raise BadInput(f"{what}: cannot write in {probe} (permission denied or read-only)")
 
 
-MARKER = ".piezo-hil"  # in every output folder a command made: a later run may write into it
+MARKER = ".piezo-hil"  # in every output folder a command made or found empty
 
 
 def claim_folder(path: str | Path) -> Path:
     """Create the output folder ``path`` (its parent exists, checked by ``check_outputs``) and
-    mark it as piezo-hil's, so the next run may rewrite it."""
+    mark it as piezo-hil's when it was made here or found empty; a folder already holding files
+    (the user's, entered with ``--force``) is left unmarked."""
     p = Path(path)
     p.mkdir(exist_ok=True)
-    (p / MARKER).touch()
+    if not any(p.iterdir()):
+        (p / MARKER).touch()
     return p
 
 
@@ -71,13 +75,15 @@ def check_outputs(
     *,
     force: bool = False,
     folders: tuple[str, ...] = (),
+    scratch: tuple[str, ...] = (),
 ) -> None:
     """Refuse outputs that would destroy an input, each other, or an existing file.
 
     ``outputs`` and ``inputs`` map a name for the message (``"--record"``, ``"the input"``) to a
     path (``None``: not given). Names in ``folders`` are output folders: the command creates the
     folder (its parent must exist) and its content is the command's business; the others are files,
-    whose folder must exist, or be one of the output folders (given before them).
+    whose folder must exist, or be one of the output folders (given before them). An existing
+    non-empty output folder needs ``force``; one named in ``scratch`` not when it is marked.
     """
     from hil.recording import sidecar_path
 
@@ -100,10 +106,12 @@ def check_outputs(
             if p.exists() and not p.is_dir():
                 raise BadInput(f"{name} {p} is a file; give a folder")
             _writable_folder(p if p.exists() else p.parent, f"{name} {p}")
-            if p.is_dir() and not force and not (p / MARKER).exists() and any(p.iterdir()):
+            marked = name in scratch and (p / MARKER).exists()
+            if p.is_dir() and not force and not marked and any(p.iterdir()):
+                kind = "holds files piezo-hil did not write" if name in scratch else "exists and is not empty"
                 raise BadInput(
-                    f"{name} {p} holds files piezo-hil did not write; give another folder, or --force "
-                    "to write into it (files of the same names are overwritten)"
+                    f"{name} {p} {kind}; give another folder, or --force to write into it (files "
+                    "of the same names are overwritten)"
                 )
             made.append(p)
             continue

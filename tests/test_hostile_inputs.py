@@ -133,26 +133,45 @@ def test_an_output_folder_is_created_but_not_its_parents(recording, tmp_path):
 
 
 def test_an_output_folder_of_the_users_own_files_is_refused_unless_forced(recording, tmp_path, capsys):
-    """The demo, a tuning and a diagnosis report write into an existing folder only when it is
-    empty or one piezo-hil made (its marker), so the user's own files are never overwritten."""
+    """A tuning and a diagnosis report write into an existing folder only when it is empty (or
+    --force); the demo also into its own marked scratch folder. A folder entered with --force is
+    never marked, so the user's edits are not overwritten by the next run without --force."""
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "summary.md").write_text("my notes")
     args = ["diagnose", str(recording), "--model", str(DEFAULT_MODEL), "--report", str(mine)]
     assert main(args) == 2
     err = _err_line(capsys)
-    assert "--report" in err and "did not write" in err and "--force" in err
+    assert "--report" in err and "not empty" in err and "--force" in err
     assert (mine / "summary.md").read_text() == "my notes"  # untouched
     assert main(["demo", "--out", str(mine)]) == 2 and "--out" in _err_line(capsys)
     assert main(["tune", "hysteresis", "--out", str(mine)]) == 2 and "--out" in _err_line(capsys)
     assert (mine / "summary.md").read_text() == "my notes"
-    # a folder piezo-hil made may be rewritten: the same report twice; an empty one is fine too
+    # a report piezo-hil made is marked, but is not rewritten without --force (the user may have
+    # edited it), even with --model-out elsewhere; an empty folder is fine
     ours = tmp_path / "report"
     assert main([*args[:-1], str(ours)]) == 0 and (ours / ".piezo-hil").exists()
-    assert main([*args[:-1], str(ours), "--force"]) == 0  # --force: the augmented model rewritten
+    (ours / "summary.md").write_text("edited")
+    elsewhere = ["--model-out", str(tmp_path / "elsewhere.toml")]
+    assert main([*args[:-1], str(ours), *elsewhere]) == 2 and "--report" in _err_line(capsys)
+    assert (ours / "summary.md").read_text() == "edited"
+    assert main(["tune", "hysteresis", "--out", str(ours)]) == 2 and "--out" in _err_line(capsys)
+    assert main([*args[:-1], str(ours), "--force"]) == 0 and (ours / "summary.md").read_text() != "edited"
     (tmp_path / "empty").mkdir()
-    assert main([*args[:-1], str(tmp_path / "empty")]) == 0
+    assert main([*args[:-1], str(tmp_path / "empty")]) == 0 and (tmp_path / "empty" / ".piezo-hil").exists()
     assert main([*args, "--force"]) == 0 and (mine / "summary.md").read_text() != "my notes"
+    assert not (mine / ".piezo-hil").exists()  # one --force does not open it for good
+    assert main(args) == 2 and "--report" in _err_line(capsys)
+
+
+def test_the_demo_rewrites_only_its_own_scratch_folder(tmp_path):
+    from hil.files import check_outputs, claim_folder
+
+    demo = claim_folder(tmp_path / "demo")
+    (demo / "fig.png").write_bytes(PNG)
+    check_outputs({"--out": demo}, folders=("--out",), scratch=("--out",))  # a scratch folder: fine
+    with pytest.raises(BadInput, match="not empty"):
+        check_outputs({"--out": demo}, folders=("--out",))  # tune --out, diagnose --report
 
 
 # --------------------------------------------------------------------------- 4. binary files

@@ -51,9 +51,12 @@ def add_parser(sub) -> None:
     t.add_argument(
         "--out",
         default="tuning",
-        help="folder for recordings, tuned model and plot (created; its parent must exist)",
+        help="folder for recordings, tuned model and plot (created; its parent must exist; an existing "
+        "one only when empty)",
     )
-    t.add_argument("--force", action="store_true", help="reuse an --out folder that holds a tuning")
+    t.add_argument(
+        "--force", action="store_true", help="write into an existing --out folder that is not empty"
+    )
     t.add_argument(
         "--log",
         nargs="?",
@@ -68,7 +71,6 @@ def add_parser(sub) -> None:
 
 
 def main(a) -> int:
-    from pathlib import Path
 
     from hil.files import check_outputs
     from hil.tuning import Runner, tune_hysteresis, tune_spring
@@ -92,8 +94,6 @@ def main(a) -> int:
     check_outputs(
         {"--out": a.out}, {"--model": a.model, "--sim-model": a.sim_model}, folders=("--out",), force=a.force
     )
-    if (Path(a.out) / "tuning.json").exists() and not a.force:
-        raise V.BadInput(f"--out {a.out} holds a tuning already; give --force to overwrite it")
     from hil.clocks import check_rt_priority
 
     check_rt_priority(a.rt_priority)  # None: nothing asked
