@@ -389,3 +389,13 @@ def test_no_output_overwrites_an_input_or_its_sidecar_and_diagnose_json_needs_fo
     assert main([*diag[:4], "--json", str(old)]) == 2
     assert "--json" in (err := _err_line(capsys)) and "--force" in err and old.read_text() == "mine"
     assert {p: p.with_suffix(".json").read_text() for p in (rec, val)} == sides  # untouched
+
+
+def test_the_held_out_recording_must_be_another_recording(recording, tmp_path, capsys):
+    rec = _copy(recording, tmp_path / "rec.csv")
+    (tmp_path / "link.csv").symlink_to(rec)
+    _copy(recording, tmp_path / "copy.csv")
+    for val in (rec, tmp_path / "." / "rec.csv", tmp_path / "link.csv", tmp_path / "copy.csv"):
+        assert main(["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]) == 2
+        err = _err_line(capsys)
+        assert f"--validate {val}" in err and "another recording" in err, err

@@ -40,12 +40,35 @@ def add_parser(sub) -> None:
     g.set_defaults(fn=main)
 
 
+def _same_recording(a: str, b: str) -> bool:
+    """The same file (path, link) or a byte-for-byte copy of it."""
+    from hil.files import same
+
+    pa, pb = Path(a), Path(b)
+    if same(pa, pb):
+        return True
+    try:
+        return (
+            pa.is_file()
+            and pb.is_file()
+            and pa.stat().st_size == pb.stat().st_size
+            and (pa.read_bytes() == pb.read_bytes())
+        )
+    except OSError:
+        return False
+
+
 def main(a) -> int:
     from hil.diagnose import diagnose
     from hil.files import check_outputs, claim_folder
 
     if not math.isfinite(a.warmup) or a.warmup < 0:
         raise BadInput(f"--warmup must be a finite number of seconds >= 0, got {a.warmup}")
+    if a.validate and _same_recording(a.recording, a.validate):
+        raise BadInput(
+            f"--validate {a.validate} is the recording {a.recording}: a held-out recording must be "
+            "another recording (or leave --validate out: the final block is held out)"
+        )
     model = load_model(a.model)
     rec = trim(read_recording(a.recording, a.format, model), a)
     val = read_recording(a.validate, a.format, model) if a.validate else None
