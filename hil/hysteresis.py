@@ -65,16 +65,16 @@ def check_inverse_model(r: FloatArray, w: FloatArray) -> None:
     """
     if r[0] != 0.0:
         raise ValueError(
-            f"Assumption 5 broken: the lowest threshold r_1 must be 0, got {r[0]!r}; "
+            f"Assumption 5 broken: the lowest threshold r_1 must be 0, got {float(r[0]):g}; "
             "without it the model has a dead zone and no unique inverse"
         )
     if not w[0] > 0:
-        raise ValueError(f"the first weight w_1 must be positive for a unique inverse, got {w[0]!r}")
+        raise ValueError(f"the first weight w_1 must be positive for a unique inverse, got {float(w[0]):g}")
     partial = np.cumsum(w)
     if np.any(partial <= 0):
         k = int(np.argmax(partial <= 0)) + 1
         raise ValueError(
-            f"the branch slope w_1 + ... + w_{k} = {partial[k - 1]!r} is not positive: "
+            f"the branch slope w_1 + ... + w_{k} = {float(partial[k - 1]):g} is not positive: "
             "the model is not invertible"
         )
 

@@ -399,3 +399,27 @@ def test_the_held_out_recording_must_be_another_recording(recording, tmp_path, c
         assert main(["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]) == 2
         err = _err_line(capsys)
         assert f"--validate {val}" in err and "another recording" in err, err
+
+
+@pytest.mark.parametrize(
+    "old, new, says",
+    [
+        ("thresholds = [0.0,", "thresholds = [0.1,", "r_1 must be 0, got 0.1;"),
+        ("weights = [3.0e-8, 1.2e-8,", "weights = [3.0e-8, -4.2e-8,", "w_1 + ... + w_2 = -1.2e-08 is not"),
+    ],
+)
+def test_diagnose_and_identify_refuse_the_models_hil_run_refuses(recording, tmp_path, capsys, old, new, says):
+    text = DEFAULT_MODEL.read_text()
+    assert old in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(old, new))
+    for argv in (
+        ["run", "--model", str(bad), "--duration", "0.05", "--record", str(tmp_path / "o.csv")],
+        ["diagnose", str(recording), "--model", str(bad), "--model-out", str(tmp_path / "aug.toml")],
+        ["identify", str(recording), "--model", str(bad)],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1] if argv[0] == "run" else _err_line(capsys)
+        assert says in err and "np." not in err, err
+        assert argv[0] == "run" or f"--model {bad}" in err
+    assert not (tmp_path / "aug.toml").exists()

@@ -100,6 +100,23 @@ def floats(text: str | None) -> list[float] | None:
         raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def invertible_model(path: str | None, option: str = "--model"):
+    """The model file ``path`` (``None``: the default), refused as ``hil run`` refuses it when
+    Theorem 6 cannot invert it (``check_inverse_model``: Assumption 5, positive branch slopes)."""
+    import numpy as np
+
+    from hil.errors import BadInput
+    from hil.hysteresis import check_inverse_model
+    from hil.model import load_model
+
+    model = load_model(path) if path else load_model()
+    try:
+        check_inverse_model(np.asarray(model.thresholds, float), np.asarray(model.weights, float))
+    except ValueError as exc:
+        raise BadInput(f"{option} {path or 'the default model'}: {exc}") from None
+    return model
+
+
 def read_recording(path, fmt: str | None, model=None):
     """A recording of any format (``hil.recording.choose_format``). A CAN log holds encoder counts:
     without ``model`` the default model's resolution scales them, and a note says so."""

@@ -6,9 +6,8 @@ import json
 import math
 from pathlib import Path
 
-from hil.cli.common import read_recording, trim, window_args
+from hil.cli.common import invertible_model, read_recording, trim, window_args
 from hil.errors import BadInput
-from hil.model import load_model
 
 
 def add_parser(sub) -> None:
@@ -69,7 +68,7 @@ def main(a) -> int:
             f"--validate {a.validate} is the recording {a.recording}: a held-out recording must be "
             "another recording (or leave --validate out: the final block is held out)"
         )
-    model = load_model(a.model)
+    model = invertible_model(a.model)  # as hil run refuses it
     rec = trim(read_recording(a.recording, a.format, model), a)
     val = read_recording(a.validate, a.format, model) if a.validate else None
     src = Path(a.recording)

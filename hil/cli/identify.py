@@ -8,9 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.cli.common import floats, read_recording, trim, window_args
+from hil.cli.common import floats, invertible_model, read_recording, trim, window_args
 from hil.errors import BadInput
-from hil.model import load_model
 
 
 def add_parser(sub) -> None:
@@ -63,7 +62,7 @@ def main(a) -> int:
     thresholds = floats(a.thresholds)
     if thresholds is not None and not thresholds:
         raise BadInput("--thresholds: give at least one threshold")
-    base = load_model(a.model) if a.model else None
+    base = invertible_model(a.model) if a.model else None  # as hil run refuses it
     rec = trim(read_recording(a.recording, a.format, base), a)
     lo, hi = amplifier_range(a, base, rec.u)
     if thresholds is not None and max(thresholds) >= hi:
