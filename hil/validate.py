@@ -23,6 +23,7 @@ MAX_RATE_HZ = 20_000.0  # loop or node rate, any clock: 50 us a tick is the leas
 MAX_TICKS = 10_000_000  # one run: about 0.7 GB of per-tick statistics; 2.8 h at 1 kHz
 MAX_SECONDS = 24 * 3600.0  # a simulated node or a demo run
 MAX_BITRATE = 1_000_000  # classic CAN
+MAX_OPERATORS = 64  # play operators in one model: the paper uses 4-10; the fit's cost grows as N^2
 
 
 def one_line(text: object, limit: int = 300) -> str:
@@ -83,6 +84,13 @@ rate = _argtype("rate", lo=0.0, lo_open=True, hi=MAX_RATE_HZ)
 watchdog = _argtype("watchdog", lo=1e-3, hi=10.0)  # s: 1 ms to 10 s
 seconds = _argtype("seconds", lo=0.0, lo_open=True, hi=MAX_SECONDS)
 bitrate = _argtype("bitrate", lo=1, hi=MAX_BITRATE, integer=True)
+operators = _argtype("operators", lo=1, hi=MAX_OPERATORS, integer=True)  # --n
+
+
+def check_operators(thresholds: list[float] | None, what: str = "--thresholds") -> None:
+    """At most ``MAX_OPERATORS`` thresholds in an explicit list, as ``--n`` allows."""
+    if thresholds is not None and len(thresholds) > MAX_OPERATORS:
+        raise BadInput(f"{what}: {len(thresholds)} thresholds; at most {MAX_OPERATORS} operators")
 
 
 def positive_list(text: str) -> list[float]:

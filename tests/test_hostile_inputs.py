@@ -423,3 +423,18 @@ def test_diagnose_and_identify_refuse_the_models_hil_run_refuses(recording, tmp_
         assert says in err and "np." not in err, err
         assert argv[0] == "run" or f"--model {bad}" in err
     assert not (tmp_path / "aug.toml").exists()
+
+
+def test_the_number_of_operators_is_bounded(recording, capsys):
+    """``hil identify --n 100000`` ran unbounded; --n and a --thresholds list stop at 64."""
+    from hil.validate import MAX_OPERATORS
+
+    many = ",".join(str(i) for i in range(MAX_OPERATORS + 1))
+    for argv, says in [
+        (["identify", str(recording), "--n", "100000"], "--n: must be <= 64"),
+        (["identify", str(recording), "--thresholds", many], "--thresholds: 65 thresholds; at most 64"),
+        (["tune", "hysteresis", "--n", "65"], "--n: must be <= 64"),
+        (["tune", "hysteresis", "--thresholds", many], "--thresholds: 65 thresholds; at most 64"),
+    ]:
+        assert main(argv) == 2
+        assert says in _err_line(capsys)

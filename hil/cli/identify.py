@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil import validate as V
 from hil.cli.common import floats, invertible_model, read_recording, trim, window_args
 from hil.errors import BadInput
 
@@ -15,7 +16,12 @@ from hil.errors import BadInput
 def add_parser(sub) -> None:
     i = sub.add_parser("identify", help="classical PI identification (non-negative least squares)")
     i.add_argument("recording", help="recording CSV, CAN log, or a data set of ../shared/data/real")
-    i.add_argument("--n", type=int, default=4, help="number of operators, thresholds equidistant (default 4)")
+    i.add_argument(
+        "--n",
+        type=V.operators,
+        default=4,
+        help=f"number of operators, 1 to {V.MAX_OPERATORS}, thresholds equidistant (default 4)",
+    )
     i.add_argument("--thresholds", help="comma-separated thresholds [V], the first 0 (instead of --n)")
     i.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     i.add_argument("--train-fraction", type=float, default=0.7, help="the rest is held out")
@@ -62,6 +68,7 @@ def main(a) -> int:
     thresholds = floats(a.thresholds)
     if thresholds is not None and not thresholds:
         raise BadInput("--thresholds: give at least one threshold")
+    V.check_operators(thresholds)
     base = invertible_model(a.model) if a.model else None  # as hil run refuses it
     rec = trim(read_recording(a.recording, a.format, base), a)
     lo, hi = amplifier_range(a, base, rec.u)

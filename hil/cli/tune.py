@@ -21,7 +21,9 @@ def add_parser(sub) -> None:
     t.add_argument("--model", help="host model file: controller, amplifier, encoder and the start guess")
     t.add_argument("--sim-model", help="the simulated actuator on the virtual bus (default: default model)")
     t.add_argument(
-        "--n", type=V.positive_int, help="number of play operators (thresholds equidistant over [0, v_max))"
+        "--n",
+        type=V.operators,
+        help=f"number of play operators, 1 to {V.MAX_OPERATORS} (thresholds equidistant over [0, v_max))",
     )
     t.add_argument(
         "--thresholds", type=V.nonnegative_list, help="comma-separated thresholds [V] (first must be 0)"
@@ -76,6 +78,7 @@ def main(a) -> int:
     from hil.tuning import Runner, tune_hysteresis, tune_spring
     from hil.tuning_runner import DEMAG_PERIOD
 
+    V.check_operators(a.thresholds)
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     if a.log:
