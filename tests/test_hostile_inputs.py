@@ -438,3 +438,13 @@ def test_the_number_of_operators_is_bounded(recording, capsys):
     ]:
         assert main(argv) == 2
         assert says in _err_line(capsys)
+
+
+@pytest.mark.parametrize("command", ["identify", "convert", "plot", "diagnose"])
+def test_a_window_that_ends_before_it_starts_says_so(recording, tmp_path, capsys, command):
+    extra = {"convert": [str(tmp_path / "o.mat")], "diagnose": ["--model", str(DEFAULT_MODEL)]}
+    argv = [command, str(recording), *extra.get(command, []), "--t-start", "0.8", "--t-end", "0.2"]
+    if command == "plot":
+        argv += ["--out", str(tmp_path / "o.png")]
+    assert main(argv) == 2
+    assert "--t-start 0.8 s must be before --t-end 0.2 s" in _err_line(capsys)

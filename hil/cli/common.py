@@ -138,7 +138,14 @@ def read_recording(path, fmt: str | None, model=None):
 
 def trim(rec, a):
     """The ``--t-start``/``--t-end`` window of a recording."""
+    check_window(a)
     return rec.window(a.t_start, a.t_end)
+
+
+def check_window(a) -> None:
+    """``--t-start`` before ``--t-end``: an empty window is a mistake in the options, not the file."""
+    if a.t_start is not None and a.t_end is not None and not a.t_start < a.t_end:
+        raise V.BadInput(f"--t-start {a.t_start:g} s must be before --t-end {a.t_end:g} s")
 
 
 def window_args(p) -> None:
