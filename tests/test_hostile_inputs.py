@@ -448,3 +448,34 @@ def test_a_window_that_ends_before_it_starts_says_so(recording, tmp_path, capsys
         argv += ["--out", str(tmp_path / "o.png")]
     assert main(argv) == 2
     assert "--t-start 0.8 s must be before --t-end 0.2 s" in _err_line(capsys)
+
+
+def test_a_bad_data_set_is_named_with_its_line_in_our_words(tmp_path, capsys):
+    """numpy's words ("use `usecols`...", "Some errors were detected !") leaked from the readers."""
+    row = "\t".join(f"{0.1 * j:.6f}" for j in range(7))
+    dbo = tmp_path / "d.dat"
+    dbo.write_text("\n".join([row] * 30) + "\n" + row[:12] + "\n")  # cut short mid-row
+    bad = tmp_path / "bad.dat"
+    bad.write_text(f"{row}\n{row.replace('0.200000', '0.2x')}\n{row}\n")
+    sh = tmp_path / "s.csv"
+    sh.write_text("".join(f",{k * 2e-4:.6f},{k * 0.01:.4f},{k * 0.02:.4f}\n" for k in range(30)))
+    for argv, says in [
+        (
+            ["identify", str(dbo)],
+            f"{dbo}: not a dbo file (line 31, the last, has 2 columns, the first row 7: ",
+        ),
+        (["identify", str(bad)], f"{bad}: not a dbo file (line 2: '0.2x' is not a number)"),
+        (
+            ["identify", str(dbo), "--format", "smarthysteresis"],
+            "not a smarthysteresis file (line 1 has 1 column;",
+        ),
+        (
+            ["convert", str(sh), str(tmp_path / "o.mat"), "--format", "dbo"],
+            "not a dbo file (line 1 has 1 column;",
+        ),
+    ]:
+        assert main(argv) == 2
+        err = _err_line(capsys)
+        assert says in err and "usecols" not in err and "errors were detected" not in err, err
+    assert main(["convert", str(sh), str(tmp_path / "o.csv")]) == 0  # a whole file still reads
+    assert load_recording(tmp_path / "o.csv").t.size == 30
