@@ -87,6 +87,13 @@ bitrate = _argtype("bitrate", lo=1, hi=MAX_BITRATE, integer=True)
 operators = _argtype("operators", lo=1, hi=MAX_OPERATORS, integer=True)  # --n
 
 
+def path(text: str) -> str:
+    """A file or folder name (an output's): not empty (``--out ""`` once wrote nothing, exit 0)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path; give a file or folder name")
+    return text
+
+
 def check_operators(thresholds: list[float] | None, what: str = "--thresholds") -> None:
     """At most ``MAX_OPERATORS`` thresholds in an explicit list, as ``--n`` allows."""
     if thresholds is not None and len(thresholds) > MAX_OPERATORS:

@@ -479,3 +479,27 @@ def test_a_bad_data_set_is_named_with_its_line_in_our_words(tmp_path, capsys):
         assert says in err and "usecols" not in err and "errors were detected" not in err, err
     assert main(["convert", str(sh), str(tmp_path / "o.csv")]) == 0  # a whole file still reads
     assert load_recording(tmp_path / "o.csv").t.size == 30
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["identify", "{rec}", "--out", ""],
+        ["plot", "{rec}", "--out", ""],
+        ["convert", "{rec}", ""],
+        ["diagnose", "{rec}", "--model", "{model}", "--json", ""],
+        ["diagnose", "{rec}", "--model", "{model}", "--model-out", ""],
+        ["diagnose", "{rec}", "--model", "{model}", "--report", ""],
+        ["run", "--duration", "0.05", "--record", ""],
+        ["run", "--duration", "0.05", "--record", "{tmp}/o.csv", "--log", ""],
+        ["sim", "--duration", "0.05", "--log", ""],
+        ["tune", "spring", "--out", ""],
+        ["demo", "--out", ""],
+    ],
+)
+def test_an_empty_output_path_is_refused(recording, tmp_path, capsys, argv):
+    """``hil identify r.csv --out ""`` wrote nothing and exited 0."""
+    argv = [x.format(rec=recording, model=DEFAULT_MODEL, tmp=tmp_path) for x in argv]
+    assert main(argv) == 2
+    err = _err_line(capsys)
+    assert f"argument {argv[argv.index('') - 1]}: an empty path" in err or "argument output" in err, err

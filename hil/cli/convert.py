@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil import validate as V
 from hil.cli.common import read_recording, trim, window_args
 from hil.model import load_model
 
@@ -17,7 +18,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="convert a recording, CAN log or real data set to CSV, MATLAB (.mat) or MDF (.mf4)",
     )
     c.add_argument("input")
-    c.add_argument("output", help="OUT.csv, OUT.mat or OUT.mf4 (MDF needs the extra piezo-hil[mf4])")
+    c.add_argument(
+        "output", type=V.path, help="OUT.csv, OUT.mat or OUT.mf4 (MDF needs the extra piezo-hil[mf4])"
+    )
     c.add_argument("--format", help="csv, can_log, dbo or smarthysteresis (default: by suffix and content)")
     c.add_argument("--model", help="model file whose encoder resolution scales a CAN log's counts")
     c.add_argument("--force", action="store_true", help="overwrite an existing output")

@@ -11,6 +11,7 @@ def add_parser(sub) -> None:
     d = sub.add_parser("demo", help="the whole story on the simulator, no hardware needed")
     d.add_argument(
         "--out",
+        type=V.path,
         default="hil-demo-output",
         help="folder for the plots and recordings (created; its parent must exist; an existing one "
         "only when empty or a previous demo's)",

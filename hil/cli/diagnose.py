@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+from hil import validate as V
 from hil.cli.common import invertible_model, read_recording, trim, window_args
 from hil.errors import BadInput
 
@@ -16,14 +17,20 @@ def add_parser(sub) -> None:
     g.add_argument("--model", required=True, help="the nominal model file")
     g.add_argument("--validate", help="a second recording to report on (default: the final block)")
     g.add_argument(
-        "--json", nargs="?", const="-", help="write the result as JSON to this file ('-' or no value: stdout)"
+        "--json",
+        nargs="?",
+        const="-",
+        type=V.path,
+        help="write the result as JSON to this file ('-' or no value: stdout)",
     )
     g.add_argument(
         "--report",
+        type=V.path,
         help="folder for plots, a Markdown summary and the augmented model (created; its parent must exist)",
     )
     g.add_argument(
         "--model-out",
+        type=V.path,
         help="where to write the augmented model (default: beside the recording, or into --report)",
     )
     g.add_argument("--force", action="store_true", help="replace an existing augmented model or --json file")

@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
     )
     i.add_argument("--v-min", type=float, help="the amplifier's lowest output [V] (overrides --model)")
     i.add_argument("--v-max", type=float, help="the amplifier's highest output [V] (overrides --model)")
-    i.add_argument("--out", help="write the identified model file")
+    i.add_argument("--out", type=V.path, help="write the identified model file")
     i.add_argument("--force", action="store_true", help="replace an existing --out file")
     i.add_argument("--json", action="store_true")
     window_args(i)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil import validate as V
 from hil.cli.common import read_recording, trim, window_args
 
 
@@ -12,7 +13,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
     p = sub.add_parser("plot", help="plot recordings: u, y, y_ref and error over time, the loop, histogram")
     p.add_argument("recordings", nargs="+", metavar="RECORDING", help="CSV recording, CAN log or data set")
-    p.add_argument("--out", help="image file (default: the first recording's name with .png)")
+    p.add_argument("--out", type=V.path, help="image file (default: the first recording's name with .png)")
     p.add_argument("--format", help="real data set format: smarthysteresis or dbo (default: guessed)")
     p.add_argument("--force", action="store_true", help="overwrite an existing image")
     window_args(p)

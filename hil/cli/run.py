@@ -23,9 +23,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument(
-        "--record", default="run.csv", help="recording (CSV, with a JSON sidecar; default run.csv)"
+        "--record",
+        type=V.path,
+        default="run.csv",
+        help="recording (CSV, with a JSON sidecar; default run.csv)",
     )
-    r.add_argument("--log", help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)")
+    r.add_argument(
+        "--log", type=V.path, help="raw CAN log, any python-can format (.blf, .asc, .log, .trc, .csv, .mf4)"
+    )
     r.add_argument("--force", action="store_true", help="overwrite an existing recording or log")
     r.add_argument("--sim-model", help="simulated actuator on the virtual bus (default: --model)")
     r.add_argument(

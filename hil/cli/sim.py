@@ -29,7 +29,9 @@ def add_parser(sub) -> None:
         "latches WATCHDOG (default 0.05, the contract's; a longer one only to emulate another node)",
     )
     s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
-    s.add_argument("--log", help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)")
+    s.add_argument(
+        "--log", type=V.path, help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)"
+    )
     s.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     rt_args(s)
     bus_args(s)

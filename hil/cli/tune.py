@@ -52,6 +52,7 @@ def add_parser(sub) -> None:
     )
     t.add_argument(
         "--out",
+        type=V.path,
         default="tuning",
         help="folder for recordings, tuned model and plot (created; its parent must exist; an existing "
         "one only when empty)",
