@@ -503,3 +503,16 @@ def test_an_empty_output_path_is_refused(recording, tmp_path, capsys, argv):
     assert main(argv) == 2
     err = _err_line(capsys)
     assert f"argument {argv[argv.index('') - 1]}: an empty path" in err or "argument output" in err, err
+
+
+def test_two_diagnose_outputs_on_one_file_are_named_as_outputs(recording, tmp_path, capsys):
+    """``--json X --model-out X`` said "refusing to overwrite an input": X is another output."""
+    x = tmp_path / "x.toml"
+    diag = ["diagnose", str(recording), "--model", str(DEFAULT_MODEL)]
+    assert main([*diag, "--json", str(x), "--model-out", str(x)]) == 2
+    err = _err_line(capsys)
+    assert f"--json {x} is also --model-out: two outputs cannot share a file" in err and "input" not in err
+    rep = tmp_path / "rep"
+    assert main([*diag, "--report", str(rep), "--json", str(rep / "augmented_model.toml")]) == 2
+    assert "is also the augmented model: two outputs" in _err_line(capsys)
+    assert not x.exists() and not rep.exists()

@@ -89,10 +89,13 @@ def main(a) -> int:
     json_file = a.json if a.json not in (None, "-") else None
     # the augmented model and the --json file are kept unless --force, never written over an input;
     # the --report folder is created (its parent must exist), the augmented model may go into it
+    model_name = "--model-out" if a.model_out else "the augmented model"
     check_outputs(
-        {"--report": a.report, "the augmented model": out_model}, inputs, force=a.force, folders=("--report",)
+        {"--report": a.report, model_name: out_model, "--json": json_file},
+        inputs,
+        force=a.force,
+        folders=("--report",),
     )
-    check_outputs({"--json": json_file}, {**inputs, "the augmented model": out_model}, force=a.force)
     res = diagnose(rec, model, val, lag=a.lag, warmup=a.warmup)
     doc = res.to_json()
     try:
