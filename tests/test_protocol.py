@@ -205,3 +205,20 @@ def test_readme_states_the_dbc_attributes():
     text = (P.REPO_DBC.parent / "README.md").read_text()
     db = P.load_database()
     assert f"**{P.layout_id(db)}**" in text and f"protocol version {P.protocol_version(db)}" in text
+
+
+def test_dbc_readme_names_each_value_as_the_dbc_does():
+    """``FaultCode BAD_CRC (3)`` stood in the text while the DBC says BAD_CRC = 4: every
+    ``NAME (N)`` of a signal's value in dbc/README.md is the DBC's (the DBC is the one truth)."""
+    import re
+
+    db = P.load_database()
+    values: dict[str, set[int]] = {}
+    for msg in db.messages:
+        for sig in msg.signals:
+            for n, name in (sig.choices or {}).items():
+                values.setdefault(str(name), set()).add(int(n))
+    said = re.findall(r"\b([A-Z][A-Z_]+) \((\d+)\)", (P.REPO_DBC.parent / "README.md").read_text())
+    said = [(name, int(n)) for name, n in said if name in values]
+    assert ("BAD_CRC", 4) in said
+    assert [(name, n) for name, n in said if n not in values[name]] == []
