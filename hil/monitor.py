@@ -80,6 +80,11 @@ class Monitor:
                 for s in m.signals
                 if s.minimum is not None and s.maximum is not None and s.name not in ("CRC", "Counter")
             }
+        # decimals of each scaled signal's resolution: 202 * 0.1 s is shown 20.2, not 20.200000000000003
+        self._decimals = {
+            m.name: {sg.name: d for sg in m.signals if not sg.is_float and (d := _decimals(sg)) > 0}
+            for m in self.codec.db.messages
+        }
         self._id = {name: self.codec.message(name).frame_id for name in self.codec.messages}
         hb = self.codec.messages.get("Heartbeat")
         senders = set(hb.senders) if hb is not None else set()
@@ -173,9 +178,13 @@ class Monitor:
     # ------------------------------------------------------------------ views
 
     def _signals(self, name: str) -> dict[str, float]:
+        """The last accepted values of message ``name``, each rounded to its signal's resolution."""
         fid = self._id.get(name)
         s = self.streams.get(fid) if fid is not None else None
-        return s.signals if s is not None else {}
+        if s is None:
+            return {}
+        nd = self._decimals.get(s.name, {})
+        return {k: round(v, nd[k]) if k in nd else v for k, v in s.signals.items()}
 
     def _choice(self, message: str, signal: str, value: float | None) -> str | None:
         if value is None:
@@ -270,7 +279,7 @@ class Monitor:
                 "rms_error_m": math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else None,
                 "max_abs_error_m": max(abs(e) for e in errs) if errs else None,
             },
-            "signals": {s.name: dict(s.signals) for s in self.streams.values() if s.signals},
+            "signals": {s.name: self._signals(s.name) for s in self.streams.values() if s.signals},
         }
 
 
@@ -384,3 +393,12 @@ def watch(
                 monitor.feed(msg)
     except KeyboardInterrupt:
         return snap
+
+
+def _decimals(sig: Any) -> int:
+    """Decimal places of a signal's scale and offset (0.1 -> 1): a value shown with more is noise
+    of the float product ``raw * scale``."""
+    from decimal import Decimal
+
+    exps = [Decimal(repr(float(x))).normalize().as_tuple().exponent for x in (sig.scale, sig.offset)]
+    return max(0, *(-int(e) for e in exps if isinstance(e, int)))

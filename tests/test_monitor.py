@@ -238,3 +238,27 @@ def test_two_nodes_on_the_bus_are_warned_of(rig):
         for msg in drain(listener):
             one.feed(msg, wall=wall)
     assert one.snapshot(now=wall)["warnings"] == []
+
+
+def test_scaled_signals_are_shown_at_their_resolution():
+    """``uptime_s`` printed as 20.200000000000003 (202 * 0.1): each value is rounded to its
+    signal's resolution (the DBC's scale), in the snapshot, its JSON and the view."""
+    codec = P.Codec()
+    data = codec.encode(
+        "Heartbeat",
+        {
+            "ProtocolVersion": 2,
+            "LayoutId": codec.layout_id,
+            "MinCyclePeriod": 0.000999,
+            "Uptime": 20.2,
+            "Counter": 0,
+        },
+    )
+    assert codec.decode("Heartbeat", data)["Uptime"] != 20.2  # the float product: what was shown
+    mon = Monitor()
+    mon.feed(can.Message(timestamp=1.0, arbitration_id=codec.message("Heartbeat").frame_id, data=data))
+    snap = mon.snapshot()
+    assert snap["node"]["uptime_s"] == 20.2 and snap["signals"]["Heartbeat"]["Uptime"] == 20.2
+    assert snap["signals"]["Heartbeat"]["MinCyclePeriod"] == 0.000999
+    text = json.dumps(snap)
+    assert '"uptime_s": 20.2' in text and "20.2000" not in text
