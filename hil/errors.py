@@ -53,6 +53,11 @@ class StaleEncoder(LoopError):
     """No valid encoder frame for more than the allowed number of ticks."""
 
 
+class LoopStalled(LoopError):
+    """The loop itself did not run (its process stalled) for longer than the stale limit: the
+    actuator held its last command unwatched."""
+
+
 class AmplifierFault(LoopError):
     """The node reports an amplifier fault."""
 

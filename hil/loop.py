@@ -42,6 +42,7 @@ from hil.errors import (
     ErrorBound,
     Interrupted,
     LoopError,
+    LoopStalled,
     NodeDisabled,
     NodeNotFound,
     NodeTooSlow,
@@ -69,6 +70,7 @@ __all__ = [
     "FRAME_BITS_WORST",
     "LoopError",
     "StaleEncoder",
+    "LoopStalled",
     "AmplifierFault",
     "NonFiniteValue",
     "ProtocolMismatch",
@@ -86,6 +88,7 @@ __all__ = [
 ]
 
 
+STALL_S = 0.05  # s: a stall of the loop itself longer than this (or the stale limit) stops it
 HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
 SECOND_ANSWERS = 20  # commands answered twice within SECOND_WINDOW commands: a second node
 SECOND_WINDOW = 100
@@ -585,6 +588,9 @@ class HilLoop:
         q = self.codec.message("AmpCommand").get_signal_by_name("VoltageSetpoint").scale
         rec = self.recorder.write if self.recorder is not None else None
         stale_limit = self.stale_ticks
+        # the loop's own stall: the stale limit, but never below the contract's 50 ms watchdog (a
+        # shorter one the node rides through holding its output, as it does a lost frame)
+        stall_limit = max(stale_limit, math.ceil(STALL_S / dt))
         status_limit, heartbeat_limit = self._status_limit, self._heartbeat_limit
         t_start = np.zeros(n)
         t_done = np.zeros(n)
@@ -610,6 +616,7 @@ class HilLoop:
             gc.freeze()
             gc.disable()
             clock.start()
+            k_prev = -1
             while True:
                 k = clock.wait()
                 # a signal during the last wait stops the run too: never reported as completed
@@ -617,6 +624,14 @@ class HilLoop:
                     raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
                 if k >= n:
                     break
+                if k - k_prev > stall_limit + 1:  # ticks skipped: this process did not run
+                    raise LoopStalled(
+                        f"the loop did not run for {k - k_prev - 1} ticks "
+                        f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "
+                        f"limit of {stall_limit} ({stall_limit * dt * 1e3:g} ms): the actuator held its "
+                        "last command unwatched"
+                    )
+                k_prev = k
                 t0 = perf()
                 got = self._receive()
                 sent = self._sent

@@ -5,6 +5,7 @@ import os
 import re
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from hil.experiment import Experiment, run
 from hil.loop import (
     AmplifierFault,
     Interrupted,
+    LoopStalled,
     NodeNotFound,
     NonFiniteValue,
     ProtocolMismatch,
@@ -167,6 +169,39 @@ def test_nan_and_ctrl_c_stop_safely(tmp_path, what, exc):
     assert isinstance(res.error, exc)
     assert res.stats.ticks == 299
     _assert_safe(exp, res)
+
+
+class _Stall:
+    """Feedforward whose process stalls (a sleep, as SIGSTOP or a VM pause would) at one tick."""
+
+    def __init__(self, at, seconds):
+        self.k, self.at, self.seconds = 0, at, seconds
+
+    def step(self, y):
+        self.k += 1
+        if self.k == self.at:
+            time.sleep(self.seconds)
+        return 0.0
+
+    def describe(self):
+        return {"kind": "stall"}
+
+
+@pytest.mark.parametrize("seconds, stops", [(0.09, True), (0.02, False)])
+def test_a_stall_of_the_loop_longer_than_the_stale_limit_stops_it(tmp_path, seconds, stops):
+    """The tester's SIGSTOP of `hil run`: ticks skipped for longer than the stale limit, and at
+    least the contract's 50 ms watchdog, leave the actuator unwatched, so the run stops; a shorter
+    stall is counted as missed ticks."""
+    exp = _exp(tmp_path, 1.0, f"stall{seconds:g}", feedforward=_Stall(300, seconds), realtime=True)
+    res = run(exp, raise_errors=False)
+    if stops:
+        assert isinstance(res.error, LoopStalled), res.error
+        assert "did not run for" in str(res.error) and "limit of 50 (50 ms)" in str(res.error)
+        assert 299 <= res.stats.ticks <= 301
+        _assert_safe(exp, res)
+    else:
+        assert res.error is None or not isinstance(res.error, LoopStalled), res.error
+        assert res.stats.missed >= 15
 
 
 def test_sigterm_stops_safely(tmp_path):
