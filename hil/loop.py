@@ -38,6 +38,7 @@ from hil.bus import drain
 from hil.clocks import Clock, LockStepClock, RealTimeClock
 from hil.errors import (
     AmplifierFault,
+    BadInput,
     BusError,
     ErrorBound,
     Interrupted,
@@ -88,6 +89,7 @@ __all__ = [
 ]
 
 
+STALE_MAX_S = 1.0  # s: the longest stale limit accepted (beyond it the loop would run open)
 STALL_S = 0.05  # s: a stall of the loop itself longer than this (or the stale limit) stops it
 HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
 SECOND_ANSWERS = 20  # commands answered twice within SECOND_WINDOW commands: a second node
@@ -105,6 +107,11 @@ def default_stale_ticks(dt: float) -> int:
     process for several milliseconds, whatever the loop rate, and a piezo on its feedforward
     with the feedback held is safe for that long; 5 ticks at 2 kHz (2.5 ms) was not."""
     return max(5, math.ceil(STALE_TIME_S / dt - 1e-9))
+
+
+def max_stale_ticks(dt: float) -> int:
+    """The most ticks without a fresh measurement a run may be allowed: those in ``STALE_MAX_S``."""
+    return max(5, math.ceil(STALE_MAX_S / dt - 1e-9))
 
 
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
@@ -157,6 +164,12 @@ class HilLoop:
         self.recorder = recorder
         self.canlog = canlog
         self.stale_ticks = default_stale_ticks(clock.dt) if stale_ticks is None else int(stale_ticks)
+        most = max_stale_ticks(clock.dt)
+        if not 0 <= self.stale_ticks <= most:
+            raise BadInput(
+                f"--stale-ticks must be 0 to {most} (the ticks in {STALE_MAX_S:g} s at "
+                f"{1 / clock.dt:g} Hz), got {stale_ticks}: longer without a measurement is an open loop"
+            )
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)

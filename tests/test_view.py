@@ -119,6 +119,15 @@ def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
     assert main(lossy + ["--channel", "run-stale-b", "--stale-ticks", "0", "--force"]) == 1
     assert "no valid encoder frame for 1 ticks" in capsys.readouterr().err
     assert main(args + ["--demag", "-1"]) == 2
+    # no limit beyond a second of ticks: with the encoder lost the loop would run open (tester 3)
+    capsys.readouterr()
+    lost = ["run", "--duration", "2", "--fault", "signal_lost_at=0.5", "--channel", "run-stale-c"]
+    assert main([*lost, "--stale-ticks", "1000000000"]) == 2
+    err = capsys.readouterr().err
+    assert "--stale-ticks must be 0 to 1000" in err and "open loop" in err
+    assert main([*lost, "--stale-ticks", "1000", "--record", str(tmp_path / "c.csv")]) == 1
+    out = capsys.readouterr().out  # 1 s stale at most: stopped; its figures say over what
+    assert "over the fresh ticks" in out and "stale ticks" in out, out
 
 
 def test_the_library_logs_outside_the_hot_path(tmp_path, caplog):

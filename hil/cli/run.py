@@ -31,7 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument(
         "--fault",
         help="fault injection on the simulated node, e.g. drop=0.01,corrupt=0.001 "
-        "(a delay beyond 1.25 periods makes every answer stale)",
+        "(answers later than about a period after their command are stale)",
     )
     r.add_argument("--realtime", action="store_true", help="real-time clock also on the virtual bus")
     r.add_argument(
@@ -161,6 +161,8 @@ def main(a: argparse.Namespace) -> int:
         print(
             f"{stats['ticks']} ticks at {stats['rate_hz']:.1f} Hz, missed {stats['missed_pct']:.2f} %, "
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
+            # stale ticks measure nothing: their error is unknown, not small
+            + (" over the fresh ticks" if stats["stale_ticks"] else "")
             + _wrong(stats)
             + (f"; recording {res.record}" if res.record else "")
             + (f"; plot {plot}" if plot else "")
