@@ -34,11 +34,22 @@ class Identification:
     y_span: float  # [m], peak-to-peak of the measured position
 
     def to_model(self, amplifier, base=None, source: str = ""):
-        """A model file for these weights: ``amplifier``, and encoder and controller from ``base``
-        (a ``Model``) if given; the fit figures go to its ``[identification]`` notes."""
-        from hil.model import Model
+        """A model file for these weights: ``amplifier``, the encoder from ``base`` (a ``Model``)
+        if given, and its controller (else the default's) with the gains scaled to this actuator's
+        total weight; the fit figures go to its ``[identification]`` notes."""
+        from dataclasses import replace
 
-        kw = {"encoder": base.encoder, "controller": base.controller} if base is not None else {}
+        from hil.model import Controller, Model, load_model
+
+        ref = base if base is not None else load_model()
+        kw = {"encoder": ref.encoder} if base is not None else {}
+        # the feedback's gains scaled by the base's total weight over this one's: the same loop
+        # crossover (beta times the PI's largest slope, the sum of its weights) on this actuator;
+        # the base's gains on a stage 100 times stiffer per volt would make the loop unstable
+        w_ref, w_new = float(np.sum(ref.weights)), float(np.sum(self.weights))
+        c = ref.controller if base is not None else Controller()
+        g = w_ref / w_new if w_new > 0 and w_ref > 0 else 1.0
+        kw["controller"] = replace(c, beta=c.beta * g, kp=c.kp * g, ki=c.ki * g)
         notes = {
             "identification": {
                 "method": "nnls (Kuhnen)",
@@ -46,6 +57,7 @@ class Identification:
                 "offset": self.offset,
                 "fit_rms": self.fit_rms,
                 "heldout_rms": self.heldout_rms,
+                "feedback_gain_scale": g,
             }
         }
         return Model(self.thresholds, self.weights, amplifier=amplifier, notes=notes, source=source, **kw)

@@ -157,6 +157,23 @@ def test_library_refuses_the_same_bad_input():
         diagnose(rec, MODEL, candidates=("weights", "gremlins"))
 
 
+def test_a_model_identified_on_real_data_runs_stably(real_data, tmp_path, capsys):
+    """The DBO stage moves about 5 um/V, 100 times the default model's: the identified model's
+    feedback gains are scaled to it, so `hil run` on it is stable (tester 3: it stopped at once
+    with `Unstable`, the default's beta kept)."""
+    m = tmp_path / "dbo.toml"
+    src = real_data / "dbo_piezo_Model_Vi_Do.dat"
+    assert main(["identify", str(src), "--n", "8", "--v-min", "0", "--v-max", "3.6", "--out", str(m)]) == 0
+    model, default = load_model(m), load_model()
+    scale = sum(default.weights) / sum(model.weights)
+    assert model.controller.beta == pytest.approx(default.controller.beta * scale)
+    assert model.notes["identification"]["feedback_gain_scale"] == pytest.approx(scale)
+    capsys.readouterr()
+    args = ["run", "--model", str(m), "--duration", "0.5", "--record", str(tmp_path / "r.csv"), "--json"]
+    assert main(args) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
+
+
 def test_identify_writes_only_models_hil_run_accepts(tmp_path, capsys):
     from hil.hysteresis import InverseFeedforward
 
