@@ -604,6 +604,9 @@ class HilLoop:
         # the loop's own stall: the stale limit, but never below the contract's 50 ms watchdog (a
         # shorter one the node rides through holding its output, as it does a lost frame)
         stall_limit = max(stale_limit, math.ceil(STALL_S / dt))
+        # a node stepped in this thread (the in-process simulator) stalls with it and steps the
+        # ticks it missed: nothing ran unwatched
+        watch_stall = getattr(self.clock, "on_tick", None) is None
         status_limit, heartbeat_limit = self._status_limit, self._heartbeat_limit
         t_start = np.zeros(n)
         t_done = np.zeros(n)
@@ -637,7 +640,7 @@ class HilLoop:
                     raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
                 if k >= n:
                     break
-                if k - k_prev > stall_limit + 1:  # ticks skipped: this process did not run
+                if k - k_prev > stall_limit + 1 and watch_stall:  # skipped: this process did not run
                     raise LoopStalled(
                         f"the loop did not run for {k - k_prev - 1} ticks "
                         f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "

@@ -191,8 +191,11 @@ class _Stall:
 def test_a_stall_of_the_loop_longer_than_the_stale_limit_stops_it(tmp_path, seconds, stops):
     """The tester's SIGSTOP of `hil run`: ticks skipped for longer than the stale limit, and at
     least the contract's 50 ms watchdog, leave the actuator unwatched, so the run stops; a shorter
-    stall is counted as missed ticks."""
-    exp = _exp(tmp_path, 1.0, f"stall{seconds:g}", feedforward=_Stall(300, seconds), realtime=True)
+    stall is counted as missed ticks. (The node serves in its own thread, as `hil sim` or a rig
+    does; one stepped in the loop's thread stalls with it and nothing runs unwatched.)"""
+    exp = _exp(
+        tmp_path, 1.0, f"stall{seconds:g}", feedforward=_Stall(300, seconds), realtime=True, node_thread=True
+    )
     res = run(exp, raise_errors=False)
     if stops:
         assert isinstance(res.error, LoopStalled), res.error
