@@ -39,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=V.nonnegative_int,
         metavar="N",
         help="stop when no valid encoder frame came for more than N ticks in a row "
-        "(default: the ticks in 10 ms, at least 5: 10 at 1 kHz, 20 at 2 kHz)",
+        "(default: the ticks in 10 ms, at least 5: 10 at 1 kHz, 20 at 2 kHz; at most those in 1 s)",
     )
     r.add_argument(
         "--demag",
