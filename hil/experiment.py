@@ -77,9 +77,11 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     """Run one experiment; the output ends at 0 V and disabled whatever happens."""
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
+    from hil.loop import check_stale_ticks
 
     model = exp.model
     dt = 1.0 / exp.rate
+    check_stale_ticks(exp.stale_ticks, dt)  # before a bus or a file is opened
     duration = exp.trajectory.duration if exp.duration is None else exp.duration
     ref = exp.trajectory.sample(dt, duration)
     cfg = exp.bus.resolved()

@@ -114,6 +114,16 @@ def max_stale_ticks(dt: float) -> int:
     return max(5, math.ceil(STALE_MAX_S / dt - 1e-9))
 
 
+def check_stale_ticks(stale_ticks: int | None, dt: float) -> None:
+    """Refuse a stale limit below 0 or beyond ``max_stale_ticks`` (``None``: the default)."""
+    most = max_stale_ticks(dt)
+    if stale_ticks is not None and not 0 <= stale_ticks <= most:
+        raise BadInput(
+            f"--stale-ticks must be 0 to {most} (the ticks in {STALE_MAX_S:g} s at {1 / dt:g} Hz), "
+            f"got {stale_ticks}: longer without a measurement is an open loop"
+        )
+
+
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` for the host: the node's frames, and commands (another host's
     are noticed; the host's own echo, on a bus that returns it, is told apart and dropped)."""
@@ -163,13 +173,8 @@ class HilLoop:
         self.codec = codec or P.Codec()
         self.recorder = recorder
         self.canlog = canlog
+        check_stale_ticks(stale_ticks, clock.dt)
         self.stale_ticks = default_stale_ticks(clock.dt) if stale_ticks is None else int(stale_ticks)
-        most = max_stale_ticks(clock.dt)
-        if not 0 <= self.stale_ticks <= most:
-            raise BadInput(
-                f"--stale-ticks must be 0 to {most} (the ticks in {STALE_MAX_S:g} s at "
-                f"{1 / clock.dt:g} Hz), got {stale_ticks}: longer without a measurement is an open loop"
-            )
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)

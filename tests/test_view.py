@@ -122,9 +122,11 @@ def test_run_demag_prefix_and_stale_ticks(tmp_path, capsys):
     # no limit beyond a second of ticks: with the encoder lost the loop would run open (tester 3)
     capsys.readouterr()
     lost = ["run", "--duration", "2", "--fault", "signal_lost_at=0.5", "--channel", "run-stale-c"]
-    assert main([*lost, "--stale-ticks", "1000000000"]) == 2
+    refused = tmp_path / "refused.csv"
+    assert main([*lost, "--stale-ticks", "1000000000", "--record", str(refused)]) == 2
     err = capsys.readouterr().err
     assert "--stale-ticks must be 0 to 1000" in err and "open loop" in err
+    assert not refused.exists()  # refused before anything was written
     assert main([*lost, "--stale-ticks", "1000", "--record", str(tmp_path / "c.csv")]) == 1
     out = capsys.readouterr().out  # 1 s stale at most: stopped; its figures say over what
     assert "over the fresh ticks" in out and "stale ticks" in out, out
