@@ -38,10 +38,12 @@ from hil.bus import drain
 from hil.clocks import Clock, LockStepClock, RealTimeClock
 from hil.errors import (
     AmplifierFault,
+    BadInput,
     BusError,
     ErrorBound,
     Interrupted,
     LoopError,
+    LoopStalled,
     NodeDisabled,
     NodeNotFound,
     NodeTooSlow,
@@ -69,6 +71,7 @@ __all__ = [
     "FRAME_BITS_WORST",
     "LoopError",
     "StaleEncoder",
+    "LoopStalled",
     "AmplifierFault",
     "NonFiniteValue",
     "ProtocolMismatch",
@@ -86,6 +89,8 @@ __all__ = [
 ]
 
 
+STALE_MAX_S = 1.0  # s: the longest stale limit accepted (beyond it the loop would run open)
+STALL_S = 0.05  # s: a stall of the loop itself longer than this (or the stale limit) stops it
 HANDSHAKE_ANSWERS = 5  # exchanges in a row, output disabled, before the run starts
 SECOND_ANSWERS = 20  # commands answered twice within SECOND_WINDOW commands: a second node
 SECOND_WINDOW = 100
@@ -102,6 +107,21 @@ def default_stale_ticks(dt: float) -> int:
     process for several milliseconds, whatever the loop rate, and a piezo on its feedforward
     with the feedback held is safe for that long; 5 ticks at 2 kHz (2.5 ms) was not."""
     return max(5, math.ceil(STALE_TIME_S / dt - 1e-9))
+
+
+def max_stale_ticks(dt: float) -> int:
+    """The most ticks without a fresh measurement a run may be allowed: those in ``STALE_MAX_S``."""
+    return max(5, math.ceil(STALE_MAX_S / dt - 1e-9))
+
+
+def check_stale_ticks(stale_ticks: int | None, dt: float) -> None:
+    """Refuse a stale limit below 0 or beyond ``max_stale_ticks`` (``None``: the default)."""
+    most = max_stale_ticks(dt)
+    if stale_ticks is not None and not 0 <= stale_ticks <= most:
+        raise BadInput(
+            f"--stale-ticks must be 0 to {most} (the ticks in {STALE_MAX_S:g} s at {1 / dt:g} Hz), "
+            f"got {stale_ticks}: longer without a measurement is an open loop"
+        )
 
 
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
@@ -153,6 +173,7 @@ class HilLoop:
         self.codec = codec or P.Codec()
         self.recorder = recorder
         self.canlog = canlog
+        check_stale_ticks(stale_ticks, clock.dt)
         self.stale_ticks = default_stale_ticks(clock.dt) if stale_ticks is None else int(stale_ticks)
         self.bitrate = bitrate
         self.require_heartbeat = require_heartbeat
@@ -585,6 +606,12 @@ class HilLoop:
         q = self.codec.message("AmpCommand").get_signal_by_name("VoltageSetpoint").scale
         rec = self.recorder.write if self.recorder is not None else None
         stale_limit = self.stale_ticks
+        # the loop's own stall: the stale limit, but never below the contract's 50 ms watchdog (a
+        # shorter one the node rides through holding its output, as it does a lost frame)
+        stall_limit = max(stale_limit, math.ceil(STALL_S / dt))
+        # a node stepped in this thread (the in-process simulator) stalls with it and steps the
+        # ticks it missed: nothing ran unwatched
+        watch_stall = getattr(self.clock, "on_tick", None) is None
         status_limit, heartbeat_limit = self._status_limit, self._heartbeat_limit
         t_start = np.zeros(n)
         t_done = np.zeros(n)
@@ -610,6 +637,7 @@ class HilLoop:
             gc.freeze()
             gc.disable()
             clock.start()
+            k_prev = -1
             while True:
                 k = clock.wait()
                 # a signal during the last wait stops the run too: never reported as completed
@@ -617,6 +645,14 @@ class HilLoop:
                     raise Interrupted(f"stopped by {signal_name(stop.signum)}; output at 0 V and disabled")
                 if k >= n:
                     break
+                if k - k_prev > stall_limit + 1 and watch_stall:  # skipped: this process did not run
+                    raise LoopStalled(
+                        f"the loop did not run for {k - k_prev - 1} ticks "
+                        f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "
+                        f"limit of {stall_limit} ({stall_limit * dt * 1e3:g} ms): the actuator held its "
+                        "last command unwatched"
+                    )
+                k_prev = k
                 t0 = perf()
                 got = self._receive()
                 sent = self._sent
