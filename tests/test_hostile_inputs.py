@@ -371,7 +371,8 @@ def test_no_output_overwrites_an_input_or_its_sidecar_and_diagnose_json_needs_fo
     """``--json REC.json`` once destroyed the recording's ``y_lag_samples``: a recording's sidecar
     is part of the input for every command, ``--force`` or not; an existing --json file needs it."""
     rec = _copy(recording, tmp_path / "rec.csv")
-    val = _copy(recording, tmp_path / "val.csv")
+    lines = recording.read_text().splitlines(keepends=True)
+    val = _copy(recording, tmp_path / "val.csv", "".join(lines[:-1]), rows=len(lines) - 2)  # another one
     sides = {p: p.with_suffix(".json").read_text() for p in (rec, val)}
     diag = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
     for argv, says in [
