@@ -54,6 +54,8 @@ def _table(p: Path, fmt: str, columns: int, sep: str | None, skip: int = 0) -> n
         raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise RecordingError(f"{p}: not a {fmt} file (binary, or not UTF-8 text)") from None
+    if "\0" in text:
+        raise RecordingError(f"{p}: not a {fmt} file (binary, or not UTF-8 text)")
     lines = [(i, ln.split("#", 1)[0]) for i, ln in enumerate(text.splitlines(), 1)]
     lines = [(i, ln) for i, ln in lines if ln.strip()]
     rows: list[list[float]] = []

@@ -262,6 +262,19 @@ def load_recording(
     return rec
 
 
+def _bad_row(rows: list[list[str]], lines: list[int], width: int) -> str:
+    """The first row that is not ``width`` numbers, in words: its line and what is wrong."""
+    for r, line in zip(rows, lines, strict=True):
+        if len(r) != width:
+            return f"line {line} has {len(r)} fields, the header {width}"
+        for value in r:
+            try:
+                float(value)
+            except ValueError:
+                return f"line {line}: {value.strip()[:40]!r} is not a number"
+    return "non-numeric value or ragged rows"
+
+
 def read_csv(p: Path) -> Recording:
     """A CSV recording with its JSON sidecar (no validation: ``load_recording`` does that)."""
     return _load_csv(p)
@@ -275,7 +288,11 @@ def _load_csv(p: Path) -> Recording:
             if not header:
                 raise RecordingError(f"{p}: empty file, expected a header row")
             header = [h.strip() for h in header]
-            rows = [r for r in reader if r]
+            rows, lines = [], []  # the rows and their line numbers (for the error that names one)
+            for r in reader:
+                if r:
+                    rows.append(r)
+                    lines.append(reader.line_num)
         with p.open("rb") as f:  # the writer ends every row with a line end, flushed with it
             size = f.seek(0, 2)
             if size:
@@ -321,7 +338,7 @@ def _load_csv(p: Path) -> Recording:
     try:
         data = np.array(rows, dtype=float) if rows else np.empty((0, len(header)))
     except ValueError:
-        raise RecordingError(f"{p}: non-numeric value or ragged rows") from None
+        raise RecordingError(f"{p}: {_bad_row(rows, lines, len(header))}") from None
     if data.ndim != 2 or data.shape[1] != len(header):
         raise RecordingError(f"{p}: rows do not match the header's {len(header)} columns")
     return Recording({h: data[:, i] for i, h in enumerate(header)}, meta, str(p), notes)

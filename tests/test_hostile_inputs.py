@@ -517,3 +517,18 @@ def test_two_diagnose_outputs_on_one_file_are_named_as_outputs(recording, tmp_pa
     assert main([*diag, "--report", str(rep), "--json", str(rep / "augmented_model.toml")]) == 2
     assert "is also the augmented model: two outputs" in _err_line(capsys)
     assert not x.exists() and not rep.exists()
+
+
+def test_a_recording_with_a_bad_row_names_its_line(recording, tmp_path, capsys):
+    lines = recording.read_text().splitlines(keepends=True)
+    word = lines[:5] + [lines[5].replace(lines[5].split(",")[1], "abc", 1)] + lines[6:]
+    ragged = lines[:29] + ["0.03,1,2\n"] + lines[30:]
+    binary = tmp_path / "z.dat"
+    binary.write_bytes(b"1 2 3 4 5\n\0\0\n")
+    for p, says in [
+        (_copy(recording, tmp_path / "w.csv", "".join(word)), "line 6: 'abc' is not a number"),
+        (_copy(recording, tmp_path / "r.csv", "".join(ragged)), "line 30 has 3 fields, the header 8"),
+        (binary, "not a dbo file (binary, or not UTF-8 text)"),
+    ]:
+        assert main(["identify", str(p)]) == 2
+        assert f"{p}: {says}" in _err_line(capsys)
