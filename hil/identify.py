@@ -42,14 +42,13 @@ class Identification:
         from hil.model import Controller, Model, load_model
 
         ref = base if base is not None else load_model()
-        kw = {"encoder": ref.encoder} if base is not None else {}
         # the feedback's gains scaled by the base's total weight over this one's: the same loop
         # crossover (beta times the PI's largest slope, the sum of its weights) on this actuator;
         # the base's gains on a stage 100 times stiffer per volt would make the loop unstable
         w_ref, w_new = float(np.sum(ref.weights)), float(np.sum(self.weights))
         c = ref.controller if base is not None else Controller()
         g = w_ref / w_new if w_new > 0 and w_ref > 0 else 1.0
-        kw["controller"] = replace(c, beta=c.beta * g, kp=c.kp * g, ki=c.ki * g)
+        controller = replace(c, beta=c.beta * g, kp=c.kp * g, ki=c.ki * g)
         notes = {
             "identification": {
                 "method": "nnls (Kuhnen)",
@@ -60,7 +59,9 @@ class Identification:
                 "feedback_gain_scale": g,
             }
         }
-        return Model(self.thresholds, self.weights, amplifier=amplifier, notes=notes, source=source, **kw)
+        model = Model(self.thresholds, self.weights, amplifier=amplifier, controller=controller)
+        model = replace(model, notes=notes, source=source)
+        return replace(model, encoder=base.encoder) if base is not None else model
 
     def summary(self) -> dict:
         d = dict(self.__dict__)

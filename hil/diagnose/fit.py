@@ -409,7 +409,7 @@ class Problem:
                 for k in held:
                     grid = theta_grid(k, self.chain, hint or {}) + [theta[k]]
 
-                    def cost(th, k=k):
+                    def cost(th: dict, k: str = k) -> float:
                         return self.solve(names, {**theta, **other, k: th}, sparse).sse
 
                     other[k] = min(grid, key=cost)
