@@ -88,8 +88,6 @@ def main(a: argparse.Namespace) -> int:
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate if a.rate is not None else model.controller.rate
-    if a.stale_ticks is not None and a.stale_ticks < 0:
-        raise ValueError(f"--stale-ticks must be 0 or more, got {a.stale_ticks}")
     if a.demag < 0:
         raise ValueError(f"--demag must be 0 or more cycles, got {a.demag}")
     if a.demag and model.amplifier.v_min >= 0:
