@@ -95,9 +95,10 @@ def main():
     else:
         for k, v in out.items():
             hf = v["how_far"]
+            shrink = round(hf["shrink"], 2) + 0.0  # a rounded -0.001 printed as '-0%'
             print(
                 f"{k}: verdict {v['verdict']} ({', '.join(v['effects']) or 'none'}); report rms "
-                f"{hf['rms_before'] * 1e9:.0f} -> {hf['rms_after'] * 1e9:.0f} nm (shrink {hf['shrink']:.0%}; "
+                f"{hf['rms_before'] * 1e9:.0f} -> {hf['rms_after'] * 1e9:.0f} nm (shrink {shrink:.0%}; "
                 f"weights refit alone {hf['rms_weights_only'] * 1e9:.0f} nm), "
                 f"floor {hf['noise_floor'] * 1e9:.0f} nm"
             )

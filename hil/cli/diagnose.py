@@ -118,9 +118,10 @@ def main(a) -> int:
             except OSError as exc:
                 raise BadInput(f"--json {a.json}: cannot write ({exc.strerror or exc})") from None
         hf = res.how_far
+        shrink = round(hf["shrink"], 2) + 0.0  # a rounded -0.001 printed as '-0%'
         print(
             f"verdict: {res.verdict} (effects: {', '.join(res.effects) or 'none'}); report rms "
-            f"{hf['rms_before']:.3g} m -> {hf['rms_after']:.3g} m (shrink {hf['shrink']:.0%}; weights "
+            f"{hf['rms_before']:.3g} m -> {hf['rms_after']:.3g} m (shrink {shrink:.0%}; weights "
             f"refit alone {hf['rms_weights_only']:.3g} m), noise floor {hf['noise_floor']:.3g} m; "
             f"augmented model {out_model}"
         )

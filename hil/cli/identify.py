@@ -116,8 +116,12 @@ def main(a) -> int:
         print(
             f"weights {summary['weights']} m/V at thresholds {summary['thresholds']} V, offset "
             f"{ident.offset:.4g} m; fit rms {ident.fit_rms:.3g} m "
-            f"({summary['fit_rms_pct_of_span']:.2f} % of span), held-out rms "
-            f"{ident.heldout_rms if ident.heldout_rms is None else f'{ident.heldout_rms:.3g} m'}; "
-            f"amplifier [{lo:g}, {hi:g}] V"
+            f"({summary['fit_rms_pct_of_span']:.2f} % of span), "
+            + (
+                f"held-out rms {ident.heldout_rms:.3g} m; "
+                if ident.heldout_rms is not None
+                else "no held-out part (--train-fraction 1); "
+            )
+            + f"amplifier [{lo:g}, {hi:g}] V"
         )
     return 0

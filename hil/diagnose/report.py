@@ -78,9 +78,10 @@ def summary_markdown(result: Diagnosis, title: str = "") -> str:
     lines = [f"# Sim-to-real diagnosis{': ' + title if title else ''}", ""]
     lines.append(f"**Verdict: {result.verdict}**; accepted effects: {', '.join(result.effects) or 'none'}.")
     lines.append("")
+    shrink = round(hf["shrink"], 2) + 0.0  # a rounded -0.001 printed as '-0%'
     lines.append(
         f"Held-out RMS ({hf['held_out']}): {hf['rms_before'] * nm:.3g} nm with the nominal model, "
-        f"{hf['rms_after'] * nm:.3g} nm with the accepted effects (shrink {hf['shrink']:.0%}); noise floor "
+        f"{hf['rms_after'] * nm:.3g} nm with the accepted effects (shrink {shrink:.0%}); noise floor "
         f"{hf['noise_floor'] * nm:.3g} nm; {hf['gap_closed']:.0%} of the gap above the floor closed; "
         f"what remains is {hf['remaining_over_floor']:.2f}x the floor."
     )
