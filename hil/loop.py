@@ -106,12 +106,17 @@ def default_stale_ticks(dt: float) -> int:
     A time, not a tick count: an operating system (or a virtual machine's host) can stall a
     process for several milliseconds, whatever the loop rate, and a piezo on its feedforward
     with the feedback held is safe for that long; 5 ticks at 2 kHz (2.5 ms) was not."""
-    return max(5, math.ceil(STALE_TIME_S / dt - 1e-9))
+    return _ticks_in(STALE_TIME_S, dt)
+
+
+def _ticks_in(seconds: float, dt: float) -> int:
+    """The ticks of period ``dt`` in ``seconds`` (rounded up), at least 5."""
+    return max(5, math.ceil(seconds / dt - 1e-9))
 
 
 def max_stale_ticks(dt: float) -> int:
     """The most ticks without a fresh measurement a run may be allowed: those in ``STALE_MAX_S``."""
-    return max(5, math.ceil(STALE_MAX_S / dt - 1e-9))
+    return _ticks_in(STALE_MAX_S, dt)
 
 
 def check_stale_ticks(stale_ticks: int | None, dt: float) -> None:
