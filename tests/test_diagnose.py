@@ -376,3 +376,33 @@ def test_of_two_that_explain_the_same_the_simpler_is_taken():
         first["dynamics"]["rms_after"] < first["delay"]["rms_after"] < 1.05 * first["dynamics"]["rms_after"]
     )
     assert d.verdict == "delay" and "dynamics" not in d.effects
+
+
+def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
+    """``rests``: where the input is still (every play frozen) and which way the move into it went;
+    a slow ramp is no rest. ``trend_at_rest``: a drift moves the residual the same way at every
+    rest; a creep follows the move into the rest, noise does neither: neither pays."""
+    from hil.diagnose.search import trend_at_rest
+    from hil.diagnose.where import rests
+
+    dt = 1e-3
+    levels = [0.0, 100.0, 40.0, 160.0, 70.0]  # up, down, up, down
+    slow = np.linspace(120.0, 120.5, 1500)  # then a slow ramp
+    v = np.concatenate([np.full(1500, lv) for lv in levels] + [slow])
+    t = np.arange(v.size) * dt
+    found = rests(v, np.arange(v.size), tol=1e-3)
+    assert [c for _, c in found] == [1, -1, 1, -1]  # the first (no move into it) and the ramp: none
+    assert all(idx[0] >= 1500 * (k + 1) + 375 for k, (idx, _) in enumerate(found))  # first quarter out
+    rng = np.random.default_rng(1)
+    noise = 1e-9 * rng.standard_normal(v.size)
+    rate = 2e-9  # m/s
+    drift = rate * t + noise
+    assert trend_at_rest(drift, t, found, rate)["pays"]
+    assert not trend_at_rest(drift, t, found, -rate)["pays"]  # the other way: no
+    creep = np.zeros(v.size)
+    for idx, c in found:
+        creep[idx] = c * rate * (t[idx] - t[idx[0]])
+    assert not trend_at_rest(creep + noise, t, found, rate)["pays"]
+    assert not trend_at_rest(noise, t, found, rate)["pays"]
+    only_up = [(i, c) for i, c in found if c > 0]
+    assert not trend_at_rest(drift, t, only_up, rate)["pays"]  # a creep could do it: no

@@ -9,8 +9,14 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
 - it **matters**: it closes at least ``min_shrink`` of the remaining gap above the noise floor,
   ``sqrt(mse - floor^2)`` (far above the floor this is a ``min_shrink`` cut of the RMS; near the
   floor a second effect that removes most of what is left still counts);
-- it is **everywhere**: it beats the parent in three of every four select blocks above the floor
-  (a drift in all of them);
+- it is **everywhere**: it beats the parent in three of every four select blocks above the floor;
+  a drift in all of them, or else **at rest**: where the input is still every play operator is
+  frozen, so no PI of any thresholds or weights moves there, and the parent's residual moves there
+  the drift's way both after rising and after falling inputs (``trend_at_rest``; a creep follows
+  the move into the rest). A misfit of the hysteresis form (the PI of the rig on another threshold
+  grid, which no refit at the model's thresholds reaches) can make a real drift lose a block, but
+  it cannot move at rest. A drift the rests contradict (the residual moving the other way after
+  both) is refused;
 - beside another physical effect, it **owns at least the noise floor**: its own part of the select
   RMS, ``sqrt(mse_without - mse_with)``, is at least the floor's RMS. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
@@ -44,7 +50,7 @@ import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem
 from hil.diagnose.roles import Roles
-from hil.diagnose.where import integrated_time
+from hil.diagnose.where import integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
 Z_MIN = 3.0  # standard errors a select improvement must reach to be real
@@ -75,6 +81,34 @@ def mse_drop(r_parent: np.ndarray, r_child: np.ndarray, floor: float) -> tuple[f
     drop = float(np.mean(r_parent * r_parent - r_child * r_child))
     se = 2.0 * floor * math.sqrt(float(np.mean(delta * delta)) / n)
     return drop, se
+
+
+def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, int]], rate: float) -> dict:
+    """Does residual ``r`` move at rest as a trend of rate ``rate`` [m/s] would?
+
+    The slope of ``r`` within each rest (input still: every PI state frozen, whatever its grid)
+    pooled over the rests reached from below and, apart, over those reached from above. A drift
+    moves both the same way; a creep follows the move into the rest, a hysteresis misfit does not
+    move at all. Each slope's standard error comes from the detrended residual at rest, counted with
+    its autocorrelation time (slow coloured noise is few samples). ``pays``: both kinds of rest
+    present and each slope at least ``Z_MIN`` standard errors in the direction of ``rate``;
+    ``against``: both present and each as far the other way (the rests contradict the trend)."""
+    z: dict[str, float | None] = {}
+    for came_from, key in ((1, "z_from_below"), (-1, "z_from_above")):
+        parts = [idx for idx, c in at_rest if c == came_from]
+        if not parts or rate == 0:
+            z[key] = None
+            continue
+        tt = np.concatenate([t[i] - t[i].mean() for i in parts])
+        rr = np.concatenate([r[i] - r[i].mean() for i in parts])
+        s_tt = float(tt @ tt)
+        b = float(tt @ rr) / s_tt
+        e = rr - b * tt
+        se = rms(e) * math.sqrt(integrated_time(e) / s_tt)
+        z[key] = math.copysign(1.0, rate) * b / se if se > 0 else 0.0
+    pays = all(v is not None and v >= Z_MIN for v in z.values())
+    against = all(v is not None and v <= -Z_MIN for v in z.values())
+    return {"rests": len(at_rest), **z, "pays": pays, "against": against}
 
 
 @dataclass
@@ -119,6 +153,10 @@ def search(
 
     cut = np.flatnonzero(np.diff(sel) > 1)
     blocks = np.split(sel, cut + 1)
+    # where the input rests (the PI's states frozen): in the fit recording's fit and select rows, the
+    # input still to within what moves the model's steepest branch by the noise floor
+    slope = float(np.sum(np.abs(prob.w0))) or 1.0
+    at_rest = rests(prob.chain.shift(prob.chain.v), roles.model_rows, floor / slope)
 
     def blocks_paying(f: Fit, parent: Fit) -> tuple[int, int]:
         """Select blocks (above the noise floor) where ``f`` beats ``parent``, and their number."""
@@ -128,12 +166,13 @@ def search(
     def row(f: Fit, parent: Fit, name: str) -> dict:
         parts = name.split("+")  # a pair added together: "a+b"
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
-        stats = row_stats(f, parent, "drift" in parts, beside)
+        rate = f.params("drift")["rate"] if "drift" in parts else None
+        stats = row_stats(f, parent, rate, beside)
         if len(parts) == 2:
             return {"effect": name, "params": {p: f.params(p) for p in parts}, **stats}
         return {"effect": name, "params": f.params(name), **stats}
 
-    def row_stats(f: Fit, parent: Fit, trend: bool, beside: bool) -> dict:
+    def row_stats(f: Fit, parent: Fit, rate: float | None, beside: bool) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         g0, g1 = gap(before * before, floor), gap(after * after, floor)
@@ -143,8 +182,11 @@ def search(
         n = n_eff(f)  # the noise left once the effect is in
         d_bic = bic(f, n) - bic(parent, n)
         paying, seen = blocks_paying(f, parent)
-        # a trend must show everywhere; any other effect in three of every four blocks
+        # a trend must show everywhere (in every select block, or where the input rests, the same
+        # way after rising and falling inputs); any other effect in three of every four blocks
+        trend = rate is not None
         need = seen if trend else math.ceil(0.75 * seen)
+        rest = trend_at_rest(y - parent.pred, prob.chain.t, at_rest, rate) if rate is not None else None
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
         return {
             "rms_before": before,
@@ -156,11 +198,13 @@ def search(
             "n_params": f.n_params - parent.n_params,
             "select_blocks_paying": f"{paying}/{seen}",
             "own_rms": own,
+            **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
                 z >= Z_MIN
                 and gap_closed >= min_shrink
                 and d_bic < 0
-                and paying >= need
+                and (paying >= need or (rest is not None and rest["pays"]))
+                and not (rest is not None and rest["against"])
                 and (own >= floor or not beside)
             ),
         }

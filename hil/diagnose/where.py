@@ -41,6 +41,37 @@ def integrated_time(r: np.ndarray, max_lag: int = 2000) -> float:
     return float(max(1.0, 1.0 + 2.0 * np.sum(ac[1:cut])))
 
 
+def rests(
+    v: np.ndarray, rows: np.ndarray, tol: float, min_samples: int = 200
+) -> list[tuple[np.ndarray, int]]:
+    """Stretches where the input ``v`` [V] rests: it stays within ``tol`` [V] of one value for at
+    least ``min_samples`` samples. Every play operator, at any threshold, is frozen there, so no PI
+    model of any grid or weights changes its output: a residual that moves at rest is not hysteresis.
+
+    Returned: ``(idx, came_from)`` per rest, ``idx`` its samples in ``rows`` after its first quarter
+    (the fast transients of the move into it: dynamics, delay, bandwidth), ``came_from`` the sign
+    of the move that led into it (+1 from below, -1 from above)."""
+    v = np.asarray(v, float)
+    dv = np.diff(v, prepend=v[0])
+    still = np.abs(dv) <= tol
+    keep = np.zeros(v.size, bool)
+    keep[rows] = True
+    moves = np.flatnonzero(~still)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
+    out = []
+    for s, e in zip(edges[::2], edges[1::2], strict=True):
+        if e - s < min_samples or np.ptp(v[s:e]) > tol:
+            continue  # too short, or a slow move (the plays would follow it)
+        before = moves[moves < s]
+        if not before.size:
+            continue  # a rest from the start: no move led into it
+        idx = np.arange(s + (e - s) // 4, e)
+        idx = idx[keep[idx]]
+        if idx.size >= min_samples // 2:
+            out.append((idx, int(np.sign(dv[before[-1]]))))
+    return out
+
+
 def regimes(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, str]]]:
     """Label each sample's regime and cut the record into segments of one regime each.
 
