@@ -406,3 +406,25 @@ def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
     assert not trend_at_rest(noise, t, found, rate)["pays"]
     only_up = [(i, c) for i, c in found if c > 0]
     assert not trend_at_rest(drift, t, only_up, rate)["pays"]  # a creep could do it: no
+
+
+def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
+    """The rig's PI on another threshold grid: after the weight refit a misfit of tens of nm is
+    left that a ramp beats in only two of four select blocks, but the drift moves the residual at
+    rest the same way after rising and falling inputs; without the drift, nothing moves at rest."""
+    cands = ("weights", "drift", "creep")  # linear candidates only: a lean test
+    e = {"weights": 0.7, "drift": 0.7}
+    d = diagnose(
+        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+    )
+    assert set(d.effects) == {"weights", "drift"}, d.effects
+    (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
+    paying, seen = map(int, step["select_blocks_paying"].split("/"))
+    assert paying < seen and step["trend_at_rest"]["pays"]
+    e = {"weights": 0.7}
+    d = diagnose(
+        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+    )
+    assert d.effects == ["weights"], d.effects
+    (drift,) = [s for s in d.steps if s["effect"] == "drift"]
+    assert not drift["trend_at_rest"]["pays"] and not drift["accepted"]
