@@ -637,11 +637,13 @@ class HilLoop:
         age = 0
         clipped = 0
         frames0 = self.frames
+        cpu0 = wall0 = 0.0  # process CPU and wall clock at the first tick [s]
         try:
             gc.collect()
             gc.freeze()
             gc.disable()
             clock.start()
+            cpu0, wall0 = time.process_time(), perf()
             k_prev = -1
             while True:
                 k = clock.wait()
@@ -713,6 +715,9 @@ class HilLoop:
                 if rec is not None:
                     rec(k * dt, u, y, y_ref, e, u_ff, u_fb, 1.0 if got else 0.0)
         finally:
+            wall = perf() - wall0 if wall0 else 0.0
+            if wall > 0:
+                self.stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()

@@ -31,6 +31,7 @@ class LoopStats:
     answer_p99_us: float = 0.0
     node_min_period_s: float | None = None  # the node's MinCyclePeriod (its heartbeat)
     rt_priority: int | None = None  # the loop thread's SCHED_FIFO priority (None: an ordinary task)
+    cpu_pct: float = 0.0  # the host process's CPU time over the ticks / their wall time (start-up excluded)
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
     clipped: int = 0

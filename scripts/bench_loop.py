@@ -149,7 +149,8 @@ def measure_process(model, rate, seconds, load=False, priority=None) -> dict:
         "latency_p99_us": s.latency_p99_us,
         "answer_p50_us": s.answer_p50_us,  # command sent to its answer's arrival
         "answer_p99_us": s.answer_p99_us,
-        "cpu_pct": 100.0 * cpu / wall,  # whole run, handshake included
+        "cpu_pct": s.cpu_pct,  # host process over the ticks (start-up and handshake excluded)
+        "cpu_pct_whole_run": 100.0 * cpu / wall,  # bus opening, JIT warm-up and handshake included
         "rms_error_m": s.rms_error_m,
     }
 
@@ -189,7 +190,8 @@ def main() -> dict:
             "latency_p50_us": s.latency_p50_us,
             "latency_p99_us": s.latency_p99_us,
             "compute_p99_us": s.compute_p99_us,
-            "cpu_pct": 100.0 * cpu / wall,
+            "cpu_pct": s.cpu_pct,
+            "cpu_pct_whole_run": 100.0 * cpu / wall,
             "rms_error_m": s.rms_error_m,
         }
         out["bus"][str(rate)] = {

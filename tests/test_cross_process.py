@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import subprocess
 import sys
 import time
@@ -70,14 +71,17 @@ class Sim:
         finally:
             b.shutdown()
 
-    def close(self) -> None:
+    def close(self) -> str:
+        """Stop the node (SIGTERM); its closing line, what it says it saw."""
         self.proc.terminate()
         try:
             self.proc.wait(5)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        rest = self.proc.stderr.read()
         self.proc.stderr.close()
+        return rest
 
 
 def _run(sim: Sim, monkeypatch, tmp_path, rate: float, seconds: float, **kw):
@@ -146,7 +150,12 @@ def test_faults_injected_in_the_node_process_are_counted(monkeypatch, tmp_path):
         assert s.stale_ticks >= 10, s  # lost and corrupted answers hold the feedback
         _assert_stopped_safely(sim)
     finally:
-        sim.close()
+        said = sim.close()
+    # the node's own closing line: stopped by the signal, every tick's command applied (the
+    # faults were in its answers) plus the handshake's, none rejected
+    m = re.search(r"hil sim: stopped by SIGTERM: (\d+) commands applied, (\d+) rejected", said)
+    assert m, said
+    assert int(m.group(1)) >= s.ticks and int(m.group(2)) == 0, said
 
 
 def test_silent_node_stops_the_loop_safely(monkeypatch, tmp_path):

@@ -69,8 +69,10 @@ def main(a) -> int:
         model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate, watchdog=a.watchdog
     )
     stop = threading.Event()
+    why = ["completed --duration"] if a.duration is not None else ["stopped"]
 
     def _stop(signum, frame):
+        why[0] = "stopped by SIGTERM"
         stop.set()
 
     old = signal.signal(signal.SIGTERM, _stop)
@@ -86,9 +88,18 @@ def main(a) -> int:
         gc.freeze()  # the start-up's objects are never scanned again: short collections while serving
         with rt_priority(a.rt_priority):
             node.serve(stop, duration=a.duration)
-    except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGHUP: the way to stop it
-        pass
+    except KeyboardInterrupt:  # Ctrl-C: the way to stop it
+        why[0] = "stopped by Ctrl-C"
+    except Interrupted as exc:  # SIGHUP
+        why[0] = str(exc).split(";")[0]
     finally:
         signal.signal(signal.SIGTERM, old)
         bus.shutdown()
+    # what the node saw, for the operator who stopped it
+    print(
+        f"hil sim: {why[0]}: {node.commands} commands applied, {node.rejected} rejected, "
+        f"{node.bus_errors} bus errors",
+        file=sys.stderr,
+        flush=True,
+    )
     return 0
