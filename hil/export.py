@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.errors import BadInput
+from hil.errors import BadInput, RecordingError
 from hil.recording import Recording, _units, strict_json
 
 LOG = logging.getLogger(__name__)
@@ -44,8 +44,13 @@ def write_mat(rec: Recording, path: str | Path) -> Path:
 def read_mat(path: str | Path) -> Recording:
     """Read back a ``.mat`` file written by ``write_mat`` (for checks and round trips)."""
     from scipy.io import loadmat
+    from scipy.io.matlab import MatReadError
 
-    raw = loadmat(str(path), squeeze_me=True, chars_as_strings=True)
+    try:
+        raw = loadmat(str(path), squeeze_me=True, chars_as_strings=True)
+    except (MatReadError, ValueError, TypeError, OSError, NotImplementedError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+        raise RecordingError(f"{path}: not a MATLAB file hil convert wrote ({why})") from None
     units = raw.get("units")
     names = list(units.dtype.names) if units is not None and units.dtype.names else []
     cols = {n: np.atleast_1d(np.asarray(raw[n], float)) for n in names}
@@ -69,10 +74,53 @@ def write_mdf(rec: Recording, path: str | Path) -> Path:
         for c, v in rec.columns.items()
         if c != "t"
     ]
-    mdf.append(signals, comment=json.dumps(strict_json(rec.meta))[:4000])
+    mdf.append(signals, comment=json.dumps(strict_json(rec.meta)))  # the whole sidecar: read back
     mdf.save(str(path), overwrite=True)
     mdf.close()
     return Path(path)
+
+
+def is_recording_mdf(path: str | Path) -> bool:
+    """Whether ``path`` is an MDF file written by ``write_mdf`` (channels ``u`` and ``y`` over
+    time) rather than a python-can CAN log (CAN bus frames)."""
+    try:
+        from asammdf import MDF
+    except ImportError:
+        return False
+    try:
+        mdf = MDF(str(path))
+    except Exception:  # noqa: BLE001 - not an MDF we can open: let the CAN-log reader say why
+        return False
+    try:
+        return {"u", "y"} <= set(mdf.channels_db)
+    finally:
+        mdf.close()
+
+
+def read_mdf(path: str | Path) -> Recording:
+    """Read back an MDF file written by ``write_mdf``: each channel a column over ``t`` [s], the
+    sidecar from the channel group's comment."""
+    from asammdf import MDF
+
+    mdf = MDF(str(path))
+    try:
+        group = mdf.groups[0]
+        names = [c.name for c in group.channels if c.name in mdf.channels_db]
+        t = None
+        cols: dict[str, np.ndarray] = {}
+        for n in names:
+            sig = mdf.get(n)
+            if t is None or n == "time":
+                t = np.asarray(sig.timestamps, float)
+            if n != "time":
+                cols[n] = np.asarray(sig.samples, float)
+        try:
+            meta = json.loads(group.channel_group.comment or "{}")
+        except ValueError:
+            meta = {}
+    finally:
+        mdf.close()
+    return Recording({"t": np.asarray(t, float), **cols}, meta if isinstance(meta, dict) else {}, str(path))
 
 
 def _write_csv(rec: Recording, path: str | Path) -> Path:

@@ -162,6 +162,7 @@ class Format:
     suffixes: tuple[str, ...]
     reader: str
     sniff: Callable[[str], bool] | None = None
+    probe: Callable[[Path], bool] | None = None  # a test of the file itself (binary formats)
     name_hint: str | None = None
     needs_model: bool = False  # the reader needs the model (a CAN log's encoder resolution)
 
@@ -169,6 +170,12 @@ class Format:
         module, func = self.reader.split(":")
         fn = getattr(importlib.import_module(module), func)
         return fn(path, model) if self.needs_model else fn(path)
+
+
+def _exported_mdf(p: Path) -> bool:
+    from hil.export import is_recording_mdf
+
+    return is_recording_mdf(p)
 
 
 def _csv_header(line: str) -> list[str]:
@@ -188,6 +195,9 @@ FORMATS: dict[str, Format] = {
             needs_model=True,
         ),
         Format("dbo", (".dat",), "hil.datasets:read_dbo"),
+        # hil convert's own exports, read back
+        Format("mdf", (".mf4", ".mdf"), "hil.export:read_mdf", probe=_exported_mdf),
+        Format("mat", (".mat",), "hil.export:read_mat"),
         Format(
             "smarthysteresis",
             (".csv",),
@@ -212,7 +222,12 @@ def choose_format(path: str | Path, fmt: str | None = None) -> Format:
     found = [f for f in FORMATS.values() if suffix in f.suffixes]
     if len(found) > 1:
         line = _first_line(p)
-        sniffed = [f for f in found if f.sniff is not None and line is not None and f.sniff(line)]
+        sniffed = [
+            f
+            for f in found
+            if (f.sniff is not None and line is not None and f.sniff(line))
+            or (f.probe is not None and f.probe(p))
+        ]
         hinted = [f for f in found if f.name_hint and f.name_hint in p.name.lower()]
         found = sniffed or hinted or found[:1]
     if not found:

@@ -402,6 +402,26 @@ def test_the_held_out_recording_must_be_another_recording(recording, tmp_path, c
         assert f"--validate {val}" in err and "another recording" in err, err
 
 
+def test_the_held_out_recording_may_not_hold_the_recordings_samples(recording, tmp_path, capsys):
+    """The same data in another format, or a window of it, is not held out either; a recording
+    of another run is (it reaches the diagnosis)."""
+    rec = _copy(recording, tmp_path / "rec.csv")
+    assert main(["convert", str(rec), str(tmp_path / "rec.mf4")]) == 0
+    assert main(["convert", str(rec), str(tmp_path / "late.csv"), "--t-start", "0.4"]) == 0
+    capsys.readouterr()
+    for val in (tmp_path / "rec.mf4", tmp_path / "late.csv"):
+        assert main(["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]) == 2
+        err = _err_line(capsys)
+        assert f"--validate {val} holds samples of the recording" in err, err
+    other = tmp_path / "other.csv"
+    assert main(["run", "--duration", "1", "--trajectory", "staircase", "--record", str(other)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "d.json"
+    argv = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(other), "--json", str(out)]
+    assert main([*argv, "--model-out", str(tmp_path / "m.toml")]) == 0
+    assert json.loads(out.read_text())["verdict"]
+
+
 @pytest.mark.parametrize(
     "old, new, says",
     [

@@ -94,6 +94,25 @@ def test_convert_to_mdf_reads_back_equal(recorded, tmp_path):
             np.testing.assert_array_equal(sig.samples, rec[c])
             np.testing.assert_array_equal(sig.timestamps, rec.t)
             assert sig.unit == {"u": "V", "u_ff": "V", "u_fb": "V", "fresh": "1"}.get(c, "m")
+    # and the tools read it back as the recording it is, not as a CAN log, sidecar and all
+    back = load_recording(out)
+    assert list(back.columns) == list(rec.columns) and back.meta == rec.meta
+    for c in rec.columns:
+        np.testing.assert_array_equal(back[c], rec[c])
+
+
+def test_exports_are_read_back_by_suffix_and_a_can_log_mf4_stays_a_can_log(recorded, tmp_path):
+    from hil.recording import choose_format
+
+    assert main(["convert", str(recorded[0]), str(tmp_path / "run.mat")]) == 0
+    np.testing.assert_array_equal(load_recording(tmp_path / "run.mat").y, load_recording(recorded[0]).y)
+    pytest.importorskip("asammdf")
+    import can
+
+    log = tmp_path / "frames.mf4"  # a python-can log: its own reader
+    with can.Logger(str(log)) as w:
+        w(can.Message(arbitration_id=0x102, data=bytes(8), is_extended_id=False, timestamp=1.0))
+    assert choose_format(log).name == "can_log"
 
 
 def test_convert_refuses_unknown_suffix_and_overwrite(recorded, tmp_path, capsys):

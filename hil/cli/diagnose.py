@@ -64,6 +64,26 @@ def _same_recording(a: str, b: str) -> bool:
         return False
 
 
+def _shared_samples(rec, val) -> bool:
+    """Whether ``val`` holds a run of samples of ``rec`` (the same data in another format, or a
+    window of it): held-out data that took part in the fit. Judged on the first 64 samples of
+    ``val`` (input and output) found in a row in ``rec``, to the 7 digits every format keeps."""
+    import numpy as np
+
+    u, y, vu, vy = rec.u, rec.y, val.u, val.y
+    m = min(64, vu.size)
+    if m == 0 or u.size < m:
+        return False
+
+    def close(a, b) -> bool:
+        return bool(np.allclose(a, b, rtol=1e-7, atol=1e-7 * (float(np.max(np.abs(b))) or 1.0)))
+
+    for i in np.flatnonzero(np.isclose(y[: y.size - m + 1], vy[0], rtol=1e-7, atol=1e-12))[:1000]:
+        if close(y[i : i + m], vy[:m]) and close(u[i : i + m], vu[:m]):
+            return True
+    return False
+
+
 def main(a) -> int:
     from hil.diagnose import diagnose
     from hil.files import check_outputs, claim_folder
@@ -76,8 +96,15 @@ def main(a) -> int:
             "another recording (or leave --validate out: the final block is held out)"
         )
     model = invertible_model(a.model)  # as hil run refuses it
-    rec = trim(read_recording(a.recording, a.format, model), a)
+    whole = read_recording(a.recording, a.format, model)
+    rec = trim(whole, a)
     val = read_recording(a.validate, a.format, model) if a.validate else None
+    if val is not None and _shared_samples(whole, val):
+        raise BadInput(
+            f"--validate {a.validate} holds samples of the recording {a.recording} (the same data, or "
+            "a window of it): a held-out recording must be another recording (or leave --validate "
+            "out: the final block is held out)"
+        )
     src = Path(a.recording)
     if a.model_out:
         out_model = Path(a.model_out)
