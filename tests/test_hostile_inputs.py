@@ -373,7 +373,9 @@ def test_no_output_overwrites_an_input_or_its_sidecar_and_diagnose_json_needs_fo
     rec = _copy(recording, tmp_path / "rec.csv")
     head, *rows = recording.read_text().splitlines(keepends=True)
     i_y = head.split(",").index("y")
-    moved = [",".join(repr(float(x) + 1e-9) if j == i_y else x for j, x in enumerate(r.split(","))) for r in rows]
+    moved = [
+        ",".join(repr(float(x) + 1e-9) if j == i_y else x for j, x in enumerate(r.split(","))) for r in rows
+    ]
     val = _copy(recording, tmp_path / "val.csv", head + "".join(moved))  # another one: y moved by 1 nm
     sides = {p: p.with_suffix(".json").read_text() for p in (rec, val)}
     diag = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
