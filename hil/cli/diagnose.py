@@ -47,21 +47,11 @@ def add_parser(sub) -> None:
 
 
 def _same_recording(a: str, b: str) -> bool:
-    """The same file (path, link) or a byte-for-byte copy of it."""
+    """The same file (path, link); a copy, another format or a window of it is found by its
+    samples (``_shared_samples``)."""
     from hil.files import same
 
-    pa, pb = Path(a), Path(b)
-    if same(pa, pb):
-        return True
-    try:
-        return (
-            pa.is_file()
-            and pb.is_file()
-            and pa.stat().st_size == pb.stat().st_size
-            and (pa.read_bytes() == pb.read_bytes())
-        )
-    except OSError:
-        return False
+    return same(Path(a), Path(b))
 
 
 def _shared_samples(rec, val) -> bool:
