@@ -68,10 +68,12 @@ class CanLog:
 
     Frames are held up to ``REORDER_S`` and written oldest first; a frame later than that is still
     written (counted in ``late``). Call with each frame seen or sent (``sent=True`` marks it
-    ``is_rx=False``).
+    ``is_rx=False``). ``channel``: the bus's channel, written for frames that name none (the ones
+    sent from here), so a log says which bus both directions were on.
     """
 
-    def __init__(self, path: str | Path | None):
+    def __init__(self, path: str | Path | None, channel: str | int | None = None):
+        self.channel = channel
         self.logger: can.io.generic.MessageWriter | None = None
         self.path = None if path is None else check_log_path(path)
         self._heap: list[tuple[float, int, can.Message]] = []
@@ -92,6 +94,8 @@ class CanLog:
             return
         if sent is not None:
             msg.is_rx = not sent
+        if msg.channel is None and self.channel is not None:
+            msg.channel = self.channel
         ts = msg.timestamp
         heapq.heappush(self._heap, (ts, next(self._seq), msg))
         if ts > self._newest:

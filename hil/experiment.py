@@ -55,6 +55,15 @@ class Experiment:
     rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
     meta: dict = field(default_factory=dict)
 
+    def is_realtime(self) -> bool:
+        """Real time (the wall clock) or lock-step, as ``run`` will run it."""
+        virtual = self.bus.resolved().interface == "virtual"
+        return (not virtual) if self.realtime is None else self.realtime
+
+    def publishes_status(self) -> bool:
+        """Whether the run sends LoopStatus frames (what the bus carries, for its load)."""
+        return self.is_realtime() if self.publish_status is None else self.publish_status
+
 
 @dataclass
 class Result:
@@ -91,7 +100,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     host_bus = open_bus(cfg, can_filters=None if virtual else node_filters(codec))
     node_bus = node = None
     canlog: CanLog | None = None
-    realtime = (not virtual) if exp.realtime is None else exp.realtime
+    realtime = exp.is_realtime()
     try:
         if virtual:
             node_bus = open_bus(cfg, preserve_timestamps=True)
@@ -113,11 +122,12 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
         else:
             if node is None:
                 raise BadInput(f"lock-step needs the simulated node on the virtual bus, not {cfg.describe()}")
-            clock = LockStepClock(dt, node.step)
+            sim_node = node
+            clock = LockStepClock(dt, node.step, sim_time=lambda: sim_node.wall0 + sim_node.now)
         ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
         fb = Feedback.from_model(model.controller, dt, exp.discretisation)
         # the CAN log first: if it cannot be opened, no recording is left half begun
-        canlog = CanLog(exp.log) if exp.log else None
+        canlog = CanLog(exp.log, channel=cfg.channel) if exp.log else None
         recorder: Recorder | None = None
         if exp.record is not None:
             recorder = RecordingWriter(
@@ -139,8 +149,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                     **exp.meta,
                 },
             )
-        publish = realtime if exp.publish_status is None else exp.publish_status
-        if publish and loopstatus.available(codec):
+        if exp.publishes_status() and loopstatus.available(codec):
             recorder = loopstatus.LoopStatusPublisher(host_bus, codec, dt, recorder, canlog)
         loop = HilLoop(
             host_bus,

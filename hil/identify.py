@@ -32,6 +32,7 @@ class Identification:
     train_samples: int
     heldout_samples: int
     y_span: float  # [m], peak-to-peak of the measured position
+    lag_samples: int = 0  # y[k] was paired with u[k - lag_samples]
 
     def to_model(self, amplifier, base=None, source: str = ""):
         """A model file for these weights: ``amplifier``, the encoder from ``base`` (a ``Model``)
@@ -57,6 +58,7 @@ class Identification:
                 "fit_rms": self.fit_rms,
                 "heldout_rms": self.heldout_rms,
                 "feedback_gain_scale": g,
+                "lag_samples": self.lag_samples,
             }
         }
         model = Model(self.thresholds, self.weights, amplifier=amplifier, controller=controller)
@@ -83,19 +85,32 @@ def default_thresholds(u: np.ndarray, n: int) -> list[float]:
 
 
 def identify(
-    u, y, n_thresholds: int = 4, thresholds=None, train_fraction: float = 0.7, measured=None
+    u,
+    y,
+    n_thresholds: int = 4,
+    thresholds=None,
+    train_fraction: float = 0.7,
+    measured=None,
+    lag: int = 0,
 ) -> Identification:
     """Fit weights and offset on the first ``train_fraction`` of the record, score on the rest.
 
     The play states run over the whole record (from the paper's initial condition), so the held-out
     part continues the memory of the training part, as a feedforward in use would. ``measured``
     (optional, boolean per sample: a recording's ``fresh`` column) leaves out the samples whose
-    ``y`` was held, not measured, from the fit and the score.
+    ``y`` was held, not measured, from the fit and the score. ``lag`` [samples]: ``y[k]`` answers
+    ``u[k - lag]`` (a loop recording's ``y_lag_samples``, 1): the pairs fitted.
     """
     u = np.asarray(u, float)
     y = np.asarray(y, float)
     if u.shape != y.shape or u.ndim != 1 or u.size < 10:
         raise BadInput("identification needs matching 1-D u and y with at least 10 samples")
+    lag = int(lag)
+    if not 0 <= lag <= u.size - 10:
+        raise BadInput(f"the lag of y behind u must be 0..{u.size - 10} samples, got {lag}")
+    if lag:
+        u, y = u[:-lag], y[lag:]
+        measured = None if measured is None else np.asarray(measured)[lag:]
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
         raise BadInput("u or y contains NaN or infinite samples")
     if np.max(np.abs(u)) > MAX_ABS_U or np.max(np.abs(y)) > MAX_ABS_Y:
@@ -146,4 +161,5 @@ def identify(
         train_samples=n_train,
         heldout_samples=u.size - n_train,
         y_span=float(np.ptp(y)),
+        lag_samples=lag,
     )

@@ -206,6 +206,7 @@ class HilLoop:
         names = c.signal_names("Heartbeat")
         self._i_ver, self._i_layout = names.index("ProtocolVersion"), names.index("LayoutId")
         self._i_minp = names.index("MinCyclePeriod")
+        self._i_hb_ctr = names.index("Counter")
         self.e2e = P.E2EReceiver()
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
@@ -369,6 +370,9 @@ class HilLoop:
             f = self._dec_hb(msg.data)
             if f is None:
                 self._reject("Heartbeat", "crc" if len(msg.data) == 8 else "dlc")
+                return False
+            if not e2e.check_counter(fid, f[self._i_hb_ctr]):
+                self._tally("Heartbeat", "counter")  # counted like the other frames' and not used
                 return False
             self._check_heartbeat(f)
             self._heartbeat_at = self._sent
@@ -669,7 +673,9 @@ class HilLoop:
                 if age > stale_limit:
                     raise StaleEncoder(
                         f"no valid encoder frame for {age} ticks in a row ({age * dt * 1e3:.1f} ms), "
-                        f"more than the limit of {stale_limit}; rejected so far: {dict(self.e2e.rejected)}"
+                        f"more than the limit of {stale_limit} (that many held the feedback and are "
+                        "recorded stale, the next stopped the run); "
+                        f"rejected so far: {dict(self.e2e.rejected)}"
                         + (
                             f"; {self.second_answers} commands answered twice: another node on the bus?"
                             if self.second_answers
@@ -765,7 +771,9 @@ class HilLoop:
         lat = latency[executed & fresh] * 1e6  # a tick without a fresh answer measures an old frame
         s.latency_p50_us, s.latency_p99_us = _pct(lat, 50), _pct(lat, 99)
         sim_time = (idx[-1] - idx[0] + 1) * dt
-        s.frames_per_s = float((self.frames - frames0) / sim_time)
+        # the frames of the run both ways, the recorder's own (LoopStatus) included: what the bus carried
+        sent_by_recorder = int(getattr(self.recorder, "sent", 0))
+        s.frames_per_s = float((self.frames - frames0 + sent_by_recorder) / sim_time)
         s.bus_load_base_bps = float(self.bitrate)
         s.bus_load_pct = 100.0 * s.frames_per_s * FRAME_BITS / self.bitrate
         s.bus_load_worst_pct = 100.0 * s.frames_per_s * FRAME_BITS_WORST / self.bitrate

@@ -127,12 +127,18 @@ def tuning_errors(
 
 
 def tracking_error(rec: Recording) -> np.ndarray | None:
-    """The recording's error [m]: its ``e`` column, else ``y_ref - y``, else ``None``."""
+    """The recording's error [m]: its ``e`` column, else ``y_ref - y``, else ``None``; NaN on
+    the samples its ``fresh`` column marks held (0): a held ``y`` measured nothing, as in
+    ``hil run``'s statistics."""
     if "e" in rec.columns:
-        return np.asarray(rec["e"], float)
-    if "y_ref" in rec.columns:
-        return np.asarray(rec["y_ref"], float) - np.asarray(rec["y"], float)
-    return None
+        e = np.array(rec["e"], float)
+    elif "y_ref" in rec.columns:
+        e = np.asarray(rec["y_ref"], float) - np.asarray(rec["y"], float)
+    else:
+        return None
+    if "fresh" in rec.columns:
+        e[np.asarray(rec["fresh"], float) == 0] = np.nan
+    return e
 
 
 def plot_recordings(recordings: dict[str, Recording], out: str | Path, title: str = "") -> Path:
@@ -168,12 +174,14 @@ def plot_recordings(recordings: dict[str, Recording], out: str | Path, title: st
     for ax, text in ((ax_e, "no y_ref: no tracking error"), (ax_hist, "no y_ref: no tracking error")):
         if not errors:
             ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
-    rows = ["recording            samples   rms e [nm]   max |e| [nm]"]
+    # the error over the measured (fresh) samples only, as hil run's statistics
+    rows = ["recording            samples    fresh   rms e [nm]   max |e| [nm]"]
     for lab, rec in recordings.items():
         e = errors.get(lab)
         rms = f"{np.sqrt(np.mean(e**2)) * 1e9:10.2f}" if e is not None and e.size else "         -"
         mx = f"{np.max(np.abs(e)) * 1e9:12.2f}" if e is not None and e.size else "           -"
-        rows.append(f"{lab[:20]:20s} {rec.t.size:8d} {rms}   {mx}")
+        fresh = f"{e.size:8d}" if e is not None else "       -"
+        rows.append(f"{lab[:20]:20s} {rec.t.size:8d} {fresh} {rms}   {mx}")
     ax_note.axis("off")
     ax_note.text(
         0.0, 1.0, "\n".join(rows), va="top", family="monospace", fontsize=8, transform=ax_note.transAxes

@@ -330,20 +330,28 @@ def _generate(msg: Message, encode: bool) -> Any:
 # --------------------------------------------------------------------------- E2E
 
 
+MAX_DELTA_COUNTER = 2  # a counter may step by 1 or 2: one frame lost between (AUTOSAR's MaxDeltaCounter)
+
+
 class E2EReceiver:
     """Counter checks on received frames (the CRC is checked by the fast decoder).
 
     AUTOSAR E2E's initial state: the first frame of an id after the receiver's start (or after
     ``restart(frame_id)``: a sender's restart, an enable edge) is accepted whatever its counter,
-    and the counter is checked from there. A counter that does not step by one (mod 16) rejects
-    the frame; the next frame is judged against the rejected one, so a single loss costs one
-    frame. Rejections are tallied by reason.
+    and the counter is checked from there. A counter that steps by 1 to ``max_delta`` (mod 16)
+    is accepted (``max_delta - 1`` frames lost between: counted in ``lost``, the frame itself is
+    good); a repeat (step 0) or a larger step rejects the frame, and the next frame is judged
+    against the rejected one. Rejections are tallied by reason.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_delta: int = MAX_DELTA_COUNTER) -> None:
+        if not 1 <= max_delta <= 15:
+            raise ValueError(f"max_delta must be 1..15, got {max_delta}")
+        self.max_delta = max_delta
         self.last: dict[int, int] = {}
         self.rejected: _Tally[str] = _Tally()
         self.accepted = 0
+        self.lost = 0  # frames missing between accepted ones (their counter skipped)
 
     def restart(self, frame_id: int | None = None) -> None:
         """Back to the initial state (one id, or all): the next frame sets the counter."""
@@ -353,12 +361,15 @@ class E2EReceiver:
             self.last.pop(frame_id, None)
 
     def check_counter(self, frame_id: int, counter: int) -> bool:
-        """Accept ``counter`` if it steps the last one of ``frame_id`` by one (mod 16)."""
+        """Accept ``counter`` if it steps the last one of ``frame_id`` by 1 to ``max_delta`` (mod 16)."""
         prev = self.last.get(frame_id)
         self.last[frame_id] = counter
-        if prev is not None and counter != (prev + 1) & 0xF:
-            self.rejected["counter"] += 1
-            return False
+        if prev is not None:
+            step = (counter - prev) & 0xF
+            if not 1 <= step <= self.max_delta:
+                self.rejected["counter"] += 1
+                return False
+            self.lost += step - 1
         self.accepted += 1
         return True
 

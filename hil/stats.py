@@ -61,11 +61,14 @@ def bus_load_pct(frames_per_s: float, bitrate: float, frame_bits: int = FRAME_BI
     return 100.0 * frames_per_s * frame_bits / bitrate
 
 
-def loop_frames_per_s(rate: float, codec) -> float:
+def loop_frames_per_s(rate: float, codec, status: bool = True) -> float:
     """Frames per second the loop and its node put on the bus at loop rate ``rate`` [Hz]: one
-    command and one encoder frame per tick, the other frames at their DBC cycle times."""
+    command and one encoder frame per tick, the other frames at their DBC cycle times (the loop's
+    own LoopStatus only with ``status``: a lock-step run sends none)."""
     total = 0.0
     for m in codec.db.messages:
+        if m.name == "LoopStatus" and not status:
+            continue
         if m.name in ("AmpCommand", "EncoderPosition"):
             total += rate
         elif m.cycle_time:

@@ -74,7 +74,7 @@ class Node:
         silent = self.last_valid is None or now - self.last_valid > WATCHDOG
         if not enable or silent:
             self.last_counter = None  # initial state: this command sets the counter
-        ok = self.last_counter is None or counter == (self.last_counter + 1) % 16
+        ok = self.last_counter is None or (counter - self.last_counter) % 16 in (1, 2)
         self.last_counter = counter
         if not ok:
             self.reject(5)  # BAD_COUNTER

@@ -133,6 +133,11 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     host = {0x100, CODEC.message("LoopStatus").frame_id}  # the commands, the loop's status
     assert all(not m.is_rx for m in frames if m.arbitration_id in host)
     assert all(m.is_rx for m in frames if m.arbitration_id not in host)
+    # the frame rate the run reports is the log's over the run, both ways, LoopStatus included
+    enabled = [m.timestamp for m in sent if CODEC.decode("AmpCommand", m.data)["OutputEnable"]]
+    during = [m for m in frames if enabled[0] <= m.timestamp <= enabled[-1]]
+    assert any(m.arbitration_id == CODEC.message("LoopStatus").frame_id for m in during)
+    assert s.frames_per_s == pytest.approx(len(during) / (enabled[-1] - enabled[0]), rel=0.05)
     counters = [CODEC.decode("AmpCommand", m.data)["Counter"] for m in sent]
     assert all(b == (a + 1) % 16 for a, b in zip(counters, counters[1:], strict=False))  # each once
     # E2E initial state: every run restarts its counter at 0 and no command is rejected

@@ -85,9 +85,15 @@ def test_clipping_recorded_and_antiwindup(tmp_path):
     "fault, check",
     [
         pytest.param(
+            # a lost frame costs its own tick: the next one's counter steps by 2 and is taken
+            # (MaxDeltaCounter 2); only two lost in a row make a counter rejection
             "drop=0.05",
-            lambda s: s.rejected.get("counter", 0) > 20 and s.max_abs_error_m < 100 * RES,
-            id="drop-counted-as-counter",
+            lambda s: (
+                s.stale_ticks > 20
+                and s.rejected.get("counter", 0) < 0.25 * s.stale_ticks
+                and s.max_abs_error_m < 100 * RES
+            ),
+            id="drop-costs-its-own-tick",
         ),
         pytest.param(
             "corrupt=0.05",
@@ -110,7 +116,7 @@ def test_tolerated_faults_complete_and_are_counted(tmp_path, fault, check):
         ("freeze_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("silent_at=0.3", StaleEncoder, "no valid encoder frame"),
         ("amp_fault_at=0.3", AmplifierFault, "AMPLIFIER"),
-        ("drop=0.3,seed=3", StaleEncoder, "no valid encoder frame"),
+        ("drop=0.45,seed=1", StaleEncoder, "no valid encoder frame"),  # heavy loss
         ("signal_lost_at=0.3", StaleEncoder, "encoder_flag"),
     ],
 )
@@ -652,3 +658,51 @@ def test_start_up_needs_a_status_and_says_what_the_node_complains_of(tmp_path, m
     assert isinstance(res.error, NodeNotFound) and str(res.error).startswith(
         "no AmpStatus and no valid answer"
     )
+
+
+def test_rejections_and_bus_load_agree_with_the_can_log(tmp_path):
+    """The run's rejection counts and frame rate, recounted from its CAN log with the contract's
+    rules as dbc/README.md spells them (CRC-8 over the id and the first 7 bytes, a 4-bit counter
+    that steps by 1 or 2 from the last frame whose CRC held), every frame of the node counted."""
+    import can
+    import cantools
+
+    from tests.conformance_node import frame_crc
+
+    log = tmp_path / "c.asc"
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 3.0),
+        duration=3.0,
+        faults=FaultConfig.parse("drop=0.15,corrupt=0.05,seed=3"),
+        log=log,
+        stale_ticks=1000,
+    )
+    res = run(exp, raise_errors=False)
+    assert res.error is None, res.error
+    db = cantools.database.load_file("dbc/piezo_hil.dbc")
+    frames = list(can.LogReader(str(log)))
+    cmd = db.get_message_by_name("AmpCommand")
+    # the loop's part: up to its last enabled command (the frames after its stop are logged only)
+    enabled = [m for m in frames if m.arbitration_id == 0x100 and cmd.decode(m.data)["OutputEnable"]]
+    t_end = max(m.timestamp for m in enabled)
+    crc = counter = 0
+    last: dict[int, int] = {}
+    for m in frames:
+        if not m.is_rx or m.arbitration_id not in (0x101, 0x102, 0x1F0) or m.timestamp > t_end:
+            continue
+        data = bytes(m.data)
+        if data[7] != frame_crc(m.arbitration_id, data):
+            crc += 1
+            continue
+        ctr = db.get_message_by_frame_id(m.arbitration_id).decode(data)["Counter"]
+        prev = last.get(m.arbitration_id)
+        last[m.arbitration_id] = ctr
+        counter += prev is not None and (ctr - prev) % 16 not in (1, 2)
+    assert crc > 10 and counter > 10  # the faults bit, on every frame
+    s = res.stats
+    assert (s.rejected.get("crc", 0), s.rejected.get("counter", 0)) == (crc, counter), s.rejected
+    # frames per second: every frame both ways over the ticks' time
+    t = [m.timestamp for m in frames]
+    logged = len(frames) / (max(t) - min(t))
+    assert s.frames_per_s == pytest.approx(logged, rel=0.03), (s.frames_per_s, logged)

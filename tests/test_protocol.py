@@ -120,15 +120,30 @@ def test_encoder_refuses_out_of_range_setpoint():
         CODEC.message("Nope")
 
 
-def test_e2e_counter_rejects_skips_and_repeats_and_resyncs():
+def test_e2e_counter_takes_one_lost_frame_rejects_repeats_and_larger_skips_and_resyncs():
     rx = P.E2EReceiver()
     assert rx.check_counter(1, 14)
     assert rx.check_counter(1, 15)
     assert rx.check_counter(1, 0)  # wraps mod 16
-    assert not rx.check_counter(1, 2)  # one lost
-    assert rx.check_counter(1, 3)  # judged against the rejected one
-    assert not rx.check_counter(1, 3)  # a repeat
-    assert rx.rejected["counter"] == 2
+    assert rx.check_counter(1, 2)  # one lost between: the frame is good (MaxDeltaCounter 2)
+    assert rx.lost == 1
+    assert not rx.check_counter(1, 5)  # two lost: rejected
+    assert rx.check_counter(1, 6)  # judged against the rejected one
+    assert not rx.check_counter(1, 6)  # a repeat
+    assert not rx.check_counter(1, 5)  # an old frame (step 15)
+    assert rx.rejected["counter"] == 3 and rx.accepted == 5
+    strict = P.E2EReceiver(max_delta=1)
+    assert strict.check_counter(2, 0) and not strict.check_counter(2, 2)
+    with pytest.raises(ValueError, match="max_delta"):
+        P.E2EReceiver(max_delta=0)
+
+
+@given(st.lists(st.integers(0, 15), min_size=2, max_size=40))
+def test_e2e_counter_accepts_exactly_steps_of_one_or_two(counters):
+    rx = P.E2EReceiver()
+    got = [rx.check_counter(7, c) for c in counters]
+    want = [True] + [(b - a) % 16 in (1, 2) for a, b in zip(counters, counters[1:], strict=False)]
+    assert got == want
 
 
 def test_bad_dbc_refused(tmp_path):

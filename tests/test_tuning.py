@@ -11,6 +11,7 @@ from firmware_sim.faults import FaultConfig
 from hil.bus import BusConfig
 from hil.cli import main
 from hil.datasets import load_dataset
+from hil.errors import BadInput
 from hil.identify import identify
 from hil.model import load_model
 from hil.physics import simulate_chain
@@ -184,6 +185,32 @@ def test_identify_leaves_out_samples_whose_position_was_held():
     assert ident.train_samples + ident.heldout_samples == np.count_nonzero(measured)
     np.testing.assert_allclose(ident.weights, TRUE_W, rtol=0.01)
     assert ident.heldout_rms < 2 * MODEL.encoder.resolution < biased.heldout_rms
+
+
+def test_identify_pairs_y_with_the_command_it_answers():
+    """A loop recording's y[k] answers u[k-1] (y_lag_samples 1): paired so, a fast input is
+    identified without the bias of a one-sample shift, through the API and the CLI."""
+    t = np.arange(20000) * 1e-3
+    u = 240 * np.sin(2 * np.pi * 20 * t) * np.minimum(1, t / 4)  # fast: 1 sample moves u by 15 V
+    y = np.concatenate([[0.0], simulate_chain(MODEL, t, u)[:-1]])  # y[k] answers u[k-1]
+    lagged = identify(u, y, thresholds=MODEL.thresholds, lag=1)
+    np.testing.assert_allclose(lagged.weights, TRUE_W, rtol=0.01)
+    assert lagged.lag_samples == 1 and lagged.train_samples + lagged.heldout_samples == t.size - 1
+    shifted = identify(u, y, thresholds=MODEL.thresholds)
+    assert lagged.heldout_rms < 0.2 * shifted.heldout_rms
+    with pytest.raises(BadInput, match="lag of y behind u"):
+        identify(u, y, lag=-1)
+
+
+def test_cli_identify_takes_the_sidecars_lag(tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    assert main(["run", "--duration", "1", "--record", str(rec)]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(rec), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["lag_samples"] == 1  # the sidecar's y_lag_samples
+    assert main(["identify", str(rec), "--json", "--lag", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["lag_samples"] == 0
 
 
 @pytest.mark.parametrize(

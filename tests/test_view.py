@@ -171,3 +171,19 @@ def test_run_summary_line_counts_stale_ticks_and_rejections(tmp_path, capsys):
     assert re.search(r"; \d+ stale ticks \(\d+\.\d\d %\), \d+ frames rejected \(counter \d+", line), line
     assert main(args + ["--force"]) == 0  # a clean run says nothing of the kind
     assert "stale" not in capsys.readouterr().out
+
+
+def test_plot_error_is_over_the_fresh_samples_as_the_run_statistics(tmp_path, capsys):
+    from hil.plots import tracking_error
+
+    rec_path = tmp_path / "d.csv"
+    argv = ["run", "--duration", "1", "--fault", "drop=0.2,seed=4", "--record", str(rec_path), "--json"]
+    assert main(argv) == 0
+    stats = json.loads(capsys.readouterr().out)
+    rec = load_recording(rec_path)
+    e = tracking_error(rec)
+    held = rec["fresh"] == 0
+    assert held.sum() == stats["stale_ticks"] > 50 and np.isnan(e[held]).all() and np.isfinite(e[~held]).all()
+    ok = e[np.isfinite(e)]
+    assert np.sqrt(np.mean(ok**2)) == pytest.approx(stats["rms_error_m"], rel=1e-9)
+    assert np.max(np.abs(ok)) == pytest.approx(stats["max_abs_error_m"], rel=1e-9)

@@ -78,12 +78,14 @@ def announce(command: str, cfg: BusConfig, drives: bool = True) -> None:
         print(f"hil {command}: bus {where}", file=sys.stderr)
 
 
-def expected_load_warning(rate: float, cfg: BusConfig) -> str | None:
-    """The bus-load warning for the loop at ``rate`` [Hz] on ``cfg``, before it runs."""
+def expected_load_warning(rate: float, cfg: BusConfig, status: bool = True) -> str | None:
+    """The bus-load warning for the loop at ``rate`` [Hz] on ``cfg``, before it runs (``status``:
+    the loop sends its LoopStatus frames)."""
     from hil.protocol import Codec
     from hil.stats import bus_load_warning, loop_frames_per_s
 
-    return bus_load_warning(loop_frames_per_s(rate, Codec()), cfg.nominal_bitrate, "expected bus load")
+    fps = loop_frames_per_s(rate, Codec(), status=status)
+    return bus_load_warning(fps, cfg.nominal_bitrate, "expected bus load")
 
 
 def warn(command: str, text: str | None) -> None:

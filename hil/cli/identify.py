@@ -33,6 +33,11 @@ def add_parser(sub) -> None:
     i.add_argument("--out", type=V.path, help="write the identified model file")
     i.add_argument("--force", action="store_true", help="replace an existing --out file")
     i.add_argument("--json", action="store_true")
+    i.add_argument(
+        "--lag",
+        type=int,
+        help="samples by which y lags u (default: the sidecar's y_lag_samples, else 0)",
+    )
     window_args(i)
     i.set_defaults(fn=main)
 
@@ -75,6 +80,7 @@ def main(a) -> int:
     if thresholds is not None and max(thresholds) >= hi:
         raise BadInput(f"--thresholds: {max(thresholds):g} V is not below the amplifier's v_max {hi:g} V")
     fresh = rec.columns.get("fresh")  # a loop recording: held samples are not measurements
+    lag = int(rec.meta.get("y_lag_samples", 0)) if a.lag is None else a.lag  # as hil diagnose
     ident = identify(
         rec.u,
         rec.y,
@@ -82,6 +88,7 @@ def main(a) -> int:
         thresholds=thresholds,
         train_fraction=a.train_fraction,
         measured=None if fresh is None else fresh > 0.5,
+        lag=lag,
     )
     if max(ident.thresholds) >= hi:
         raise BadInput(
@@ -123,5 +130,6 @@ def main(a) -> int:
                 else "no held-out part (--train-fraction 1); "
             )
             + f"amplifier [{lo:g}, {hi:g}] V"
+            + (f"; y paired with u {ident.lag_samples} sample(s) before it" if ident.lag_samples else "")
         )
     return 0

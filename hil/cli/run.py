@@ -144,7 +144,7 @@ def main(a: argparse.Namespace) -> int:
         meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
     )
     announce("run", bus)
-    warn("run", expected_load_warning(rate, bus))
+    warn("run", expected_load_warning(rate, bus, status=exp.publishes_status()))
     res = run(exp, raise_errors=False)
     stats = res.stats.as_dict()
     plot = None
@@ -170,7 +170,7 @@ def main(a: argparse.Namespace) -> int:
             + (f"; recording {res.record}" if res.record else "")
             + (f"; plot {plot}" if plot else "")
         )
-    if res.stats.ticks >= 100 and not expected_load_warning(rate, bus):  # a figure worth a warning
+    if res.stats.ticks >= 100:  # a figure worth a warning: what the run counted, beside the estimate
         warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     node_stop = isinstance(res.error, AmplifierFault | NodeDisabled | StatusLost | SecondHost | SecondNode)
     if (stats["ff_saturated"] or stats["clipped"]) and not (isinstance(res.error, Unstable) or node_stop):

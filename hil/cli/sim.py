@@ -60,7 +60,7 @@ def main(a) -> int:
     check_rt_priority(a.rt_priority)  # refused before the bus opens
     check_outputs({"--log": a.log}, {"--model": a.model}, force=a.force)  # as hil run: before the bus
     cfg = bus_config(a)
-    log = CanLog(a.log) if a.log else None
+    log = CanLog(a.log, channel=cfg.resolved().channel) if a.log else None
     codec = Codec()
     bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
     if log is not None:

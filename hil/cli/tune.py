@@ -102,7 +102,7 @@ def main(a) -> int:
 
     check_rt_priority(a.rt_priority)  # None: nothing asked
     announce("tune", bus)
-    warn("tune", expected_load_warning(rate, bus))
+    warn("tune", expected_load_warning(rate, bus, status=not bus.is_virtual))  # lock-step sends none
     runner = Runner(
         model,
         a.out,
