@@ -107,7 +107,9 @@ def identify(
         raise BadInput("identification needs matching 1-D u and y with at least 10 samples")
     lag = int(lag)
     if not 0 <= lag <= u.size - 10:
-        raise BadInput(f"the lag of y behind u (--lag, y_lag_samples) must be 0..{u.size - 10} samples, got {lag}")
+        raise BadInput(
+            f"the lag of y behind u (--lag, y_lag_samples) must be 0..{u.size - 10} samples, got {lag}"
+        )
     if lag:
         u, y = u[:-lag], y[lag:]
         measured = None if measured is None else np.asarray(measured)[lag:]
