@@ -31,6 +31,7 @@ class LoopStats:
     answer_p99_us: float = 0.0
     node_min_period_s: float | None = None  # the node's MinCyclePeriod (its heartbeat)
     rt_priority: int | None = None  # the loop thread's SCHED_FIFO priority (None: an ordinary task)
+    cpu_pct: float = 0.0  # the host process's CPU time over the ticks / their wall time (start-up excluded)
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
     clipped: int = 0
@@ -60,11 +61,14 @@ def bus_load_pct(frames_per_s: float, bitrate: float, frame_bits: int = FRAME_BI
     return 100.0 * frames_per_s * frame_bits / bitrate
 
 
-def loop_frames_per_s(rate: float, codec) -> float:
+def loop_frames_per_s(rate: float, codec, status: bool = True) -> float:
     """Frames per second the loop and its node put on the bus at loop rate ``rate`` [Hz]: one
-    command and one encoder frame per tick, the other frames at their DBC cycle times."""
+    command and one encoder frame per tick, the other frames at their DBC cycle times (the loop's
+    own LoopStatus only with ``status``: a lock-step run sends none)."""
     total = 0.0
     for m in codec.db.messages:
+        if m.name == "LoopStatus" and not status:
+            continue
         if m.name in ("AmpCommand", "EncoderPosition"):
             total += rate
         elif m.cycle_time:

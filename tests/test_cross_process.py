@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import subprocess
 import sys
 import time
@@ -70,14 +71,17 @@ class Sim:
         finally:
             b.shutdown()
 
-    def close(self) -> None:
+    def close(self) -> str:
+        """Stop the node (SIGTERM); its closing line, what it says it saw."""
         self.proc.terminate()
         try:
             self.proc.wait(5)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        rest = self.proc.stderr.read()
         self.proc.stderr.close()
+        return rest
 
 
 def _run(sim: Sim, monkeypatch, tmp_path, rate: float, seconds: float, **kw):
@@ -129,6 +133,11 @@ def test_loop_against_the_node_in_another_process(sim, monkeypatch, tmp_path, ra
     host = {0x100, CODEC.message("LoopStatus").frame_id}  # the commands, the loop's status
     assert all(not m.is_rx for m in frames if m.arbitration_id in host)
     assert all(m.is_rx for m in frames if m.arbitration_id not in host)
+    # the frame rate the run reports is the log's over the run, both ways, LoopStatus included
+    enabled = [m.timestamp for m in sent if CODEC.decode("AmpCommand", m.data)["OutputEnable"]]
+    during = [m for m in frames if enabled[0] <= m.timestamp <= enabled[-1]]
+    assert any(m.arbitration_id == CODEC.message("LoopStatus").frame_id for m in during)
+    assert s.frames_per_s == pytest.approx(len(during) / (enabled[-1] - enabled[0]), rel=0.05)
     counters = [CODEC.decode("AmpCommand", m.data)["Counter"] for m in sent]
     assert all(b == (a + 1) % 16 for a, b in zip(counters, counters[1:], strict=False))  # each once
     # E2E initial state: every run restarts its counter at 0 and no command is rejected
@@ -146,7 +155,12 @@ def test_faults_injected_in_the_node_process_are_counted(monkeypatch, tmp_path):
         assert s.stale_ticks >= 10, s  # lost and corrupted answers hold the feedback
         _assert_stopped_safely(sim)
     finally:
-        sim.close()
+        said = sim.close()
+    # the node's own closing line: stopped by the signal, every tick's command applied (the
+    # faults were in its answers) plus the handshake's, none rejected
+    m = re.search(r"hil sim: stopped by SIGTERM: (\d+) commands applied, (\d+) rejected", said)
+    assert m, said
+    assert int(m.group(1)) >= s.ticks and int(m.group(2)) == 0, said
 
 
 def test_silent_node_stops_the_loop_safely(monkeypatch, tmp_path):

@@ -371,8 +371,12 @@ def test_no_output_overwrites_an_input_or_its_sidecar_and_diagnose_json_needs_fo
     """``--json REC.json`` once destroyed the recording's ``y_lag_samples``: a recording's sidecar
     is part of the input for every command, ``--force`` or not; an existing --json file needs it."""
     rec = _copy(recording, tmp_path / "rec.csv")
-    lines = recording.read_text().splitlines(keepends=True)
-    val = _copy(recording, tmp_path / "val.csv", "".join(lines[:-1]), rows=len(lines) - 2)  # another one
+    head, *rows = recording.read_text().splitlines(keepends=True)
+    i_y = head.split(",").index("y")
+    moved = [
+        ",".join(repr(float(x) + 1e-9) if j == i_y else x for j, x in enumerate(r.split(","))) for r in rows
+    ]
+    val = _copy(recording, tmp_path / "val.csv", head + "".join(moved))  # another one: y moved by 1 nm
     sides = {p: p.with_suffix(".json").read_text() for p in (rec, val)}
     diag = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
     for argv, says in [
@@ -400,6 +404,26 @@ def test_the_held_out_recording_must_be_another_recording(recording, tmp_path, c
         assert main(["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]) == 2
         err = _err_line(capsys)
         assert f"--validate {val}" in err and "another recording" in err, err
+
+
+def test_the_held_out_recording_may_not_hold_the_recordings_samples(recording, tmp_path, capsys):
+    """The same data in another format, or a window of it, is not held out either; a recording
+    of another run is (it reaches the diagnosis)."""
+    rec = _copy(recording, tmp_path / "rec.csv")
+    assert main(["convert", str(rec), str(tmp_path / "rec.mf4")]) == 0
+    assert main(["convert", str(rec), str(tmp_path / "late.csv"), "--t-start", "0.4"]) == 0
+    capsys.readouterr()
+    for val in (tmp_path / "rec.mf4", tmp_path / "late.csv"):
+        assert main(["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(val)]) == 2
+        err = _err_line(capsys)
+        assert f"--validate {val} holds samples of the recording" in err, err
+    other = tmp_path / "other.csv"
+    assert main(["run", "--duration", "1", "--trajectory", "staircase", "--record", str(other)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "d.json"
+    argv = ["diagnose", str(rec), "--model", str(DEFAULT_MODEL), "--validate", str(other), "--json", str(out)]
+    assert main([*argv, "--model-out", str(tmp_path / "m.toml")]) == 0
+    assert json.loads(out.read_text())["verdict"]
 
 
 @pytest.mark.parametrize(
