@@ -660,8 +660,8 @@ class HilLoop:
                     raise LoopStalled(
                         f"the loop did not run for {k - k_prev - 1} ticks "
                         f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "
-                        f"limit of {stall_limit} ({stall_limit * dt * 1e3:g} ms): the actuator held its "
-                        "last command unwatched"
+                        f"limit of {stall_limit} ({stall_limit * dt * 1e3:g} ms): the actuator was not "
+                        "commanded meanwhile (a node keeping the contract's 50 ms watchdog has disabled it)"
                     )
                 k_prev = k
                 t0 = perf()
