@@ -170,9 +170,13 @@ def test_bus_load_above_70_percent_warns(no_user_config, tmp_path, capsys):
     assert main([*argv, "--bitrate", "125000", "--json"]) == 0
     out = capsys.readouterr()
     warning = [line for line in out.err.splitlines() if "warning" in line]
-    assert len(warning) == 1 and "of 125 kbit/s" in warning[0]
+    # before the run the estimate, after it what the run counted: both name the bit rate
+    assert len(warning) == 2 and all("of 125 kbit/s" in w for w in warning), warning
+    assert "expected bus load" in warning[0] and "measured bus load" in warning[1]
     measured = json.loads(out.out)["frames_per_s"]
-    assert measured == pytest.approx(fps, rel=0.05)  # the estimate is what the loop then sends
+    # the estimate is what the loop then sends (lock-step: no LoopStatus frames)
+    lockstep = loop_frames_per_s(1000.0, Codec(), status=False)
+    assert measured == pytest.approx(lockstep, rel=0.05) and lockstep == pytest.approx(fps - 100)
 
 
 def test_description_names_what_python_can_fills_in():
