@@ -147,6 +147,8 @@ def measure_process(model, rate, seconds, load=False, priority=None) -> dict:
         "jitter_p99_us": s.jitter_p99_us,
         "jitter_max_us": s.jitter_max_us,
         "latency_p99_us": s.latency_p99_us,
+        "compute_p50_us": s.compute_p50_us,  # the tick's own work: receive, compute, send
+        "compute_p99_us": s.compute_p99_us,
         "answer_p50_us": s.answer_p50_us,  # command sent to its answer's arrival
         "answer_p99_us": s.answer_p99_us,
         "cpu_pct": s.cpu_pct,  # host process over the ticks (start-up and handshake excluded)
