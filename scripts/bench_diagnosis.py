@@ -43,13 +43,13 @@ PAIRS = [
 NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"weight_error": 1})]
 
 
-def cases(magnitudes, seeds, null_seeds):
+def cases(magnitudes, seeds, null_seeds, pair_seeds=None):
     for eff in TRUTH_EFFECTS:
         for m in magnitudes:
             for s in seeds:
                 yield "single", {eff: m}, s, {}
     for a, b in PAIRS:
-        for s in seeds:
+        for s in seeds if pair_seeds is None else pair_seeds:
             yield "pair", {a: 0.7, b: 0.7}, s, {}
     for name, opts in NULLS:
         for s in null_seeds:
@@ -103,11 +103,14 @@ def main() -> dict:
     ap.add_argument("--magnitudes", default="0.15,0.4,1.0")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--null-seeds", type=int, default=3)
+    # seeds 2 and 3 were added after the drift-at-rest rule was designed on seeds 0 and 1: the
+    # pairs' figure is then not only of the cases that shaped the method
+    ap.add_argument("--pair-seeds", type=int, default=4)
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     mags = [float(x) for x in a.magnitudes.split(",")]
-    todo = [(*c, a.duration) for c in cases(mags, range(a.seeds), range(a.null_seeds))]
+    todo = [(*c, a.duration) for c in cases(mags, range(a.seeds), range(a.null_seeds), range(a.pair_seeds))]
     t_all = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
         rows = list(ex.map(run_case, todo))
