@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
-import math
 import os
 import sys
 import time
@@ -215,18 +214,18 @@ class RealTimeClock(Clock):
 class LockStepClock(Clock):
     """Simulated time: each wait steps the node once (``step_node``) and returns the next index.
 
-    ``sim_time`` (optional) is the node's simulated time [s, epoch], the time base of its frames'
-    stamps: a command is stamped just after it, so a CAN log of a lock-step run is in the
-    simulation's time, stale ticks included. Without it a command is stamped just after the frame
-    it answers, or one period after the last command when no new answer came."""
+    ``sim_time`` is the simulated time [s, epoch] that the node stamps its frames with (default:
+    this clock's own, the wall clock at its creation plus ``dt`` per wait); a command is stamped
+    just after it, so a CAN log of a lock-step run is in the simulation's time, stale ticks
+    included."""
 
     def __init__(self, dt: float, step_node: Callable[[], None], sim_time: Callable[[], float] | None = None):
         self.dt = float(dt)
         self.step_node = step_node
-        self.sim_time = sim_time
         self.k = -1
         self.missed = 0
-        self._stamp = -math.inf
+        t0 = time.time()
+        self.sim_time = sim_time if sim_time is not None else (lambda: t0 + (self.k + 1) * self.dt)
 
     def start(self) -> None:
         self.k = -1
@@ -241,16 +240,7 @@ class LockStepClock(Clock):
 
     def stamp(self, answered: float) -> float:
         # simulated time: the command goes out just after the frames of its tick
-        if self.sim_time is not None:
-            s = self.sim_time() + 1e-6
-        elif answered > self._stamp:
-            s = answered + 1e-6
-        elif self._stamp > -math.inf:
-            s = self._stamp + self.dt
-        else:
-            s = time.time()
-        self._stamp = max(s, self._stamp)
-        return s
+        return self.sim_time() + 1e-6
 
     def settle(self) -> None:
         self.step_node()  # the node takes the command and answers it within the step
