@@ -428,3 +428,31 @@ def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     assert d.effects == ["weights"], d.effects
     (drift,) = [s for s in d.steps if s["effect"] == "drift"]
     assert not drift["trend_at_rest"]["pays"] and not drift["accepted"]
+
+
+def test_a_weight_the_fit_data_never_move_stays_the_models():
+    """An input that never reaches the top threshold leaves that operator at rest: its weight is
+    not identified there, and the refit (at either ridge) keeps the model's, so the corrected model
+    still holds on a recording that does reach it. The truth: the model's PI with its weights bent
+    by 20 %, as a play recursion written here."""
+    from hil.diagnose.fit import Chain, Problem
+
+    r, w0 = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
+    top = r[-1]
+    t = np.arange(6000) * 1e-3
+    u = 0.9 * top * (0.5 - 0.5 * np.cos(2 * np.pi * 1.5 * t)) * np.minimum(1.0, t / 0.3)
+    chain = Chain(MODEL, t, u)
+    assert chain.v.max() < top  # the top operator never moves
+    w_true = w0 * (1 + 0.2 * np.cos(np.arange(r.size)))
+    z = np.zeros(r.size)
+    y = np.empty(t.size)
+    for k, v in enumerate(chain.v):  # play operators: z_i = max(v - r_i, min(v + r_i, z_i))
+        z = np.maximum(v - r, np.minimum(v + r, z))
+        y[k] = z @ w_true
+    prob = Problem(chain, y, w0)
+    rows = np.arange(t.size)
+    for ridge in (0.0, 1e-3):
+        fit = prob.solve(frozenset({"weights"}), {}, rows, ridge=ridge)
+        assert fit.weights[-1] == pytest.approx(w0[-1], rel=1e-9), ridge
+        np.testing.assert_allclose(fit.weights[:-1], w_true[:-1], rtol=0.02)  # the others refitted
+    assert fit.n_params == r.size - 1  # the unmoved weight is not counted as a parameter

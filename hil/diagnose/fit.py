@@ -283,7 +283,11 @@ class Problem:
             groups = groups[1:]
         At = np.hstack([M, np.ones((M.shape[0], 1))])
         scale = np.linalg.norm(At, axis=0)
-        scale[scale == 0] = 1.0
+        # a play operator these rows never move (its threshold above what the input reaches): its
+        # weight is not identified here, and stays the model's whatever the ridge (zeroed, the
+        # corrected model would fail wherever another recording reaches that operator)
+        unmoved = scale <= 1e-12 * scale.max()
+        scale[unmoved] = 1.0
         As = At / scale
         lb = np.full(At.shape[1], -np.inf)
         if free_w:
@@ -301,10 +305,13 @@ class Problem:
         g = As.T @ yt
         Hr = H.copy()
         gr = g.copy()
+        n_unmoved = 0
         if free_w:
             k = P.shape[1]
-            Hr[np.arange(k), np.arange(k)] += ridge
-            gr[:k] += ridge * self.w0 * scale[:k]
+            pull = np.where(unmoved[:k], 1.0, ridge)
+            Hr[np.arange(k), np.arange(k)] += pull
+            gr[:k] += pull * self.w0 * scale[:k]
+            n_unmoved = int(np.count_nonzero(unmoved[:k]))
         Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
         R = np.linalg.cholesky(Hr).T
         c = np.linalg.solve(R.T, gr)
@@ -336,7 +343,7 @@ class Problem:
             effects.append(Delay(**theta["delay"]))
         if "rate_dependence" in theta:
             effects.append(RateDependence(**theta["rate_dependence"]))
-        n_par = int(sum(k for _, k in groups)) + sum(len(theta[k]) for k in theta)
+        n_par = int(sum(k for _, k in groups)) - n_unmoved + sum(len(theta[k]) for k in theta)
         fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw)
         fit.sse = max(sse, 0.0)
         fit.ridge = ridge
