@@ -15,6 +15,13 @@ report recording only. Printed: the confusion matrix, and with ``--json`` everyt
 Goals (issue 9): singles right >= 95 %, pairs both found >= 90 %, a spurious effect in <= 5 % of
 cases, no effect on any null case, median report shrink >= 80 %, a 40 s recording at 1 kHz
 diagnosed in <= 30 s.
+
+Seeds: a seed draws the rig (its PI grid, weights, effect parameters) and both trajectories. The
+method's rules were shaped looking at some of them (``DESIGN_SEEDS``); a figure on those is not
+held out. ``--first-seed N`` shifts every seed by N (singles, pairs and null cases): the JSON says
+which seeds ran (``seeds``) and whether any of them shaped the method (``untouched``). Report the
+goals on an untouched run; once a rule is changed looking at a run, its seeds join
+``DESIGN_SEEDS``.
 """
 
 from __future__ import annotations
@@ -41,6 +48,10 @@ PAIRS = [
     ("rate_dependence", "delay"),
 ]
 NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"weight_error": 1})]
+# the seeds the method's rules were shaped on (issue 9's sessions). Singles 2 and pairs 4-7 ran once
+# to test a rule (exempting fixed-form effects from the own-RMS rule) that changed nothing on them
+# and was not adopted: the method was not shaped on them
+DESIGN_SEEDS = {"single": {0, 1}, "pair": {0, 1, 2, 3}, "null": {100, 101, 102}}
 
 
 def cases(magnitudes, seeds, null_seeds, pair_seeds=None):
@@ -106,11 +117,21 @@ def main() -> dict:
     # seeds 2 and 3 were added after the drift-at-rest rule was designed on seeds 0 and 1: the
     # pairs' figure is then not only of the cases that shaped the method
     ap.add_argument("--pair-seeds", type=int, default=4)
+    ap.add_argument("--first-seed", type=int, default=0, help="shift every seed by this (untouched runs)")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     mags = [float(x) for x in a.magnitudes.split(",")]
-    todo = [(*c, a.duration) for c in cases(mags, range(a.seeds), range(a.null_seeds), range(a.pair_seeds))]
+    if a.first_seed < 0:
+        ap.error(f"--first-seed must be >= 0, not {a.first_seed}")
+    f0 = a.first_seed
+    seeds = {
+        "single": list(range(f0, f0 + a.seeds)),
+        "pair": list(range(f0, f0 + a.pair_seeds)),
+        "null": [100 + s for s in range(f0, f0 + a.null_seeds)],
+    }
+    grid = cases(mags, seeds["single"], range(f0, f0 + a.null_seeds), seeds["pair"])
+    todo = [(*c, a.duration) for c in grid]
     t_all = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
         rows = list(ex.map(run_case, todo))
@@ -156,6 +177,8 @@ def main() -> dict:
     n_spurious = sum(1 for r in rows if r["spurious"])
     out = {
         "cases": len(rows),
+        "seeds": seeds,
+        "untouched": not any(set(seeds[k]) & DESIGN_SEEDS[k] for k in seeds),
         "single_accuracy": float(np.mean([r["correct"] for r in singles])),
         "pair_both_found": float(np.mean([r["correct"] for r in pairs])) if pairs else None,
         "spurious_case_rate": n_spurious / len(rows),

@@ -61,7 +61,9 @@ def measure(model, rate, seconds, realtime, channel, priority=None):
 def machine_baseline(seconds: float, priority=None) -> dict:
     """What the machine gives any loop: a plain 1 ms sleep to absolute deadlines (1 ns timer
     slack, the loop's own ``rt_priority``), no CAN, no work. Its overshoot bounds the loop's
-    jitter from below; its stalls are the ones the stale limit must ride out."""
+    jitter from below; its stalls are the ones the stale limit must ride out. With it, the
+    interpreter's own speed (a 10M-addition loop, ``python_loop_10M_s``): the lock-step rate is
+    bound by it, so rates from two machines compare only beside it."""
     import numpy as np
 
     from hil.clocks import precise_sleep, rt_priority
@@ -77,7 +79,13 @@ def machine_baseline(seconds: float, priority=None) -> dict:
                 time.sleep(left)
             over.append(time.perf_counter() - deadline)
     o = np.array(over) * 1e6
+    t0 = time.perf_counter()
+    acc = 0
+    for i in range(10_000_000):  # the interpreter's speed, to compare lock-step rates across machines
+        acc += i
+    python_s = time.perf_counter() - t0
     return {
+        "python_loop_10M_s": python_s,
         "sleep_overshoot_p50_us": float(np.percentile(o, 50)),
         "sleep_overshoot_p99_us": float(np.percentile(o, 99)),
         "sleep_overshoot_p999_us": float(np.percentile(o, 99.9)),
