@@ -64,7 +64,7 @@ def cases(magnitudes, seeds, null_seeds, pair_seeds=None):
             yield "pair", {a: 0.7, b: 0.7}, s, {}
     for name, opts in NULLS:
         for s in null_seeds:
-            yield f"null: {name}", {}, 100 + s, opts
+            yield f"null: {name}", {}, s, opts
 
 
 def _rec(model, effects, seed, traj, duration, opts):
@@ -130,7 +130,7 @@ def main() -> dict:
         "pair": list(range(f0, f0 + a.pair_seeds)),
         "null": [100 + s for s in range(f0, f0 + a.null_seeds)],
     }
-    grid = cases(mags, seeds["single"], range(f0, f0 + a.null_seeds), seeds["pair"])
+    grid = cases(mags, seeds["single"], seeds["null"], seeds["pair"])
     todo = [(*c, a.duration) for c in grid]
     t_all = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
