@@ -48,10 +48,16 @@ PAIRS = [
     ("rate_dependence", "delay"),
 ]
 NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"weight_error": 1})]
-# the seeds the method's rules were shaped on (issue 9's sessions). Singles 2 and pairs 4-7 ran once
-# to test a rule (exempting fixed-form effects from the own-RMS rule) that changed nothing on them
-# and was not adopted: the method was not shaped on them
-DESIGN_SEEDS = {"single": {0, 1}, "pair": {0, 1, 2, 3}, "null": {100, 101, 102}}
+# the seeds the method's rules were shaped on (issue 9's sessions). Singles 2 ran once to test a
+# rule (exempting fixed-form effects from the own-RMS rule) that changed nothing and was not
+# adopted. Seeds 4-7 and 8-11 (singles 4-5 and 8-9, pairs, nulls 104-106 and 108-110) were each an
+# untouched run until a rule was shaped on its failures (the rate-law contrast and the weights'
+# half of the blocks on 4-7, the near-floor rule on 8-11)
+DESIGN_SEEDS = {
+    "single": {0, 1, 4, 5, 8, 9},
+    "pair": set(range(12)),
+    "null": {100, 101, 102, *range(104, 107), *range(108, 111)},
+}
 
 
 def cases(magnitudes, seeds, null_seeds, pair_seeds=None):

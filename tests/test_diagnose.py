@@ -456,3 +456,91 @@ def test_a_weight_the_fit_data_never_move_stays_the_models():
         assert fit.weights[-1] == pytest.approx(w0[-1], rel=1e-9), ridge
         np.testing.assert_allclose(fit.weights[:-1], w_true[:-1], rtol=0.02)  # the others refitted
     assert fit.n_params == r.size - 1  # the unmoved weight is not counted as a parameter
+
+
+def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependence():
+    """A loop whose knees lie between the model's (a PI at other thresholds, as a play recursion
+    written here) is a weight error: the weights' refit is the verdict. A rate law saturated at
+    every recorded rate shifts every moving threshold alike, which fits that grid's misfit on one
+    trajectory and does not transfer to another (on the old code the rate candidate took such a
+    law): a rate law must widen the slow moves of the recording at most half as much as the fast
+    ones."""
+    from firmware_sim.truth_rig import excitation
+    from hil.diagnose.fit import RATE_CONTRAST, recorded_rates
+
+    r0 = np.asarray(MODEL.thresholds, float)
+    step = r0[1] - r0[0]
+    r = np.sort(np.concatenate([r0, r0 + 0.4 * step]))  # twice the operators, knees off the grid
+    w = np.repeat(np.asarray(MODEL.weights, float) / 2, 2)
+    rng = np.random.default_rng(7)
+
+    def record(traj: int) -> Recording:
+        t, u = excitation(10.0, 1e-3, traj, MODEL.amplifier.v_max)
+        z = np.maximum(u[0] - r, np.minimum(u[0] + r, 0.0))
+        y = np.empty(t.size)
+        for k, v in enumerate(u):  # play operators: z_i = max(v - r_i, min(v + r_i, z_i))
+            z = np.maximum(v - r, np.minimum(v + r, z))
+            y[k] = z @ w
+        return Recording({"t": t, "u": u, "y": y + 1e-9 * rng.standard_normal(t.size)}, {}, "grid")
+
+    fit_rec = record(4)
+    d = diagnose(fit_rec, MODEL, record(504))
+    assert d.verdict == "weights", (d.verdict, d.effects)
+    assert d.how_far["shrink"] > 0.3
+    (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
+    p = rd["params"]
+    slow, fast = recorded_rates(fit_rec.u, 1e-3)
+
+    def hill(x: float) -> float:
+        a = (x / p["rate_scale"]) ** p["exponent"]
+        return a / (1 + a)
+
+    assert hill(slow) <= RATE_CONTRAST * hill(fast) + 1e-12, p
+
+
+def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
+    """The truth rig's weight error runs its own PI grid (twice the operators): refitted at the
+    model's four thresholds the loop improves a lot in two select blocks and loses a little in the
+    other two. That is a re-identification of the whole loop, not a shape fitted to some blocks:
+    the weights' refit pays in half the blocks (any effect in three of four), so the verdict is the
+    weight error, not ``unexplained``."""
+    e = {"weights": 0.15}
+    d = diagnose(_rec(e, seed=4, duration=12.0), MODEL, _rec(e, seed=4, duration=12.0, traj=504))
+    w = d.candidates[0]
+    assert w["effect"] == "weights" and w["of"] == "nominal"
+    paying, seen = map(int, w["select_blocks_paying"].split("/"))
+    assert paying < 0.75 * seen <= seen <= 2 * paying  # the case the rule is for
+    assert d.verdict == "weights", (d.verdict, d.effects)
+    assert d.how_far["shrink"] > 0.3
+
+
+def test_a_weak_resonance_just_above_the_floor_is_kept():
+    """A resonance that shows only in the transients of the truth rig's steps leaves the nominal
+    model's select RMS within ``AT_FLOOR`` of the noise floor, yet the resonance closes most of
+    that gap at many standard errors: the backward elimination keeps it (``Z_AT_FLOOR``), where
+    before "the rest is at the noise floor" dropped it and the verdict was ``none``."""
+    e = {"dynamics": 0.4}
+    d = diagnose(_rec(e, seed=9, duration=12.0), MODEL, _rec(e, seed=9, duration=12.0, traj=509))
+    floor = d.how_far["noise_floor"]
+    assert d.candidates[0]["rms_before"] <= AT_FLOOR * floor  # the case the rule is for
+    assert d.verdict == "dynamics", (d.verdict, d.effects)
+    assert d.how_far["shrink"] > 0.2
+
+
+def test_a_recording_at_one_rate_has_no_rate_dependence_candidate():
+    """A triangle wave moves at one rate: no rate law varies over it, so the rate candidate is
+    reported as not fitted (its reason named) and the rest of the diagnosis goes on (the truth
+    here is the model's PI, as a play recursion, and white noise: nothing to find)."""
+    r, w = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
+    t = np.arange(4000) * 1e-3
+    u = 200.0 * (1 - np.abs(2 * ((t * 2.0) % 1.0) - 1))  # 800 V/s up and down
+    z = np.maximum(u[0] - r, np.minimum(u[0] + r, 0.0))
+    y = np.empty(t.size)
+    for k, v in enumerate(u):
+        z = np.maximum(v - r, np.minimum(v + r, z))
+        y[k] = z @ w
+    y += 1e-9 * np.random.default_rng(3).standard_normal(t.size)
+    d = diagnose(Recording({"t": t, "u": u, "y": y}, {}, "triangle"), MODEL)
+    (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
+    assert "one rate" in rd["error"]
+    assert d.verdict == "none" and d.effects == [], (d.verdict, d.effects)

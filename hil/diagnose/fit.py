@@ -9,7 +9,10 @@ from a few samples to half the record, drift, asymmetry dead zones and the encod
 offset. So each candidate is a variable-projection problem: a dense grid over ``theta`` with the
 linear part solved at each point, then a local refinement from the best grid points. The
 prediction that is scored always runs the simulator's own chain (``hil.physics``) with the fitted
-effect objects, so what is scored is what the augmented model file will do.
+effect objects, so what is scored is what the augmented model file will do. A rate law must vary
+over the rates the recording has (``RATE_CONTRAST``): one saturated at every recorded rate shifts
+every moving threshold alike, a static change of the threshold grid (a weight error), not a rate
+dependence.
 """
 
 from __future__ import annotations
@@ -48,6 +51,12 @@ CANDIDATES = ("weights", *EFFECT_CANDIDATES)
 NONLINEAR = ("dynamics", "delay", "rate_dependence", "bandwidth")
 N_CREEP = 6  # relaxation times of the creep basis
 RIDGE = 1e-3  # pull of the weights towards the model's, relative to their columns' energy
+# a rate law must vary over the rates recorded: its widening at the slow quarter of the moves at
+# most this share of its widening at the fast end (1 %). A law saturated at every recorded rate
+# widens every moving threshold alike: a static change of the threshold grid, a weight error
+# that the refit at the model's thresholds cannot reach, not a rate dependence (on one
+# trajectory it fits the grid's misfit; on another it does not transfer)
+RATE_CONTRAST = 0.5
 
 
 class Chain:
@@ -137,6 +146,30 @@ def creep_taus(dt: float, duration: float) -> list[float]:
     return [float(x) for x in np.geomspace(3 * dt, max(0.25 * duration, 30 * dt), N_CREEP)]
 
 
+def recorded_rates(v: np.ndarray, dt: float) -> tuple[float, float]:
+    """The input's slow and fast moving rates [V/s]: the 25th and 99th percentiles of ``|dv/dt|``
+    where it moves."""
+    rate = np.abs(np.diff(v)) / dt
+    if not rate.size or not rate.max() > 0:
+        return 1.0, 1.0
+    moving = rate[rate > 1e-3 * rate.max()]
+    return float(np.percentile(moving, 25)), float(np.percentile(moving, 99))
+
+
+def varies_with_rate(th: dict, rates: tuple[float, float]) -> bool:
+    """Does the rate law ``th`` (``RateDependence``'s Hill law) widen the slow moves of the
+    recording at most ``RATE_CONTRAST`` times as much as the fast ones?"""
+
+    def hill(r: float) -> float:  # x^p / (1 + x^p), x = r / rate_scale, in logs (no overflow)
+        if r <= 0 or th["rate_scale"] <= 0:
+            return 0.0 if r <= 0 else 1.0
+        z = th["exponent"] * (math.log(r) - math.log(th["rate_scale"]))
+        return 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
+
+    slow, fast = rates
+    return hill(slow) <= RATE_CONTRAST * hill(fast)
+
+
 def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
     """The dense grid of nonlinear parameters of candidate ``name``."""
     fs, T = 1.0 / ch.dt, float(ch.t[-1] - ch.t[0])
@@ -153,13 +186,15 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
     if name == "rate_dependence":
         span = float(np.ptp(ch.v)) or 1.0
         rmax = float(np.percentile(np.abs(np.diff(ch.v)), 99) / ch.dt) or 1.0
-        return [
+        rates = recorded_rates(ch.v, ch.dt)
+        grid = [
             {"widen_max": wm * span, "rate_scale": rs * rmax, "exponent": p, "rate_tau": k * ch.dt}
             for wm in (0.003, 0.01, 0.03, 0.1)
             for rs in (0.05, 0.2, 0.7, 2.5, 10.0)
             for p in (0.5, 1.0, 2.0)
             for k in (0.0, 2.0, 8.0)  # the material's rate: raw, or smoothed over a few samples
         ]
+        return [th for th in grid if varies_with_rate(th, rates)]
     return [{}]
 
 
@@ -209,6 +244,7 @@ class Problem:
         self._cache: dict[int, np.ndarray] = {}
         self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
+        self.rates = recorded_rates(chain.v, chain.dt)
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
         key = id(ch)
@@ -382,6 +418,11 @@ class Problem:
             # the grid always: an effect added beside others (a delay beside a rate dependence that
             # has taken part of the lag) is rarely where it was fitted alone; ``start`` is one more point
             grid = theta_grid(name, self.chain, hint or {})
+            if not grid:  # only a rate law; it cannot vary over one rate
+                raise ValueError(
+                    "the recording moves at about one rate: a rate dependence cannot be told apart "
+                    "from a weight error on it"
+                )
             rows_grid, n_refine = coarse, 2
             if start and name in start:
                 # beside others: the grid on fewer rows, its best and the single fit's refined
@@ -480,8 +521,11 @@ class Problem:
             return th
 
         def cost(x: np.ndarray) -> float:
+            th = from_x(x)
+            if "rate_dependence" in th and not varies_with_rate(th["rate_dependence"], self.rates):
+                return math.inf  # no longer a rate dependence (``RATE_CONTRAST``)
             try:
-                f = self.solve(names, {**theta, **from_x(x)}, rows)
+                f = self.solve(names, {**theta, **th}, rows)
             except ValueError:
                 return math.inf
             return self.sse_linear(f, rows)

@@ -10,13 +10,15 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   ``sqrt(mse - floor^2)`` (far above the floor this is a ``min_shrink`` cut of the RMS; near the
   floor a second effect that removes most of what is left still counts);
 - it is **everywhere**: it beats the parent in three of every four select blocks above the floor;
-  a drift in all of them, or else **at rest**: where the input is still every play operator is
-  frozen, so no PI of any thresholds or weights moves there, and the parent's residual moves there
-  the drift's way both after rising and after falling inputs (``trend_at_rest``; a creep follows
-  the move into the rest). A misfit of the hysteresis form (the PI of the rig on another threshold
-  grid, which no refit at the model's thresholds reaches) can make a real drift lose a block, but
-  it cannot move at rest. A drift the rests contradict (the residual moving the other way after
-  both) is refused;
+  the weights' own refit in half of them (refitted at thresholds that cannot follow the loop, the
+  PI trades error between its parts: a re-identification of the whole loop, not a shape fitted
+  to some blocks); a drift in all of them, or else **at rest**: where the input is still every
+  play operator is frozen, so no PI of any thresholds or weights moves there, and the parent's
+  residual moves there the drift's way both after rising and after falling inputs
+  (``trend_at_rest``; a creep follows the move into the rest). A misfit of the hysteresis form
+  (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
+  can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
+  (the residual moving the other way after both) is refused;
 - beside another physical effect, it **owns at least the noise floor**: its own part of the select
   RMS, ``sqrt(mse_without - mse_with)``, is at least the floor's RMS. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
@@ -37,7 +39,9 @@ error rule of cross-validation) or whose select RMS is within ``min_shrink`` of 
 effect must pay to count: the two explain the same thing), ties by BIC. Last, a backward
 elimination: every name in the set (``weights`` too) must still pay against the set without it; the
 one that pays least is dropped until all pay and none can go with the rest still at the noise floor
-(a weight refit that a physical effect has made unnecessary goes).
+(a weight refit that a physical effect has made unnecessary goes), unless there it pays by
+``Z_AT_FLOOR`` standard errors (a weak resonance whose absence leaves the select RMS within
+``AT_FLOOR`` of the floor is still the physics when it closes most of that gap).
 """
 
 from __future__ import annotations
@@ -54,6 +58,9 @@ from hil.diagnose.where import integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
 Z_MIN = 3.0  # standard errors a select improvement must reach to be real
+# near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
+# a name the rest reaches the floor without stays only if it pays by this many standard errors
+Z_AT_FLOOR = 10.0
 
 
 def rms(x: np.ndarray) -> float:
@@ -167,12 +174,12 @@ def search(
         parts = name.split("+")  # a pair added together: "a+b"
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
         rate = f.params("drift")["rate"] if "drift" in parts else None
-        stats = row_stats(f, parent, rate, beside)
+        stats = row_stats(f, parent, rate, beside, name == "weights")
         if len(parts) == 2:
             return {"effect": name, "params": {p: f.params(p) for p in parts}, **stats}
         return {"effect": name, "params": f.params(name), **stats}
 
-    def row_stats(f: Fit, parent: Fit, rate: float | None, beside: bool) -> dict:
+    def row_stats(f: Fit, parent: Fit, rate: float | None, beside: bool, refit: bool = False) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         g0, g1 = gap(before * before, floor), gap(after * after, floor)
@@ -183,9 +190,12 @@ def search(
         d_bic = bic(f, n) - bic(parent, n)
         paying, seen = blocks_paying(f, parent)
         # a trend must show everywhere (in every select block, or where the input rests, the same
-        # way after rising and falling inputs); any other effect in three of every four blocks
+        # way after rising and falling inputs); the weights' own refit in half of them (a model whose
+        # threshold grid cannot follow the loop trades error between parts of it when refitted: a
+        # re-identification of the whole loop, not a shape fitted to some blocks); any other effect
+        # in three of every four
         trend = rate is not None
-        need = seen if trend else math.ceil(0.75 * seen)
+        need = seen if trend else math.ceil((0.5 if refit else 0.75) * seen)
         rest = trend_at_rest(y - parent.pred, prob.chain.t, at_rest, rate) if rate is not None else None
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
         return {
@@ -298,9 +308,14 @@ def search(
         for r, _ in tests:
             if r["effect"] == "weights":
                 weights_row = r
-        # a name the rest reaches the noise floor without is not needed either (the forward search
-        # would not have added it)
-        failing = [(r, w) for r, w in tests if not r["accepted"] or sel_rms(w) <= AT_FLOOR * floor]
+        # a name the rest reaches the noise floor without is not needed either, unless it pays
+        # there far beyond what the noise could do (a weak resonance alone above a floor it
+        # closes 70 % of the gap to, at 25 standard errors, is the physics; a ride-along is not)
+        failing = [
+            (r, w)
+            for r, w in tests
+            if not r["accepted"] or (sel_rms(w) <= AT_FLOOR * floor and r["z"] < Z_AT_FLOOR)
+        ]
         if not failing:
             break
         r, without = min(failing, key=lambda x: x[0]["z"])
