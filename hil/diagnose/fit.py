@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import lsq_linear, minimize
@@ -52,7 +53,7 @@ NONLINEAR = ("dynamics", "delay", "rate_dependence", "bandwidth")
 N_CREEP = 6  # relaxation times of the creep basis
 RIDGE = 1e-3  # pull of the weights towards the model's, relative to their columns' energy
 # a rate law must vary over the rates recorded: its widening at the slow quarter of the moves at
-# most this share of its widening at the fast end (1 %). A law saturated at every recorded rate
+# most this share of its widening at the fast end. A law saturated at every recorded rate
 # widens every moving threshold alike: a static change of the threshold grid, a weight error
 # that the refit at the model's thresholds cannot reach, not a rate dependence (on one
 # trajectory it fits the grid's misfit; on another it does not transfer)
@@ -77,6 +78,11 @@ class Chain:
         self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v)
         self.lag = int(lag)
         self._bw: dict[float, Chain] = {}
+
+    @cached_property
+    def rates(self) -> tuple[float, float]:
+        """The amplifier output's slow and fast moving rates [V/s] (``recorded_rates``)."""
+        return recorded_rates(self.v, self.dt)
 
     def with_bandwidth(self, f_c: float | None) -> Chain:
         if f_c is None:
@@ -186,7 +192,6 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
     if name == "rate_dependence":
         span = float(np.ptp(ch.v)) or 1.0
         rmax = float(np.percentile(np.abs(np.diff(ch.v)), 99) / ch.dt) or 1.0
-        rates = recorded_rates(ch.v, ch.dt)
         grid = [
             {"widen_max": wm * span, "rate_scale": rs * rmax, "exponent": p, "rate_tau": k * ch.dt}
             for wm in (0.003, 0.01, 0.03, 0.1)
@@ -194,7 +199,7 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
             for p in (0.5, 1.0, 2.0)
             for k in (0.0, 2.0, 8.0)  # the material's rate: raw, or smoothed over a few samples
         ]
-        return [th for th in grid if varies_with_rate(th, rates)]
+        return [th for th in grid if varies_with_rate(th, ch.rates)]
     return [{}]
 
 
@@ -244,7 +249,6 @@ class Problem:
         self._cache: dict[int, np.ndarray] = {}
         self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
-        self.rates = recorded_rates(chain.v, chain.dt)
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
         key = id(ch)
@@ -522,7 +526,7 @@ class Problem:
 
         def cost(x: np.ndarray) -> float:
             th = from_x(x)
-            if "rate_dependence" in th and not varies_with_rate(th["rate_dependence"], self.rates):
+            if "rate_dependence" in th and not varies_with_rate(th["rate_dependence"], self.chain.rates):
                 return math.inf  # no longer a rate dependence (``RATE_CONTRAST``)
             try:
                 f = self.solve(names, {**theta, **th}, rows)
