@@ -25,6 +25,17 @@ def _rec(effects, seed=0, duration=8.0, traj=None, **kw):
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
 
 
+def _pi(v, r, w):
+    """A PI model's output, written here apart from ``hil.hysteresis``: play operators
+    ``z_i = max(v - r_i, min(v + r_i, z_i))`` from the virgin state, weighted by ``w``."""
+    z = np.maximum(v[0] - r, np.minimum(v[0] + r, 0.0))
+    y = np.empty(len(v))
+    for k, vk in enumerate(v):
+        z = np.maximum(vk - r, np.minimum(vk + r, z))
+        y[k] = z @ w
+    return y
+
+
 def _csv(path, rec):
     path.write_text(
         "t,u,y\n"
@@ -444,11 +455,7 @@ def test_a_weight_the_fit_data_never_move_stays_the_models():
     chain = Chain(MODEL, t, u)
     assert chain.v.max() < top  # the top operator never moves
     w_true = w0 * (1 + 0.2 * np.cos(np.arange(r.size)))
-    z = np.zeros(r.size)
-    y = np.empty(t.size)
-    for k, v in enumerate(chain.v):  # play operators: z_i = max(v - r_i, min(v + r_i, z_i))
-        z = np.maximum(v - r, np.minimum(v + r, z))
-        y[k] = z @ w_true
+    y = _pi(chain.v, r, w_true)
     prob = Problem(chain, y, w0)
     rows = np.arange(t.size)
     for ridge in (0.0, 1e-3):
@@ -476,11 +483,7 @@ def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependenc
 
     def record(traj: int) -> Recording:
         t, u = excitation(10.0, 1e-3, traj, MODEL.amplifier.v_max)
-        z = np.maximum(u[0] - r, np.minimum(u[0] + r, 0.0))
-        y = np.empty(t.size)
-        for k, v in enumerate(u):  # play operators: z_i = max(v - r_i, min(v + r_i, z_i))
-            z = np.maximum(v - r, np.minimum(v + r, z))
-            y[k] = z @ w
+        y = _pi(u, r, w)
         return Recording({"t": t, "u": u, "y": y + 1e-9 * rng.standard_normal(t.size)}, {}, "grid")
 
     fit_rec = record(4)
@@ -534,12 +537,7 @@ def test_a_recording_at_one_rate_has_no_rate_dependence_candidate():
     r, w = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
     t = np.arange(4000) * 1e-3
     u = 200.0 * (1 - np.abs(2 * ((t * 2.0) % 1.0) - 1))  # 800 V/s up and down
-    z = np.maximum(u[0] - r, np.minimum(u[0] + r, 0.0))
-    y = np.empty(t.size)
-    for k, v in enumerate(u):
-        z = np.maximum(v - r, np.minimum(v + r, z))
-        y[k] = z @ w
-    y += 1e-9 * np.random.default_rng(3).standard_normal(t.size)
+    y = _pi(u, r, w) + 1e-9 * np.random.default_rng(3).standard_normal(t.size)
     d = diagnose(Recording({"t": t, "u": u, "y": y}, {}, "triangle"), MODEL)
     (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     assert "one rate" in rd["error"]
