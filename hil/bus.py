@@ -288,6 +288,8 @@ def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
             _shut_half_built(exc)
             said = held.fold()
             text = f"cannot open CAN bus {cfg.describe()}: {exc}" + (f" (python-can: {said})" if said else "")
+            if "msgpack" in str(exc):  # python-can's udp_multicast needs it; our extra installs it
+                text += ": pip install 'piezo-hil[udp]' (or msgpack)"
             refused = isinstance(exc, TypeError | ValueError | OverflowError | socket.gaierror)
             if refused and not isinstance(exc, can.CanError):
                 raise BusConfigError(text) from exc

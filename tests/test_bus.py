@@ -187,3 +187,12 @@ def test_description_names_what_python_can_fills_in():
     assert text == f"udp_multicast:{group} (default channel, default port=43113)"
     text = BusConfig("udp_multicast", "239.74.163.3", options={"port": 45000}).describe()
     assert text == "udp_multicast:239.74.163.3 (port=45000)"
+
+
+def test_udp_multicast_without_msgpack_names_the_extra_that_installs_it(no_user_config, monkeypatch):
+    """A wheel installed without the ``udp`` extra: python-can refuses udp_multicast ("msgpack not
+    installed"); the error says which of our extras brings it."""
+    utils = pytest.importorskip("can.interfaces.udp_multicast.utils")
+    monkeypatch.setattr(utils, "msgpack", None)
+    with pytest.raises(BusError, match=r"msgpack not installed.*piezo-hil\[udp\]"):
+        open_bus(BusConfig("udp_multicast", "239.74.163.12"))

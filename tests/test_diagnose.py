@@ -335,11 +335,13 @@ def test_a_select_improvement_must_beat_what_noise_could_do():
 def test_pair_second_effect_found():
     """A drift under a resonance: beyond the weight refit neither pays alone (each one's fit is
     spoilt by the other), tried as a pair the two pay together. Both are found and the refit that
-    stood in for them is dropped."""
+    stood in for them is dropped. (On seed 1, used here until the drift's rate could be read at
+    rest, the drift now pays alone at rest and the resonance beside it; on seed 6 neither pays
+    alone and the pair is still needed.)"""
     e = {"dynamics": 0.7, "drift": 0.7}
-    cands = ("weights", "dynamics", "drift", "delay")  # fewer pairs to try: a lean test
+    cands = ("weights", "dynamics", "drift")  # no pairs but the one: a lean test
     d = diagnose(
-        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+        _rec(e, seed=6, duration=12.0), MODEL, _rec(e, seed=6, duration=12.0, traj=506), candidates=cands
     )
     (first,) = [s for s in d.steps if s.get("chosen") and s["round"] == 1]
     assert first["effect"] == "drift+dynamics"
@@ -417,12 +419,26 @@ def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
     assert not trend_at_rest(noise, t, found, rate)["pays"]
     only_up = [(i, c) for i, c in found if c > 0]
     assert not trend_at_rest(drift, t, only_up, rate)["pays"]  # a creep could do it: no
+    # ``AtRest``: the mean of the two kinds' slopes, linear in the record: a drift's rate, a
+    # creep's (opposite ways after rising and falling inputs) cancels
+    from hil.diagnose.where import AtRest
+
+    at = AtRest(t, found)
+    assert at.both and not AtRest(t, only_up).both
+    b, se = at.trend(drift[at.rows])
+    assert abs(b - rate) < 3 * se and se < 0.1 * rate
+    assert abs(at.slope(creep[at.rows])) < 1e-6 * rate
+    cols = np.column_stack([drift, creep, noise])[at.rows]
+    assert np.allclose(
+        at.slope(cols), [at.slope(drift[at.rows]), at.slope(creep[at.rows]), at.slope(noise[at.rows])]
+    )
 
 
 def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     """The rig's PI on another threshold grid: after the weight refit a misfit of tens of nm is
-    left that a ramp beats in only two of four select blocks, but the drift moves the residual at
-    rest the same way after rising and falling inputs; without the drift, nothing moves at rest."""
+    left (a ramp fitted jointly with the weights beat it in only two of four select blocks), but
+    the drift moves the residual at rest the same way after rising and falling inputs; without the
+    drift, nothing moves at rest."""
     cands = ("weights", "drift", "creep")  # linear candidates only: a lean test
     e = {"weights": 0.7, "drift": 0.7}
     d = diagnose(
@@ -430,8 +446,7 @@ def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     )
     assert set(d.effects) == {"weights", "drift"}, d.effects
     (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
-    paying, seen = map(int, step["select_blocks_paying"].split("/"))
-    assert paying < seen and step["trend_at_rest"]["pays"]
+    assert step["trend_at_rest"]["pays"]
     e = {"weights": 0.7}
     d = diagnose(
         _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
@@ -439,6 +454,35 @@ def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     assert d.effects == ["weights"], d.effects
     (drift,) = [s for s in d.steps if s["effect"] == "drift"]
     assert not drift["trend_at_rest"]["pays"] and not drift["accepted"]
+
+
+def test_a_drift_the_loops_misfit_hides_is_read_where_the_input_rests():
+    """A PI at other thresholds with its weights bent (a play recursion written here) and a slow
+    thermal drift of another form than a ramp (a sine of 120 s period, rising 3.1 to 2.5 nm/s over
+    the record): after the weight refit about 220 nm of loop misfit is left, against the drift's
+    30 nm. Fitted jointly with the weights the ramp takes part of the misfit (on the old code
+    8.3 nm/s, and refused: it closed 2 % of the gap). Read at rest, where no PI of any grid moves,
+    it is the truth's rate, and there it closes most of the gap: the drift is found beside the
+    weight error."""
+    from firmware_sim.truth_rig import excitation
+
+    r0 = np.asarray(MODEL.thresholds, float)
+    r = np.sort(np.concatenate([r0, r0 + 0.4 * (r0[1] - r0[0])]))
+    w = np.repeat(np.asarray(MODEL.weights, float) / 2, 2) * (1 + 0.3 * np.cos(np.arange(2 * r0.size)))
+    rng = np.random.default_rng(3)
+
+    def record(traj: int) -> Recording:
+        t, u = excitation(12.0, 1e-3, traj, MODEL.amplifier.v_max)
+        y = _pi(u, r, w) + 60e-9 * np.sin(2 * np.pi * t / 120.0) + 1e-9 * rng.standard_normal(t.size)
+        return Recording({"t": t, "u": u, "y": y}, {}, "grid + thermal drift")
+
+    d = diagnose(record(8), MODEL, record(508))
+    assert {"drift", "weights"} <= set(d.effects), d.effects
+    (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
+    assert 2.3e-9 < step["params"]["rate"] < 3.4e-9, step["params"]
+    rest = step["trend_at_rest"]
+    assert rest["pays"] and rest["gap_closed"] > 0.3 and rest["rate_read_at_rest"]
+    assert step["gap_closed"] < 0.05  # on the moves the misfit hides it
 
 
 def test_a_weight_the_fit_data_never_move_stays_the_models():

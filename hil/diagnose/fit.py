@@ -12,7 +12,10 @@ prediction that is scored always runs the simulator's own chain (``hil.physics``
 effect objects, so what is scored is what the augmented model file will do. A rate law must vary
 over the rates the recording has (``RATE_CONTRAST``): one saturated at every recorded rate shifts
 every moving threshold alike, a static change of the threshold grid (a weight error), not a rate
-dependence.
+dependence. A drift is fitted with the rest, unless that leaves a trend where the input rests
+(``AtRest``: no PI of any grid moves there) of ``Z_REST`` standard errors and half the rests' own
+rate: then the loop's misfit has taken part of the ramp, and the drift's rate is the one the rests
+show (a linear constraint: the fit's residual has no trend at rest).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 from scipy.optimize import lsq_linear, minimize
 from scipy.signal import lfilter, lfilter_zi
 
+from hil.diagnose.where import AtRest
 from hil.effects import Effect
 from hil.effects.asymmetry import Asymmetry
 from hil.effects.creep import Creep
@@ -58,6 +62,10 @@ RIDGE = 1e-3  # pull of the weights towards the model's, relative to their colum
 # that the refit at the model's thresholds cannot reach, not a rate dependence (on one
 # trajectory it fits the grid's misfit; on another it does not transfer)
 RATE_CONTRAST = 0.5
+# a drift fitted with the weights that leaves a trend at rest of this many standard errors has
+# taken part of the loop's misfit: the drift is then the rate the rests show (``AtRest``)
+Z_REST = 3.0
+REST_SHARE = 0.5  # ... and at least this share of the rests' own rate
 
 
 class Chain:
@@ -125,6 +133,7 @@ class Fit:
     pred: np.ndarray = field(init=False, repr=False)
     sse: float = math.inf  # of the linear solve on its rows
     ridge: float = 0.0  # pull of the weights towards the model's
+    drift_at_rest: bool = False  # the drift's rate read where the input rests (``Z_REST``)
 
     def predict(self, chain: Chain) -> np.ndarray:
         """The chain's position on another recording (no offset)."""
@@ -249,6 +258,7 @@ class Problem:
         self._cache: dict[int, np.ndarray] = {}
         self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
+        self.at_rest: AtRest | None = None  # where the input rests in the fit rows (set by the search)
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
         key = id(ch)
@@ -258,6 +268,44 @@ class Problem:
                 [Creep(gains=[1.0], taus=[tau]).apply(ch.t, ch.v, z) for tau in self.taus]
             )
         return self._cache[key]
+
+    def _lsq(
+        self, M: np.ndarray, yt: np.ndarray, lb: np.ndarray, k_w: int, ridge: float
+    ) -> tuple[np.ndarray, float, int]:
+        """Bounded least squares of ``yt`` on the columns ``M`` and a constant, the first ``k_w``
+        columns the weights (pulled towards the model's by ``ridge``); ``lb``: lower bounds of the
+        coefficients, the constant's last. Returned: the coefficients, the residual's sum of
+        squares and the number of weights these rows never move."""
+        At = np.hstack([M, np.ones((M.shape[0], 1))])
+        scale = np.linalg.norm(At, axis=0)
+        # a play operator these rows never move (its threshold above what the input reaches): its
+        # weight is not identified here, and stays the model's whatever the ridge (zeroed, the
+        # corrected model would fail wherever another recording reaches that operator)
+        unmoved = scale <= 1e-12 * scale.max()
+        scale[unmoved] = 1.0
+        As = At / scale
+        lbs = lb * scale
+        # the normal equations with a light ridge pulling the weights towards the model's (a weight
+        # the fit data hardly excite stays where it was); their Cholesky factor R turns the bounded
+        # problem into a small one: |R x - c|^2
+        H = As.T @ As
+        g = As.T @ yt
+        Hr = H.copy()
+        gr = g.copy()
+        n_unmoved = 0
+        if k_w:
+            pull = np.where(unmoved[:k_w], 1.0, ridge)
+            Hr[np.arange(k_w), np.arange(k_w)] += pull
+            gr[:k_w] += pull * self.w0 * scale[:k_w]
+            n_unmoved = int(np.count_nonzero(unmoved[:k_w]))
+        Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
+        R = np.linalg.cholesky(Hr).T
+        c = np.linalg.solve(R.T, gr)
+        x = np.linalg.solve(R, c)
+        if np.any(x < lbs):
+            x = lsq_linear(R, c, bounds=(lbs, np.inf), method="bvls").x
+        sse = float(yt @ yt - 2 * x @ g + x @ H @ x)
+        return x / scale, sse, n_unmoved
 
     # ---------------------------------------------------------------- one linear solve
     def solve(
@@ -304,8 +352,11 @@ class Problem:
                 self._stacks[key] = np.hstack(cols_in)
             M = self._stacks[key]
         # only the rows that enter the solve are built: row i of the chain is row i - lag of the
-        # output (``Chain.shift``), which is the delayed output stage's (``_output_filter``)
-        src = np.maximum(rows - ch.lag, 0)
+        # output (``Chain.shift``), which is the delayed output stage's (``_output_filter``); with a
+        # drift, the rows at rest too (after them), where its rate can be read apart from the loop
+        rest = self.at_rest if "drift" in names and self.at_rest is not None and self.at_rest.both else None
+        out_rows = rows if rest is None else np.concatenate([rows, rest.rows])
+        src = np.maximum(out_rows - ch.lag, 0)
         M = _output_filter(theta, dt, M, src)
         extra = []
         if "drift" in names:
@@ -316,50 +367,40 @@ class Problem:
             groups.append((g, E.shape[1]))
         if extra:
             M = np.hstack([M, *(E for _, E in extra)])
-        yt = self.y[rows]
+        yt = self.y[out_rows]
         if not free_w:
             yt = yt - M[:, 0]
             M = M[:, 1:]
             groups = groups[1:]
-        At = np.hstack([M, np.ones((M.shape[0], 1))])
-        scale = np.linalg.norm(At, axis=0)
-        # a play operator these rows never move (its threshold above what the input reaches): its
-        # weight is not identified here, and stays the model's whatever the ridge (zeroed, the
-        # corrected model would fail wherever another recording reaches that operator)
-        unmoved = scale <= 1e-12 * scale.max()
-        scale[unmoved] = 1.0
-        As = At / scale
-        lb = np.full(At.shape[1], -np.inf)
+        k_w = P.shape[1] if free_w else 0
+        lb = np.full(M.shape[1] + 1, -np.inf)
         if free_w:
-            lb[: P.shape[1]] = 0.0
-            lb[0] = 1e-4 * self.wscale * scale[0]  # w1 > 0: the inverse needs a positive first slope
+            lb[:k_w] = 0.0
+            lb[0] = 1e-4 * self.wscale  # w1 > 0: the inverse needs a positive first slope
         i0 = 0
         for g, k in groups:
             if g == "creep":  # creep relaxes towards the input: non-negative gains on every mode
                 lb[i0 : i0 + k] = 0.0
             i0 += k
-        # the normal equations with a light ridge pulling the weights towards the model's (a weight
-        # the fit data hardly excite stays where it was); their Cholesky factor R turns the bounded
-        # problem into a small one: |R x - c|^2
-        H = As.T @ As
-        g = As.T @ yt
-        Hr = H.copy()
-        gr = g.copy()
-        n_unmoved = 0
-        if free_w:
-            k = P.shape[1]
-            pull = np.where(unmoved[:k], 1.0, ridge)
-            Hr[np.arange(k), np.arange(k)] += pull
-            gr[:k] += pull * self.w0 * scale[:k]
-            n_unmoved = int(np.count_nonzero(unmoved[:k]))
-        Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
-        R = np.linalg.cholesky(Hr).T
-        c = np.linalg.solve(R.T, gr)
-        x = np.linalg.solve(R, c)
-        if np.any(x < lb):
-            x = lsq_linear(R, c, bounds=(lb, np.inf), method="bvls").x
-        sse = float(yt @ yt - 2 * x @ g + x @ H @ x)
-        sol = x / scale
+        n = rows.size
+        sol, sse, n_unmoved = self._lsq(M[:n], yt[:n], lb, k_w, ridge)
+        read_at_rest = False
+        if rest is not None:
+            # the drift fitted with the rest is the efficient estimate while the loop's form is
+            # right; where it leaves a trend at rest (no PI of any grid moves there) that is both
+            # real and not small beside the rate the rests show (a drift of another form than a
+            # ramp leaves a little), the loop's misfit has taken part of the ramp, and the drift is
+            # then the rate the rests show
+            j = sum(k for g, k in groups[: [g for g, _ in groups].index("drift")])
+            left, se = rest.trend(yt[n:] - M[n:] @ sol[:-1])
+            if abs(left) > max(Z_REST * se, REST_SHARE * abs(sol[j] + left)):
+                s_M, s_y = rest.slope(M[n:]), float(rest.slope(yt[n:]))  # each column's rate at rest
+                keep = np.arange(M.shape[1]) != j
+                ramp = M[:n, j]
+                Mc = M[:n][:, keep] - np.outer(ramp, s_M[keep])
+                sol_c, sse, n_unmoved = self._lsq(Mc, yt[:n] - s_y * ramp, np.delete(lb, j), k_w, ridge)
+                sol = np.insert(sol_c, j, s_y - float(s_M[keep] @ sol_c[:-1]))
+                read_at_rest = True
         # the effect objects from the coefficients
         i = 0
         weights = self.w0
@@ -387,6 +428,7 @@ class Problem:
         fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw)
         fit.sse = max(sse, 0.0)
         fit.ridge = ridge
+        fit.drift_at_rest = read_at_rest
         return fit
 
     @staticmethod

@@ -18,7 +18,10 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   (``trend_at_rest``; a creep follows the move into the rest). A misfit of the hysteresis form
   (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
   can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
-  (the residual moving the other way after both) is refused;
+  (the residual moving the other way after both) is refused. A drift the rests show, and that
+  closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
+  is a constant), pays without the gap and BIC rules on the moves: a misfit of the loop 20 times
+  its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
 - beside another physical effect, it **owns at least the noise floor**: its own part of the select
   RMS, ``sqrt(mse_without - mse_with)``, is at least the floor's RMS. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
@@ -54,7 +57,7 @@ import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem
 from hil.diagnose.roles import Roles
-from hil.diagnose.where import integrated_time, rests
+from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
 Z_MIN = 3.0  # standard errors a select improvement must reach to be real
@@ -100,18 +103,13 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     its autocorrelation time (slow coloured noise is few samples). ``pays``: both kinds of rest
     present and each slope at least ``Z_MIN`` standard errors in the direction of ``rate``;
     ``against``: both present and each as far the other way (the rests contradict the trend)."""
+    s = AtRest(t, at_rest).slopes(r[np.concatenate([i for i, _ in at_rest])]) if at_rest else {}
     z: dict[str, float | None] = {}
     for came_from, key in ((1, "z_from_below"), (-1, "z_from_above")):
-        parts = [idx for idx, c in at_rest if c == came_from]
-        if not parts or rate == 0:
+        if came_from not in s or rate == 0:
             z[key] = None
             continue
-        tt = np.concatenate([t[i] - t[i].mean() for i in parts])
-        rr = np.concatenate([r[i] - r[i].mean() for i in parts])
-        s_tt = float(tt @ tt)
-        b = float(tt @ rr) / s_tt
-        e = rr - b * tt
-        se = rms(e) * math.sqrt(integrated_time(e) / s_tt)
+        b, se = s[came_from]
         z[key] = math.copysign(1.0, rate) * b / se if se > 0 else 0.0
     pays = all(v is not None and v >= Z_MIN for v in z.values())
     against = all(v is not None and v <= -Z_MIN for v in z.values())
@@ -163,7 +161,14 @@ def search(
     # where the input rests (the PI's states frozen): in the fit recording's fit and select rows, the
     # input still to within what moves the model's steepest branch by the noise floor
     slope = float(np.sum(np.abs(prob.w0))) or 1.0
-    at_rest = rests(prob.chain.shift(prob.chain.v), roles.model_rows, floor / slope)
+    still = prob.chain.shift(prob.chain.v)
+    at_rest = rests(still, roles.model_rows, floor / slope)
+    # the fit rows' rests, where a drift's rate can be read apart from the loop (``Problem.solve``)
+    prob.at_rest = AtRest(prob.chain.t, rests(still, roles.fit, floor / slope))
+
+    def rms_within_rests(r: np.ndarray) -> float:
+        """RMS of ``r`` at rest about each rest's own mean."""
+        return rms(np.concatenate([r[i] - r[i].mean() for i, _ in at_rest]))
 
     def blocks_paying(f: Fit, parent: Fit) -> tuple[int, int]:
         """Select blocks (above the noise floor) where ``f`` beats ``parent``, and their number."""
@@ -197,6 +202,15 @@ def search(
         trend = rate is not None
         need = seen if trend else math.ceil((0.5 if refit else 0.75) * seen)
         rest = trend_at_rest(y - parent.pred, prob.chain.t, at_rest, rate) if rate is not None else None
+        shown_at_rest = False
+        if rest is not None and at_rest:
+            # at rest the loop's misfit is a constant per rest: what a trend closes of the gap there
+            # is its own, however large the misfit that hides it on the moves
+            rb, ra = rms_within_rests(y - parent.pred), rms_within_rests(y - f.pred)
+            g0, g1 = gap(rb * rb, floor), gap(ra * ra, floor)
+            rest["gap_closed"] = 1.0 - g1 / g0 if g0 > 0 else 0.0
+            shown_at_rest = rest["pays"] and rest["gap_closed"] >= min_shrink
+            rest["rate_read_at_rest"] = f.drift_at_rest
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
         return {
             "rms_before": before,
@@ -211,9 +225,14 @@ def search(
             **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
                 z >= Z_MIN
-                and gap_closed >= min_shrink
-                and d_bic < 0
-                and (paying >= need or (rest is not None and rest["pays"]))
+                and (
+                    (
+                        gap_closed >= min_shrink
+                        and d_bic < 0
+                        and (paying >= need or (rest is not None and rest["pays"]))
+                    )
+                    or shown_at_rest
+                )
                 and not (rest is not None and rest["against"])
                 and (own >= floor or not beside)
             ),

@@ -72,6 +72,61 @@ def rests(
     return out
 
 
+class AtRest:
+    """The rests of a recording (``rests``) as a read-out of a trend: where every play operator is
+    frozen, the rate [per s] a record moves at is the same for any PI grid or weights.
+
+    ``slopes(z)``: the within-rest slope of ``z`` pooled over the rests reached from below and,
+    apart, over those reached from above, each with its standard error (from the detrended record
+    at rest, counted with its autocorrelation time: slow coloured noise is few samples).
+    ``slope(z)``: the mean of the two, linear in ``z`` (of each column of a matrix); a creep moves
+    the two kinds opposite ways and cancels there, a drift moves both alike. ``trend(z)``: that
+    mean and its standard error. ``z`` holds the values at ``rows``, the rests' samples in order."""
+
+    def __init__(self, t: np.ndarray, parts: list[tuple[np.ndarray, int]]):
+        self.parts = parts
+        self.rows = np.concatenate([idx for idx, _ in parts]) if parts else np.array([], int)
+        self.kinds = sorted({c for _, c in parts}, reverse=True)
+        starts = np.cumsum([0] + [idx.size for idx, _ in parts])
+        # per kind: its positions in ``rows``, the time centred in each rest, each rest's slice
+        self._groups: dict[int, tuple[np.ndarray, np.ndarray, list[slice]]] = {}
+        self.w = np.zeros(self.rows.size)  # the mean slope's weights
+        for c in self.kinds:
+            mine = [(int(s), idx) for (idx, cc), s in zip(parts, starts, strict=False) if cc == c]
+            at = np.concatenate([np.arange(s, s + idx.size) for s, idx in mine])
+            tt = np.concatenate([t[idx] - t[idx].mean() for _, idx in mine])
+            ends = np.cumsum([idx.size for _, idx in mine])
+            segs = [slice(int(e) - idx.size, int(e)) for e, (_, idx) in zip(ends, mine, strict=True)]
+            self.w[at] = tt / float(tt @ tt) / len(self.kinds)
+            self._groups[c] = (at, tt, segs)
+
+    @property
+    def both(self) -> bool:
+        """Rests reached from below and from above: a drift can be told from a creep."""
+        return len(self.kinds) == 2
+
+    def slope(self, z: np.ndarray) -> np.ndarray:
+        """The mean within-rest rate of ``z`` (of each column)."""
+        return self.w @ z
+
+    def slopes(self, z: np.ndarray) -> dict[int, tuple[float, float]]:
+        """Per kind of rest (+1 reached from below, -1 from above): the pooled slope, its error."""
+        out = {}
+        for c, (at, tt, segs) in self._groups.items():
+            zz = z[at]
+            zc = np.concatenate([zz[s] - zz[s].mean() for s in segs])
+            s_tt = float(tt @ tt)
+            b = float(tt @ zc) / s_tt
+            e = zc - b * tt
+            out[c] = (b, float(np.sqrt(np.mean(e * e) * integrated_time(e) / s_tt)))
+        return out
+
+    def trend(self, z: np.ndarray) -> tuple[float, float]:
+        """The mean rate of ``z`` at rest and its standard error."""
+        s = list(self.slopes(z).values())
+        return float(np.mean([b for b, _ in s])), float(np.sqrt(sum(e * e for _, e in s)) / len(s))
+
+
 def regimes(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, str]]]:
     """Label each sample's regime and cut the record into segments of one regime each.
 
