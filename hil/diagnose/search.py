@@ -166,9 +166,11 @@ def search(
     # the fit rows' rests, where a drift's rate can be read apart from the loop (``Problem.solve``)
     prob.at_rest = AtRest(prob.chain.t, rests(still, roles.fit, floor / slope))
 
+    model_rests = AtRest(prob.chain.t, at_rest)
+
     def rms_within_rests(r: np.ndarray) -> float:
         """RMS of ``r`` at rest about each rest's own mean."""
-        return rms(np.concatenate([r[i] - r[i].mean() for i, _ in at_rest]))
+        return rms(model_rests.centred(r[model_rests.rows]))
 
     def blocks_paying(f: Fit, parent: Fit) -> tuple[int, int]:
         """Select blocks (above the noise floor) where ``f`` beats ``parent``, and their number."""

@@ -84,7 +84,6 @@ class AtRest:
     mean and its standard error. ``z`` holds the values at ``rows``, the rests' samples in order."""
 
     def __init__(self, t: np.ndarray, parts: list[tuple[np.ndarray, int]]):
-        self.parts = parts
         self.rows = np.concatenate([idx for idx, _ in parts]) if parts else np.array([], int)
         self.kinds = sorted({c for _, c in parts}, reverse=True)
         starts = np.cumsum([0] + [idx.size for idx, _ in parts])
@@ -108,6 +107,12 @@ class AtRest:
     def slope(self, z: np.ndarray) -> np.ndarray:
         """The mean within-rest rate of ``z`` (of each column)."""
         return self.w @ z
+
+    def centred(self, z: np.ndarray) -> np.ndarray:
+        """``z`` about each rest's own mean (where the loop's misfit is a constant), kind by kind."""
+        return np.concatenate(
+            [z[at][s] - z[at][s].mean() for at, _, segs in self._groups.values() for s in segs]
+        )
 
     def slopes(self, z: np.ndarray) -> dict[int, tuple[float, float]]:
         """Per kind of rest (+1 reached from below, -1 from above): the pooled slope, its error."""
