@@ -213,13 +213,24 @@ def test_a_stall_of_the_loop_longer_than_the_stale_limit_stops_it(tmp_path, seco
         assert res.stats.missed >= 15
 
 
+def _when_recorded(path, rows: int, pid, sig) -> None:
+    """Send `sig` once the recording at `path` holds `rows` rows (it is flushed as written)."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if path.exists() and path.read_text().count("\n") > rows + 1:
+            break
+        time.sleep(0.01)
+    os.kill(pid(), sig)
+
+
 def test_sigterm_stops_safely(tmp_path):
     exp = _exp(tmp_path, 600.0, "term")
     before = signal.getsignal(signal.SIGTERM)
-    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+    timer = threading.Thread(target=_when_recorded, args=(exp.record, 100, os.getpid, signal.SIGTERM))
     timer.start()
     res = run(exp, raise_errors=False)
     timer.join()
+    assert res.stats.ticks >= 100  # the signal came while the loop ran, however loaded the machine
     assert isinstance(res.error, Interrupted)
     _assert_safe(exp, res)
     assert signal.getsignal(signal.SIGTERM) == before  # the loop restores the handler
@@ -532,7 +543,7 @@ def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_nod
 class _OtherHost:
     """Another host on the bus: disabled 0 V commands every millisecond, from its own thread."""
 
-    def __init__(self, channel: str, delay: float = 0.0):
+    def __init__(self, channel: str, delay: float = 0.0, after_commands: int = 0):
         import can
 
         from hil.bus import open_bus
@@ -542,11 +553,15 @@ class _OtherHost:
         self.enc = Codec().fast_encoder("AmpCommand")
         self.stop = threading.Event()
         self.can = can
-        self.thread = threading.Thread(target=self._serve, args=(delay,), daemon=True)
+        self.thread = threading.Thread(target=self._serve, args=(delay, after_commands), daemon=True)
         self.thread.start()
 
-    def _serve(self, delay: float) -> None:
+    def _serve(self, delay: float, after_commands: int) -> None:
         self.stop.wait(delay)
+        seen = 0  # the other host's commands heard so far: start only once its loop runs, whatever the load
+        while seen < after_commands and not self.stop.is_set():
+            msg = self.bus.recv(0.05)
+            seen += msg is not None and msg.arbitration_id == 0x100
         k = 0
         while not self.stop.wait(1e-3):
             data = self.enc(VoltageSetpoint=0.0, OutputEnable=0, CyclePeriod=1e-3, Counter=k & 0xF)
@@ -581,7 +596,7 @@ def test_another_host_starting_mid_run_stops_the_run_safely(tmp_path):
     from hil.errors import SecondHost
 
     exp = _exp(tmp_path, 2.0, "host-late", realtime=True, node_thread=True, stale_ticks=100)
-    other = _OtherHost(exp.bus.channel, delay=0.8)
+    other = _OtherHost(exp.bus.channel, after_commands=400)
     try:
         res = run(exp, raise_errors=False)
     finally:
