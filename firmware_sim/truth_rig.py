@@ -18,7 +18,9 @@ Forms (the diagnosis candidate in brackets):
 - ``asymmetry``: a quadratic output nonlinearity ``y + kappa y^2`` (candidate: dead zones);
 - ``encoder_error``: sin/cos signals with offsets and a gain mismatch, interpolated by ``atan2``
   (candidate: two harmonics of the signal period);
-- ``bandwidth``: an amplifier with two real poles, continuous (candidate: one discrete pole).
+- ``bandwidth``: an amplifier whose output stage is a damped second-order low-pass (a complex
+  pole pair, zeta 0.6-0.95) with a faster real pole of the driver, continuous, ``lsim``
+  (candidate: one or two real poles).
 
 Noise: white (``noise`` m rms) plus, for null cases, a coloured part (``coloured`` m rms, an AR(1)
 with a 0.3 s correlation time).
@@ -123,9 +125,13 @@ def truth_record(
     r = np.asarray(model.thresholds, float)
     w = np.asarray(model.weights, float)
     if "bandwidth" in effects:
-        fc = 300.0 - 240.0 * effects["bandwidth"]  # Hz: the output stage's pole
-        p1, p2 = 2 * np.pi * fc, 2 * np.pi * 6 * fc  # and a faster one of the driver
-        _, v, _ = lsim(([p1 * p2], np.polymul([1.0, p1], [1.0, p2])), v - v[0], t)
+        # the output stage into the piezo's capacitance: a second-order low-pass of natural
+        # frequency fc, well damped (zeta 0.6-0.95: at most a slight peak), and a faster real pole of the
+        # driver
+        fc = 300.0 - 240.0 * effects["bandwidth"]  # Hz
+        wn, zeta, p2 = 2 * np.pi * fc, rng.uniform(0.6, 0.95), 2 * np.pi * 6 * fc
+        den = np.polymul([1.0, 2 * zeta * wn, wn * wn], [1.0, p2])
+        _, v, _ = lsim(([wn * wn * p2], den), v - v[0], t)
         v = v + np.clip(u[0], model.amplifier.v_min, model.amplifier.v_max)
     # the material responds to a smoothed rate (about 3 ms)
     rate = lfilter([1 - np.exp(-dt / 3e-3)], [1, -np.exp(-dt / 3e-3)], np.gradient(v, dt))

@@ -28,13 +28,17 @@ KNOWN_SECTIONS = {"hysteresis", "amplifier", "encoder", "controller", "effects",
 
 @dataclass
 class Amplifier:
-    """Piezo amplifier: output range [V], slew limit [V/s], DAC step [V], bandwidth [Hz]."""
+    """Piezo amplifier: output range [V], slew limit [V/s], DAC step [V], bandwidth [Hz] and the
+    damping of a second-order output stage (``hil.physics.amplifier``)."""
 
     v_min: float = -250.0
     v_max: float = 250.0
     slew_rate: float = math.inf
     dac_resolution: float = 0.0
     bandwidth: float = 0.0  # 0: none
+    # the bandwidth's low-pass: 0, one real pole at ``bandwidth``; > 0, a second-order low-pass of
+    # natural frequency ``bandwidth`` and this damping ratio (>= 1: two real poles)
+    damping: float = 0.0
 
 
 @dataclass
@@ -188,8 +192,14 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
             f"{src}: [amplifier] v_min, v_max = {amp.v_min:g}, {amp.v_max:g} V: the AmpCommand frame "
             f"carries [{lo:g}, {hi:g}] V"
         )
-    if amp.slew_rate <= 0 or amp.dac_resolution < 0 or amp.bandwidth < 0:
-        raise ModelFileError(f"{src}: [amplifier] slew_rate must be > 0, dac_resolution and bandwidth >= 0")
+    if amp.slew_rate <= 0 or amp.dac_resolution < 0 or amp.bandwidth < 0 or amp.damping < 0:
+        raise ModelFileError(
+            f"{src}: [amplifier] slew_rate must be > 0, dac_resolution, bandwidth and damping >= 0"
+        )
+    if amp.damping > 0 and amp.bandwidth == 0:
+        raise ModelFileError(
+            f"{src}: [amplifier] damping = {amp.damping:g} needs a bandwidth (its natural frequency)"
+        )
     enc = _fill(
         Encoder, _section(doc, "encoder", src, True), "encoder", src, ("signal_period", "interpolation")
     )

@@ -485,6 +485,68 @@ def test_a_drift_the_loops_misfit_hides_is_read_where_the_input_rests():
     assert step["gap_closed"] < 0.05  # on the moves the misfit hides it
 
 
+def _lagged(poles_hz: list[complex], traj: int, seed: int) -> Recording:
+    """The model's PI (a play recursion written here) behind a continuous low-pass given by its
+    poles [Hz] (a transfer function simulated by ``scipy.signal.lsim``), on the truth rig's
+    excitation ``traj``."""
+    from scipy.signal import lsim
+
+    from firmware_sim.truth_rig import excitation
+
+    r, w = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
+    den = np.real(np.poly(2 * np.pi * np.asarray(poles_hz)))
+    t, u = excitation(12.0, 1e-3, traj, MODEL.amplifier.v_max)
+    _, v, _ = lsim(([den[-1]], den), u - u[0], t)
+    y = _pi(v + u[0], r, w) + 1e-9 * np.random.default_rng(seed).standard_normal(t.size)
+    return Recording({"t": t, "u": u, "y": y}, {}, f"poles at {poles_hz} Hz")
+
+
+def _real_poles(params: dict) -> list[float]:
+    """The real poles [Hz] of a fitted second-order low-pass (``zeta >= 1``)."""
+    f, z = params["f_c"], params["zeta"]
+    return sorted(f * (z + s * np.sqrt(z * z - 1)) for s in (-1, 1))
+
+
+def test_an_amplifier_of_two_poles_is_its_bandwidth_of_second_order():
+    """The output stage and its driver: real poles at 60 and 360 Hz. With one pole that responds
+    within the sample (the code before), a rate law linear in a smoothed rate took the lag left
+    over, and the verdict on this truth was ``rate_dependence``. The second order pays on the
+    select samples and its poles come back near the truth's, in the augmented model file too."""
+    d = diagnose(_lagged([-60.0, -360.0], 8, 2), MODEL, _lagged([-60.0, -360.0], 508, 3))
+    assert d.effects == ["bandwidth"], d.effects
+    assert d.how_far["shrink"] > 0.95
+    params = d.contributions[0]["params"]
+    assert set(params) == {"f_c", "zeta"} and params["zeta"] > 1.0, params
+    slow, fast = _real_poles(params)
+    assert 50.0 < slow < 72.0 and 250.0 < fast < 500.0, (slow, fast)
+    amp = d.model.amplifier
+    assert (amp.bandwidth, amp.damping) == (params["f_c"], params["zeta"])
+
+
+def test_an_output_stage_with_a_complex_pair_and_a_third_pole_is_its_bandwidth():
+    """A damped complex pair (90 Hz, zeta 0.75) and a driver's pole at 900 Hz: three poles, which
+    the candidate (at most two) approximates; it is still the bandwidth, of second order, near
+    the pair's frequency, and nothing else is taken beside it."""
+    z, f = 0.75, 90.0
+    pair = [f * (-z + s * 1j * np.sqrt(1 - z * z)) for s in (1, -1)]
+    d = diagnose(_lagged([*pair, -900.0], 9, 6), MODEL, _lagged([*pair, -900.0], 509, 7))
+    assert d.effects == ["bandwidth"], d.effects
+    assert d.how_far["shrink"] > 0.9
+    params = d.contributions[0]["params"]
+    assert "zeta" in params and 70.0 < params["f_c"] < 100.0, params
+
+
+def test_an_amplifier_of_one_pole_is_one_pole():
+    """A single continuous pole (150 Hz): the second order does not pay beside it, so the form
+    stays of one parameter (a second fitted to the noise would also lose to a delay's one by
+    parsimony), at the truth's frequency."""
+    d = diagnose(_lagged([-150.0], 9, 4), MODEL, _lagged([-150.0], 509, 5))
+    assert d.effects == ["bandwidth"], d.effects
+    params = d.contributions[0]["params"]
+    assert set(params) == {"f_c"} and 135.0 < params["f_c"] < 165.0, params
+    assert d.model.amplifier.damping == 0.0
+
+
 def test_a_weight_the_fit_data_never_move_stays_the_models():
     """An input that never reaches the top threshold leaves that operator at rest: its weight is
     not identified there, and the refit (at either ridge) keeps the model's, so the corrected model

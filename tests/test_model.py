@@ -37,6 +37,14 @@ def test_round_trip_through_toml(tmp_path):
     assert m2.effects == {"creep": {"gains": [1e-9], "taus": [0.3]}}
 
 
+def test_the_amplifiers_low_pass_round_trips(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text(GOOD.replace("v_max = 250.0", "v_max = 250.0\nbandwidth = 60.0\ndamping = 0.8"))
+    m2 = load_model(load_model(p).save(tmp_path / "again.toml"))
+    assert (m2.amplifier.bandwidth, m2.amplifier.damping) == (60.0, 0.8)
+    assert load_model().amplifier.damping == 0.0  # one pole unless given
+
+
 @pytest.mark.parametrize(
     "text, msg",
     [
@@ -53,6 +61,8 @@ def test_round_trip_through_toml(tmp_path):
         (GOOD.replace("weights = [3.0e-8, 1.2e-8, 0.8e-8, 0.5e-8]", 'weights = "heavy"'), "list of numbers"),
         (GOOD.replace("v_max = 250.0", "v_max = -300.0"), "v_min < v_max"),
         (GOOD.replace("v_max = 250.0\n", ""), "needs 'v_max'"),
+        (GOOD.replace("v_max = 250.0", "v_max = 250.0\ndamping = -5.0"), "damping >= 0"),
+        (GOOD.replace("v_max = 250.0", "v_max = 250.0\ndamping = 0.7"), "damping = 0.7 needs a bandwidth"),
         (GOOD.replace("interpolation = 4096", "interpolation = 0"), "interpolation"),
         (GOOD.replace("[encoder]", "[encoder]\nresolutoin = 3"), "unknown key"),
         (GOOD + "[effects.gremlins]\nx = 1\n", "unknown effect"),

@@ -194,6 +194,37 @@ def test_amplifier_clip_slew_and_dac():
         h.close()
 
 
+@pytest.mark.parametrize(
+    "bandwidth, damping, poles_hz",
+    [
+        (80.0, 0.0, [-80.0]),  # one real pole
+        (120.0, 0.7, [120.0 * (-0.7 + 0.714143j), 120.0 * (-0.7 - 0.714143j)]),  # a complex pair
+        (np.sqrt(60.0 * 360.0), 210.0 / np.sqrt(60.0 * 360.0), [-60.0, -360.0]),  # two real poles
+    ],
+)
+def test_the_amplifiers_low_pass_is_the_continuous_one_sampled(bandwidth, damping, poles_hz):
+    """``bandwidth`` and ``damping``: the continuous low-pass, written here from its poles and
+    simulated by ``scipy.signal.lsim`` (the input linear between samples), not as the recursion
+    under test; ``step`` and the compiled record agree."""
+    from scipy.signal import lsim
+
+    from hil.model import Amplifier
+    from hil.physics import AmplifierModel
+
+    dt = 1e-3
+    t = np.arange(0.0, 0.3, dt)
+    u = np.cumsum(np.random.default_rng(3).normal(0.0, 1.0, t.size))  # a random walk [V]
+    roots = 2 * np.pi * np.asarray(poles_hz)
+    den = np.real(np.poly(roots))
+    _, y, _ = lsim(([den[-1]], den), u - u[0], t)
+    amp = Amplifier(v_min=-1e3, v_max=1e3, bandwidth=float(bandwidth), damping=float(damping))
+    v = AmplifierModel(amp, dt).apply(u)
+    assert np.max(np.abs(v - (y + u[0]))) <= 1e-6 * np.ptp(u)
+    stepped = AmplifierModel(amp, dt)
+    stepped.apply(u[:1])  # at rest at the first command, as the record starts
+    assert np.allclose([stepped.step(x) for x in u[1:]], v[1:], rtol=0, atol=1e-12 * np.ptp(u))
+
+
 def _encoder_frames(h, n, volts=10.0):
     got = []
     for _ in range(n):

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.optimize import lsq_linear, minimize
 from scipy.signal import lfilter, lfilter_zi
 
+from hil.diagnose.pays import real_and_matters
 from hil.diagnose.where import AtRest
 from hil.effects import Effect
 from hil.effects.asymmetry import Asymmetry
@@ -66,6 +67,17 @@ RATE_CONTRAST = 0.5
 # taken part of the loop's misfit: the drift is then the rate the rests show (``AtRest``)
 Z_REST = 3.0
 REST_SHARE = 0.5  # ... and at least this share of the rests' own rate
+# the dampings of the amplifier's second-order low-pass on the grid (1: two equal real poles, 2:
+# two real poles 14 times apart); the second order is kept only when it pays on the select rows
+# beside the best single pole (``Problem._order``), so one pole is the candidate's form wherever
+# a second order cannot be told from a delay or a rate law
+BANDWIDTH_DAMPINGS = (0.6, 1.0, 2.0)
+
+Lowpass = tuple[float, float]  # the amplifier's bandwidth [Hz] and damping (0: one real pole)
+
+
+def _lowpass(th: dict) -> Lowpass:
+    return float(th["f_c"]), float(th.get("zeta", 0.0))
 
 
 class Chain:
@@ -73,29 +85,32 @@ class Chain:
     samples (a loop recording measures ``y[k]`` before it sends ``u[k]``)."""
 
     def __init__(
-        self, model: Model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: float | None = None
+        self, model: Model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: Lowpass | None = None
     ):
         self.model = model
         self.t = np.asarray(t, float)
         self.u = np.asarray(u, float)
         self.dt = float(np.median(np.diff(self.t)))
-        amp = model.amplifier if bandwidth is None else replace(model.amplifier, bandwidth=bandwidth)
+        amp = model.amplifier
+        if bandwidth is not None:  # the amplifier's low-pass (``Lowpass``)
+            amp = replace(amp, bandwidth=bandwidth[0], damping=bandwidth[1])
         self.v = AmplifierModel(amp, self.dt).apply(self.u)
         self.actuator = Actuator(model)
         self.r = np.asarray(model.thresholds, float)
         self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v)
         self.lag = int(lag)
-        self._bw: dict[float, Chain] = {}
+        self._bw: dict[Lowpass, Chain] = {}
 
     @cached_property
     def rates(self) -> tuple[float, float]:
         """The amplifier output's slow and fast moving rates [V/s] (``recorded_rates``)."""
         return recorded_rates(self.v, self.dt)
 
-    def with_bandwidth(self, f_c: float | None) -> Chain:
-        if f_c is None:
+    def with_bandwidth(self, lowpass: Lowpass | None) -> Chain:
+        """The chain with the amplifier's low-pass ``lowpass`` (None: the model's)."""
+        if lowpass is None:
             return self
-        key = round(float(f_c), 9)
+        key = (round(float(lowpass[0]), 9), round(float(lowpass[1]), 9))
         if key not in self._bw:
             self._bw[key] = Chain(self.model, self.t, self.u, self.lag, bandwidth=key)
         return self._bw[key]
@@ -109,7 +124,7 @@ class Chain:
         self,
         weights: np.ndarray | Sequence[float],
         effects: Iterable[Effect] = (),
-        bandwidth: float | None = None,
+        bandwidth: Lowpass | None = None,
     ) -> np.ndarray:
         """The chain's position [m] (no offset) for ``weights`` and extra ``effects``."""
         ch = self.with_bandwidth(bandwidth)
@@ -128,7 +143,7 @@ class Fit:
     offset: float
     theta: dict  # nonlinear parameters by candidate name
     n_params: int
-    bandwidth: float | None = None
+    bandwidth: Lowpass | None = None  # the amplifier's low-pass
     # the chain prediction on the fit recording + offset: set by ``Problem.finish``, absent before
     pred: np.ndarray = field(init=False, repr=False)
     sse: float = math.inf  # of the linear solve on its rows
@@ -144,7 +159,8 @@ class Fit:
             return {"weights": [float(w) for w in self.weights]}
         if name == "bandwidth":
             assert self.bandwidth is not None, "a fit with 'bandwidth' in its names has one"
-            return {"f_c": float(self.bandwidth)}
+            f_c, zeta = self.bandwidth
+            return {"f_c": float(f_c), **({"zeta": float(zeta)} if zeta > 0 else {})}
         return jsonable(next(e.params for e in self.effects if e.name == name))
 
 
@@ -196,8 +212,9 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
         if hint.get("peak_hz"):
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
         return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, 0.6)]
-    if name == "bandwidth":
-        return [{"f_c": f} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
+    if name == "bandwidth":  # one real pole, or a second-order low-pass (``BANDWIDTH_DAMPINGS``)
+        one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
+        return one + [{"f_c": th["f_c"], "zeta": z} for th in one for z in BANDWIDTH_DAMPINGS]
     if name == "rate_dependence":
         span = float(np.ptp(ch.v)) or 1.0
         rmax = float(np.percentile(np.abs(np.diff(ch.v)), 99) / ch.dt) or 1.0
@@ -216,7 +233,9 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
 _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
     "delay": {"T": (0.0, 40.0)},  # in samples
     "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.707)},  # a resonant peak: zeta < 1/sqrt 2
-    "bandwidth": {"f_c": (None, None)},
+    # a second-order low-pass from a slight peak (a resonant one is ``dynamics``) to two real poles
+    # a hundred times apart
+    "bandwidth": {"f_c": (None, None), "zeta": (0.5, 5.0)},
     "rate_dependence": {
         "widen_max": (0.0, None),
         "rate_scale": (None, None),
@@ -259,6 +278,10 @@ class Problem:
         self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
         self.at_rest: AtRest | None = None  # where the input rests in the fit rows (set by the search)
+        # the noise floor [m] and the share of the gap above it a correction must close: a form's
+        # higher order is kept when it pays on the select rows (set by the search)
+        self.floor: float | None = None
+        self.min_shrink = 0.05
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
         key = id(ch)
@@ -319,7 +342,7 @@ class Problem:
         """Fit the linear part of candidate ``names`` at nonlinear parameters ``theta`` on ``rows``.
         ``prev``: a previous chain prediction (no offset), to linearise asymmetry and encoder error."""
         chain = self.chain
-        bw = theta.get("bandwidth", {}).get("f_c")
+        bw = _lowpass(theta["bandwidth"]) if "bandwidth" in theta else None
         ch = chain.with_bandwidth(bw)
         t, v, dt = ch.t, ch.v, ch.dt
         if "rate_dependence" in theta:
@@ -473,21 +496,33 @@ class Problem:
             if start and name in start:
                 # beside others: the grid on fewer rows, its best and the single fit's refined
                 rows_grid, n_refine = rows[:: max(1, rows.size // 2000)], 1
-            ranked = [(self.solve(names, {**theta, name: th}, rows_grid).sse, th) for th in grid]
-            ranked.sort(key=lambda x: x[0])
-            starts = [th for _, th in ranked[:n_refine]]
-            if start and name in start:
-                starts.append(start[name])
-            best, best_sse = None, math.inf
-            for th0 in starts:
-                sse0 = self.solve(names, {**theta, name: th0}, coarse).sse
-                if sse0 < best_sse:
-                    best, best_sse = th0, sse0
-            for th0 in starts:
-                th1, sse1 = self._refine(names, theta, [name], {name: th0}, coarse)
-                if sse1 < best_sse:
-                    best, best_sse = th1[name], sse1
-            theta[name] = best
+            # a form of several orders (the amplifier's one or two poles): each searched apart, the
+            # higher kept when it is worth its parameters on the fit rows; beside others, the order
+            # the effect took alone
+            orders: dict[int, list[dict]] = {}
+            for th in grid:
+                orders.setdefault(len(th), []).append(th)
+            if start and name in start and len(start[name]) in orders:
+                orders = {len(start[name]): orders[len(start[name])]}
+            found = []
+            for grid_k in orders.values():
+                ranked = [(self.solve(names, {**theta, name: th}, rows_grid).sse, th) for th in grid_k]
+                ranked.sort(key=lambda x: x[0])
+                starts = [th for _, th in ranked[:n_refine]]
+                if start and name in start and len(start[name]) == len(grid_k[0]):
+                    starts.append(start[name])
+                best, best_sse = None, math.inf
+                for th0 in starts:
+                    sse0 = self.solve(names, {**theta, name: th0}, coarse).sse
+                    if sse0 < best_sse:
+                        best, best_sse = th0, sse0
+                for th0 in starts:
+                    th1, sse1 = self._refine(names, theta, [name], {name: th0}, coarse)
+                    if sse1 < best_sse:
+                        best, best_sse = th1[name], sse1
+                assert best is not None, "a grid of at least one point"
+                found.append((best, best_sse))
+            theta[name] = self._order(names, theta, name, found, coarse)
         nonlinear = sorted(k for k in names if k in NONLINEAR)
         if search and len(nonlinear) >= 2:
             # the nonlinear parameters of every effect refined together: the one already in gives
@@ -532,6 +567,28 @@ class Problem:
         # None only when both select residuals are NaN (a fit that diverged)
         assert best_fit is not None, "no finite select residual for any ridge"
         return best_fit
+
+    def _order(
+        self, names: frozenset, theta: dict, name: str, found: list[tuple[dict, float]], rows: np.ndarray
+    ) -> dict:
+        """Of ``name``'s best parameters of each order (``found``, lowest first), the highest whose
+        extra parameters pay on the select rows as an effect must (``real_and_matters``); the
+        lowest without select rows."""
+        best = found[0][0]
+        if self.select is None or self.floor is None or len(found) == 1:
+            return best
+        sel = self.select
+
+        def resid(th: dict) -> np.ndarray:
+            fit = self.finish(self.solve(names, {**theta, name: th}, rows), rows)
+            return self.y[sel] - fit.pred[sel]
+
+        r_best = resid(best)
+        for th, _ in found[1:]:
+            r = resid(th)
+            if real_and_matters(r_best, r, self.floor, self.min_shrink):
+                best, r_best = th, r
+        return best
 
     def _refine(
         self,

@@ -79,9 +79,9 @@ def augmented(model: Model, fit: Fit) -> Model:
         effects[eff.name] = jsonable(eff.params)
     notes = dict(model.notes)
     notes["meta"] = {**notes.get("meta", {}), "diagnosis_sensor_offset_m": fit.offset}
-    amp = (
-        model.amplifier if fit.bandwidth is None else replace(model.amplifier, bandwidth=float(fit.bandwidth))
-    )
+    amp = model.amplifier
+    if fit.bandwidth is not None:  # the amplifier's low-pass, as the diagnosis fitted it
+        amp = replace(amp, bandwidth=float(fit.bandwidth[0]), damping=float(fit.bandwidth[1]))
     return replace(
         model,
         weights=[float(w) for w in fit.weights],

@@ -56,41 +56,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem
+from hil.diagnose.pays import Z_MIN, gap, mse_drop, rms
 from hil.diagnose.roles import Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
-Z_MIN = 3.0  # standard errors a select improvement must reach to be real
 # near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
 # a name the rest reaches the floor without stays only if it pays by this many standard errors
 Z_AT_FLOOR = 10.0
-
-
-def rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(x * x))) if x.size else 0.0
-
-
-def gap(mse: float, floor: float) -> float:
-    """The RMS above the noise floor [m]: ``sqrt(max(mse - floor^2, 0))``."""
-    return math.sqrt(max(mse - floor * floor, 0.0))
-
-
-def mse_drop(r_parent: np.ndarray, r_child: np.ndarray, floor: float) -> tuple[float, float]:
-    """The drop of the mean square error from ``r_parent`` to ``r_child`` (same held-out samples)
-    and the standard error white sensor noise of RMS ``floor`` gives it.
-
-    With ``delta = r_parent - r_child`` (the child's correction) the drop is
-    ``mean(2 r_child delta + delta^2)``; were the correction not in the data, ``r_parent`` would be
-    the noise ``e`` and the drop ``mean(2 e delta - delta^2)``: negative on average, with the
-    standard error ``2 floor rms(delta) / sqrt(n)``. (Slow, coloured noise is left to the BIC,
-    counted with the child's effective samples, and to the select blocks.)"""
-    n = r_child.size
-    if n < 2:
-        return 0.0, math.inf
-    delta = r_parent - r_child
-    drop = float(np.mean(r_parent * r_parent - r_child * r_child))
-    se = 2.0 * floor * math.sqrt(float(np.mean(delta * delta)) / n)
-    return drop, se
 
 
 def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, int]], rate: float) -> dict:
@@ -163,6 +136,7 @@ def search(
     slope = float(np.sum(np.abs(prob.w0))) or 1.0
     still = prob.chain.shift(prob.chain.v)
     at_rest = rests(still, roles.model_rows, floor / slope)
+    prob.floor, prob.min_shrink = floor, min_shrink  # what a form's higher order must pay
     # the fit rows' rests, where a drift's rate can be read apart from the loop (``Problem.solve``)
     prob.at_rest = AtRest(prob.chain.t, rests(still, roles.fit, floor / slope))
 
@@ -262,12 +236,15 @@ def search(
 
     def choose(paying: list[tuple[dict, Fit]]) -> tuple[dict, Fit]:
         """The most parsimonious of those within one standard error of the best select error, or
-        within ``min_shrink`` of its RMS (closer than an effect must pay: they explain the same)."""
+        whose gap above the floor the best closes less than ``min_shrink`` of (less than an effect
+        must pay: they explain the same)."""
         best_r, best_f = min(paying, key=lambda x: x[0]["rms_after"])
+        g_best = gap(best_r["rms_after"] ** 2, floor)
         near = []
         for r, f in paying:
             drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel], floor)
-            if f is best_f or drop <= se or r["rms_after"] <= (1 + min_shrink) * best_r["rms_after"]:
+            g = gap(r["rms_after"] ** 2, floor)
+            if f is best_f or drop <= se or g_best >= (1 - min_shrink) * g:
                 near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
         return near[0][2], near[0][3]
