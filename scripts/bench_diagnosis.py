@@ -52,9 +52,10 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # rule (exempting fixed-form effects from the own-RMS rule) that changed nothing and was not
 # adopted. Seeds 4-7 and 8-11 (singles 4-5 and 8-9, pairs, nulls 104-106 and 108-110) were each an
 # untouched run until a rule was shaped on its failures (the rate-law contrast and the weights'
-# half of the blocks on 4-7, the near-floor rule on 8-11)
+# half of the blocks on 4-7, the near-floor rule on 8-11). The amplifier's low-pass (2026-12-18)
+# was shaped looking at the bandwidth singles of seeds 0, 1, 20 and 21
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21},
     "pair": set(range(12)),
     "null": {100, 101, 102, *range(104, 107), *range(108, 111)},
 }

@@ -225,6 +225,24 @@ def test_the_amplifiers_low_pass_is_the_continuous_one_sampled(bandwidth, dampin
     assert np.allclose([stepped.step(x) for x in u[1:]], v[1:], rtol=0, atol=1e-12 * np.ptp(u))
 
 
+@pytest.mark.parametrize(
+    "bandwidth, damping", [(80.0, 0.0), (1e-5, 0.0), (60.0, 0.7), (300.0, 2.0), (0.5, 5.0)]
+)
+def test_the_low_pass_coefficients_are_scipys_first_order_hold(bandwidth, damping):
+    """``lowpass`` writes the first-order-hold sampling out (it is computed at every point of the
+    diagnosis's search); it must be ``scipy.signal.cont2discrete(..., "foh")``'s."""
+    from scipy.signal import cont2discrete
+
+    from hil.physics.amplifier import lowpass
+
+    w = 2 * np.pi * bandwidth
+    num, den = ([w * w], [1.0, 2 * damping * w, w * w]) if damping else ([w], [1.0, w])
+    bd, ad, _ = cont2discrete((num, den), 1e-3, method="foh")
+    b, a = lowpass(bandwidth, damping, 1e-3)
+    np.testing.assert_allclose(b[: bd.size], np.ravel(bd), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(a[: len(ad)], ad, rtol=1e-9, atol=1e-15)
+
+
 def _encoder_frames(h, n, volts=10.0):
     got = []
     for _ in range(n):

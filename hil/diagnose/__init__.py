@@ -7,7 +7,7 @@ refit, and how far it shrinks on data that took no part in any choice.
    noise floor, the cross-correlation with ``u`` and its rate.
 3. Which (``fit.py``, ``search.py``): every candidate is a re-identification, the PI weights and
    the effect fitted jointly on the fit samples; choices are made on select samples only
-   (``roles.py``).
+   (``roles.py``), by what it takes to pay there (``pays.py``).
 4. How far (``diagnosis.py``, ``result.py``): report-data RMS before and after, each accepted
    effect's own contribution, the augmented model.
 """

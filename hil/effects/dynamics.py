@@ -7,7 +7,7 @@ Discretised with the bilinear transform (prewarped at ``f_n``), unit gain at DC.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import cont2discrete, lfilter, lfilter_zi
+from scipy.signal import lfilter, lfilter_zi
 
 from hil.effects.base import Effect, sample_time
 
@@ -26,8 +26,14 @@ class Dynamics(Effect):
         if wn * dt >= np.pi:  # above Nyquist: the resonance is not seen at this rate
             return np.array([1.0]), np.array([1.0])
         z = self.params["zeta"]
-        b, a, _ = cont2discrete(([wn**2], [1.0, 2 * z * wn, wn**2]), dt, method="bilinear", alpha=wn)
-        return np.ravel(b), np.ravel(a)
+        # the bilinear transform s = k (z - 1) / (z + 1), k = 2 / dt, of wn^2 / (s^2 + 2 zeta wn s + wn^2)
+        # (``cont2discrete(..., method="bilinear")`` written out: the search evaluates it thousands
+        # of times)
+        k = 2.0 / dt
+        c, d = k * k + wn * wn, 2 * z * wn * k
+        a = np.array([c + d, 2 * (wn * wn - k * k), c - d])
+        b = wn * wn * np.array([1.0, 2.0, 1.0])
+        return b / a[0], a / a[0]
 
     def apply(self, t, u, y):
         b, a = self.coeffs(sample_time(t))

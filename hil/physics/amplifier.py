@@ -4,7 +4,7 @@ frequency ``bandwidth``, damping ``damping``: two real poles for ``damping >= 1`
 below, as an output stage into the piezo's capacitance can be).
 
 The low-pass is the continuous transfer function sampled exactly for an input that moves linearly
-between samples (first-order hold, ``scipy.signal.cont2discrete(..., "foh")``). A continuous
+between samples (first-order hold, as ``scipy.signal.cont2discrete(..., "foh")`` samples it). A continuous
 amplifier fed a sampled trajectory lags it by about half a sample more than a recursion that
 responds within the sample; written so, a bandwidth identified from a recording is the
 amplifier's own.
@@ -15,26 +15,42 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import cont2discrete
+from scipy.linalg import expm
 
 from hil.jit import njit
 
 
 def lowpass(bandwidth: float, damping: float, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
     """``(b, a)`` (three coefficients each, ``a[0] = 1``) of the amplifier's low-pass sampled every
-    ``dt`` [s]; None for no bandwidth (``bandwidth <= 0``)."""
+    ``dt`` [s]; None for no bandwidth (``bandwidth <= 0``). The same as
+    ``cont2discrete(..., method="foh")`` (a test checks it), in a tenth of its time: the diagnosis
+    computes it at every point of its search."""
     if bandwidth <= 0:
         return None
     w = 2 * math.pi * bandwidth
-    if damping > 0:
-        num, den = [w * w], [1.0, 2 * damping * w, w * w]
-    else:
-        num, den = [w], [1.0, w]
-    bd, ad, _ = cont2discrete((num, den), dt, method="foh")
     b, a = np.zeros(3), np.zeros(3)
-    b[: bd.size] = np.ravel(bd)
-    a[: len(ad)] = ad
-    b *= a.sum() / b.sum()  # unit gain at DC, to the last bit (a command held is reached)
+    a[0] = 1.0
+    if damping > 0:
+        # the state x = (y, y') of y'' + 2 zeta w y' + w^2 y = w^2 c, with c linear over a sample:
+        # x[k+1] = Phi x[k] + G1 c[k] + G2 (c[k+1] - c[k]), all three from one matrix exponential
+        m = np.zeros((4, 4))
+        m[:2, :2] = np.array([[0.0, 1.0], [-w * w, -2 * damping * w]]) * dt
+        m[1, 2] = w * w * dt
+        m[2, 3] = 1.0
+        e = expm(m)
+        phi, g1, g2 = e[:2, :2], e[:2, 2], e[:2, 3]
+        k = phi - np.trace(phi) * np.eye(2)  # the adjugate of (z - Phi) is z + k
+        g0 = g1 - g2
+        b[:] = g2[0], g0[0] + (k @ g2)[0], (k @ g0)[0]
+        a[1:] = -np.trace(phi), np.linalg.det(phi)
+    else:
+        p = w * dt
+        gain = -math.expm1(-p)  # 1 - exp(-p), exact for a slow pole too
+        a[1] = gain - 1.0
+        b[0] = 1.0 - gain / p if p > 1e-6 else 0.5 * p  # the series for a very slow pole
+        b[1] = gain - b[0]
+    if b.sum() != 0:  # unit gain at DC, to the last bit (a command held is reached)
+        b *= a.sum() / b.sum()
     return b, a
 
 
