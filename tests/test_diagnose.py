@@ -489,13 +489,17 @@ def _lagged(poles_hz: list[complex], traj: int, seed: int) -> Recording:
     """The model's PI (a play recursion written here) behind a continuous low-pass given by its
     poles [Hz] (a transfer function simulated by ``scipy.signal.lsim``), on the truth rig's
     excitation ``traj``."""
-    from scipy.signal import lsim
-
     from firmware_sim.truth_rig import excitation
+
+    t, u = excitation(12.0, 1e-3, traj, MODEL.amplifier.v_max)
+    return _lagged_u(poles_hz, t, u, seed)
+
+
+def _lagged_u(poles_hz: list[complex], t: np.ndarray, u: np.ndarray, seed: int) -> Recording:
+    from scipy.signal import lsim
 
     r, w = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
     den = np.real(np.poly(2 * np.pi * np.asarray(poles_hz)))
-    t, u = excitation(12.0, 1e-3, traj, MODEL.amplifier.v_max)
     _, v, _ = lsim(([den[-1]], den), u - u[0], t)
     y = _pi(v + u[0], r, w) + 1e-9 * np.random.default_rng(seed).standard_normal(t.size)
     return Recording({"t": t, "u": u, "y": y}, {}, f"poles at {poles_hz} Hz")
@@ -545,6 +549,66 @@ def test_an_amplifier_of_one_pole_is_one_pole():
     params = d.contributions[0]["params"]
     assert set(params) == {"f_c"} and 135.0 < params["f_c"] < 165.0, params
     assert d.model.amplifier.damping == 0.0
+
+
+def test_the_rows_of_missed_ticks_are_put_back_and_play_no_role():
+    """A loop recording (``y_lag_samples`` in its sidecar) whose loop missed ticks has no rows for
+    them; the node held its command. They are put back (``u`` held, ``y`` interpolated) and left
+    out of every role; any other recording with such gaps, or gaps too long or too many, is
+    refused as before."""
+    from hil.diagnose.roles import MAX_MISSED_RUN, check_recording, fill_missed_ticks
+
+    n = 2000
+    t = np.arange(n) * 1e-3
+    u, y = np.sin(t * 40.0) + 2.0, np.cos(t * 40.0) * 1e-7
+    keep = np.ones(n, bool)
+    keep[[50, 51, 200]] = False  # two ticks missed, then one
+    keep[300 : 300 + 10] = False  # a 10 ms stall
+    cols = {"t": t[keep], "u": u[keep], "y": y[keep]}
+    rec, filled = fill_missed_ticks(Recording(dict(cols), {"y_lag_samples": 1}, "loop.csv"))
+    assert np.flatnonzero(filled).tolist() == [50, 51, 200, *range(300, 310)]
+    np.testing.assert_allclose(rec.t, t, atol=1e-12)
+    assert rec.u[50] == rec.u[51] == u[49] and rec.u[300] == rec.u[309] == u[299]  # held
+    np.testing.assert_array_equal(rec.y[~filled], y[keep])
+    assert "13 missed ticks filled in" in rec.notes[-1]
+    check_recording(rec, MODEL)  # evenly sampled now
+    roles = make_roles(rec.t, 0.0).without(filled)
+    used = np.concatenate([roles.fit, roles.select, roles.report])
+    assert not filled[used].any() and used.size == n - 13
+    # not a loop recording: as it is, and refused
+    other, none = fill_missed_ticks(Recording(dict(cols), {}, "other.csv"))
+    assert other.t.size == keep.sum() and not none.any()
+    with pytest.raises(DiagnosisError, match="uneven sampling or a gap"):
+        check_recording(other, MODEL)
+    # a gap longer than MAX_MISSED_RUN ticks, or more than 1 % of the rows: as it is
+    long = keep.copy()
+    long[100 : 100 + MAX_MISSED_RUN + 1] = False
+    many = np.random.default_rng(1).random(n) > 0.05
+    for k in (long, many):
+        r, f = fill_missed_ticks(Recording({"t": t[k], "u": u[k], "y": y[k]}, {"y_lag_samples": 1}, "x"))
+        assert r.t.size == k.sum() and not f.any()
+
+
+def test_a_loop_recording_with_missed_ticks_is_diagnosed_as_without_them():
+    """An amplifier's pole (150 Hz) recorded as a loop would with 30 ticks missed, the node holding
+    its command over each: the same verdict and pole as the recording of every tick, and the rows
+    put back counted in the JSON's roles. Before, such a recording was refused (uneven sampling)."""
+    from firmware_sim.truth_rig import excitation
+
+    t, u = excitation(8.0, 1e-3, 11, MODEL.amplifier.v_max)
+    missed = np.zeros(t.size, bool)
+    missed[np.random.default_rng(3).choice(np.arange(1000, t.size - 10), 30, replace=False)] = True
+    for k in np.flatnonzero(missed):  # the node held the last command over the missed tick
+        u[k] = u[k - 1]
+    whole = _lagged_u([-150.0], t, u, 8)
+    whole.meta["y_lag_samples"] = 0
+    gappy = Recording({k: v[~missed] for k, v in whole.columns.items()}, {"y_lag_samples": 0}, "gappy")
+    d_whole, d_gappy = diagnose(whole, MODEL), diagnose(gappy, MODEL)
+    assert d_gappy.effects == d_whole.effects == ["bandwidth"], (d_gappy.effects, d_whole.effects)
+    f_whole, f_gappy = (d.contributions[0]["params"]["f_c"] for d in (d_whole, d_gappy))
+    assert abs(f_gappy - f_whole) < 0.02 * f_whole and 135.0 < f_gappy < 165.0
+    assert d_gappy.roles["missed_ticks_filled"] == {"recording": 30}
+    assert d_whole.roles["missed_ticks_filled"] == {"recording": 0}
 
 
 def test_a_weight_the_fit_data_never_move_stays_the_models():

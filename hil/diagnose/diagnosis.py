@@ -8,7 +8,7 @@ import numpy as np
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
 from hil.diagnose.result import Diagnosis, augmented
-from hil.diagnose.roles import check_recording, check_warmup, make_roles
+from hil.diagnose.roles import check_recording, check_warmup, fill_missed_ticks, make_roles
 from hil.diagnose.search import AT_FLOOR, rms, search
 from hil.diagnose.where import by_regime, cross_correlation, noise_floor, spectrum, where
 from hil.errors import DiagnosisError
@@ -41,9 +41,12 @@ def diagnose(
     unknown = set(candidates) - set(CANDIDATES)
     if unknown:
         raise DiagnosisError(f"unknown candidate(s) {sorted(unknown)}; known: {', '.join(CANDIDATES)}")
+    rec, filled = fill_missed_ticks(rec)
     check_recording(rec, model)
     check_warmup(warmup, rec)
+    filled_v = None
     if validate is not None:
+        validate, filled_v = fill_missed_ticks(validate)
         check_recording(validate, model, "validation recording")
         check_warmup(warmup, validate)
         dt, dtv = float(np.median(np.diff(rec.t))), float(np.median(np.diff(validate.t)))
@@ -57,7 +60,7 @@ def diagnose(
         raise DiagnosisError(f"--lag must be between 0 and a tenth of the recording, got {lag}")
     chain = Chain(model, rec.t, rec.u, lag)
     y = rec.y
-    roles = make_roles(rec.t, warmup, None if validate is None else validate.t)
+    roles = make_roles(rec.t, warmup, None if validate is None else validate.t).without(filled, filled_v)
     prob = Problem(chain, y, np.asarray(model.weights, float))
     mrows = roles.model_rows
 
@@ -173,7 +176,14 @@ def diagnose(
         ],
         contributions=contributions,
         how_far=how_far,
-        roles=roles.summary(rec.t, None if validate is None else validate.t),
+        roles={
+            **roles.summary(rec.t, None if validate is None else validate.t),
+            # rows of ticks the loop missed, put back (u held, y interpolated) and in no role
+            "missed_ticks_filled": {
+                "recording": int(filled.sum()),
+                **({"validation": int(filled_v.sum())} if filled_v is not None else {}),
+            },
+        },
         where=regions,
         by_regime=by_regime(rec.t, rec.u, resid0),
         spectrum={k: v for k, v in spec0.items() if k not in ("f", "psd")},

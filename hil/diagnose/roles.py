@@ -27,6 +27,45 @@ from hil.recording import Recording
 MIN_SAMPLES = 200
 
 
+# a loop recording may miss a few ticks (the loop was late: no row, the node held its command); at
+# most this share of the rows is filled in, each gap at most ``MAX_MISSED_RUN`` ticks long (a stall
+# of 10 ms was seen across processes on a loaded machine; the node's watchdog stops at 50 ms)
+MAX_FILLED = 0.01
+MAX_MISSED_RUN = 25
+
+
+def fill_missed_ticks(rec: Recording) -> tuple[Recording, np.ndarray]:
+    """A loop recording (``y_lag_samples`` in its sidecar: made by ``hil run``) with the rows of
+    its missed ticks put back: ``u`` held (what the node did: it applies the last command until the
+    next), ``y`` interpolated, and the mask of those rows, which play no role (they were not
+    measured). Any other recording, or gaps that are not a few whole ticks, is returned as it is
+    (``check_recording`` names the problem)."""
+    t = rec.t
+    none = np.zeros(t.size, bool)
+    if rec.meta.get("y_lag_samples") is None or t.size < 3:
+        return rec, none
+    d = np.diff(t)
+    dt = float(np.median(d))
+    if not dt > 0 or not np.all(np.isfinite(d)):
+        return rec, none
+    m = np.rint(d / dt)
+    if np.any(np.abs(d - m * dt) > 0.25 * dt) or np.any(m < 1) or np.all(m == 1):
+        return rec, none
+    extra = int(np.sum(m - 1))
+    if m.max() - 1 > MAX_MISSED_RUN or extra > MAX_FILLED * t.size:
+        return rec, none
+    slot = np.concatenate([[0], np.cumsum(m)]).astype(int)  # each row's tick
+    ticks = np.arange(slot[-1] + 1)
+    filled = np.ones(ticks.size, bool)
+    filled[slot] = False
+    held = np.searchsorted(slot, ticks, side="right") - 1  # the row in force at each tick
+    t_new = t[0] + (t[-1] - t[0]) * ticks / ticks[-1]
+    t_new[slot] = t
+    cols = {"t": t_new, "u": rec.u[held], "y": np.interp(ticks, slot, rec.y)}
+    out = Recording(cols, dict(rec.meta), rec.source, [*rec.notes, f"{extra} missed ticks filled in"])
+    return out, filled
+
+
 def check_recording(rec: Recording, model: Model, what: str = "recording") -> None:
     """Refuse a recording the diagnosis cannot use: too short, not finite, unevenly sampled or
     with gaps, or an input outside the model's amplifier range."""
@@ -83,6 +122,17 @@ class Roles:
     def model_rows(self) -> np.ndarray:
         """Fit and select together: what the chosen model is finally refitted on."""
         return np.union1d(self.fit, self.select)
+
+    def without(self, filled: np.ndarray, filled_validate: np.ndarray | None = None) -> Roles:
+        """The roles without the rows of missed ticks (``fill_missed_ticks``): no role for them."""
+
+        def keep(idx: np.ndarray, mask: np.ndarray) -> np.ndarray:
+            return idx[~mask[idx]]
+
+        rv, ov = self.report_validate, self.offset_validate
+        if filled_validate is not None and rv is not None and ov is not None:
+            rv, ov = keep(rv, filled_validate), keep(ov, filled_validate)
+        return Roles(keep(self.fit, filled), keep(self.select, filled), keep(self.report, filled), rv, ov)
 
     def summary(self, t: np.ndarray, tv: np.ndarray | None) -> dict[str, dict[str, Any]]:
         """Each role's sample count and time spans [s] (``tv``: the validation recording's times)."""
