@@ -21,6 +21,7 @@ show (a linear constraint: the fit's residual has no trend at rest).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -74,6 +75,7 @@ REST_SHARE = 0.5  # ... and at least this share of the rests' own rate
 BANDWIDTH_DAMPINGS = (0.6, 1.0, 2.0)
 
 Lowpass = tuple[float, float]  # the amplifier's bandwidth [Hz] and damping (0: one real pole)
+CHAINS_KEPT = 48  # chains of other low-passes kept (``Chain.with_bandwidth``)
 
 
 def _lowpass(th: dict) -> Lowpass:
@@ -99,7 +101,9 @@ class Chain:
         self.r = np.asarray(model.thresholds, float)
         self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v)
         self.lag = int(lag)
-        self._bw: dict[Lowpass, Chain] = {}
+        # the chains of other low-passes, the most recently used last (``with_bandwidth``)
+        self._bw: OrderedDict[Lowpass, Chain] = OrderedDict()
+        self.columns: dict[tuple, np.ndarray] = {}  # the solve's column blocks built on this chain
 
     @cached_property
     def rates(self) -> tuple[float, float]:
@@ -111,8 +115,14 @@ class Chain:
         if lowpass is None:
             return self
         key = (round(float(lowpass[0]), 9), round(float(lowpass[1]), 9))
-        if key not in self._bw:
+        if key in self._bw:
+            self._bw.move_to_end(key)
+        else:
+            # a search visits hundreds of low-passes, each chain with its columns some MB: keep
+            # the last few (a chain rebuilt is the same chain)
             self._bw[key] = Chain(self.model, self.t, self.u, self.lag, bandwidth=key)
+            if len(self._bw) > CHAINS_KEPT:
+                self._bw.popitem(last=False)
         return self._bw[key]
 
     def shift(self, y: np.ndarray) -> np.ndarray:
@@ -274,8 +284,6 @@ class Problem:
         self.taus = creep_taus(chain.dt, self.T)
         self.period = chain.model.encoder.signal_period
         self.wscale = float(np.ptp(y)) / (float(np.ptp(chain.v)) or 1.0) or 1.0
-        self._cache: dict[int, np.ndarray] = {}
-        self._stacks: dict[tuple, np.ndarray] = {}
         self.select: np.ndarray | None = None  # rows on which the ridge is chosen
         self.at_rest: AtRest | None = None  # where the input rests in the fit rows (set by the search)
         # the noise floor [m] and the share of the gap above it a correction must close: a form's
@@ -284,13 +292,13 @@ class Problem:
         self.min_shrink = 0.05
 
     def _creep_columns(self, ch: Chain) -> np.ndarray:
-        key = id(ch)
-        if key not in self._cache:
+        key = ("creep", tuple(self.taus))
+        if key not in ch.columns:
             z = np.zeros_like(ch.v)
-            self._cache[key] = np.column_stack(
+            ch.columns[key] = np.column_stack(
                 [Creep(gains=[1.0], taus=[tau]).apply(ch.t, ch.v, z) for tau in self.taus]
             )
-        return self._cache[key]
+        return ch.columns[key]
 
     def _lsq(
         self, M: np.ndarray, yt: np.ndarray, lb: np.ndarray, k_w: int, ridge: float
@@ -370,10 +378,10 @@ class Problem:
         elif "rate_dependence" in theta or levels:
             M = np.hstack(cols_in)
         else:  # the same columns for every grid point of a delay, resonance or bandwidth: built once
-            key = (id(ch), free_w, "creep" in names)
-            if key not in self._stacks:
-                self._stacks[key] = np.hstack(cols_in)
-            M = self._stacks[key]
+            key = ("stack", free_w, "creep" in names)
+            if key not in ch.columns:
+                ch.columns[key] = np.hstack(cols_in)
+            M = ch.columns[key]
         # only the rows that enter the solve are built: row i of the chain is row i - lag of the
         # output (``Chain.shift``), which is the delayed output stage's (``_output_filter``); with a
         # drift, the rows at rest too (after them), where its rate can be read apart from the loop
