@@ -38,8 +38,9 @@ searched at once fit one trajectory's select blocks by shape alone: on the real 
 pair, a 3.4 Hz "resonance" with a rate dependence, made the other recording 10 % worse).
 Among those that pay in a round, the one chosen is the
 most parsimonious whose select error is within one standard error of the best (the one-standard-
-error rule of cross-validation) or whose select RMS is within ``min_shrink`` of it (closer than an
-effect must pay to count: the two explain the same thing), ties by BIC. Last, a backward
+error rule of cross-validation) or whose gap above the floor the best closes less than
+``min_shrink`` of (less than an effect must pay to count: the two explain the same thing), ties by
+BIC. Last, a backward
 elimination: every name in the set (``weights`` too) must still pay against the set without it; the
 one that pays least is dropped until all pay and none can go with the rest still at the noise floor
 (a weight refit that a physical effect has made unnecessary goes), unless there it pays by
