@@ -505,8 +505,8 @@ class Problem:
                 # beside others: the grid on fewer rows, its best and the single fit's refined
                 rows_grid, n_refine = rows[:: max(1, rows.size // 2000)], 1
             # a form of several orders (the amplifier's one or two poles): each searched apart, the
-            # higher kept when it is worth its parameters on the fit rows; beside others, the order
-            # the effect took alone
+            # higher kept when it pays on the select rows (``_order``); beside others, the order the
+            # effect took alone
             orders: dict[int, list[dict]] = {}
             for th in grid:
                 orders.setdefault(len(th), []).append(th)
@@ -529,7 +529,7 @@ class Problem:
                     if sse1 < best_sse:
                         best, best_sse = th1[name], sse1
                 assert best is not None, "a grid of at least one point"
-                found.append((best, best_sse))
+                found.append(best)
             theta[name] = self._order(names, theta, name, found, coarse)
         nonlinear = sorted(k for k in names if k in NONLINEAR)
         if search and len(nonlinear) >= 2:
@@ -576,13 +576,11 @@ class Problem:
         assert best_fit is not None, "no finite select residual for any ridge"
         return best_fit
 
-    def _order(
-        self, names: frozenset, theta: dict, name: str, found: list[tuple[dict, float]], rows: np.ndarray
-    ) -> dict:
+    def _order(self, names: frozenset, theta: dict, name: str, found: list[dict], rows: np.ndarray) -> dict:
         """Of ``name``'s best parameters of each order (``found``, lowest first), the highest whose
         extra parameters pay on the select rows as an effect must (``real_and_matters``); the
         lowest without select rows."""
-        best = found[0][0]
+        best = found[0]
         if self.select is None or self.floor is None or len(found) == 1:
             return best
         sel = self.select
@@ -592,7 +590,7 @@ class Problem:
             return self.y[sel] - fit.pred[sel]
 
         r_best = resid(best)
-        for th, _ in found[1:]:
+        for th in found[1:]:
             r = resid(th)
             if real_and_matters(r_best, r, self.floor, self.min_shrink):
                 best, r_best = th, r

@@ -1,7 +1,8 @@
 """Actuator dynamics: a lightly damped resonance (or a bandwidth limit) on the position.
 
 ``H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2)`` with ``w_n = 2 pi f_n``; ``f_n`` [Hz], ``zeta`` [-].
-Discretised with the bilinear transform (prewarped at ``f_n``), unit gain at DC.
+Discretised with the bilinear transform (not prewarped: ``cont2discrete`` ignores ``alpha`` for
+"bilinear", and the written-out form keeps its coefficients), unit gain at DC.
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ class AmplifierModel:
         self.v_min, self.v_max = cfg.v_min, cfg.v_max
         self.max_step = cfg.slew_rate * dt if math.isfinite(cfg.slew_rate) else math.inf
         self.q = cfg.dac_resolution
-        ba = lowpass(cfg.bandwidth, getattr(cfg, "damping", 0.0), dt)
+        ba = lowpass(cfg.bandwidth, cfg.damping, dt)
         self.lagged = ba is not None
         self.b, self.a = ba if ba is not None else (np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
         self.z = np.zeros(2)  # the low-pass's state (direct form II, transposed)
