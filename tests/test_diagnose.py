@@ -611,6 +611,29 @@ def test_a_loop_recording_with_missed_ticks_is_diagnosed_as_without_them():
     assert d_whole.roles["missed_ticks_filled"] == {"recording": 0}
 
 
+def test_a_loop_recordings_stale_ticks_play_no_role():
+    """Stale ticks (the ``fresh`` column 0: the encoder frame did not come, ``y`` is the last one
+    held) are left out of every role, as ``hil identify`` leaves them out: the pole comes back as
+    from the recording without them. Held ``y`` at a moving input is an error of the recording,
+    not of the actuator (a cross-process run with 47 of them was called a delay)."""
+    from firmware_sim.truth_rig import excitation
+
+    t, u = excitation(8.0, 1e-3, 12, MODEL.amplifier.v_max)
+    clean = _lagged_u([-150.0], t, u, 9)
+    stale = np.zeros(t.size, bool)
+    stale[np.random.default_rng(4).choice(np.arange(1000, t.size), 60, replace=False)] = True
+    y = clean.y.copy()
+    for k in np.flatnonzero(stale):
+        y[k] = y[k - 1]  # held
+    cols = {"t": t, "u": u, "y": y, "fresh": (~stale).astype(float)}
+    d = diagnose(Recording(cols, {"y_lag_samples": 0}, "stale"), MODEL)
+    d_clean = diagnose(clean, MODEL)
+    assert d.roles["stale_ticks_left_out"] == {"recording": 60}
+    assert d.effects == d_clean.effects == ["bandwidth"], (d.effects, d_clean.effects)
+    f, f_clean = (x.contributions[0]["params"]["f_c"] for x in (d, d_clean))
+    assert abs(f - f_clean) < 0.02 * f_clean
+
+
 def test_a_weight_the_fit_data_never_move_stays_the_models():
     """An input that never reaches the top threshold leaves that operator at rest: its weight is
     not identified there, and the refit (at either ridge) keeps the model's, so the corrected model

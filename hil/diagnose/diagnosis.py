@@ -8,7 +8,7 @@ import numpy as np
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
 from hil.diagnose.result import Diagnosis, augmented
-from hil.diagnose.roles import check_recording, check_warmup, fill_missed_ticks, make_roles
+from hil.diagnose.roles import check_recording, check_warmup, fill_missed_ticks, make_roles, unmeasured
 from hil.diagnose.search import AT_FLOOR, rms, search
 from hil.diagnose.where import by_regime, cross_correlation, noise_floor, spectrum, where
 from hil.errors import DiagnosisError
@@ -60,7 +60,10 @@ def diagnose(
         raise DiagnosisError(f"--lag must be between 0 and a tenth of the recording, got {lag}")
     chain = Chain(model, rec.t, rec.u, lag)
     y = rec.y
-    roles = make_roles(rec.t, warmup, None if validate is None else validate.t).without(filled, filled_v)
+    roles = make_roles(rec.t, warmup, None if validate is None else validate.t).without(
+        unmeasured(rec, filled),
+        None if validate is None or filled_v is None else unmeasured(validate, filled_v),
+    )
     prob = Problem(chain, y, np.asarray(model.weights, float))
     mrows = roles.model_rows
 
@@ -178,7 +181,16 @@ def diagnose(
         how_far=how_far,
         roles={
             **roles.summary(rec.t, None if validate is None else validate.t),
-            # rows of ticks the loop missed, put back (u held, y interpolated) and in no role
+            # rows of ticks the loop missed, put back (u held, y interpolated), and stale ticks (y
+            # held): in no role
+            "stale_ticks_left_out": {
+                "recording": int(np.sum(unmeasured(rec, filled) & ~filled)),
+                **(
+                    {"validation": int(np.sum(unmeasured(validate, filled_v) & ~filled_v))}
+                    if validate is not None and filled_v is not None
+                    else {}
+                ),
+            },
             "missed_ticks_filled": {
                 "recording": int(filled.sum()),
                 **({"validation": int(filled_v.sum())} if filled_v is not None else {}),

@@ -62,8 +62,20 @@ def fill_missed_ticks(rec: Recording) -> tuple[Recording, np.ndarray]:
     t_new = t[0] + (t[-1] - t[0]) * ticks / ticks[-1]
     t_new[slot] = t
     cols = {"t": t_new, "u": rec.u[held], "y": np.interp(ticks, slot, rec.y)}
+    if "fresh" in rec.columns:
+        cols["fresh"] = np.where(filled, 0.0, rec.columns["fresh"][held])
     out = Recording(cols, dict(rec.meta), rec.source, [*rec.notes, f"{extra} missed ticks filled in"])
     return out, filled
+
+
+def unmeasured(rec: Recording, filled: np.ndarray) -> np.ndarray:
+    """The rows whose ``y`` was not measured: ticks put back (``filled``) and, in a loop
+    recording, the stale ticks (its ``fresh`` column 0: the encoder frame did not come, ``y`` is
+    the last one held), as ``hil identify`` leaves them out. They play no role."""
+    fresh = rec.columns.get("fresh")
+    if fresh is None or fresh.size != filled.size:
+        return filled
+    return filled | (fresh == 0)
 
 
 def check_recording(rec: Recording, model: Model, what: str = "recording") -> None:
