@@ -113,14 +113,24 @@ def truth_record(
     noise: float = 1e-9,
     coloured: float = 0.0,
     traj_seed: int | None = None,
+    before: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, u, y)`` of the truth rig with hidden ``effects`` ``{name: magnitude}`` (magnitude 0..1
     scales each effect from about the noise floor to strong). ``seed`` draws the effect's form and
     the noise, ``traj_seed`` (default ``seed``) the trajectory, so a held-out recording of the same
-    rig can follow another trajectory."""
+    rig can follow another trajectory. ``before`` [s]: an earlier run of another excitation, then a
+    2 s rest at 0 V, precede the recording unrecorded (a rig not demagnetised since: the recording
+    starts in the remanent state that run left)."""
     rng = np.random.default_rng(1000 + seed)
     dt = 1e-3
-    t, u = excitation(duration, dt, seed if traj_seed is None else traj_seed, model.amplifier.v_max)
+    traj = seed if traj_seed is None else traj_seed
+    t, u = excitation(duration, dt, traj, model.amplifier.v_max)
+    n_rec = u.size
+    if before > 0:
+        _, u0 = excitation(before, dt, traj + 7919, model.amplifier.v_max)
+        down = np.linspace(u0[-1], 0.0, max(2, int(0.2 / dt)))
+        u = np.concatenate([u0, down, np.zeros(int(2.0 / dt)), u])
+        t = np.arange(u.size) * dt
     v = np.clip(u, model.amplifier.v_min, model.amplifier.v_max)
     r = np.asarray(model.thresholds, float)
     w = np.asarray(model.weights, float)
@@ -183,4 +193,5 @@ def truth_record(
         e = lfilter([np.sqrt(1 - a * a)], [1, -a], rng.standard_normal(y.size))
         y = y + coloured * e
     res = p / model.encoder.interpolation
-    return t, u, np.round(y / res) * res
+    y = np.round(y / res) * res
+    return t[:n_rec], u[-n_rec:], y[-n_rec:]

@@ -33,6 +33,10 @@ class Identification:
     heldout_samples: int
     y_span: float  # [m], peak-to-peak of the measured position
     lag_samples: int = 0  # y[k] was paired with u[k - lag_samples]
+    # the play state at the recording's start [V] when it was not the virgin one (an earlier run
+    # left it), and the number of the earlier run's dominant extremes (``hil.diagnose.state``)
+    start_state: list[float] | None = None
+    start_state_extremes: int = 0
 
     def to_model(self, amplifier, base=None, source: str = ""):
         """A model file for these weights: ``amplifier``, the encoder from ``base`` (a ``Model``)
@@ -59,6 +63,7 @@ class Identification:
                 "heldout_rms": self.heldout_rms,
                 "feedback_gain_scale": g,
                 "lag_samples": self.lag_samples,
+                **({"start_state": self.start_state} if self.start_state is not None else {}),
             }
         }
         model = Model(self.thresholds, self.weights, amplifier=amplifier, controller=controller)
@@ -92,11 +97,18 @@ def identify(
     train_fraction: float = 0.7,
     measured=None,
     lag: int = 0,
+    start_state: bool = True,
+    v_range: tuple[float, float] | None = None,
 ) -> Identification:
     """Fit weights and offset on the first ``train_fraction`` of the record, score on the rest.
 
-    The play states run over the whole record (from the paper's initial condition), so the held-out
-    part continues the memory of the training part, as a feedforward in use would. ``measured``
+    The play states run over the whole record, so the held-out part continues the memory of the
+    training part, as a feedforward in use would. They start in the paper's virgin state, or, with
+    ``start_state``, in the state an earlier run left when that pays on the training part
+    (``_start_state``; the amplifier's range ``v_range`` [V] bounds it, default the input's): a rig
+    not demagnetised since keeps that run's mark on the plays the input never spans twice, and the
+    weights fitted from the virgin state take it up (SmartHysteresis: 1214 nm held out, 153 nm
+    with the state). ``measured``
     (optional, boolean per sample: a recording's ``fresh`` column) leaves out the samples whose
     ``y`` was held, not measured, from the fit and the score. ``lag`` [samples]: ``y[k]`` answers
     ``u[k - lag]`` (a loop recording's ``y_lag_samples``, 1): the pairs fitted.
@@ -131,22 +143,34 @@ def identify(
         raise BadInput(f"--thresholds: {exc}") from None
     if r_arr[0] != 0:
         raise BadInput(f"--thresholds: the first must be 0 (Assumption 5), got {r_arr[0]:g}")
-    X = PrandtlIshlinskii(r_arr, np.ones(r_arr.size)).plays(u)
+    pi = PrandtlIshlinskii(r_arr, np.ones(r_arr.size))
+    u_all = u
+    keep = None
     if measured is not None:
         keep = np.asarray(measured, bool)
         if keep.shape != u.shape:
             raise BadInput("the measured-sample mask must match u")
         if np.count_nonzero(keep) < 10:
             raise BadInput("fewer than 10 measured (fresh) samples: nothing to identify")
-        X, y, u = X[keep], y[keep], u[keep]
+
+    def plays(z: np.ndarray | None) -> np.ndarray:
+        """The play columns from start state ``z`` (None: virgin), measured rows only."""
+        X = pi.plays(u_all, z)
+        return X if keep is None else X[keep]
+
+    X = plays(None)
+    if keep is not None:
+        y, u = y[keep], u[keep]
     n_train = max(int(round(train_fraction * u.size)), 2)
-    A = np.column_stack([X, np.ones(u.size)])
-    scale = np.linalg.norm(A[:n_train], axis=0)
-    scale[scale == 0] = 1.0
-    lb = np.zeros(A.shape[1])
-    lb[-1] = -np.inf
-    lb[0] = 1e-4 * np.ptp(y) / np.ptp(u) * scale[0] if np.ptp(u) > 0 else 0.0
-    sol = lsq_linear(A[:n_train] / scale, y[:n_train], bounds=(lb, np.inf), method="bvls").x / scale
+    w_floor = 1e-4 * np.ptp(y) / np.ptp(u) if np.ptp(u) > 0 else 0.0
+    sol = _nnls(X, y, np.arange(n_train), w_floor)
+    state, order = None, 0
+    if start_state and n_train >= 40:
+        lo, hi = v_range if v_range is not None else (float(np.min(u_all)), float(np.max(u_all)))
+        state, order = _start_state(plays, y, n_train, sol, float(u_all[0]), r_arr, lo, hi, w_floor)
+        if state is not None:
+            sol = _nnls(plays(state), y, np.arange(n_train), w_floor)
+            X = plays(state)
     w = sol[: r_arr.size]
     offset = float(sol[-1])
     pred = X @ w + offset
@@ -164,4 +188,57 @@ def identify(
         heldout_samples=u.size - n_train,
         y_span=float(np.ptp(y)),
         lag_samples=lag,
+        start_state=None if state is None else [float(x) for x in state],
+        start_state_extremes=order,
     )
+
+
+def _nnls(X: np.ndarray, y: np.ndarray, rows: np.ndarray, w_floor: float) -> np.ndarray:
+    """Weights ``>= 0`` (the first at least ``w_floor``) and a free offset, least squares on
+    ``rows``."""
+    A = np.column_stack([X[rows], np.ones(rows.size)])
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    lb = np.zeros(A.shape[1])
+    lb[-1] = -np.inf
+    lb[0] = w_floor * scale[0]
+    return lsq_linear(A / scale, y[rows], bounds=(lb, np.inf), method="bvls").x / scale
+
+
+def _start_state(plays, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tuple[np.ndarray | None, int]:
+    """The play state at the recording's start (``hil.diagnose.state``) and its order (0: virgin):
+    each state judged with the weights refitted for it; fitted on the training part less four
+    interleaved select blocks (a quarter of it), each order kept when it pays on those blocks,
+    then the order kept refitted on the whole training part."""
+    from hil.diagnose.state import choose, estimate_states
+    from hil.diagnose.where import noise_floor
+
+    train = np.arange(n_train)
+    sel = np.zeros(n_train, bool)
+    length = max(1, n_train // 16)
+    for b in range(4):
+        start = int(round((b + 0.5) * n_train / 4 - length / 2))
+        sel[max(0, start) : start + length] = True
+    fit, judge = train[~sel], train[sel]
+
+    def cost_for(rows: np.ndarray):
+        def cost(z: np.ndarray) -> float:  # the weights refitted for each state
+            X = plays(z)
+            sol = _nnls(X, y, rows, w_floor)
+            e = y[rows] - X[rows] @ sol[:-1] - sol[-1]
+            return float(e @ e)
+
+        return cost
+
+    def resid(z: np.ndarray) -> np.ndarray:
+        X = plays(z)
+        s = _nnls(X, y, fit, w_floor)
+        return y[judge] - X[judge] @ s[:-1] - s[-1]
+
+    X0 = plays(None)
+    floor = noise_floor(y[train] - X0[train] @ sol[:-1] - sol[-1], 1.0, 0.0)
+    k, _ = choose(estimate_states(cost_for(fit), v0, r, v_min, v_max), resid, floor, 0.05)
+    if k == 0:
+        return None, 0
+    # the state of that order refitted on the whole training part
+    return estimate_states(cost_for(train), v0, r, v_min, v_max)[k], k

@@ -74,7 +74,7 @@ def cases(magnitudes, seeds, null_seeds, pair_seeds=None):
             yield f"null: {name}", {}, s, opts
 
 
-def _rec(model, effects, seed, traj, duration, opts):
+def _rec(model, effects, seed, traj, duration, opts, before=0.0):
     eff = dict(effects)
     if opts.get("weight_error"):
         # a 0.3 % bend of the weights; but the truth rig's weights form always runs its own PI (twice
@@ -82,16 +82,22 @@ def _rec(model, effects, seed, traj, duration, opts):
         # 100-200 nm are left after the refit (3.6 % of the stroke before it)
         eff["weights"] = 0.05
     t, u, y = truth_record(
-        model, eff, duration=duration, seed=seed, traj_seed=traj, coloured=opts.get("coloured", 0.0)
+        model,
+        eff,
+        duration=duration,
+        seed=seed,
+        traj_seed=traj,
+        coloured=opts.get("coloured", 0.0),
+        before=before,
     )
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
 
 
 def run_case(args):
-    kind, effects, seed, opts, duration = args
+    kind, effects, seed, opts, duration, before = args
     model = load_model()
-    fit = _rec(model, effects, seed, seed, duration, opts)
-    val = _rec(model, effects, seed, seed + 500, duration, opts)
+    fit = _rec(model, effects, seed, seed, duration, opts, before)
+    val = _rec(model, effects, seed, seed + 500, duration, opts, before)
     t0 = time.process_time()
     d = diagnose(fit, model, val)
     hf = d.how_far
@@ -105,6 +111,7 @@ def run_case(args):
         "rms_before": hf["rms_before"],
         "rms_after": hf["rms_after"],
         "noise_floor": hf["noise_floor"],
+        "start_state_estimated": [k for k, v in d.start_state.items() if not v["virgin"]],
         "cpu_s": time.process_time() - t0,
     }
 
@@ -125,12 +132,21 @@ def main() -> dict:
     # pairs' figure is then not only of the cases that shaped the method
     ap.add_argument("--pair-seeds", type=int, default=4)
     ap.add_argument("--first-seed", type=int, default=0, help="shift every seed by this (untouched runs)")
+    ap.add_argument(
+        "--before",
+        type=float,
+        default=0.0,
+        help="seconds of an earlier run (then a rest at 0 V) before every recording: each starts in the "
+        "remanent state that run left, not the virgin one",
+    )
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     mags = [float(x) for x in a.magnitudes.split(",")]
     if a.first_seed < 0:
         ap.error(f"--first-seed must be >= 0, not {a.first_seed}")
+    if not a.before >= 0:
+        ap.error(f"--before must be >= 0 s, not {a.before}")
     f0 = a.first_seed
     seeds = {
         "single": list(range(f0, f0 + a.seeds)),
@@ -138,7 +154,7 @@ def main() -> dict:
         "null": [100 + s for s in range(f0, f0 + a.null_seeds)],
     }
     grid = cases(mags, seeds["single"], seeds["null"], seeds["pair"])
-    todo = [(*c, a.duration) for c in grid]
+    todo = [(*c, a.duration, a.before) for c in grid]
     t_all = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
         rows = list(ex.map(run_case, todo))
@@ -185,6 +201,10 @@ def main() -> dict:
     out = {
         "cases": len(rows),
         "seeds": seeds,
+        "before_s": a.before,
+        # cases where a recording's start state was estimated (not virgin): each recording of the
+        # truth rig starts virgin unless --before
+        "start_state_estimated": sum(1 for r in rows if r["start_state_estimated"]),
         "untouched": not any(set(seeds[k]) & DESIGN_SEEDS[k] for k in seeds),
         "single_accuracy": float(np.mean([r["correct"] for r in singles])),
         "pair_both_found": float(np.mean([r["correct"] for r in pairs])) if pairs else None,

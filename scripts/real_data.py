@@ -61,6 +61,7 @@ def direction(fit: Path, report, n: int, v: tuple[float, float], tmp: Path, name
         "effects": d["effects"],
         "how_far": {k: v for k, v in d["how_far"].items() if not k.startswith("by_regime")},
         "contributions": [{k: c[k] for k in c if k != "params"} for c in d["contributions"]],
+        "start_state": d["start_state"],
         "candidates": [
             {k: c.get(k) for k in ("effect", "shrink", "accepted", "params")} for c in d["candidates"]
         ],

@@ -142,4 +142,17 @@ def main(a) -> int:
             f"refit alone {hf['rms_weights_only']:.3g} m), noise floor {hf['noise_floor']:.3g} m; "
             f"augmented model {out_model}"
         )
+        remanent = [k for k, v in res.start_state.items() if not v["virgin"]]
+        if remanent:
+            fix = (
+                "demagnetise before recording (hil run --demag N) to start from the virgin state"
+                if model.amplifier.v_min < 0
+                else "a unipolar amplifier cannot demagnetise: the state is estimated each time"
+            )
+            who = " and ".join({"recording": "the recording"}.get(k, f"the {k} recording") for k in remanent)
+            print(
+                f"note: {who} start{'s' if len(remanent) == 1 else ''} where an earlier run left the "
+                "actuator, not in the virgin state the model assumes: the play state was estimated "
+                f"(start_state in the JSON); {fix}"
+            )
     return 0

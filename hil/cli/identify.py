@@ -89,6 +89,7 @@ def main(a) -> int:
         train_fraction=a.train_fraction,
         measured=None if fresh is None else fresh > 0.5,
         lag=lag,
+        v_range=(lo, hi),
     )
     if max(ident.thresholds) >= hi:
         raise BadInput(
@@ -132,4 +133,10 @@ def main(a) -> int:
             + f"amplifier [{lo:g}, {hi:g}] V"
             + (f"; y paired with u {ident.lag_samples} sample(s) before it" if ident.lag_samples else "")
         )
+        if ident.start_state is not None:
+            print(
+                "note: the recording starts where an earlier run left the actuator, not in the virgin "
+                "state: the play state at its start was estimated and the weights fitted from it "
+                f"({', '.join(f'{z:.4g}' for z in ident.start_state)} V; start_state in --json)"
+            )
     return 0

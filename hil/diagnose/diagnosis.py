@@ -7,19 +7,98 @@ import math
 import numpy as np
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
+from hil.diagnose.pays import real_and_matters
 from hil.diagnose.result import Diagnosis, augmented
-from hil.diagnose.roles import check_recording, check_warmup, fill_missed_ticks, make_roles, unmeasured
-from hil.diagnose.search import AT_FLOOR, rms, search
-from hil.diagnose.where import by_regime, cross_correlation, noise_floor, spectrum, where
+from hil.diagnose.roles import Roles, check_recording, check_warmup, fill_missed_ticks, make_roles, unmeasured
+from hil.diagnose.search import AT_FLOOR, SearchResult, rms, search
+from hil.diagnose.state import choose, estimate_states, memory_horizon
+from hil.diagnose.where import by_regime, cross_correlation, integrated_time, noise_floor, spectrum, where
 from hil.errors import DiagnosisError
 from hil.model import Model
 from hil.recording import Recording
 
+# a validation recording's start state is fitted and judged on its offset samples alone (no
+# others may be touched): kept only when it closes at least this share of the gap above the floor
+# there. A state an earlier run left closed 99 % of it on the truth rig; the small state that took
+# up part of a weight error of another PI grid (a model's own misfit) closed 18 %
+VALIDATION_STATE_SHARE = 0.5
 NOISE_CORRELATION = 0.3  # a residual nothing explains that follows neither u nor its rate closer is noise
 
 
 def _gap(r: float, floor: float) -> float:
     return math.sqrt(max(r * r - floor * floor, 0.0))
+
+
+def _fit_start_state(
+    model: Model, rec: Recording, lag: int, roles: Roles, floor: float, min_shrink: float
+) -> tuple[np.ndarray | None, dict]:
+    """The fit recording's play state at its start (``hil.diagnose.state``), for the model's own
+    weights and its offset on the fit samples (a weight refit beside it trades weights for states):
+    fitted on the fit samples, each order kept when it pays on the select samples and improves the
+    BIC on the fit samples."""
+    w0 = np.asarray(model.weights, float)
+    fit, sel = roles.fit, roles.select
+    preds: dict[bytes, np.ndarray] = {}
+
+    def pred(z: np.ndarray) -> np.ndarray:
+        if z.tobytes() not in preds:
+            p = Chain(model, rec.t, rec.u, lag, state=z).run(w0)
+            preds[z.tobytes()] = p + float(np.mean(rec.y[fit] - p[fit]))
+        return preds[z.tobytes()]
+
+    def sse(z: np.ndarray) -> float:
+        e = rec.y[fit] - pred(z)[fit]
+        return float(e @ e)
+
+    a, r = model.amplifier, np.asarray(model.thresholds, float)
+    v0 = float(Chain(model, rec.t[:2], rec.u[:2]).v[0])
+    states = estimate_states(sse, v0, r, a.v_min, a.v_max)
+    k, r_k = choose(states, lambda z: rec.y[sel] - pred(z)[sel], floor, min_shrink)
+    e0, e1 = rec.y[fit] - pred(states[0])[fit], rec.y[fit] - pred(states[k])[fit]
+    n = max(fit.size / integrated_time(e1), 10.0)
+    d_bic = n * math.log((e1 @ e1 + 1e-300) / (e0 @ e0 + 1e-300)) + k * math.log(n)
+    if d_bic >= 0:
+        k = 0
+    summary = {
+        "virgin": k == 0,
+        "state_V": [float(x) for x in states[k]],
+        "virgin_V": [float(x) for x in states[0]],
+        "extremes_of_the_earlier_run": k,  # the order: 0 virgin, 1 or 2 dominant extremes
+        "select_rms_virgin": rms(rec.y[sel] - pred(states[0])[sel]),
+        "select_rms": rms(rec.y[sel] - pred(states[k])[sel]),
+        "delta_bic": d_bic,
+    }
+    return (states[k] if k else None), summary
+
+
+def _validation_start_state(
+    model: Model, validate: Recording, lag: int, final: Fit, rows: np.ndarray, floor: float, min_shrink: float
+) -> tuple[np.ndarray | None, dict]:
+    """The validation recording's play state at its start, for the chosen model ``final``, fitted
+    and judged on its offset samples ``rows`` only (with its offset; report samples untouched)."""
+    resids: dict[bytes, np.ndarray] = {}
+
+    def resid(z: np.ndarray) -> np.ndarray:
+        if z.tobytes() not in resids:
+            p = final.predict(Chain(model, validate.t, validate.u, lag, state=z))
+            e = validate.y[rows] - p[rows]
+            resids[z.tobytes()] = e - np.mean(e)
+        return resids[z.tobytes()]
+
+    a, r = model.amplifier, np.asarray(model.thresholds, float)
+    v0 = float(Chain(model, validate.t[:2], validate.u[:2]).v[0])
+    states = estimate_states(lambda z: float(np.sum(resid(z) ** 2)), v0, r, a.v_min, a.v_max)
+    # fitted and judged on the same few samples: kept only when it explains most of the misfit
+    # there (``VALIDATION_STATE_SHARE``)
+    k, r_k = choose(states, resid, floor, VALIDATION_STATE_SHARE)
+    summary = {
+        "virgin": k == 0,
+        "state_V": [float(x) for x in states[k]],
+        "extremes_of_the_earlier_run": k,
+        "offset_rows_rms_virgin": rms(resid(states[0])),
+        "offset_rows_rms": rms(r_k),
+    }
+    return (states[k] if k else None), summary
 
 
 def diagnose(
@@ -36,7 +115,8 @@ def diagnose(
     the same rig, any trajectory) or on the final block of ``rec``.
 
     ``warmup`` [s]: the start of each recording, simulated (the model's memory builds up) but
-    neither fitted nor scored (a real recording starts in an unknown hysteresis state).
+    neither fitted nor scored. Each recording's play state at its start is the virgin one, or the
+    state an earlier run left, estimated when it pays (``start_state``; ``hil.diagnose.state``).
     """
     unknown = set(candidates) - set(CANDIDATES)
     if unknown:
@@ -60,29 +140,67 @@ def diagnose(
         raise DiagnosisError(f"--lag must be between 0 and a tenth of the recording, got {lag}")
     chain = Chain(model, rec.t, rec.u, lag)
     y = rec.y
-    roles = make_roles(rec.t, warmup, None if validate is None else validate.t).without(
+    horizon = 0
+    if validate is not None:  # where its input has wiped the start state of the plays it wipes
+        horizon = memory_horizon(Chain(model, validate.t, validate.u).v, np.asarray(model.thresholds, float))
+    roles = make_roles(rec.t, warmup, None if validate is None else validate.t, horizon=horizon).without(
         unmeasured(rec, filled),
         None if validate is None or filled_v is None else unmeasured(validate, filled_v),
     )
-    prob = Problem(chain, y, np.asarray(model.weights, float))
     mrows = roles.model_rows
 
-    # the noise floor and the residual's correlation time from the fit recording, without report data
-    nominal0 = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), mrows)
-    resid0 = y - nominal0.pred
+    # the noise floor from the fit recording, without report data
+    nominal_v = Problem(chain, y, np.asarray(model.weights, float)).finish(
+        Fit(frozenset(), np.asarray(model.weights, float), [], 0.0, {}, 0), mrows
+    )
     stop = int(mrows[-1]) + 1
     start = int(mrows[0])
-    floor = noise_floor(resid0[start:stop], chain.dt, model.encoder.resolution)
-    spec0 = spectrum(resid0[start:stop], chain.dt, floor)
-    hint = {"peak_hz": spec0["peak_hz"]}
+    floor = noise_floor((y - nominal_v.pred)[start:stop], chain.dt, model.encoder.resolution)
 
-    prob.select = roles.select
-    sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, floor=floor, hint=hint)
+    def run_search(chain: Chain) -> tuple[Problem, Fit, np.ndarray, dict, dict, SearchResult]:
+        prob = Problem(chain, y, np.asarray(model.weights, float))
+        nominal0 = prob.finish(Fit(frozenset(), prob.w0, [], 0.0, {}, 0), mrows)
+        resid0 = y - nominal0.pred
+        spec0 = spectrum(resid0[start:stop], chain.dt, floor)
+        hint = {"peak_hz": spec0["peak_hz"]}
+        prob.select = roles.select
+        sr = search(prob, roles, tuple(candidates), min_shrink=min_shrink, floor=floor, hint=hint)
+        return prob, nominal0, resid0, spec0, hint, sr
+
+    prob, nominal0, resid0, spec0, hint, sr = run_search(chain)
+    # where an earlier run left the plays (``hil.diagnose.state``): a state that pays beyond the
+    # virgin one (the model's weights held) and, with the weights refitted beside it, beyond the
+    # best candidate of the search's first round (a small state takes up a creep's start or a weight
+    # error, which the effect explains better); with it the chain starts there and the search runs
+    # again
+    state, start_state = _fit_start_state(model, rec, lag, roles, floor, min_shrink)
+    if state is not None:
+        sel = roles.select
+        # as a candidate is: with the weights refitted beside it
+        with_weights = Problem(
+            Chain(model, rec.t, rec.u, lag, state=state), y, np.asarray(model.weights, float)
+        )
+        f = with_weights.fit(frozenset({"weights"}), roles.fit, {}, hint)
+        beyond = bool(
+            real_and_matters(y[sel] - sr.best_first.pred[sel], y[sel] - f.pred[sel], floor, min_shrink)
+        )
+        start_state["beyond_the_first_round"] = beyond
+        if beyond:
+            chain = Chain(model, rec.t, rec.u, lag, state=state)
+            prob, nominal0, resid0, spec0, hint, sr = run_search(chain)
+        else:
+            start_state.update(virgin=True, state_V=start_state["virgin_V"], extremes_of_the_earlier_run=0)
     n_eff = sr.n_eff
 
     vchain = None
+    states = {"recording": start_state}
     if validate is not None:
-        vchain = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
+        lag_v = int(validate.meta.get("y_lag_samples", lag))
+        assert roles.offset_validate is not None, "make_roles sets it with a validation recording"
+        state_v, states["validation"] = _validation_start_state(
+            model, validate, lag_v, sr.final, roles.offset_validate, floor, min_shrink
+        )
+        vchain = Chain(model, validate.t, validate.u, lag_v, state=state_v)
 
     def report_rms(f: Fit) -> float:
         if validate is None or vchain is None:  # both or neither
@@ -179,6 +297,7 @@ def diagnose(
         ],
         contributions=contributions,
         how_far=how_far,
+        start_state=states,
         roles={
             **roles.summary(rec.t, None if validate is None else validate.t),
             # rows of ticks the loop missed, put back (u held, y interpolated), and stale ticks (y

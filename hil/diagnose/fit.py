@@ -84,10 +84,17 @@ def _lowpass(th: dict) -> Lowpass:
 
 class Chain:
     """The nominal chain for one recording: ``y = Actuator(v = Amplifier(u))``, lagged by ``lag``
-    samples (a loop recording measures ``y[k]`` before it sends ``u[k]``)."""
+    samples (a loop recording measures ``y[k]`` before it sends ``u[k]``), its play operators
+    starting at ``state`` [V] (None: the virgin state; ``hil.diagnose.state``)."""
 
     def __init__(
-        self, model: Model, t: np.ndarray, u: np.ndarray, lag: int = 0, bandwidth: Lowpass | None = None
+        self,
+        model: Model,
+        t: np.ndarray,
+        u: np.ndarray,
+        lag: int = 0,
+        bandwidth: Lowpass | None = None,
+        state: np.ndarray | None = None,
     ):
         self.model = model
         self.t = np.asarray(t, float)
@@ -98,8 +105,11 @@ class Chain:
             amp = replace(amp, bandwidth=bandwidth[0], damping=bandwidth[1])
         self.v = AmplifierModel(amp, self.dt).apply(self.u)
         self.actuator = Actuator(model)
+        if state is not None:  # the model's own effects that run plays start there too
+            self.actuator.effects = [e.at_state(state) for e in self.actuator.effects]
         self.r = np.asarray(model.thresholds, float)
-        self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v)
+        self.state = None if state is None else np.asarray(state, float)
+        self.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v, self.state)
         self.lag = int(lag)
         # the chains of other low-passes, the most recently used last (``with_bandwidth``)
         self._bw: OrderedDict[Lowpass, Chain] = OrderedDict()
@@ -120,7 +130,7 @@ class Chain:
         else:
             # a search visits hundreds of low-passes, each chain with its columns some MB: keep
             # the last few (a chain rebuilt is the same chain)
-            self._bw[key] = Chain(self.model, self.t, self.u, self.lag, bandwidth=key)
+            self._bw[key] = Chain(self.model, self.t, self.u, self.lag, bandwidth=key, state=self.state)
             if len(self._bw) > CHAINS_KEPT:
                 self._bw.popitem(last=False)
         return self._bw[key]
@@ -139,7 +149,8 @@ class Chain:
         """The chain's position [m] (no offset) for ``weights`` and extra ``effects``."""
         ch = self.with_bandwidth(bandwidth)
         w = np.asarray(weights, float)
-        y = ch.actuator.simulate(ch.t, ch.v, extra=list(effects), y_pi=ch.plays @ w, weights=w)
+        extra = [e.at_state(ch.state) for e in effects]
+        y = ch.actuator.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays @ w, weights=w)
         return ch.shift(y)
 
 
@@ -354,7 +365,7 @@ class Problem:
         ch = chain.with_bandwidth(bw)
         t, v, dt = ch.t, ch.v, ch.dt
         if "rate_dependence" in theta:
-            P = rate_plays(t, v, ch.r, **theta["rate_dependence"])
+            P = rate_plays(t, v, ch.r, **theta["rate_dependence"], state=ch.state)
         else:
             P = ch.plays
         free_w = "weights" in names

@@ -86,6 +86,15 @@ def summary_markdown(result: Diagnosis, title: str = "") -> str:
         f"what remains is {hf['remaining_over_floor']:.2f}x the floor."
     )
     lines.append("")
+    for name, st in result.start_state.items():
+        if not st["virgin"]:
+            which = "The recording" if name == "recording" else f"The {name} recording"
+            lines.append(
+                f"{which} starts where an earlier run left the actuator, not in the virgin state: "
+                f"its play state was estimated ({', '.join(f'{z:.4g}' for z in st['state_V'])} V), "
+                "and the nominal model above starts there."
+            )
+            lines.append("")
     lines.append(
         "Own contribution of each accepted effect (alone beyond a weight refit; lost without it): "
         + "; ".join(

@@ -34,6 +34,8 @@ class Diagnosis:
     effective_samples: float
     model: Model = field(repr=False)
     arrays: dict = field(repr=False, default_factory=dict)
+    # the play operators' state at each recording's start: virgin, or estimated (``hil.diagnose.state``)
+    start_state: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """A strict JSON document (no NaN or infinity: ``null`` instead)."""
@@ -54,6 +56,7 @@ class Diagnosis:
                 "offset_m",
                 "lag_samples",
                 "effective_samples",
+                "start_state",
             )
         }
         return strict_json(doc)

@@ -7,9 +7,10 @@
   ``--validate`` recording, or else the final block of the one recording.
 
 After the choices are made the accepted model is refitted on fit and select together (never on
-report). A validation recording has its own sensor zero: it is estimated on five short blocks
-spread over it (10 % of it, and its warm-up), which are then not part of report; the noise floor
-comes from the fit recording.
+report). A validation recording has its own sensor zero and its own play state at its start: both are
+estimated on its warm-up, on its start up to where the input has wiped the start state of the
+plays it wipes (at least 2 %, at most a quarter of it) and on four short blocks spread over it (2 %
+each), which are then not part of report; the noise floor comes from the fit recording.
 """
 
 from __future__ import annotations
@@ -190,8 +191,10 @@ def make_roles(
     select_fraction: float = 0.25,
     blocks: int = 4,
     report_fraction: float = 0.2,
+    horizon: int = 0,
 ) -> Roles:
-    """The roles of every sample (see the module docstring)."""
+    """The roles of every sample (see the module docstring); ``horizon``: the validation
+    recording's ``memory_horizon``."""
     live = np.flatnonzero(t - t[0] >= warmup)
     report = np.array([], int)
     if tv is None:
@@ -216,7 +219,14 @@ def make_roles(
         off = np.zeros(nv, bool)
         off[tv - tv[0] < warmup] = True
         length = max(4, int(round(0.02 * nv)))
-        for b in range(5):
+        # the first block from the start (after the warm-up) to where the input has wiped the play
+        # operators' start state (``horizon``: a state it starts in shows there most;
+        # ``hil.diagnose.state``), at most a quarter of the recording; the others spread over it
+        live_v = np.flatnonzero(tv - tv[0] >= warmup)
+        first = int(live_v[0]) if live_v.size else 0
+        head = min(max(length, horizon - first), (nv - first) // 4)
+        off[first : first + head] = True
+        for b in range(1, 5):
             start = int(round((b + 0.5) * nv / 5 - length / 2))
             off[max(0, start) : start + length] = True
         lv = np.flatnonzero(~off & (tv - tv[0] >= warmup))

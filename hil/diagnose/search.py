@@ -102,6 +102,7 @@ class SearchResult:
     eliminated: list[dict]
     tried: list[dict]  # the rows of each round that were not chosen
     n_eff: float  # effective independent samples of the final model's fit residual
+    best_first: Fit  # of the first round (weights alone, or weights and one effect): least select RMS
 
 
 def search(
@@ -332,4 +333,5 @@ def search(
         eliminated,
         tried,
         n_eff(current),
+        min([base, *fits.values()], key=sel_rms),
     )

@@ -42,6 +42,11 @@ class Effect:
         """Effects that act on the hysteresis itself learn the PI parameters here."""
         return self
 
+    def at_state(self, state: np.ndarray | None) -> Effect:
+        """The effect on a record whose play operators start at ``state`` [V] (None: virgin):
+        itself, unless it runs plays of its own."""
+        return self
+
     def apply(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Position after the effect, for whole arrays ``t`` [s], ``u`` [V], ``y`` [m]."""
         raise NotImplementedError

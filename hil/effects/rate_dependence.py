@@ -48,15 +48,23 @@ def _rate_play_matrix(u, rate, r, widen_max, rate_scale, p, x, out):  # pragma: 
 
 
 def rate_plays(
-    t, u, r, widen_max: float, rate_scale: float, exponent: float = 1.0, rate_tau: float = 0.0
+    t,
+    u,
+    r,
+    widen_max: float,
+    rate_scale: float,
+    exponent: float = 1.0,
+    rate_tau: float = 0.0,
+    state: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Outputs ``(len(u), N)`` of the rate-widened play operators (thresholds ``r`` [V]) from the
-    virgin state: the regressors of a PI model with this rate dependence."""
+    """Outputs ``(len(u), N)`` of the rate-widened play operators (thresholds ``r`` [V]) from
+    ``state`` (the plays' outputs before the first sample; None: the virgin state): the regressors
+    of a PI model with this rate dependence."""
     u = np.ascontiguousarray(u, float)
     r = np.asarray(r, float)
     out = np.empty((u.size, r.size))
     if u.size:
-        x = virgin_state(float(u[0]), r)
+        x = virgin_state(float(u[0]), r) if state is None else np.array(state, float)
         rate = _rate(t, u, rate_tau)
         _rate_play_matrix(u, rate, r, float(widen_max), float(rate_scale), float(exponent), x, out)
     return out
@@ -85,15 +93,22 @@ class RateDependence(Effect):
             raise ValueError("widen_max and rate_tau must be >= 0, rate_scale and exponent > 0")
         self.r = np.array([0.0])
         self.w = np.array([0.0])
+        self.state: np.ndarray | None = None  # the plays' outputs before the record (None: virgin)
 
     def bind(self, thresholds, weights) -> RateDependence:
         self.r = np.asarray(thresholds, float)
         self.w = np.asarray(weights, float)
         return self
 
+    def at_state(self, state: np.ndarray | None) -> RateDependence:
+        """This rate law on a record that starts with the plays at ``state`` (None: virgin)."""
+        out = RateDependence(**self.params).bind(self.r, self.w)
+        out.state = None if state is None else np.asarray(state, float)
+        return out
+
     def _pi(self, t, u, widen_max):
         out = np.empty(u.size)
-        x = virgin_state(float(u[0]), self.r)
+        x = virgin_state(float(u[0]), self.r) if self.state is None else self.state.copy()
         _rate_plays(
             np.ascontiguousarray(u, float),
             _rate(t, u, float(self.params["rate_tau"])),

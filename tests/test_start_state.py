@@ -1,0 +1,160 @@
+"""A recording that starts where an earlier run left the play operators (not demagnetised since):
+the admissible states, their estimate, and the diagnosis of such recordings on the truth rig."""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_sim.truth_rig import truth_record
+from hil.cli import main
+from hil.diagnose import diagnose
+from hil.diagnose.state import admissible, choose, estimate_states
+from hil.effects.rate_dependence import rate_plays
+from hil.hysteresis import PrandtlIshlinskii
+from hil.identify import identify
+from hil.model import DEFAULT_MODEL, load_model
+from hil.recording import Recording
+
+MODEL = load_model()
+R = np.asarray(MODEL.thresholds, float)
+W = np.asarray(MODEL.weights, float)
+V_MIN, V_MAX = MODEL.amplifier.v_min, MODEL.amplifier.v_max
+
+
+def _plays_after(path, r):
+    """Play outputs after the input ``path`` from rest at 0 V, written here apart from
+    ``hil.hysteresis``: ``z_i = max(v - r_i, min(v + r_i, z_i))`` on a finely sampled path."""
+    z = np.zeros(r.size)
+    for a, b in zip([0.0, *path[:-1]], path, strict=True):
+        for v in np.linspace(a, b, 50):
+            z = np.maximum(v - r, np.minimum(v + r, z))
+    return z
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(V_MIN, V_MAX), min_size=1, max_size=8))
+def test_every_state_a_history_leaves_is_admissible(path):
+    """The bounds the estimate searches in hold for any history in the amplifier's range."""
+    z = _plays_after(path, R)
+    lo, hi = admissible(path[-1], R, V_MIN, V_MAX)
+    assert np.all(z >= lo - 1e-9) and np.all(z <= hi + 1e-9)
+    d = np.abs(R[:, None] - R[None, :])
+    assert np.all(np.abs(z[:, None] - z[None, :]) <= d + 1e-9)  # 1-Lipschitz in the threshold
+
+
+def _input(seed=0, n=6000):
+    rng = np.random.default_rng(seed)
+    turns = np.concatenate([[0.0], rng.uniform(0.0, 0.9 * V_MAX, 12), [0.0]])
+    return np.interp(np.linspace(0, turns.size - 1, n), np.arange(turns.size), turns)
+
+
+@pytest.mark.parametrize(
+    ("path", "order"),
+    [
+        ([210.0, 70.0, 160.0, 0.0], 1),  # unipolar moves, stopped at 0 V: one dominant extreme
+        ([210.0, 70.0, 160.0, -120.0, 0.0], 2),  # bipolar: a maximum, then a minimum
+        ([-200.0, 90.0, 0.0], 2),  # a minimum, then a maximum
+    ],
+)
+def test_the_state_an_earlier_run_left_is_recovered(path, order):
+    """A PI of known weights from the state a history left (computed here by its own play
+    recursion), with sensor noise: the order chosen is the history's number of dominant extremes,
+    and its prediction matches to a thousandth of the stroke."""
+    u = _input()
+    pi = PrandtlIshlinskii(R, W)
+    rng = np.random.default_rng(3)
+    y = pi.plays(u, _plays_after(path, R)) @ W + 1e-9 * rng.standard_normal(u.size)
+    fit, judge = np.arange(0, u.size, 2), np.arange(1, u.size, 2)
+
+    def resid(z):
+        return (y - pi.plays(u, z) @ W)[judge]
+
+    def cost(z):
+        e = (y - pi.plays(u, z) @ W)[fit]
+        return float(e @ e)
+
+    states = estimate_states(cost, 0.0, R, V_MIN, V_MAX)
+    k, r = choose(states, resid, 1e-9, 0.05)
+    assert np.max(np.abs(resid(states[0]))) > 100e-9  # the virgin state is far off
+    assert k == order, states
+    assert np.max(np.abs(r)) < 1e-3 * np.ptp(y), (states[k], _plays_after(path, R))
+
+
+def test_a_rate_law_starts_from_the_state_too():
+    u = _input(1)
+    t = np.arange(u.size) * 1e-3
+    z = _plays_after([200.0, 0.0], R)
+    np.testing.assert_allclose(
+        rate_plays(t, u, R, 0.0, 100.0, state=z), PrandtlIshlinskii(R, W).plays(u, z), atol=1e-12
+    )
+
+
+def _rec(effects, seed, traj, before):
+    t, u, y = truth_record(MODEL, effects, duration=8.0, seed=seed, traj_seed=traj, before=before)
+    return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
+
+
+def test_recordings_of_a_rig_not_demagnetised_are_diagnosed():
+    """Both recordings start where an earlier 6 s run (another excitation, then a rest at 0 V) left
+    the truth rig's plays: 200 nm off the virgin state, where the effect is a few tens. Before, the
+    verdict was a weight refit on every such case (shrink 0.3)."""
+    eff = {"creep": 0.6}
+    d = diagnose(_rec(eff, 0, 0, 6.0), MODEL, _rec(eff, 0, 500, 6.0))
+    assert d.verdict == "creep", d.effects
+    assert not d.start_state["recording"]["virgin"] and not d.start_state["validation"]["virgin"]
+    s = d.start_state["recording"]
+    assert s["select_rms"] < 0.5 * s["select_rms_virgin"] and s["extremes_of_the_earlier_run"] == 1
+    assert s["beyond_the_first_round"]
+    assert d.how_far["shrink"] > 0.5
+
+
+def _csv(path, rec):
+    rows = zip(rec.t.tolist(), rec.u.tolist(), rec.y.tolist(), strict=True)
+    path.write_text("t,u,y\n" + "\n".join(f"{a!r},{b!r},{c!r}" for a, b, c in rows))
+    return path
+
+
+def test_the_cli_says_when_a_recording_starts_remanent(tmp_path, capsys):
+    eff = {"delay": 0.6}
+    fit, val = (
+        _csv(tmp_path / "fit.csv", _rec(eff, 0, 0, 6.0)),
+        _csv(tmp_path / "val.csv", _rec(eff, 0, 500, 6.0)),
+    )
+    args = ["diagnose", str(fit), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
+    args += ["--model-out", str(tmp_path / "m.toml")]
+    assert main([*args, "--json", str(tmp_path / "d.json"), "--report", str(tmp_path / "rep")]) == 0
+    out = capsys.readouterr().out
+    assert "verdict: delay" in out
+    assert "note: the recording and the validation recording start where an earlier run left" in out
+    assert "hil run --demag" in out  # the default amplifier is bipolar
+    doc = json.loads((tmp_path / "d.json").read_text())
+    assert [doc["start_state"][k]["virgin"] for k in ("recording", "validation")] == [False, False]
+    summary = (tmp_path / "rep" / "summary.md").read_text()
+    assert "The validation recording starts where an earlier run left the actuator" in summary
+
+
+def test_virgin_recordings_keep_the_virgin_state():
+    d = diagnose(_rec({"drift": 0.6}, 1, 1, 0.0), MODEL, _rec({"drift": 0.6}, 1, 501, 0.0))
+    assert d.start_state["recording"]["virgin"] and d.start_state["validation"]["virgin"]
+    assert d.start_state["recording"]["state_V"] == [0.0] * R.size
+
+
+def test_identify_fits_the_weights_from_the_state_an_earlier_run_left():
+    """``hil identify`` on a recording of the truth rig after an earlier run: the weights fitted
+    from the virgin state take up the remanence; from the estimated state they are the rig's, and
+    the held-out part is predicted ten times better."""
+    _, u, y = truth_record(MODEL, {}, duration=8.0, seed=0, before=6.0)
+    ident = identify(u, y, thresholds=R, v_range=(V_MIN, V_MAX))
+    old = identify(u, y, thresholds=R, start_state=False)
+    assert ident.start_state is not None and ident.start_state_extremes == 1
+    # the plays this input moves from that state (the last two, never spanned twice, stay put:
+    # their weights are not identified here)
+    np.testing.assert_allclose(ident.weights[:2], W[:2], rtol=0.02)
+    assert np.max(np.abs(np.asarray(old.weights[:2]) - W[:2]) / W[:2]) > 0.1
+    assert ident.heldout_rms < 0.1 * old.heldout_rms
+    _, u, y = truth_record(MODEL, {}, duration=8.0, seed=0)
+    virgin = identify(u, y, thresholds=R, v_range=(V_MIN, V_MAX))
+    assert virgin.start_state is None and virgin.start_state_extremes == 0
