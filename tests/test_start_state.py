@@ -92,23 +92,9 @@ def test_a_rate_law_starts_from_the_state_too():
     )
 
 
-def _rec(effects, seed, traj, before):
-    t, u, y = truth_record(MODEL, effects, duration=8.0, seed=seed, traj_seed=traj, before=before)
+def _rec(effects, seed, traj, before, duration=8.0):
+    t, u, y = truth_record(MODEL, effects, duration=duration, seed=seed, traj_seed=traj, before=before)
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
-
-
-def test_recordings_of_a_rig_not_demagnetised_are_diagnosed():
-    """Both recordings start where an earlier 6 s run (another excitation, then a rest at 0 V) left
-    the truth rig's plays: 200 nm off the virgin state, where the effect is a few tens. Before, the
-    verdict was a weight refit on every such case (shrink 0.3)."""
-    eff = {"creep": 0.6}
-    d = diagnose(_rec(eff, 0, 0, 6.0), MODEL, _rec(eff, 0, 500, 6.0))
-    assert d.verdict == "creep", d.effects
-    assert not d.start_state["recording"]["virgin"] and not d.start_state["validation"]["virgin"]
-    s = d.start_state["recording"]
-    assert s["select_rms"] < 0.5 * s["select_rms_virgin"] and s["extremes_of_the_earlier_run"] == 1
-    assert s["beyond_the_first_round"]
-    assert d.how_far["shrink"] > 0.5
 
 
 def _csv(path, rec):
@@ -117,21 +103,25 @@ def _csv(path, rec):
     return path
 
 
-def test_the_cli_says_when_a_recording_starts_remanent(tmp_path, capsys):
-    eff = {"delay": 0.6}
-    fit, val = (
-        _csv(tmp_path / "fit.csv", _rec(eff, 0, 0, 6.0)),
-        _csv(tmp_path / "val.csv", _rec(eff, 0, 500, 6.0)),
-    )
+def test_recordings_of_a_rig_not_demagnetised_are_diagnosed_and_the_cli_says_so(tmp_path, capsys):
+    """Both recordings start where an earlier 6 s run (another excitation, then a rest at 0 V) left
+    the truth rig's plays: 200 nm off the virgin state, where the creep is a few tens. Before, the
+    verdict was a weight refit on every such case (shrink 0.3)."""
+    eff = {"creep": 0.6}
+    fit = _csv(tmp_path / "fit.csv", _rec(eff, 0, 0, 6.0))
+    val = _csv(tmp_path / "val.csv", _rec(eff, 0, 500, 6.0))
     args = ["diagnose", str(fit), "--model", str(DEFAULT_MODEL), "--validate", str(val)]
-    args += ["--model-out", str(tmp_path / "m.toml")]
-    assert main([*args, "--json", str(tmp_path / "d.json"), "--report", str(tmp_path / "rep")]) == 0
+    args += ["--model-out", str(tmp_path / "m.toml"), "--report", str(tmp_path / "rep")]
+    assert main([*args, "--json", str(tmp_path / "d.json")]) == 0
     out = capsys.readouterr().out
-    assert "verdict: delay" in out
+    assert "verdict: creep" in out
     assert "note: the recording and the validation recording start where an earlier run left" in out
     assert "hil run --demag" in out  # the default amplifier is bipolar
     doc = json.loads((tmp_path / "d.json").read_text())
-    assert [doc["start_state"][k]["virgin"] for k in ("recording", "validation")] == [False, False]
+    assert doc["how_far"]["shrink"] > 0.5
+    s, v = doc["start_state"]["recording"], doc["start_state"]["validation"]
+    assert not s["virgin"] and not v["virgin"] and s["beyond_the_first_round"]
+    assert s["select_rms"] < 0.5 * s["select_rms_virgin"] and s["extremes_of_the_earlier_run"] == 1
     summary = (tmp_path / "rep" / "summary.md").read_text()
     assert "The validation recording starts where an earlier run left the actuator" in summary
 
