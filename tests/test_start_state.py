@@ -148,3 +148,27 @@ def test_identify_fits_the_weights_from_the_state_an_earlier_run_left():
     _, u, y = truth_record(MODEL, {}, duration=8.0, seed=0)
     virgin = identify(u, y, thresholds=R, v_range=(V_MIN, V_MAX))
     assert virgin.start_state is None and virgin.start_state_extremes == 0
+
+
+def test_the_notes_on_a_start_state():
+    """What ``hil diagnose`` prints: a state estimated; a state that explains most of the nominal
+    misfit but was not adopted (a node in another process after an earlier run, with a 300 Hz
+    low-pass: 418 -> 25 nm, the weights refit beside the bandwidth took the remanence up); and
+    nothing for a small state a virgin recording's creep start made pay (29 -> 25 nm)."""
+    from hil.cli.diagnose import start_state_notes
+
+    virgin = {
+        "virgin": True,
+        "select_rms_virgin": 29e-9,
+        "select_rms": 25e-9,
+        "beyond_the_first_round": False,
+    }
+    assert start_state_notes({"recording": virgin, "validation": {"virgin": True}}, True) == []
+    both = {"recording": {"virgin": False}, "validation": {"virgin": False}}
+    (note,) = start_state_notes(both, False)
+    assert note.startswith("note: the recording and the validation recording start where")
+    assert "unipolar amplifier cannot demagnetise" in note
+    hidden = dict(virgin, select_rms_virgin=418e-9)
+    (note,) = start_state_notes({"recording": hidden}, True)
+    assert "may start where an earlier run left" in note and "4.18e-07 m to 2.5e-08 m" in note
+    assert "hil run --demag N" in note

@@ -142,17 +142,35 @@ def main(a) -> int:
             f"refit alone {hf['rms_weights_only']:.3g} m), noise floor {hf['noise_floor']:.3g} m; "
             f"augmented model {out_model}"
         )
-        remanent = [k for k, v in res.start_state.items() if not v["virgin"]]
-        if remanent:
-            fix = (
-                "demagnetise before recording (hil run --demag N) to start from the virgin state"
-                if model.amplifier.v_min < 0
-                else "a unipolar amplifier cannot demagnetise: the state is estimated each time"
-            )
-            who = " and ".join({"recording": "the recording"}.get(k, f"the {k} recording") for k in remanent)
-            print(
-                f"note: {who} start{'s' if len(remanent) == 1 else ''} where an earlier run left the "
-                "actuator, not in the virgin state the model assumes: the play state was estimated "
-                f"(start_state in the JSON); {fix}"
-            )
+        for line in start_state_notes(res.start_state, model.amplifier.v_min < 0):
+            print(line)
     return 0
+
+
+def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
+    """What to tell the user about the recordings' start states (``Diagnosis.start_state``): a
+    state estimated, or one that explains most of the nominal model's misfit but was not adopted
+    (a weight refit beside an effect explained as much: the verdict may carry that refit)."""
+    fix = (
+        "demagnetise before recording (hil run --demag N) to start from the virgin state"
+        if bipolar
+        else "a unipolar amplifier cannot demagnetise: the state is estimated each time"
+    )
+    remanent = [k for k, v in start_state.items() if not v["virgin"]]
+    notes = []
+    if remanent:
+        who = " and ".join({"recording": "the recording"}.get(k, f"the {k} recording") for k in remanent)
+        notes.append(
+            f"note: {who} start{'s' if len(remanent) == 1 else ''} where an earlier run left the "
+            "actuator, not in the virgin state the model assumes: the play state was estimated "
+            f"(start_state in the JSON); {fix}"
+        )
+    rec = start_state.get("recording", {})
+    if rec.get("beyond_the_first_round") is False and rec["select_rms"] < 0.5 * rec["select_rms_virgin"]:
+        notes.append(
+            "note: the recording may start where an earlier run left the actuator: a start state "
+            f"takes the nominal model's select RMS from {rec['select_rms_virgin']:.3g} m to "
+            f"{rec['select_rms']:.3g} m, but was not adopted (a weight refit beside an effect explained "
+            f"as much, and the verdict may carry that refit); if the rig was not demagnetised, {fix}"
+        )
+    return notes
