@@ -107,7 +107,7 @@ def identify(
     ``start_state``, in the state an earlier run left when that pays on the training part
     (``_start_state``; the amplifier's range ``v_range`` [V] bounds it, default the input's): a rig
     not demagnetised since keeps that run's mark on the plays the input never spans twice, and the
-    weights fitted from the virgin state take it up (SmartHysteresis: 1214 nm held out, 153 nm
+    weights fitted from the virgin state take it up (SmartHysteresis: 1214 nm held out, 128 nm
     with the state). ``measured``
     (optional, boolean per sample: a recording's ``fresh`` column) leaves out the samples whose
     ``y`` was held, not measured, from the fit and the score. ``lag`` [samples]: ``y[k]`` answers
