@@ -167,10 +167,10 @@ def identify(
     state, order = None, 0
     if start_state and n_train >= 40:
         lo, hi = v_range if v_range is not None else (float(np.min(u_all)), float(np.max(u_all)))
-        state, order = _start_state(plays, y, n_train, sol, float(u_all[0]), r_arr, lo, hi, w_floor)
+        state, order = _start_state(plays, X, y, n_train, sol, float(u_all[0]), r_arr, lo, hi, w_floor)
         if state is not None:
-            sol = _nnls(plays(state), y, np.arange(n_train), w_floor)
             X = plays(state)
+            sol = _nnls(X, y, np.arange(n_train), w_floor)
     w = sol[: r_arr.size]
     offset = float(sol[-1])
     pred = X @ w + offset
@@ -205,7 +205,7 @@ def _nnls(X: np.ndarray, y: np.ndarray, rows: np.ndarray, w_floor: float) -> np.
     return lsq_linear(A / scale, y[rows], bounds=(lb, np.inf), method="bvls").x / scale
 
 
-def _start_state(plays, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tuple[np.ndarray | None, int]:
+def _start_state(plays, X0, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tuple[np.ndarray | None, int]:
     """The play state at the recording's start (``hil.diagnose.state``) and its order (0: virgin):
     each state judged with the weights refitted for it; fitted on the training part less four
     interleaved select blocks (a quarter of it), each order kept when it pays on those blocks,
@@ -235,7 +235,6 @@ def _start_state(plays, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tuple[
         s = _nnls(X, y, fit, w_floor)
         return y[judge] - X[judge] @ s[:-1] - s[-1]
 
-    X0 = plays(None)
     floor = noise_floor(y[train] - X0[train] @ sol[:-1] - sol[-1], 1.0, 0.0)
     k, _ = choose(estimate_states(cost_for(fit), v0, r, v_min, v_max), resid, floor, 0.05)
     if k == 0:

@@ -30,7 +30,7 @@ def _gap(r: float, floor: float) -> float:
 
 
 def _fit_start_state(
-    model: Model, rec: Recording, lag: int, roles: Roles, floor: float, min_shrink: float
+    model: Model, rec: Recording, chain: Chain, roles: Roles, floor: float, min_shrink: float
 ) -> tuple[np.ndarray | None, dict]:
     """The fit recording's play state at its start (``hil.diagnose.state``), for the model's own
     weights and its offset on the fit samples (a weight refit beside it trades weights for states):
@@ -42,7 +42,7 @@ def _fit_start_state(
 
     def pred(z: np.ndarray) -> np.ndarray:
         if z.tobytes() not in preds:
-            p = Chain(model, rec.t, rec.u, lag, state=z).run(w0)
+            p = chain.at_state(z).run(w0)
             preds[z.tobytes()] = p + float(np.mean(rec.y[fit] - p[fit]))
         return preds[z.tobytes()]
 
@@ -51,8 +51,7 @@ def _fit_start_state(
         return float(e @ e)
 
     a, r = model.amplifier, np.asarray(model.thresholds, float)
-    v0 = float(Chain(model, rec.t[:2], rec.u[:2]).v[0])
-    states = estimate_states(sse, v0, r, a.v_min, a.v_max)
+    states = estimate_states(sse, float(chain.v[0]), r, a.v_min, a.v_max)
     k, r_k = choose(states, lambda z: rec.y[sel] - pred(z)[sel], floor, min_shrink)
     e0, e1 = rec.y[fit] - pred(states[0])[fit], rec.y[fit] - pred(states[k])[fit]
     n = max(fit.size / integrated_time(e1), 10.0)
@@ -72,7 +71,13 @@ def _fit_start_state(
 
 
 def _validation_start_state(
-    model: Model, validate: Recording, lag: int, final: Fit, rows: np.ndarray, floor: float, min_shrink: float
+    model: Model,
+    validate: Recording,
+    chain: Chain,
+    final: Fit,
+    rows: np.ndarray,
+    floor: float,
+    min_shrink: float,
 ) -> tuple[np.ndarray | None, dict]:
     """The validation recording's play state at its start, for the chosen model ``final``, fitted
     and judged on its offset samples ``rows`` only (with its offset; report samples untouched)."""
@@ -80,14 +85,13 @@ def _validation_start_state(
 
     def resid(z: np.ndarray) -> np.ndarray:
         if z.tobytes() not in resids:
-            p = final.predict(Chain(model, validate.t, validate.u, lag, state=z))
+            p = final.predict(chain.at_state(z))
             e = validate.y[rows] - p[rows]
             resids[z.tobytes()] = e - np.mean(e)
         return resids[z.tobytes()]
 
     a, r = model.amplifier, np.asarray(model.thresholds, float)
-    v0 = float(Chain(model, validate.t[:2], validate.u[:2]).v[0])
-    states = estimate_states(lambda z: float(np.sum(resid(z) ** 2)), v0, r, a.v_min, a.v_max)
+    states = estimate_states(lambda z: float(np.sum(resid(z) ** 2)), float(chain.v[0]), r, a.v_min, a.v_max)
     # fitted and judged on the same few samples: kept only when it explains most of the misfit
     # there (``VALIDATION_STATE_SHARE``)
     k, r_k = choose(states, resid, floor, VALIDATION_STATE_SHARE)
@@ -140,9 +144,10 @@ def diagnose(
         raise DiagnosisError(f"--lag must be between 0 and a tenth of the recording, got {lag}")
     chain = Chain(model, rec.t, rec.u, lag)
     y = rec.y
-    horizon = 0
+    horizon, vchain0 = 0, None
     if validate is not None:  # where its input has wiped the start state of the plays it wipes
-        horizon = memory_horizon(Chain(model, validate.t, validate.u).v, np.asarray(model.thresholds, float))
+        vchain0 = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
+        horizon = memory_horizon(vchain0.v, np.asarray(model.thresholds, float))
     roles = make_roles(rec.t, warmup, None if validate is None else validate.t, horizon=horizon).without(
         unmeasured(rec, filled),
         None if validate is None or filled_v is None else unmeasured(validate, filled_v),
@@ -173,20 +178,20 @@ def diagnose(
     # best candidate of the search's first round (a small state takes up a creep's start or a weight
     # error, which the effect explains better); with it the chain starts there and the search runs
     # again
-    state, start_state = _fit_start_state(model, rec, lag, roles, floor, min_shrink)
+    state, start_state = _fit_start_state(model, rec, chain, roles, floor, min_shrink)
     if state is not None:
         sel = roles.select
         # as a candidate is: with the weights refitted beside it
-        with_weights = Problem(
-            Chain(model, rec.t, rec.u, lag, state=state), y, np.asarray(model.weights, float)
+        on_state = chain.at_state(state)
+        f = Problem(on_state, y, np.asarray(model.weights, float)).fit(
+            frozenset({"weights"}), roles.fit, {}, hint
         )
-        f = with_weights.fit(frozenset({"weights"}), roles.fit, {}, hint)
         beyond = bool(
             real_and_matters(y[sel] - sr.best_first.pred[sel], y[sel] - f.pred[sel], floor, min_shrink)
         )
         start_state["beyond_the_first_round"] = beyond
         if beyond:
-            chain = Chain(model, rec.t, rec.u, lag, state=state)
+            chain = on_state
             prob, nominal0, resid0, spec0, hint, sr = run_search(chain)
         else:
             start_state.update(virgin=True, state_V=start_state["virgin_V"], extremes_of_the_earlier_run=0)
@@ -195,12 +200,11 @@ def diagnose(
     vchain = None
     states = {"recording": start_state}
     if validate is not None:
-        lag_v = int(validate.meta.get("y_lag_samples", lag))
-        assert roles.offset_validate is not None, "make_roles sets it with a validation recording"
+        assert roles.offset_validate is not None and vchain0 is not None, "set with a validation recording"
         state_v, states["validation"] = _validation_start_state(
-            model, validate, lag_v, sr.final, roles.offset_validate, floor, min_shrink
+            model, validate, vchain0, sr.final, roles.offset_validate, floor, min_shrink
         )
-        vchain = Chain(model, validate.t, validate.u, lag_v, state=state_v)
+        vchain = vchain0.at_state(state_v)
 
     def report_rms(f: Fit) -> float:
         if validate is None or vchain is None:  # both or neither

@@ -20,6 +20,7 @@ show (a linear constraint: the fit's residual has no trend at rest).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -114,6 +115,18 @@ class Chain:
         # the chains of other low-passes, the most recently used last (``with_bandwidth``)
         self._bw: OrderedDict[Lowpass, Chain] = OrderedDict()
         self.columns: dict[tuple, np.ndarray] = {}  # the solve's column blocks built on this chain
+
+    def at_state(self, state: np.ndarray | None) -> Chain:
+        """This chain with its play operators starting at ``state`` [V] (None: virgin): the same
+        amplifier output, the plays replayed (``hil.diagnose.state`` tries many states)."""
+        ch = copy.copy(self)
+        ch.state = None if state is None else np.asarray(state, float)
+        ch.plays = PrandtlIshlinskii(self.r, np.ones(self.r.size)).plays(self.v, ch.state)
+        ch.actuator = Actuator(self.model)
+        if state is not None:
+            ch.actuator.effects = [e.at_state(state) for e in ch.actuator.effects]
+        ch._bw, ch.columns = OrderedDict(), {}
+        return ch
 
     @cached_property
     def rates(self) -> tuple[float, float]:
