@@ -53,11 +53,14 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # adopted. Seeds 4-7 and 8-11 (singles 4-5 and 8-9, pairs, nulls 104-106 and 108-110) were each an
 # untouched run until a rule was shaped on its failures (the rate-law contrast and the weights'
 # half of the blocks on 4-7, the near-floor rule on 8-11). The amplifier's low-pass (2026-12-18)
-# was shaped looking at the bandwidth singles of seeds 0, 1, 20 and 21
+# was shaped looking at the bandwidth singles of seeds 0, 1, 20 and 21. Seeds 28-31 (singles 28-29,
+# pairs, nulls 128-130) were an untouched run until three rules were shaped on its failures
+# (2026-12-19: a drift the rests show pays alone, a creep's split tail is no drift, a resonance has
+# a peak); the next untouched run is ``--first-seed 32``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21},
-    "pair": set(range(12)),
-    "null": {100, 101, 102, *range(104, 107), *range(108, 111)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29},
+    "pair": {*range(12), *range(28, 32)},
+    "null": {100, 101, 102, *range(104, 107), *range(108, 111), *range(128, 131)},
 }
 
 

@@ -375,20 +375,21 @@ def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     assert w["rms_before"] > AT_FLOOR * d.how_far["noise_floor"]  # not dropped as "at the floor"
 
 
-def test_of_two_that_explain_the_same_the_simpler_is_taken():
-    """A 3.9-sample delay under creep: a resonance mimics the delay to within 2 % of its select RMS.
-    Closer than an effect must pay, the two explain the same thing; the one with fewer parameters
-    (the delay) is taken, and it is what the report recording confirms."""
-    e = {"creep": 0.7, "delay": 0.7}
+def test_a_resonance_has_a_peak_a_sub_sample_delay_is_not_one():
+    """A 0.75-sample delay (seed 28 of the truth rig): a second-order section at the old damping
+    bound (0.707, no peak, 302 Hz) fitted it to 1.04 nm against the delay's 1.05 at a 1.02 nm floor
+    and was taken. A resonance has a peak (``zeta <= 0.5``; a flatter low-pass is ``bandwidth``):
+    at the bound it now fits worse than the delay, which is taken. (The same bound ended the
+    resonance's mimicry of a 3.9-sample delay under creep, seed 1, within 2 % of its select RMS.)"""
+    e = {"delay": 0.15}
     cands = ("weights", "delay", "dynamics")
     d = diagnose(
-        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
+        _rec(e, seed=28, duration=12.0), MODEL, _rec(e, seed=28, duration=12.0, traj=528), candidates=cands
     )
     first = {c["effect"]: c for c in d.candidates}
-    assert (
-        first["dynamics"]["rms_after"] < first["delay"]["rms_after"] < 1.05 * first["dynamics"]["rms_after"]
-    )
-    assert d.verdict == "delay" and "dynamics" not in d.effects
+    assert first["dynamics"]["params"]["zeta"] <= 0.5
+    assert first["delay"]["rms_after"] < first["dynamics"]["rms_after"]
+    assert d.verdict == "delay" and d.effects == ["delay"], d.effects
 
 
 def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
@@ -419,6 +420,11 @@ def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
     assert not trend_at_rest(noise, t, found, rate)["pays"]
     only_up = [(i, c) for i, c in found if c > 0]
     assert not trend_at_rest(drift, t, only_up, rate)["pays"]  # a creep could do it: no
+    # a creep's slow tail: up after the rises, a little down after the falls, is split, a drift not
+    tail = creep + 0.8 * np.where(creep != 0, np.abs(creep), 0.0) + noise
+    assert trend_at_rest(tail, t, found, rate)["split"]
+    assert not trend_at_rest(drift, t, found, rate)["split"]
+    assert not trend_at_rest(drift, t, only_up, rate)["split"]  # one kind: nothing to compare
     # ``AtRest``: the mean of the two kinds' slopes, linear in the record: a drift's rate, a
     # creep's (opposite ways after rising and falling inputs) cancels
     from hil.diagnose.where import AtRest
@@ -454,6 +460,39 @@ def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     assert d.effects == ["weights"], d.effects
     (drift,) = [s for s in d.steps if s["effect"] == "drift"]
     assert not drift["trend_at_rest"]["pays"] and not drift["accepted"]
+
+
+def test_a_drift_the_rests_show_pays_where_the_loops_misfit_hides_it_on_the_moves():
+    """Seed 2 of the truth rig's weights + drift: about 100 nm of loop misfit after the weight
+    refit, against the drift's 20 nm. Read at rest the drift closes most of the gap there, but the
+    weights refitted beside it trade some misfit from the fit blocks to the select ones: on the
+    moves the select RMS gets worse (by 25 standard errors). Where no PI moves, the drift is what
+    the rests show, both ways, so it pays there alone (the code before refused it)."""
+    e = {"weights": 0.7, "drift": 0.7}
+    cands = ("weights", "drift", "creep")
+    d = diagnose(
+        _rec(e, seed=2, duration=12.0), MODEL, _rec(e, seed=2, duration=12.0, traj=502), candidates=cands
+    )
+    assert set(d.effects) == {"weights", "drift"}, d.effects
+    (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
+    rest = step["trend_at_rest"]
+    assert step["z"] < 0 and rest["pays"] and rest["rate_read_at_rest"] and rest["gap_closed"] > 0.3
+
+
+def test_a_creeps_slow_tail_is_no_drift():
+    """A log-law creep (seed 30 of the truth rig, with an asymmetry) keeps rising past the longest
+    relaxation time of the creep candidate; on the moves a ramp takes that tail up (it closed 62 %
+    of the gap), but at rest the residual rises after the rises and falls after the falls: a creep
+    follows the move into the rest. The drift is refused (the code before took it, and the report
+    recording was 34 % worse with it)."""
+    e = {"asymmetry": 0.7, "creep": 0.7}
+    cands = ("weights", "drift", "creep", "asymmetry")
+    d = diagnose(
+        _rec(e, seed=30, duration=12.0), MODEL, _rec(e, seed=30, duration=12.0, traj=530), candidates=cands
+    )
+    assert "drift" not in d.effects and {"creep", "asymmetry"} <= set(d.effects), d.effects
+    split = [s for s in d.steps if s["effect"] == "drift" and s.get("trend_at_rest", {}).get("split")]
+    assert split and not any(s["accepted"] for s in split)
 
 
 def test_a_drift_the_loops_misfit_hides_is_read_where_the_input_rests():

@@ -245,7 +245,7 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
         fs_ = list(np.geomspace(fmin, 0.45 * fs, 44))
         if hint.get("peak_hz"):
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
-        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, 0.6)]
+        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, 0.5)]
     if name == "bandwidth":  # one real pole, or a second-order low-pass (``BANDWIDTH_DAMPINGS``)
         one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
         return one + [{"f_c": th["f_c"], "zeta": z} for th in one for z in BANDWIDTH_DAMPINGS]
@@ -266,7 +266,8 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
 # (low, high) of each nonlinear parameter, None: unbounded on that side
 _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
     "delay": {"T": (0.0, 40.0)},  # in samples
-    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.707)},  # a resonant peak: zeta < 1/sqrt 2
+    # a resonant peak of at least 1.2 dB (zeta <= 0.5); a flatter second-order low-pass is ``bandwidth``
+    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.5)},
     # a second-order low-pass from a slight peak (a resonant one is ``dynamics``) to two real poles
     # a hundred times apart
     "bandwidth": {"f_c": (None, None), "zeta": (0.5, 5.0)},

@@ -18,7 +18,8 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   (``trend_at_rest``; a creep follows the move into the rest). A misfit of the hysteresis form
   (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
   can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
-  (the residual moving the other way after both) is refused. A drift the rests show, and that
+  (the residual moving the other way after both, or after one of them when both are there: a
+  creep's slow tail follows the move into the rest) is refused. A drift the rests show, and that
   closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
   is a constant), pays without the gap and BIC rules on the moves: a misfit of the loop 20 times
   its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
@@ -76,7 +77,8 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     move at all. Each slope's standard error comes from the detrended residual at rest, counted with
     its autocorrelation time (slow coloured noise is few samples). ``pays``: both kinds of rest
     present and each slope at least ``Z_MIN`` standard errors in the direction of ``rate``;
-    ``against``: both present and each as far the other way (the rests contradict the trend)."""
+    ``against``: both present and each as far the other way (the rests contradict the trend);
+    ``split``: both present and one of them moving the other way (a creep's tail, not a trend)."""
     s = AtRest(t, at_rest).slopes(r[np.concatenate([i for i, _ in at_rest])]) if at_rest else {}
     z: dict[str, float | None] = {}
     for came_from, key in ((1, "z_from_below"), (-1, "z_from_above")):
@@ -87,7 +89,10 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
         z[key] = math.copysign(1.0, rate) * b / se if se > 0 else 0.0
     pays = all(v is not None and v >= Z_MIN for v in z.values())
     against = all(v is not None and v <= -Z_MIN for v in z.values())
-    return {"rests": len(at_rest), **z, "pays": pays, "against": against}
+    # both kinds present and one moving the other way: the rests follow the move into them (a
+    # creep's slow tail, which a ramp takes up on the moves), not a trend
+    split = all(v is not None for v in z.values()) and min(v for v in z.values() if v is not None) < 0
+    return {"rests": len(at_rest), **z, "pays": pays, "against": against, "split": split}
 
 
 @dataclass
@@ -189,6 +194,7 @@ def search(
             rest["gap_closed"] = 1.0 - g1 / g0 if g0 > 0 else 0.0
             shown_at_rest = rest["pays"] and rest["gap_closed"] >= min_shrink
             rest["rate_read_at_rest"] = f.drift_at_rest
+            rest["own_rms"] = math.sqrt(max(rb * rb - ra * ra, 0.0))
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
         return {
             "rms_before": before,
@@ -202,17 +208,17 @@ def search(
             "own_rms": own,
             **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
-                z >= Z_MIN
-                and (
+                (
                     (
-                        gap_closed >= min_shrink
+                        z >= Z_MIN
+                        and gap_closed >= min_shrink
                         and d_bic < 0
                         and (paying >= need or (rest is not None and rest["pays"]))
+                        and (own >= floor or not beside)
                     )
-                    or shown_at_rest
+                    or (shown_at_rest and (rest["own_rms"] >= floor or not beside))
                 )
-                and not (rest is not None and rest["against"])
-                and (own >= floor or not beside)
+                and not (rest is not None and (rest["against"] or rest["split"]))
             ),
         }
 
