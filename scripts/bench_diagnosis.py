@@ -56,11 +56,14 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # was shaped looking at the bandwidth singles of seeds 0, 1, 20 and 21. Seeds 28-31 (singles 28-29,
 # pairs, nulls 128-130) were an untouched run until three rules were shaped on its failures
 # (2026-12-19: a drift the rests show pays alone, a creep's split tail is no drift, a resonance has
-# a peak); the next untouched run is ``--first-seed 32``
+# a peak). Seeds 32-35 (singles 32-33, pairs, nulls 132-134) were an untouched run until the share
+# of the floor an effect must own beside another (``OWN_SHARE``) was shaped on seed 33's resonance
+# beside a drift (2026-12-22). Seeds 36-39 ran untouched with it (no rule changed since); the next
+# untouched run is ``--first-seed 40``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29},
-    "pair": {*range(12), *range(28, 32)},
-    "null": {100, 101, 102, *range(104, 107), *range(108, 111), *range(128, 131)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33},
+    "pair": {*range(12), *range(28, 36)},
+    "null": {100, 101, 102, *range(104, 107), *range(108, 111), *range(128, 131), *range(132, 135)},
 }
 
 

@@ -362,6 +362,25 @@ def test_ride_along_weights_dropped_by_elimination():
     assert d.how_far["rms_after"] < d.how_far["rms_weights_only"]
 
 
+def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
+    """A 120 Hz resonance beside a drift (seed 33 of the truth rig): beside the drift it takes the
+    select RMS from 1.47 to 1.16 nm at a 1.03 nm floor, 27 standard errors, owning 0.87 of the
+    floor. Near the floor no effect can own all of it (one that takes a select RMS below 1.41 times
+    the floor to the floor owns less), so the rule of a whole floor dropped the resonance, and the
+    report recording, which it fits, shrank 49 % instead of 87 %. Three quarters of the floor:
+    what takes a residual 25 % above the floor down to it."""
+    e = {"dynamics": 0.7, "drift": 0.7}
+    cands = ("weights", "drift", "dynamics")
+    d = diagnose(
+        _rec(e, seed=33, duration=12.0), MODEL, _rec(e, seed=33, duration=12.0, traj=533), candidates=cands
+    )
+    assert {"dynamics", "drift"} <= set(d.effects), d.effects
+    floor = d.how_far["noise_floor"]
+    (c,) = [c for c in d.contributions if c["effect"] == "dynamics"]
+    assert 0.75 * floor <= c["own_select_rms"] < floor  # owns less than the floor, and is kept
+    assert d.how_far["shrink"] > 0.8
+
+
 def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     """An exponential drift fitted as a ramp: the weight refit mends the form's misfit on the fit
     trajectory (significant, in every select block, a better BIC) but owns less than the sensor

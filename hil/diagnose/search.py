@@ -23,8 +23,9 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
   is a constant), pays without the gap and BIC rules on the moves: a misfit of the loop 20 times
   its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
-- beside another physical effect, it **owns at least the noise floor**: its own part of the select
-  RMS, ``sqrt(mse_without - mse_with)``, is at least the floor's RMS. The candidates are
+- beside another physical effect, it **owns a share of the noise floor**: its own part of the
+  select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
+  floor's RMS, the weights' refit the whole of it. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
   another candidate (the weight refit above all: N free slopes) can always absorb in part. A first
   effect, alone beyond the weights, is held to the other rules only, so a weak single is found;
@@ -63,6 +64,12 @@ from hil.diagnose.roles import MAX_MISSED_RUN, Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
+# beside another physical effect a name must own this share of the noise floor's RMS of the select
+# RMS, the weights' refit all of it. Near the floor a whole floor is out of reach: an effect that
+# takes a select RMS below 1.41 times the floor down to it owns less. Three quarters is what takes a
+# residual 25 % above the floor down to it (a resonance beside a drift owned 0.87 of the floor, an
+# asymmetry beside creep 0.84; the delays a fast amplifier pole leaves beside a resonance 0.52-0.67)
+OWN_SHARE = 0.75
 # near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
 # a name the rest reaches the floor without stays only if it pays by this many standard errors
 Z_AT_FLOOR = 10.0
@@ -196,6 +203,7 @@ def search(
             rest["rate_read_at_rest"] = f.drift_at_rest
             rest["own_rms"] = math.sqrt(max(rb * rb - ra * ra, 0.0))
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
+        own_min = (1.0 if refit else OWN_SHARE) * floor  # what it must own beside another effect
         return {
             "rms_before": before,
             "rms_after": after,
@@ -214,9 +222,9 @@ def search(
                         and gap_closed >= min_shrink
                         and d_bic < 0
                         and (paying >= need or (rest is not None and rest["pays"]))
-                        and (own >= floor or not beside)
+                        and (own >= own_min or not beside)
                     )
-                    or (shown_at_rest and (rest["own_rms"] >= floor or not beside))
+                    or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not beside))
                 )
                 and not (rest is not None and (rest["against"] or rest["split"]))
             ),
@@ -320,7 +328,7 @@ def search(
         failing = [
             (r, w)
             for r, w in tests
-            if not r["accepted"] or (sel_rms(w) <= AT_FLOOR * floor and r["z"] < Z_AT_FLOOR)
+            if not r["accepted"] or (sel_rms(w) <= AT_FLOOR * floor and float(r["z"]) < Z_AT_FLOOR)
         ]
         if not failing:
             break
