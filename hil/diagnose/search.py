@@ -21,7 +21,7 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   (the residual moving the other way after both, or after one of them when both are there: a
   creep's slow tail follows the move into the rest) is refused. A drift the rests show, and that
   closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
-  is a constant), pays without the gap and BIC rules on the moves: a misfit of the loop 20 times
+  is a constant), pays without the z, gap and BIC rules on the moves: a misfit of the loop 20 times
   its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
   select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
