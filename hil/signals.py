@@ -26,6 +26,12 @@ def signal_name(signum: int | None) -> str:
         return str(signum)
 
 
+def _in_import_machinery(frame) -> bool:
+    """Is ``frame`` a frame of importlib's own bootstrap (not the code of a module it runs)?"""
+    code = getattr(frame, "f_code", None)
+    return code is not None and str(getattr(code, "co_filename", "")).startswith("<frozen importlib")
+
+
 class StopRequest:
     """The process's stop flag and signal handlers; ``install``/``restore`` nest."""
 
@@ -37,8 +43,15 @@ class StopRequest:
 
     def __call__(self, signum, frame):
         self.signum = signum
-        if self._defer == 0:
-            raise Interrupted(f"stopped by {signal_name(signum)}; nothing was driven")
+        if self._defer:
+            return
+        if _in_import_machinery(frame):
+            # an exception raised here may land in importlib's weakref callback, where Python
+            # prints it with a traceback and drops it: the signal is delivered again, and raised
+            # once the handler runs outside the import machinery
+            signal.raise_signal(signum)
+            return
+        raise Interrupted(f"stopped by {signal_name(signum)}; nothing was driven")
 
     @property
     def requested(self) -> bool:

@@ -88,6 +88,31 @@ def test_signal_mid_run_drives_0v_and_tells_the_truth(tmp_path, sig):
     assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
 
 
+def test_a_signal_inside_the_import_machinery_is_raised_once_out_of_it():
+    """A SIGINT 0.3 s into ``hil run`` once landed in importlib's module-lock weakref callback: the
+    ``Interrupted`` raised there was printed with a traceback ("Exception ignored in ... cb") and
+    dropped. In an importlib frame the handler now delivers the signal again (held pending here by
+    the mask) and raises only where the exception propagates."""
+    from types import SimpleNamespace
+
+    from hil.errors import Interrupted
+    from hil.signals import STOP
+
+    importing = SimpleNamespace(f_code=SimpleNamespace(co_filename="<frozen importlib._bootstrap>"))
+    with STOP.installed():
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            STOP(signal.SIGINT, importing)  # not raised in the import machinery
+            assert STOP.requested and signal.SIGINT in signal.sigpending()
+        finally:
+            with pytest.raises(Interrupted, match="SIGINT; nothing was driven"):
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                for _ in range(1000):  # the handler runs between bytecodes
+                    pass
+        with pytest.raises(Interrupted):  # anywhere else at once
+            STOP(signal.SIGINT, sys._getframe())
+
+
 @pytest.mark.parametrize("delay", [0.3, 0.8])
 def test_sigint_during_start_up_is_one_line(tmp_path, delay):
     proc, rec, _ = _spawn(tmp_path, f"early{int(delay * 10)}")
