@@ -5,13 +5,6 @@ Experiment, run``); each loads its module on first use, so ``import hil`` stays 
 scipy or python-can until a name needs them).
 """
 
-from importlib import metadata
-
-try:  # the one copy of the version is pyproject.toml's, read from the installed metadata
-    __version__ = metadata.version("piezo-hil")
-except metadata.PackageNotFoundError:  # a checkout used without installing
-    __version__ = "0+unknown"
-
 import importlib as _importlib
 
 # public name -> the module that defines it
@@ -54,8 +47,23 @@ _EXPORTS = {
 __all__ = ["__version__", *_EXPORTS]
 
 
+def _version() -> str:
+    """The one copy of the version is pyproject.toml's, read from the installed metadata (on first
+    use: ``importlib.metadata`` is the slowest import ``hil`` had, and ``hil run`` takes its
+    signals only once ``hil.cli`` is imported)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("piezo-hil")
+    except metadata.PackageNotFoundError:  # a checkout used without installing
+        return "0+unknown"
+
+
 def __getattr__(name: str) -> object:
     """Load a public name's module on first use (PEP 562)."""
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'hil' has no attribute {name!r}")
