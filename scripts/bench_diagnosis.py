@@ -58,8 +58,8 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # (2026-12-19: a drift the rests show pays alone, a creep's split tail is no drift, a resonance has
 # a peak). Seeds 32-35 (singles 32-33, pairs, nulls 132-134) were an untouched run until the share
 # of the floor an effect must own beside another (``OWN_SHARE``) was shaped on seed 33's resonance
-# beside a drift (2026-12-22). Seeds 36-39 ran untouched with it (no rule changed since); the next
-# untouched run is ``--first-seed 40``
+# beside a drift (2026-12-22). Seeds 36-39 and 40-43 ran untouched with it (no rule changed since);
+# the next untouched run is ``--first-seed 44``
 DESIGN_SEEDS = {
     "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33},
     "pair": {*range(12), *range(28, 36)},
