@@ -245,7 +245,10 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
         fs_ = list(np.geomspace(fmin, 0.45 * fs, 44))
         if hint.get("peak_hz"):
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
-        return [{"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, 0.5)]
+        # the top damping is the bound's: the least peak a resonance may have
+        return [
+            {"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, _BOUNDS["dynamics"]["zeta"][1])
+        ]
     if name == "bandwidth":  # one real pole, or a second-order low-pass (``BANDWIDTH_DAMPINGS``)
         one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
         return one + [{"f_c": th["f_c"], "zeta": z} for th in one for z in BANDWIDTH_DAMPINGS]

@@ -94,11 +94,13 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
             continue
         b, se = s[came_from]
         z[key] = math.copysign(1.0, rate) * b / se if se > 0 else 0.0
-    pays = all(v is not None and v >= Z_MIN for v in z.values())
-    against = all(v is not None and v <= -Z_MIN for v in z.values())
-    # both kinds present and one moving the other way: the rests follow the move into them (a
-    # creep's slow tail, which a ramp takes up on the moves), not a trend
-    split = all(v is not None for v in z.values()) and min(v for v in z.values() if v is not None) < 0
+    seen = [v for v in z.values() if v is not None]
+    both = seen if len(seen) == len(z) else []  # the two kinds' z, or none
+    pays = bool(both) and min(both) >= Z_MIN
+    against = bool(both) and max(both) <= -Z_MIN
+    # one moving the other way: the rests follow the move into them (a creep's slow tail, which a
+    # ramp takes up on the moves), not a trend
+    split = bool(both) and min(both) < 0
     return {"rests": len(at_rest), **z, "pays": pays, "against": against, "split": split}
 
 
