@@ -58,12 +58,24 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # (2026-12-19: a drift the rests show pays alone, a creep's split tail is no drift, a resonance has
 # a peak). Seeds 32-35 (singles 32-33, pairs, nulls 132-134) were an untouched run until the share
 # of the floor an effect must own beside another (``OWN_SHARE``) was shaped on seed 33's resonance
-# beside a drift (2026-12-22). Seeds 36-39 and 40-43 ran untouched with it (no rule changed since);
-# the next untouched run is ``--first-seed 44``
+# beside a drift (2026-12-22). Seeds 36-39 and 40-43 ran untouched with it; then three rules were
+# shaped on their failures (2026-12-22, second session: the weights' refit owns one and a half
+# floors, a form at its edge is refused, a masked resonance is tried with each other effect), so
+# they are design seeds too; the next untouched run is ``--first-seed 44``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33},
-    "pair": {*range(12), *range(28, 36)},
-    "null": {100, 101, 102, *range(104, 107), *range(108, 111), *range(128, 131), *range(132, 135)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41},
+    "pair": {*range(12), *range(28, 44)},
+    "null": {
+        100,
+        101,
+        102,
+        *range(104, 107),
+        *range(108, 111),
+        *range(128, 131),
+        *range(132, 135),
+        *range(136, 139),
+        *range(140, 143),
+    },
 }
 
 

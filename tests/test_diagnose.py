@@ -11,8 +11,9 @@ from hil import trajectories as T
 from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
+from hil.diagnose.fit import F_MAX, at_bound
 from hil.diagnose.roles import make_roles
-from hil.diagnose.search import AT_FLOOR
+from hil.diagnose.search import AT_FLOOR, REFIT_SHARE
 from hil.experiment import Experiment, run
 from hil.model import DEFAULT_MODEL, load_model
 from hil.recording import Recording, load_recording
@@ -378,6 +379,70 @@ def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
     floor = d.how_far["noise_floor"]
     (c,) = [c for c in d.contributions if c["effect"] == "dynamics"]
     assert 0.75 * floor <= c["own_select_rms"] < floor  # owns less than the floor, and is kept
+    assert d.how_far["shrink"] > 0.8
+
+
+def test_the_weights_refit_beside_the_strongest_rate_law_owns_one_and_a_half_floors():
+    """The strongest rate law (seed 40 of the truth rig, a log law, the candidate's Hill law fitted
+    to it): the rate law alone leaves 1.5 floors of select RMS, and a weight refit beside it takes
+    that to about the floor, owning 1.1 floors. But it mends the rate law's form, not the weights:
+    the report recording got worse with it. N free slopes beside a physical form must own one and a
+    half floors (``REFIT_SHARE``)."""
+    e = {"rate_dependence": 1.0}
+    cands = ("weights", "rate_dependence")
+    d = diagnose(
+        _rec(e, seed=40, duration=12.0), MODEL, _rec(e, seed=40, duration=12.0, traj=540), candidates=cands
+    )
+    assert d.effects == ["rate_dependence"], d.effects
+    floor = d.how_far["noise_floor"]
+    (w,) = [s for s in d.steps if s["effect"] == "weights" and str(s.get("step", "")).startswith("dropped")]
+    assert floor <= w["own_rms"] < REFIT_SHARE * floor  # it owns a whole floor, not one and a half
+    assert w["z"] >= 3 and w["delta_bic"] < 0  # it pays by the other rules
+
+
+def test_at_bound_names_the_parameters_at_the_edge_of_their_form():
+    dt = 1e-3
+    top = F_MAX / dt
+    assert at_bound("dynamics", {"dynamics": {"f_n": top, "zeta": 0.1}}, dt) == ["f_n"]
+    assert at_bound("dynamics", {"dynamics": {"f_n": 0.5 * top, "zeta": 0.5}}, dt) == ["zeta"]
+    assert at_bound("dynamics", {"dynamics": {"f_n": 0.5 * top, "zeta": 0.49}}, dt) == []
+    assert at_bound("bandwidth", {"bandwidth": {"f_c": top}}, dt) == ["f_c"]
+    assert at_bound("bandwidth", {"bandwidth": {"f_c": 100.0, "zeta": 0.5}}, dt) == ["zeta"]
+    assert at_bound("bandwidth", {"bandwidth": {"f_c": 100.0, "zeta": 0.7}}, dt) == []
+    assert at_bound("delay", {"delay": {"T": 2e-3}}, dt) == []
+    assert at_bound("creep", {}, dt) == []
+
+
+def test_a_resonance_at_the_top_frequency_is_not_taken():
+    """A rate dependence and a 3.9-sample delay (seed 36 of the truth rig): beside both, a
+    "resonance" at the top of the frequency grid (450 Hz at 1 kHz, ``F_MAX``) fitted what the two
+    forms leave, owning about a floor, and was taken. Pressed against the edge of its form it is not
+    a resonance (``at_bound``), and it is refused."""
+    e = {"rate_dependence": 0.7, "delay": 0.7}
+    cands = ("weights", "rate_dependence", "delay", "dynamics")
+    d = diagnose(
+        _rec(e, seed=36, duration=12.0), MODEL, _rec(e, seed=36, duration=12.0, traj=536), candidates=cands
+    )
+    assert {"rate_dependence", "delay"} <= set(d.effects) and "dynamics" not in d.effects, d.effects
+    edge = [s for s in d.steps if s["effect"] == "dynamics" and s.get("at_bound")]
+    assert edge and not any(s["accepted"] for s in edge)
+    assert d.how_far["shrink"] > 0.9
+
+
+def test_a_resonance_a_drift_masks_in_some_blocks_is_tried_with_it():
+    """A 120 Hz resonance and a drift (seed 41 of the truth rig): the resonance alone closes 65 % of
+    the gap, far more than any other, but loses the one select block the drift dominates; a creep
+    that pays everywhere took the drift's place, and the resonance never got in (report shrink
+    54 %). The one that closes most but falls short of the blocks is tried with each other one:
+    with the drift it pays in every block."""
+    e = {"dynamics": 0.7, "drift": 0.7}
+    cands = ("weights", "creep", "dynamics", "drift")
+    d = diagnose(
+        _rec(e, seed=41, duration=12.0), MODEL, _rec(e, seed=41, duration=12.0, traj=541), candidates=cands
+    )
+    assert {"dynamics", "drift"} <= set(d.effects) and "creep" not in d.effects, d.effects
+    (first,) = [c for c in d.candidates if c["effect"] == "dynamics"]
+    assert first["short_of_blocks"] and not first["accepted"]  # the case the rule is for
     assert d.how_far["shrink"] > 0.8
 
 

@@ -75,6 +75,10 @@ REST_SHARE = 0.5  # ... and at least this share of the rests' own rate
 # a second order cannot be told from a delay or a rate law
 BANDWIDTH_DAMPINGS = (0.6, 1.0, 2.0)
 
+# the highest frequency a resonance or the amplifier's bandwidth may take, as a share of the sample
+# rate (below Nyquist: a mode above it cannot be told from a delay or a rate law)
+F_MAX = 0.45
+
 Lowpass = tuple[float, float]  # the amplifier's bandwidth [Hz] and damping (0: one real pole)
 CHAINS_KEPT = 48  # chains of other low-passes kept (``Chain.with_bandwidth``)
 
@@ -242,7 +246,7 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
         return [{"T": k * 0.5 * ch.dt} for k in range(1, 81)]
     if name == "dynamics":
         fmin = max(0.5, 4.0 / T)
-        fs_ = list(np.geomspace(fmin, 0.45 * fs, 44))
+        fs_ = list(np.geomspace(fmin, F_MAX * fs, 44))
         if hint.get("peak_hz"):
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
         # the top damping is the bound's: the least peak a resonance may have
@@ -250,7 +254,7 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
             {"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, _BOUNDS["dynamics"]["zeta"][1])
         ]
     if name == "bandwidth":  # one real pole, or a second-order low-pass (``BANDWIDTH_DAMPINGS``)
-        one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, 0.45 * fs, 22)]
+        one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, F_MAX * fs, 22)]
         return one + [{"f_c": th["f_c"], "zeta": z} for th in one for z in BANDWIDTH_DAMPINGS]
     if name == "rate_dependence":
         span = float(np.ptp(ch.v)) or 1.0
@@ -281,6 +285,28 @@ _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
         "rate_tau": (0.0, None),
     },
 }
+
+
+def at_bound(name: str, theta: dict, dt: float) -> list[str]:
+    """The parameters of ``name``'s fitted ``theta`` that sit at a bound of their form: a frequency
+    at the top of what the sample rate shows (``F_MAX``), a resonance's damping at its flattest
+    (``zeta`` 0.5, where ``bandwidth`` begins) or a second-order bandwidth's at its most peaked
+    (where ``dynamics`` begins). There the form wanted to be outside itself: what it fits is a
+    misfit's shape at the edge of what the recording shows, not that effect (a "resonance" at the
+    top frequency beside a delay, a "bandwidth" there beside a drift, both fitting a fast pole)."""
+    th = theta.get(name) or {}
+    tol = 1e-3
+    out = []
+    for k in ("f_n", "f_c"):
+        if k in th and th[k] >= (1 - tol) * F_MAX / dt:
+            out.append(k)
+    if "zeta" in th:
+        lo, hi = _BOUNDS[name]["zeta"]
+        if name == "dynamics" and hi is not None and th["zeta"] >= (1 - tol) * hi:
+            out.append("zeta")
+        if name == "bandwidth" and lo is not None and th["zeta"] <= (1 + tol) * lo:
+            out.append("zeta")
+    return out
 
 
 def _output_filter(theta: dict, dt: float, M: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -649,7 +675,7 @@ class Problem:
                 if k == "T":
                     val = min(max(val, 0.0), 40 * dt)
                 if k == "f_n" or k == "f_c":
-                    val = min(val, 0.45 * fs)
+                    val = min(val, F_MAX * fs)
                 if lo is not None and k != "T":
                     val = max(val, lo)
                 if hi is not None and k != "T":

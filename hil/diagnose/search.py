@@ -25,15 +25,24 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
   select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
-  floor's RMS, the weights' refit the whole of it. The candidates are
+  floor's RMS, the weights' refit ``REFIT_SHARE`` (one and a half) floors. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
   another candidate (the weight refit above all: N free slopes) can always absorb in part. A first
   effect, alone beyond the weights, is held to the other rules only, so a weak single is found;
 - it is **worth its parameters**: it improves the BIC on the fit samples, counted with the
   effective number of independent samples of the child's residual (its autocorrelation time: the
-  noise left once the effect is in, so slow coloured noise counts for few samples).
+  noise left once the effect is in, so slow coloured noise counts for few samples);
+- it is **inside its form**: no fitted parameter at the edge of the form (``fit.at_bound``: a
+  frequency at the top the sample rate shows, a resonance at its flattest, a second-order bandwidth
+  at its most peaked). A form pressed against its edge fits the shape of a misfit there (a fast
+  pole of the rig, a delay's form), not the effect.
 
-Effects are added greedily while one pays; when none does and the select RMS is still above
+Effects are added greedily while one pays. When the one that closes most of the gap falls short of
+the blocks only (real, matters, worth its parameters, owns its share), and closes more than any that
+pays, it is tried with each other one as one step too: the blocks it loses may be another effect's
+(a resonance beside a drift loses the blocks the drift dominates, and alone a creep would take the
+drift's place).
+When none pays and the select RMS is still above
 ``AT_FLOOR`` times the floor, every pair of the rest with at most one nonlinear effect is tried as
 one step (two effects that only pay together, one masking the other's fit; two nonlinear ones
 searched at once fit one trajectory's select blocks by shape alone: on the real DBO data such a
@@ -58,7 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.diagnose.fit import NONLINEAR, Fit, Problem
+from hil.diagnose.fit import NONLINEAR, Fit, Problem, at_bound
 from hil.diagnose.pays import Z_MIN, gap, mse_drop, rms
 from hil.diagnose.roles import MAX_MISSED_RUN, Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
@@ -70,6 +79,11 @@ AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the 
 # residual 25 % above the floor down to it (a resonance beside a drift owned 0.87 of the floor, an
 # asymmetry beside creep 0.84; the delays a fast amplifier pole leaves beside a resonance 0.52-0.67)
 OWN_SHARE = 0.75
+# ... and the weights' refit this many floors: N free slopes take up most of what a physical form
+# leaves near the floor (beside the strongest rate law, whose form is not the material's, the refit
+# owned 1.1-1.2 floors and made the other recording worse in two of four cases; a weight error
+# owns tens to hundreds of floors)
+REFIT_SHARE = 1.5
 # near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
 # a name the rest reaches the floor without stays only if it pays by this many standard errors
 Z_AT_FLOOR = 10.0
@@ -172,6 +186,9 @@ def search(
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
         rate = f.params("drift")["rate"] if "drift" in parts else None
         stats = row_stats(f, parent, rate, beside, name == "weights")
+        edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt))}
+        if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
+            stats = dict(stats, at_bound=edge, accepted=False)
         if len(parts) == 2:
             return {"effect": name, "params": {p: f.params(p) for p in parts}, **stats}
         return {"effect": name, "params": f.params(name), **stats}
@@ -205,7 +222,12 @@ def search(
             rest["rate_read_at_rest"] = f.drift_at_rest
             rest["own_rms"] = math.sqrt(max(rb * rb - ra * ra, 0.0))
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
-        own_min = (1.0 if refit else OWN_SHARE) * floor  # what it must own beside another effect
+        own_min = (REFIT_SHARE if refit else OWN_SHARE) * floor  # what it must own beside another effect
+        owns = own >= own_min or not beside
+        # real, matters, worth its parameters and its own, but not in enough blocks: another effect
+        # the blocks it loses show may mask it (``masked`` in the search)
+        everywhere = paying >= need or (rest is not None and rest["pays"])
+        short_of_blocks = z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and owns and not everywhere
         return {
             "rms_before": before,
             "rms_after": after,
@@ -216,16 +238,11 @@ def search(
             "n_params": f.n_params - parent.n_params,
             "select_blocks_paying": f"{paying}/{seen}",
             "own_rms": own,
+            "short_of_blocks": short_of_blocks,
             **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
                 (
-                    (
-                        z >= Z_MIN
-                        and gap_closed >= min_shrink
-                        and d_bic < 0
-                        and (paying >= need or (rest is not None and rest["pays"]))
-                        and (own >= own_min or not beside)
-                    )
+                    (z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and everywhere and owns)
                     or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not beside))
                 )
                 and not (rest is not None and (rest["against"] or rest["split"]))
@@ -267,6 +284,19 @@ def search(
         near.sort(key=lambda x: (x[0], x[1]))
         return near[0][2], near[0][3]
 
+    def pairs(parent: Fit, among: list[tuple[str, str]]) -> list[tuple[dict, Fit]]:
+        """Each pair ``a+b`` of ``among`` added to ``parent`` as one step, fitted afresh."""
+        out = []
+        for a, b in among:
+            if a in NONLINEAR and b in NONLINEAR:
+                continue  # two nonlinear searches at once: the least identifiable step, not taken
+            try:
+                f = prob.fit(parent.names | {a, b}, fitrows, parent.theta, hint)
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                continue
+            out.append((row(f, parent, f"{a}+{b}"), f))
+        return out
+
     current = base
     steps: list[dict] = []
     tried: list[dict] = []  # every other row of each round
@@ -282,19 +312,23 @@ def search(
                 pool[name] = f
             rows.append((row(f, current, name), f))
         paying = [(r, f) for r, f in rows if r["accepted"]]
+
+        short = [(r, f) for r, f in rows if r["short_of_blocks"]]
+        if paying and short and len(pool) > 1:
+            # the one that closes most but falls short of the blocks, when it closes more than any
+            # that pays: the blocks it loses may be another effect's, which masks it (a drift beside
+            # a resonance). Then it is tried with each other one, and those pairs compete too
+            masked = min(short, key=lambda x: x[0]["rms_after"])[0]["effect"]
+            if sel_rms(pool[masked]) < min(r["rms_after"] for r, _ in paying):
+                others = [o for o in sorted(pool) if o != masked]
+                extra = pairs(current, [(min(masked, o), max(masked, o)) for o in others])
+                rows += extra
+                paying += [(r, f) for r, f in extra if r["accepted"]]
         if not paying and len(pool) > 1 and sel_rms(current) > AT_FLOOR * floor:
             # no one effect pays but much is left: two that only pay together (one masks the
             # other's fit, e.g. a drift under a resonance), the nonlinear one searched afresh
             tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
-            rows = []
-            for a, b in itertools.combinations(sorted(pool), 2):
-                if a in NONLINEAR and b in NONLINEAR:
-                    continue  # two nonlinear searches at once: the least identifiable step, not taken
-                try:
-                    f = prob.fit(current.names | {a, b}, fitrows, current.theta, hint)
-                except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-                    continue
-                rows.append((row(f, current, f"{a}+{b}"), f))
+            rows = pairs(current, list(itertools.combinations(sorted(pool), 2)))
             paying = [(r, f) for r, f in rows if r["accepted"]]
         if not paying:
             tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
