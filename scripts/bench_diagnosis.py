@@ -61,7 +61,8 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # beside a drift (2026-12-22). Seeds 36-39 and 40-43 ran untouched with it; then three rules were
 # shaped on their failures (2026-12-22, second session: the weights' refit owns one and a half
 # floors, a form at its edge is refused, a masked resonance is tried with each other effect), so
-# they are design seeds too; the next untouched run is ``--first-seed 44``
+# they are design seeds too. Seeds 44-47 ran untouched with them; the next untouched run is
+# ``--first-seed 48``
 DESIGN_SEEDS = {
     "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41},
     "pair": {*range(12), *range(28, 44)},
