@@ -61,11 +61,13 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # beside a drift (2026-12-22). Seeds 36-39 and 40-43 ran untouched with it; then three rules were
 # shaped on their failures (2026-12-22, second session: the weights' refit owns one and a half
 # floors, a form at its edge is refused, a masked resonance is tried with each other effect), so
-# they are design seeds too. Seeds 44-47 ran untouched with them; the next untouched run is
-# ``--first-seed 48``
+# they are design seeds too. Seeds 44-47 ran untouched with them; then a drift at rests of one kind
+# (steady within them, where a creep slows) was shaped looking at weights + drift of seeds 36-39, 43
+# and 46, so 44-47 are design seeds too. Seeds 48-51 ran untouched with it; the next untouched run
+# is ``--first-seed 52``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41},
-    "pair": {*range(12), *range(28, 44)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45},
+    "pair": {*range(12), *range(28, 48)},
     "null": {
         100,
         101,
@@ -76,6 +78,7 @@ DESIGN_SEEDS = {
         *range(132, 135),
         *range(136, 139),
         *range(140, 143),
+        *range(144, 147),
     },
 }
 

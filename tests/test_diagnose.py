@@ -503,7 +503,18 @@ def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
     assert not trend_at_rest(creep + noise, t, found, rate)["pays"]
     assert not trend_at_rest(noise, t, found, rate)["pays"]
     only_up = [(i, c) for i, c in found if c > 0]
-    assert not trend_at_rest(drift, t, only_up, rate)["pays"]  # a creep could do it: no
+    # rests of one kind: a creep moves them the way of the move too, but slows within each rest;
+    # a drift keeps its rate there (``steady_one_kind``)
+    one = trend_at_rest(drift, t, only_up, rate)
+    assert one["pays"] and one["steady_one_kind"] and one["z_from_above"] is None
+    slowing = np.zeros(v.size)
+    for idx, c in found:
+        since = t[idx] - (t[idx[0]] - 0.375)  # since the move: the rest's first quarter is left out
+        slowing[idx] = c * rate * 0.4 * 6 * (1 - np.exp(-since / 0.4))  # 6x the drift's rate at first
+    one = trend_at_rest(slowing + noise, t, only_up, rate)
+    assert not one["pays"] and one["steady_one_kind"] is False
+    assert not trend_at_rest(noise, t, only_up, rate)["pays"]
+    assert not trend_at_rest(drift, t, only_up, -rate)["pays"]
     # a creep's slow tail: up after the rises, a little down after the falls, is split, a drift not
     tail = creep + 0.8 * np.where(creep != 0, np.abs(creep), 0.0) + noise
     assert trend_at_rest(tail, t, found, rate)["split"]
@@ -522,6 +533,25 @@ def test_a_trend_at_rest_moves_the_same_way_after_rising_and_falling_inputs():
     assert np.allclose(
         at.slope(cols), [at.slope(drift[at.rows]), at.slope(creep[at.rows]), at.slope(noise[at.rows])]
     )
+
+
+def test_a_drift_at_rests_of_one_kind_is_read_there_when_steady():
+    """Weights + drift of seed 37 of the truth rig: another PI grid leaves 180 nm after any refit,
+    the drift is about 25 nm, and every rest is reached from below. The joint fit's ramp took up
+    the loop's misfit (its rate the wrong way), and with one kind of rest the rests could not tell
+    the drift from a creep, so only the weights were found. A creep slows within each rest, a drift
+    does not: steady at rests of one kind, the drift's rate is read there and it pays."""
+    e = {"weights": 0.7, "drift": 0.7}
+    cands = ("weights", "drift", "creep")
+    d = diagnose(
+        _rec(e, seed=37, duration=12.0), MODEL, _rec(e, seed=37, duration=12.0, traj=537), candidates=cands
+    )
+    assert {"weights", "drift"} <= set(d.effects), d.effects
+    (row,) = [s for s in d.steps if s["effect"] == "drift" and s.get("chosen")]
+    rest = row["trend_at_rest"]
+    assert rest["z_from_above"] is None and rest["steady_one_kind"] and rest["rate_read_at_rest"]
+    (c,) = [c for c in d.contributions if c["effect"] == "drift"]
+    assert c["params"]["rate"] > 0  # the truth rig's drift rises
 
 
 def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():

@@ -439,7 +439,8 @@ class Problem:
         # only the rows that enter the solve are built: row i of the chain is row i - lag of the
         # output (``Chain.shift``), which is the delayed output stage's (``_output_filter``); with a
         # drift, the rows at rest too (after them), where its rate can be read apart from the loop
-        rest = self.at_rest if "drift" in names and self.at_rest is not None and self.at_rest.both else None
+        rest = self.at_rest if "drift" in names and self.at_rest is not None else None
+        rest = rest if rest is not None and rest.rows.size else None
         out_rows = rows if rest is None else np.concatenate([rows, rest.rows])
         src = np.maximum(out_rows - ch.lag, 0)
         M = _output_filter(theta, dt, M, src)

@@ -15,7 +15,8 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   to some blocks); a drift in all of them, or else **at rest**: where the input is still every
   play operator is frozen, so no PI of any thresholds or weights moves there, and the parent's
   residual moves there the drift's way both after rising and after falling inputs
-  (``trend_at_rest``; a creep follows the move into the rest). A misfit of the hysteresis form
+  (``trend_at_rest``; a creep follows the move into the rest), or, where every rest is of one
+  kind, steadily: a creep slows within each rest, a drift keeps its rate. A misfit of the hysteresis form
   (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
   can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
   (the residual moving the other way after both, or after one of them when both are there: a
@@ -99,8 +100,13 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     its autocorrelation time (slow coloured noise is few samples). ``pays``: both kinds of rest
     present and each slope at least ``Z_MIN`` standard errors in the direction of ``rate``;
     ``against``: both present and each as far the other way (the rests contradict the trend);
-    ``split``: both present and one of them moving the other way (a creep's tail, not a trend)."""
-    s = AtRest(t, at_rest).slopes(r[np.concatenate([i for i, _ in at_rest])]) if at_rest else {}
+    ``split``: both present and one of them moving the other way (a creep's tail, not a trend).
+    With rests of one kind only, ``pays`` when the trend is steady there (``steady_one_kind``):
+    the slope real over the second half of the rests too, the first half's no faster beyond its
+    errors and a quarter of the slope (a creep moves such rests the drift's way too, but slows)."""
+    ar = AtRest(t, at_rest) if at_rest else None
+    rr = r[ar.rows] if ar is not None else r[:0]
+    s = ar.slopes(rr) if ar is not None else {}
     z: dict[str, float | None] = {}
     for came_from, key in ((1, "z_from_below"), (-1, "z_from_above")):
         if came_from not in s or rate == 0:
@@ -115,7 +121,28 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     # one moving the other way: the rests follow the move into them (a creep's slow tail, which a
     # ramp takes up on the moves), not a trend
     split = bool(both) and min(both) < 0
-    return {"rests": len(at_rest), **z, "pays": pays, "against": against, "split": split}
+    # rests of one kind only: a creep moves them the way of the move into them too, but slows
+    # within each rest; a drift keeps its rate. So one kind shows a trend when the slope is real in
+    # the second half of the rests as in the whole, and the first half's is not faster by more
+    # than its errors and a quarter of the slope
+    steady = None
+    if len(seen) == 1 and ar is not None and rate != 0:
+        (c,) = s
+        sign = math.copysign(1.0, rate)
+        (b1, e1), (b2, e2) = ar.halves(rr)[c]
+        b = s[c][0]
+        late_z = sign * b2 / e2 if e2 > 0 else 0.0
+        slowing = sign * (b1 - b2) - 2.0 * math.hypot(e1, e2) - 0.25 * abs(b)
+        steady = bool(seen[0] >= Z_MIN and late_z >= Z_MIN and slowing <= 0)
+        pays = steady
+    return {
+        "rests": len(at_rest),
+        **z,
+        "pays": pays,
+        "against": against,
+        "split": split,
+        **({"steady_one_kind": steady} if steady is not None else {}),
+    }
 
 
 @dataclass

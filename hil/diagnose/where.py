@@ -90,6 +90,7 @@ class AtRest:
         # per kind: its positions in ``rows``, the time centred in each rest, each rest's slice
         self._groups: dict[int, tuple[np.ndarray, np.ndarray, list[slice]]] = {}
         self.w = np.zeros(self.rows.size)  # the mean slope's weights
+        self._t = np.asarray(t, float)[self.rows] if self.rows.size else np.array([])
         for c in self.kinds:
             mine = [(int(s), idx) for (idx, cc), s in zip(parts, starts, strict=False) if cc == c]
             at = np.concatenate([np.arange(s, s + idx.size) for s, idx in mine])
@@ -124,6 +125,29 @@ class AtRest:
             b = float(tt @ zc) / s_tt
             e = zc - b * tt
             out[c] = (b, float(np.sqrt(np.mean(e * e) * integrated_time(e) / s_tt)))
+        return out
+
+    def halves(self, z: np.ndarray) -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
+        """Per kind of rest: the pooled slope of ``z`` and its error over the first half of each
+        rest, and over the second half. A creep decelerates within a rest; a drift does not."""
+        out = {}
+        for c, (at, _, segs) in self._groups.items():
+            zz = z[at]
+            tt_all = self._t[at]
+            parts = []
+            for first in (True, False):
+                zs, ts = [], []
+                for s in segs:
+                    n = s.stop - s.start
+                    h = slice(s.start, s.start + n // 2) if first else slice(s.start + n // 2, s.stop)
+                    ts.append(tt_all[h] - tt_all[h].mean())
+                    zs.append(zz[h] - zz[h].mean())
+                tt, zc = np.concatenate(ts), np.concatenate(zs)
+                s_tt = float(tt @ tt)
+                b = float(tt @ zc) / s_tt
+                e = zc - b * tt
+                parts.append((b, float(np.sqrt(np.mean(e * e) * integrated_time(e) / s_tt))))
+            out[c] = (parts[0], parts[1])
         return out
 
     def trend(self, z: np.ndarray) -> tuple[float, float]:
