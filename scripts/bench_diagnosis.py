@@ -63,11 +63,13 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # floors, a form at its edge is refused, a masked resonance is tried with each other effect), so
 # they are design seeds too. Seeds 44-47 ran untouched with them; then a drift at rests of one kind
 # (steady within them, where a creep slows) was shaped looking at weights + drift of seeds 36-39, 43
-# and 46, so 44-47 are design seeds too. Seeds 48-51 ran untouched with it; the next untouched run
-# is ``--first-seed 52``
+# and 46, so 44-47 are design seeds too. Seeds 48-51 ran untouched with it; then beside a creep a
+# drift must show at rest (shaped on the log-law creep of seed 48), so 48-51 are design seeds too;
+# the next untouched run is ``--first-seed 52``. Seeds 52-55 ran untouched with it; the next
+# untouched run is ``--first-seed 56``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45},
-    "pair": {*range(12), *range(28, 48)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45, 48, 49},
+    "pair": {*range(12), *range(28, 52)},
     "null": {
         100,
         101,
@@ -79,6 +81,7 @@ DESIGN_SEEDS = {
         *range(136, 139),
         *range(140, 143),
         *range(144, 147),
+        *range(148, 151),
     },
 }
 

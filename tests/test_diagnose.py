@@ -554,6 +554,24 @@ def test_a_drift_at_rests_of_one_kind_is_read_there_when_steady():
     assert c["params"]["rate"] > 0  # the truth rig's drift rises
 
 
+def test_beside_a_creep_a_drift_must_show_at_rest():
+    """The strongest log-law creep (seed 48 of the truth rig) keeps rising past the creep
+    candidate's longest relaxation time (a quarter of the record); on the moves a ramp took that
+    tail up beside the creep (46 standard errors, every select block), and the verdict was creep
+    and a drift that is not there. At rest the tail slows, as a creep does: beside a creep a drift
+    must show at rest, and this one does not."""
+    e = {"creep": 1.0}
+    cands = ("weights", "creep", "drift")
+    d = diagnose(
+        _rec(e, seed=48, duration=12.0), MODEL, _rec(e, seed=48, duration=12.0, traj=548), candidates=cands
+    )
+    assert "drift" not in d.effects and "creep" in d.effects, d.effects
+    refused = [s for s in d.steps if s["effect"] == "drift" and s.get("beside_creep_not_at_rest")]
+    assert refused and not any(s["accepted"] for s in refused)
+    assert any(s["z"] >= 3 and s["delta_bic"] < 0 for s in refused)  # it pays on the moves
+    assert d.how_far["shrink"] > 0.9
+
+
 def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     """The rig's PI on another threshold grid: after the weight refit a misfit of tens of nm is
     left (a ramp fitted jointly with the weights beat it in only two of four select blocks), but

@@ -16,7 +16,9 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   play operator is frozen, so no PI of any thresholds or weights moves there, and the parent's
   residual moves there the drift's way both after rising and after falling inputs
   (``trend_at_rest``; a creep follows the move into the rest), or, where every rest is of one
-  kind, steadily: a creep slows within each rest, a drift keeps its rate. A misfit of the hysteresis form
+  kind, steadily: a creep slows within each rest, a drift keeps its rate. Beside a creep a drift
+  must show at rest whatever the blocks say: on the moves a ramp takes up a creep's slow tail (a
+  log law keeps rising past the longest relaxation time). A misfit of the hysteresis form
   (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
   can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
   (the residual moving the other way after both, or after one of them when both are there: a
@@ -213,6 +215,11 @@ def search(
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
         rate = f.params("drift")["rate"] if "drift" in parts else None
         stats = row_stats(f, parent, rate, beside, name == "weights")
+        rest = stats.get("trend_at_rest")
+        if "drift" in parts and "creep" in f.names and not (rest and rest["pays"]):
+            # beside a creep a drift must show at rest: on the moves a ramp takes up a creep's
+            # slow tail (a log law keeps rising past the longest relaxation time)
+            stats = dict(stats, accepted=False, beside_creep_not_at_rest=True)
         edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt))}
         if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
             stats = dict(stats, at_bound=edge, accepted=False)
