@@ -65,11 +65,15 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # (steady within them, where a creep slows) was shaped looking at weights + drift of seeds 36-39, 43
 # and 46, so 44-47 are design seeds too. Seeds 48-51 ran untouched with it; then beside a creep a
 # drift must show at rest (shaped on the log-law creep of seed 48), so 48-51 are design seeds too;
-# the next untouched run is ``--first-seed 52``. Seeds 52-55 ran untouched with it; the next
-# untouched run is ``--first-seed 56``
+# the next untouched run is ``--first-seed 52``. Seeds 52-55 ran untouched with it; then the
+# resonance's form took a fast pole (``Dynamics``' ``tau``: a delay came in beside the resonance of
+# seed 53), so 52-55 are design seeds too. Seeds 56-59 ran untouched with it; then a drift shown at
+# rest owns a share of the floor there only beside an effect that moves at rest (shaped on weights
+# + drift of seed 56), so 56-59 are design seeds too. Seeds 60-63 ran untouched with it; the next
+# untouched run is ``--first-seed 64``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45, 48, 49},
-    "pair": {*range(12), *range(28, 52)},
+    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45, 48, 49, 52, 53, 56, 57},
+    "pair": {*range(12), *range(28, 60)},
     "null": {
         100,
         101,
@@ -82,6 +86,8 @@ DESIGN_SEEDS = {
         *range(140, 143),
         *range(144, 147),
         *range(148, 151),
+        *range(152, 155),
+        *range(156, 159),
     },
 }
 

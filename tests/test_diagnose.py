@@ -13,7 +13,7 @@ from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
 from hil.diagnose.fit import F_MAX, at_bound
 from hil.diagnose.roles import make_roles
-from hil.diagnose.search import AT_FLOOR, REFIT_SHARE
+from hil.diagnose.search import AT_FLOOR, OWN_SHARE, REFIT_SHARE
 from hil.experiment import Experiment, run
 from hil.model import DEFAULT_MODEL, load_model
 from hil.recording import Recording, load_recording
@@ -457,6 +457,48 @@ def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     assert w["z"] >= 3 and w["delta_bic"] < 0 and w["gap_closed"] >= 0.05  # it pays by every other rule
     assert w["own_rms"] < d.how_far["noise_floor"]
     assert w["rms_before"] > AT_FLOOR * d.how_far["noise_floor"]  # not dropped as "at the floor"
+
+
+def test_a_resonance_seen_through_a_fast_pole_is_one_effect():
+    """The truth rig's resonance (60 Hz, seed 53) comes with the amplifier's pole at 2 kHz, above
+    the 1 kHz sample rate: the record shows it only as a lag of 0.08 samples in the mode's phase.
+    Fitted as a bare second-order section the resonance left 1.8 nm at a 1 nm floor, and a delay of
+    0.08 ms came in beside it, a second effect that is not there. The resonance's form carries the
+    fast pole (``Dynamics``' ``tau``, up to a pole at the sample rate: ``TAU_MAX``): one effect."""
+    e = {"dynamics": 1.0}
+    cands = ("weights", "dynamics", "delay")
+    d = diagnose(
+        _rec(e, seed=53, duration=12.0), MODEL, _rec(e, seed=53, duration=12.0, traj=553), candidates=cands
+    )
+    assert d.effects == ["dynamics"], d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "dynamics"]
+    pole = 1 / (2 * np.pi * 2000.0)  # the truth rig's amplifier pole [s]
+    assert 0.7 * pole < c["params"]["tau"] < 1.3 * pole, c["params"]
+    assert abs(c["params"]["f_n"] - 60.0) < 1.0
+    beside = [s for s in d.steps if s["effect"] == "delay" and s.get("round", 0) >= 2]
+    assert beside and not any(s["accepted"] for s in beside)
+    assert d.how_far["shrink"] > 0.8
+
+
+def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there():
+    """Another PI grid and a drift (seed 56 of the truth rig): the drift pays alone, at rest (where
+    no PI moves: 36 standard errors); a rate law closes more of the moves but falls short of the
+    blocks, so the two came in as one step. In the elimination the drift, beside the rate law, was
+    held to three quarters of the floor at rest and owned 0.74 nm at a 1.02 nm floor: dropped, and
+    the verdict lost it. At rest the input is still, so a rate law (like the weights, an asymmetry
+    or an encoder error) is a constant there: what the drift closes at rest is its own. Only beside
+    an effect that moves at rest (``MOVES_AT_REST``) must it own a share of the floor there."""
+    e = {"weights": 0.7, "drift": 0.7}
+    cands = ("weights", "drift", "rate_dependence")
+    d = diagnose(
+        _rec(e, seed=56, duration=12.0), MODEL, _rec(e, seed=56, duration=12.0, traj=556), candidates=cands
+    )
+    assert "drift" in d.effects and "weights" in d.effects, d.effects
+    assert any(s["effect"] == "drift+rate_dependence" and s.get("chosen") for s in d.steps)
+    (c,) = [c for c in d.candidates if c["effect"] == "drift"]
+    rest = c["trend_at_rest"]
+    assert c["accepted"] and rest["pays"] and rest["own_rms"] < OWN_SHARE * d.how_far["noise_floor"]
+    assert d.how_far["shrink"] > 0.5
 
 
 def test_a_resonance_has_a_peak_a_sub_sample_delay_is_not_one():

@@ -102,15 +102,20 @@ def test_effect_streaming_equals_batch(name, params):
     assert np.max(np.abs(batch - y)) > 1e-11, f"{name} with default parameters does nothing"
 
 
-@pytest.mark.parametrize("f_n, zeta", [(3.0, 0.01), (120.0, 0.05), (400.0, 0.6)])
-def test_the_resonance_is_scipys_bilinear_transform(f_n, zeta):
-    """``Dynamics.coeffs`` writes the bilinear transform out; it must be ``cont2discrete``'s."""
+@pytest.mark.parametrize(
+    "f_n, zeta, tau",
+    [(3.0, 0.01, 0.0), (120.0, 0.05, 0.0), (400.0, 0.6, 0.0), (120.0, 0.05, 8e-5), (60.0, 0.3, 1e-3)],
+)
+def test_the_resonance_is_scipys_bilinear_transform(f_n, zeta, tau):
+    """``Dynamics.coeffs`` writes the bilinear transform out; it must be ``cont2discrete``'s, with
+    the fast pole ``1 / (1 + tau s)`` too."""
     from scipy.signal import cont2discrete
 
     from hil.effects.dynamics import Dynamics
 
     wn = 2 * np.pi * f_n
-    bd, ad, _ = cont2discrete(([wn * wn], [1.0, 2 * zeta * wn, wn * wn]), 1e-3, method="bilinear")
-    b, a = Dynamics(f_n=f_n, zeta=zeta).coeffs(1e-3)
+    den = np.polymul([1.0, 2 * zeta * wn, wn * wn], [tau, 1.0]) if tau else [1.0, 2 * zeta * wn, wn * wn]
+    bd, ad, _ = cont2discrete(([wn * wn], den), 1e-3, method="bilinear")
+    b, a = Dynamics(f_n=f_n, zeta=zeta, tau=tau).coeffs(1e-3)
     np.testing.assert_allclose(b, np.ravel(bd), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(a, ad, rtol=1e-9, atol=1e-15)

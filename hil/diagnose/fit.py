@@ -78,6 +78,11 @@ BANDWIDTH_DAMPINGS = (0.6, 1.0, 2.0)
 # the highest frequency a resonance or the amplifier's bandwidth may take, as a share of the sample
 # rate (below Nyquist: a mode above it cannot be told from a delay or a rate law)
 F_MAX = 0.45
+# the longest lag of the fast pole a resonance is seen with (``Dynamics``' ``tau``), in samples: a
+# pole above the sample rate (``tau <= dt / 2 pi``), which a record shows only as a lag of the mode's
+# phase; a longer lag is a delay, or a pole of the amplifier's ``bandwidth``
+TAU_MAX = 1.0 / (2.0 * math.pi)
+DELAY_MAX = 40.0  # the longest delay, in samples
 
 Lowpass = tuple[float, float]  # the amplifier's bandwidth [Hz] and damping (0: one real pole)
 CHAINS_KEPT = 48  # chains of other low-passes kept (``Chain.with_bandwidth``)
@@ -251,7 +256,9 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
             fs_ += [hint["peak_hz"] * f for f in (0.97, 1.0, 1.03)]
         # the top damping is the bound's: the least peak a resonance may have
         return [
-            {"f_n": f, "zeta": z} for f in fs_ for z in (0.01, 0.04, 0.15, _BOUNDS["dynamics"]["zeta"][1])
+            {"f_n": f, "zeta": z, "tau": 0.0}
+            for f in fs_
+            for z in (0.01, 0.04, 0.15, _BOUNDS["dynamics"]["zeta"][1])
         ]
     if name == "bandwidth":  # one real pole, or a second-order low-pass (``BANDWIDTH_DAMPINGS``)
         one = [{"f_c": float(f)} for f in np.geomspace(fs / 400, F_MAX * fs, 22)]
@@ -272,9 +279,9 @@ def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
 
 # (low, high) of each nonlinear parameter, None: unbounded on that side
 _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
-    "delay": {"T": (0.0, 40.0)},  # in samples
+    "delay": {"T": (0.0, DELAY_MAX)},  # in samples
     # a resonant peak of at least 1.2 dB (zeta <= 0.5); a flatter second-order low-pass is ``bandwidth``
-    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.5)},
+    "dynamics": {"f_n": (0.3, None), "zeta": (0.003, 0.5), "tau": (0.0, TAU_MAX)},  # tau in samples
     # a second-order low-pass from a slight peak (a resonant one is ``dynamics``) to two real poles
     # a hundred times apart
     "bandwidth": {"f_c": (None, None), "zeta": (0.5, 5.0)},
@@ -665,21 +672,24 @@ class Problem:
         dt = self.chain.dt
         fs = 1.0 / dt
 
+        lags = {"T": DELAY_MAX, "tau": TAU_MAX}  # the lags, in samples: linear, not in logs, from 0
+
         def to_x(th: dict[str, dict[str, float]]) -> np.ndarray:
-            return np.array([math.log(max(th[n][k], 1e-12)) if k != "T" else th[n][k] / dt for n, k in keys])
+            return np.array([th[n][k] / dt if k in lags else math.log(max(th[n][k], 1e-12)) for n, k in keys])
 
         def from_x(x: np.ndarray) -> dict[str, dict[str, float]]:
             th: dict[str, dict[str, float]] = {n: {} for n in which}
             for (name, k), xi in zip(keys, x, strict=True):
-                val = float(xi * dt) if k == "T" else float(math.exp(xi))
+                if k in lags:
+                    th[name][k] = min(max(float(xi * dt), 0.0), lags[k] * dt)
+                    continue
+                val = float(math.exp(xi))
                 lo, hi = _BOUNDS[name].get(k, (None, None))
-                if k == "T":
-                    val = min(max(val, 0.0), 40 * dt)
                 if k == "f_n" or k == "f_c":
                     val = min(val, F_MAX * fs)
-                if lo is not None and k != "T":
+                if lo is not None:
                     val = max(val, lo)
-                if hi is not None and k != "T":
+                if hi is not None:
                     val = min(val, hi)
                 th[name][k] = val
             return th
@@ -695,7 +705,7 @@ class Problem:
             return self.sse_linear(f, rows)
 
         x0 = to_x(th0)
-        step = np.where(np.array([k == "T" for _, k in keys]), 0.3, 0.15)
+        step = np.array([{"T": 0.3, "tau": 0.05}.get(k, 0.15) for _, k in keys])
         simplex = np.vstack([x0] + [x0 + np.eye(len(keys))[i] * step[i] for i in range(len(keys))])
         res = minimize(
             cost, x0, method="Nelder-Mead", options={"maxfev": 30 * len(keys), "initial_simplex": simplex}

@@ -25,7 +25,10 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   creep's slow tail follows the move into the rest) is refused. A drift the rests show, and that
   closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
   is a constant), pays without the z, gap and BIC rules on the moves: a misfit of the loop 20 times
-  its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``);
+  its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``); at
+  rest it owns a share of the floor (below) only beside an effect that moves there
+  (``MOVES_AT_REST``: a creep, a resonance, a delay, a low-pass), not beside one that is still
+  with the input (a rate law, an asymmetry, an encoder error: maps of a still input or position);
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
   select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
   floor's RMS, the weights' refit ``REFIT_SHARE`` (one and a half) floors. The candidates are
@@ -82,6 +85,10 @@ AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the 
 # residual 25 % above the floor down to it (a resonance beside a drift owned 0.87 of the floor, an
 # asymmetry beside creep 0.84; the delays a fast amplifier pole leaves beside a resonance 0.52-0.67)
 OWN_SHARE = 0.75
+# the effects with a time of their own, which move while the input rests (a creep relaxes, a mode or a
+# low-pass settles, a delay plays the move out); the others map a still input or position to a
+# constant there, so beside them what a drift closes at rest is its own
+MOVES_AT_REST = frozenset({"creep", "dynamics", "delay", "bandwidth"})
 # ... and the weights' refit this many floors: N free slopes take up most of what a physical form
 # leaves near the floor (beside the strongest rate law, whose form is not the material's, the refit
 # owned 1.1-1.2 floors and made the other recording worse in two of four cases; a weight error
@@ -214,7 +221,8 @@ def search(
         parts = name.split("+")  # a pair added together: "a+b"
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
         rate = f.params("drift")["rate"] if "drift" in parts else None
-        stats = row_stats(f, parent, rate, beside, name == "weights")
+        moving = bool((f.names - set(parts)) & MOVES_AT_REST)  # ... and one that moves at rest
+        stats = row_stats(f, parent, rate, beside, name == "weights", moving)
         rest = stats.get("trend_at_rest")
         if "drift" in parts and "creep" in f.names and not (rest and rest["pays"]):
             # beside a creep a drift must show at rest: on the moves a ramp takes up a creep's
@@ -227,7 +235,9 @@ def search(
             return {"effect": name, "params": {p: f.params(p) for p in parts}, **stats}
         return {"effect": name, "params": f.params(name), **stats}
 
-    def row_stats(f: Fit, parent: Fit, rate: float | None, beside: bool, refit: bool = False) -> dict:
+    def row_stats(
+        f: Fit, parent: Fit, rate: float | None, beside: bool, refit: bool = False, moving: bool = True
+    ) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
         g0, g1 = gap(before * before, floor), gap(after * after, floor)
@@ -277,7 +287,7 @@ def search(
             "accepted": bool(
                 (
                     (z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and everywhere and owns)
-                    or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not beside))
+                    or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not moving))
                 )
                 and not (rest is not None and (rest["against"] or rest["split"]))
             ),

@@ -1,6 +1,8 @@
 """Actuator dynamics: a lightly damped resonance (or a bandwidth limit) on the position.
 
-``H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2)`` with ``w_n = 2 pi f_n``; ``f_n`` [Hz], ``zeta`` [-].
+``H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2) / (1 + tau s)`` with ``w_n = 2 pi f_n``; ``f_n`` [Hz],
+``zeta`` [-], ``tau`` [s]: a fast real pole seen with the mode (the amplifier's driver, the
+sensor's filter), which a resonance's phase shows as a lag; 0 (the default) leaves the mode alone.
 Discretised with the bilinear transform (not prewarped: ``cont2discrete`` ignores ``alpha`` for
 "bilinear", and the written-out form keeps its coefficients), unit gain at DC.
 """
@@ -16,11 +18,13 @@ from hil.effects.base import Effect, sample_time
 class Dynamics(Effect):
     name = "dynamics"
     stage = "output"
-    defaults = {"f_n": 150.0, "zeta": 0.1}
+    defaults = {"f_n": 150.0, "zeta": 0.1, "tau": 0.0}
 
     def validate(self) -> None:
         if self.params["f_n"] <= 0 or self.params["zeta"] <= 0:
             raise ValueError("f_n and zeta must be positive")
+        if self.params["tau"] < 0:
+            raise ValueError(f"tau must be >= 0 s, got {self.params['tau']!r}")
 
     def coeffs(self, dt: float):
         wn = 2 * np.pi * self.params["f_n"]
@@ -34,6 +38,10 @@ class Dynamics(Effect):
         c, d = k * k + wn * wn, 2 * z * wn * k
         a = np.array([c + d, 2 * (wn * wn - k * k), c - d])
         b = wn * wn * np.array([1.0, 2.0, 1.0])
+        tau = self.params["tau"]
+        if tau > 0:  # the pole's 1 / (1 + tau s) by the same transform
+            b = np.convolve(b, [1.0, 1.0])
+            a = np.convolve(a, [1.0 + tau * k, 1.0 - tau * k])
         return b / a[0], a / a[0]
 
     def apply(self, t, u, y):
