@@ -68,6 +68,7 @@ def test_the_amplifiers_low_pass_round_trips(tmp_path):
         (GOOD + "[effects.gremlins]\nx = 1\n", "unknown effect"),
         (GOOD + "[effects.creep]\ngains = [1e-9]\ntaus = [-1.0]\n", "taus must be positive"),
         (GOOD + "[effects.dynamics]\nf_n = 'fast'\n", "finite number"),
+        (GOOD + "[effects.dynamics]\nf_n = 60.0\ntau = -1e-4\n", "tau must be >= 0"),
         (GOOD + "[controller]\nkind = 'bangbang'\n", "kind"),
     ],
 )
@@ -85,7 +86,9 @@ def test_missing_model_file_is_named(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "name, params", [(n, {}) for n in sorted(EFFECTS)] + [("rate_dependence", {"rate_tau": 3e-3})]
+    "name, params",
+    [(n, {}) for n in sorted(EFFECTS)]
+    + [("rate_dependence", {"rate_tau": 3e-3}), ("dynamics", {"tau": 8e-5})],
 )
 def test_effect_streaming_equals_batch(name, params):
     """Each effect's streaming form (the simulator's tick) equals its array form (the diagnosis)."""
