@@ -69,11 +69,14 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # resonance's form took a fast pole (``Dynamics``' ``tau``: a delay came in beside the resonance of
 # seed 53), so 52-55 are design seeds too. Seeds 56-59 ran untouched with it; then a drift shown at
 # rest owns a share of the floor there only beside an effect that moves at rest (shaped on weights
-# + drift of seed 56), so 56-59 are design seeds too. Seeds 60-63 ran untouched with it; the next
-# untouched run is ``--first-seed 64``
+# + drift of seed 56), so 56-59 are design seeds too. Seeds 60-63 ran untouched with it; then a drift
+# beside a creep need not show at rest when with it in the creep no longer pays (shaped on dynamics
+# + drift of seed 63), so 60-63 are design seeds too. Seeds 64-67 and 68-71 ran untouched with it;
+# the next untouched run is ``--first-seed 72``
 DESIGN_SEEDS = {
-    "single": {0, 1, 4, 5, 8, 9, 20, 21, 28, 29, 32, 33, 36, 37, 40, 41, 44, 45, 48, 49, 52, 53, 56, 57},
-    "pair": {*range(12), *range(28, 60)},
+    # singles: two seeds of each of these runs
+    "single": {s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60) for k in (0, 1)},
+    "pair": {*range(12), *range(28, 64)},
     "null": {
         100,
         101,
@@ -88,6 +91,7 @@ DESIGN_SEEDS = {
         *range(148, 151),
         *range(152, 155),
         *range(156, 159),
+        *range(160, 163),
     },
 }
 

@@ -614,6 +614,25 @@ def test_beside_a_creep_a_drift_must_show_at_rest():
     assert d.how_far["shrink"] > 0.9
 
 
+def test_beside_a_creep_that_was_the_drifts_mimic_the_drift_need_not_show_at_rest():
+    """A resonance and a drift (seed 63 of the truth rig): alone, a creep (relaxation modes up to a
+    quarter of the record) fitted the exponential drift a little better than the ramp and came in
+    first; beside it the drift and the resonance as one step took the select RMS from 2.2 nm to
+    the floor, but the rests no longer showed the drift (the creep had taken their trend), and the
+    rule that beside a creep a drift must show at rest refused them: the verdict was the creep
+    alone (report shrink 45 %). With the drift in, the creep no longer pays: it was the drift's
+    mimic, so the rule does not hold, and the elimination drops the creep."""
+    e = {"dynamics": 0.7, "drift": 0.7}
+    cands = ("weights", "creep", "dynamics", "drift")
+    d = diagnose(
+        _rec(e, seed=63, duration=12.0), MODEL, _rec(e, seed=63, duration=12.0, traj=563), candidates=cands
+    )
+    assert set(d.effects) == {"drift", "dynamics"}, d.effects
+    assert d.steps[0]["effect"] == "creep" and d.steps[0].get("chosen")  # the case the rule is for
+    assert any(s["effect"] == "creep" and str(s.get("step", "")).startswith("dropped") for s in d.steps)
+    assert d.how_far["shrink"] > 0.8
+
+
 def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     """The rig's PI on another threshold grid: after the weight refit a misfit of tens of nm is
     left (a ramp fitted jointly with the weights beat it in only two of four select blocks), but

@@ -10,25 +10,26 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   ``sqrt(mse - floor^2)`` (far above the floor this is a ``min_shrink`` cut of the RMS; near the
   floor a second effect that removes most of what is left still counts);
 - it is **everywhere**: it beats the parent in three of every four select blocks above the floor;
-  the weights' own refit in half of them (refitted at thresholds that cannot follow the loop, the
-  PI trades error between its parts: a re-identification of the whole loop, not a shape fitted
-  to some blocks); a drift in all of them, or else **at rest**: where the input is still every
-  play operator is frozen, so no PI of any thresholds or weights moves there, and the parent's
-  residual moves there the drift's way both after rising and after falling inputs
-  (``trend_at_rest``; a creep follows the move into the rest), or, where every rest is of one
-  kind, steadily: a creep slows within each rest, a drift keeps its rate. Beside a creep a drift
-  must show at rest whatever the blocks say: on the moves a ramp takes up a creep's slow tail (a
-  log law keeps rising past the longest relaxation time). A misfit of the hysteresis form
-  (the PI of the rig on another threshold grid, which no refit at the model's thresholds reaches)
-  can make a real drift lose a block, but it cannot move at rest. A drift the rests contradict
-  (the residual moving the other way after both, or after one of them when both are there: a
-  creep's slow tail follows the move into the rest) is refused. A drift the rests show, and that
-  closes ``min_shrink`` of the gap at rest (about each rest's own level: there the loop's misfit
-  is a constant), pays without the z, gap and BIC rules on the moves: a misfit of the loop 20 times
-  its size hides it there, not at rest (its rate is then the rests' own, ``Problem.solve``); at
-  rest it owns a share of the floor (below) only beside an effect that moves there
-  (``MOVES_AT_REST``: a creep, a resonance, a delay, a low-pass), not beside one that is still
-  with the input (a rate law, an asymmetry, an encoder error: maps of a still input or position);
+  the weights' own refit in half of them (refitted at thresholds that cannot follow the loop, the PI
+  trades error between its parts: a re-identification of the whole loop, not a shape fitted to some
+  blocks); a drift in all of them, or else **at rest**: where the input is still every play operator
+  is frozen, so no PI of any thresholds or weights moves there, and the parent's residual moves
+  there the drift's way both after rising and after falling inputs (``trend_at_rest``; a creep
+  follows the move into the rest), or, where every rest is of one kind, steadily: a creep slows
+  within each rest, a drift keeps its rate. Beside a creep a drift must show at rest whatever the
+  blocks say: on the moves a ramp takes up a creep's slow tail (a log law keeps rising past the
+  longest relaxation time); unless with the drift in the creep no longer pays (a creep that came in
+  first as the drift's mimic takes the rests' trend). A misfit of the hysteresis form (the PI of the
+  rig on another threshold grid, which no refit at the model's thresholds reaches) can make a real
+  drift lose a block, but it cannot move at rest. A drift the rests contradict (the residual moving
+  the other way after both, or after one of them when both are there: a creep's slow tail follows
+  the move into the rest) is refused. A drift the rests show, and that closes ``min_shrink`` of the
+  gap at rest (about each rest's own level: there the loop's misfit is a constant), pays without the
+  z, gap and BIC rules on the moves: a misfit of the loop 20 times its size hides it there, not at
+  rest (its rate is then the rests' own, ``Problem.solve``); at rest it owns a share of the floor
+  (below) only beside an effect that moves there (``MOVES_AT_REST``: a creep, a resonance, a delay,
+  a low-pass), not beside one that is still with the input (a rate law, an asymmetry, an encoder
+  error: maps of a still input or position);
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
   select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
   floor's RMS, the weights' refit ``REFIT_SHARE`` (one and a half) floors. The candidates are
@@ -224,10 +225,15 @@ def search(
         moving = bool((f.names - set(parts)) & MOVES_AT_REST)  # ... and one that moves at rest
         stats = row_stats(f, parent, rate, beside, name == "weights", moving)
         rest = stats.get("trend_at_rest")
-        if "drift" in parts and "creep" in f.names and not (rest and rest["pays"]):
+        if "drift" in parts and "creep" in f.names and not (rest and rest["pays"]) and stats["accepted"]:
             # beside a creep a drift must show at rest: on the moves a ramp takes up a creep's
-            # slow tail (a log law keeps rising past the longest relaxation time)
-            stats = dict(stats, accepted=False, beside_creep_not_at_rest=True)
+            # slow tail (a log law keeps rising past the longest relaxation time); unless with it
+            # in the creep no longer pays (then the creep was the drift's mimic, and goes in the
+            # elimination)
+            no_creep = refit(f.names - {"creep"}, f)
+            creep_pays = row_stats(f, no_creep, None, bool(no_creep.names - {"weights"}))["accepted"]
+            if creep_pays:
+                stats = dict(stats, accepted=False, beside_creep_not_at_rest=True)
         edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt))}
         if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
             stats = dict(stats, at_bound=edge, accepted=False)
