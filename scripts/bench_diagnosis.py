@@ -72,11 +72,13 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # + drift of seed 56), so 56-59 are design seeds too. Seeds 60-63 ran untouched with it; then a drift
 # beside a creep need not show at rest when with it in the creep no longer pays (shaped on dynamics
 # + drift of seed 63), so 60-63 are design seeds too. Seeds 64-67 and 68-71 ran untouched with it;
-# the next untouched run is ``--first-seed 72``
+# then a rate law at the edge of its contrast is refused (shaped on the weight errors of seeds 56 and
+# 68), so 64-71 are design seeds too. Seeds 72-75 ran untouched with it; the next untouched run is
+# ``--first-seed 76``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
-    "single": {s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60) for k in (0, 1)},
-    "pair": {*range(12), *range(28, 64)},
+    "single": {s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68) for k in (0, 1)},
+    "pair": {*range(12), *range(28, 72)},
     "null": {
         100,
         101,
@@ -92,6 +94,8 @@ DESIGN_SEEDS = {
         *range(152, 155),
         *range(156, 159),
         *range(160, 163),
+        *range(164, 167),
+        *range(168, 171),
     },
 }
 

@@ -11,7 +11,7 @@ from hil import trajectories as T
 from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
-from hil.diagnose.fit import F_MAX, at_bound
+from hil.diagnose.fit import CONTRAST_EDGE, F_MAX, RATE_CONTRAST, at_bound, rate_contrast
 from hil.diagnose.roles import make_roles
 from hil.diagnose.search import AT_FLOOR, OWN_SHARE, REFIT_SHARE
 from hil.experiment import Experiment, run
@@ -411,6 +411,39 @@ def test_at_bound_names_the_parameters_at_the_edge_of_their_form():
     assert at_bound("bandwidth", {"bandwidth": {"f_c": 100.0, "zeta": 0.7}}, dt) == []
     assert at_bound("delay", {"delay": {"T": 2e-3}}, dt) == []
     assert at_bound("creep", {}, dt) == []
+
+
+def test_a_rate_law_at_the_edge_of_its_contrast_is_at_bound():
+    """``rate_contrast``: how much a law widens the slow moves as a share of the fast ones; within a
+    tenth of ``RATE_CONTRAST`` it is at the edge of its form (``at_bound``), far from it not."""
+    rates = (57.3, 838.9)  # the slow and fast rates of seed 68 [V/s]
+    flat = {"widen_max": 8.0, "rate_scale": 86.0, "exponent": 0.8, "rate_tau": 0.0}  # near saturation
+    steep = {"widen_max": 1.4, "rate_scale": 1400.0, "exponent": 0.87, "rate_tau": 0.0}  # a real law
+    assert (1 - CONTRAST_EDGE) * RATE_CONTRAST <= rate_contrast(flat, rates) <= RATE_CONTRAST
+    assert rate_contrast(steep, rates) < 0.2
+    assert at_bound("rate_dependence", {"rate_dependence": flat}, 1e-3, rates) == ["contrast"]
+    assert at_bound("rate_dependence", {"rate_dependence": steep}, 1e-3, rates) == []
+    assert at_bound("rate_dependence", {"rate_dependence": flat}, 1e-3) == []  # no rates, no verdict
+
+
+def test_a_weight_error_is_not_a_rate_law_at_the_edge_of_its_contrast():
+    """Another PI grid (seed 68 of the truth rig): beside the weight refit a rate law took up part of
+    what the refit at the model's thresholds leaves (at every magnitude, and it transferred to the
+    report trajectory), widening the slow moves half as much as the fast ones: the most a rate law
+    may (``RATE_CONTRAST``), where the refinement stops. The rate laws the truth rig writes sit at
+    0.08-0.15. Pressed against the edge of its form the law fits the grid's misfit, not a rate
+    dependence (``at_bound``), and it is refused."""
+    e = {"weights": 1.0}
+    d = diagnose(
+        _rec(e, seed=68, duration=12.0),
+        MODEL,
+        _rec(e, seed=68, duration=12.0, traj=568),
+        candidates=("weights", "rate_dependence"),
+    )
+    assert d.effects == ["weights"], d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
+    assert c.get("at_bound") == {"rate_dependence": ["contrast"]} and not c["accepted"]
+    assert d.how_far["shrink"] > 0.5
 
 
 def test_a_resonance_at_the_top_frequency_is_not_taken():

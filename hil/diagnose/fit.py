@@ -65,6 +65,7 @@ RIDGE = 1e-3  # pull of the weights towards the model's, relative to their colum
 # that the refit at the model's thresholds cannot reach, not a rate dependence (on one
 # trajectory it fits the grid's misfit; on another it does not transfer)
 RATE_CONTRAST = 0.5
+CONTRAST_EDGE = 0.1  # a law within this share of ``RATE_CONTRAST`` is at the edge of its form
 # a drift fitted with the weights that leaves a trend at rest of this many standard errors has
 # taken part of the loop's misfit: the drift is then the rate the rests show (``AtRest``)
 Z_REST = 3.0
@@ -230,9 +231,9 @@ def recorded_rates(v: np.ndarray, dt: float) -> tuple[float, float]:
     return float(np.percentile(moving, 25)), float(np.percentile(moving, 99))
 
 
-def varies_with_rate(th: dict, rates: tuple[float, float]) -> bool:
-    """Does the rate law ``th`` (``RateDependence``'s Hill law) widen the slow moves of the
-    recording at most ``RATE_CONTRAST`` times as much as the fast ones?"""
+def rate_contrast(th: dict, rates: tuple[float, float]) -> float:
+    """How much the rate law ``th`` (``RateDependence``'s Hill law) widens the slow moves of the
+    recording, as a share of how much it widens the fast ones (``recorded_rates``)."""
 
     def hill(r: float) -> float:  # x^p / (1 + x^p), x = r / rate_scale, in logs (no overflow)
         if r <= 0 or th["rate_scale"] <= 0:
@@ -241,7 +242,14 @@ def varies_with_rate(th: dict, rates: tuple[float, float]) -> bool:
         return 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
 
     slow, fast = rates
-    return hill(slow) <= RATE_CONTRAST * hill(fast)
+    h_fast = hill(fast)
+    return hill(slow) / h_fast if h_fast > 0 else 1.0
+
+
+def varies_with_rate(th: dict, rates: tuple[float, float]) -> bool:
+    """Does the rate law ``th`` widen the slow moves of the recording at most ``RATE_CONTRAST``
+    times as much as the fast ones?"""
+    return rate_contrast(th, rates) <= RATE_CONTRAST
 
 
 def theta_grid(name: str, ch: Chain, hint: dict) -> list[dict]:
@@ -294,16 +302,24 @@ _BOUNDS: dict[str, dict[str, tuple[float | None, float | None]]] = {
 }
 
 
-def at_bound(name: str, theta: dict, dt: float) -> list[str]:
+def at_bound(name: str, theta: dict, dt: float, rates: tuple[float, float] | None = None) -> list[str]:
     """The parameters of ``name``'s fitted ``theta`` that sit at a bound of their form: a frequency
     at the top of what the sample rate shows (``F_MAX``), a resonance's damping at its flattest
     (``zeta`` 0.5, where ``bandwidth`` begins) or a second-order bandwidth's at its most peaked
-    (where ``dynamics`` begins). There the form wanted to be outside itself: what it fits is a
-    misfit's shape at the edge of what the recording shows, not that effect (a "resonance" at the
-    top frequency beside a delay, a "bandwidth" there beside a drift, both fitting a fast pole)."""
+    (where ``dynamics`` begins), a rate law's contrast within ``CONTRAST_EDGE`` of
+    ``RATE_CONTRAST`` (given the recording's ``rates``). There the form wanted to be outside itself:
+    what it fits is a misfit's shape at the edge of what the recording shows, not that effect (a
+    "resonance" at the top frequency beside a delay, a "bandwidth" there beside a drift, both fitting
+    a fast pole; a rate law that widens the slow moves half as much as the fast ones, fitting
+    another threshold grid)."""
     th = theta.get(name) or {}
     tol = 1e-3
     out = []
+    if name == "rate_dependence" and rates is not None:
+        # the law's contrast at its bound: the refinement stops just inside it (beyond, its cost is
+        # infinite), so the edge is the last tenth of the way there
+        if rate_contrast(th, rates) >= (1 - CONTRAST_EDGE) * RATE_CONTRAST:
+            out.append("contrast")
     for k in ("f_n", "f_c"):
         if k in th and th[k] >= (1 - tol) * F_MAX / dt:
             out.append(k)

@@ -41,8 +41,9 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   noise left once the effect is in, so slow coloured noise counts for few samples);
 - it is **inside its form**: no fitted parameter at the edge of the form (``fit.at_bound``: a
   frequency at the top the sample rate shows, a resonance at its flattest, a second-order bandwidth
-  at its most peaked). A form pressed against its edge fits the shape of a misfit there (a fast
-  pole of the rig, a delay's form), not the effect.
+  at its most peaked, a rate law at the least contrast between slow and fast moves it may have). A
+  form pressed against its edge fits the shape of a misfit there (a fast pole of the rig, a delay's
+  form, another threshold grid), not the effect.
 
 Effects are added greedily while one pays. When the one that closes most of the gap falls short of
 the blocks only (real, matters, worth its parameters, owns its share), and closes more than any that
@@ -234,7 +235,7 @@ def search(
             creep_pays = row_stats(f, no_creep, None, bool(no_creep.names - {"weights"}))["accepted"]
             if creep_pays:
                 stats = dict(stats, accepted=False, beside_creep_not_at_rest=True)
-        edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt))}
+        edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt, prob.chain.rates))}
         if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
             stats = dict(stats, at_bound=edge, accepted=False)
         if len(parts) == 2:
