@@ -513,14 +513,19 @@ def test_a_resonance_seen_through_a_fast_pole_is_one_effect():
     assert d.how_far["shrink"] > 0.8
 
 
-def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there():
+def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there(monkeypatch):
     """Another PI grid and a drift (seed 56 of the truth rig): the drift pays alone, at rest (where
     no PI moves: 36 standard errors); a rate law closes more of the moves but falls short of the
     blocks, so the two came in as one step. In the elimination the drift, beside the rate law, was
     held to three quarters of the floor at rest and owned 0.74 nm at a 1.02 nm floor: dropped, and
     the verdict lost it. At rest the input is still, so a rate law (like the weights, an asymmetry
     or an encoder error) is a constant there: what the drift closes at rest is its own. Only beside
-    an effect that moves at rest (``MOVES_AT_REST``) must it own a share of the floor there."""
+    an effect that moves at rest (``MOVES_AT_REST``) must it own a share of the floor there. (That
+    rate law is at the edge of its contrast, refused since: the edge is taken off here, so the
+    case this rule was shaped on stays the case.)"""
+    import hil.diagnose.fit as fit_module
+
+    monkeypatch.setattr(fit_module, "CONTRAST_EDGE", -1.0)  # no rate law is at the edge
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "rate_dependence")
     d = diagnose(
