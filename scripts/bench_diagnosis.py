@@ -73,12 +73,18 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # beside a creep need not show at rest when with it in the creep no longer pays (shaped on dynamics
 # + drift of seed 63), so 60-63 are design seeds too. Seeds 64-67 and 68-71 ran untouched with it;
 # then a rate law at the edge of its contrast is refused (shaped on the weight errors of seeds 56 and
-# 68), so 64-71 are design seeds too. Seeds 72-75 ran untouched with it; the next untouched run is
-# ``--first-seed 76``
+# 68), so 64-71 are design seeds too. Seeds 72-75 ran untouched with it; then the share of the floor
+# an effect owns beside another went to six tenths (shaped on the resonances beside a drift or an
+# encoder error of seeds 73 and 74), so 72-75 are design seeds too. Seeds 76-79 ran untouched with
+# it; then a creep that makes the rests worse is refused (shaped on the weight errors of seed 76),
+# so 76-79 are design seeds too. Seeds 80-83 ran untouched with it; the next untouched run is
+# ``--first-seed 84``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
-    "single": {s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68) for k in (0, 1)},
-    "pair": {*range(12), *range(28, 72)},
+    "single": {
+        s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76) for k in (0, 1)
+    },
+    "pair": {*range(12), *range(28, 80)},
     "null": {
         100,
         101,
@@ -96,6 +102,8 @@ DESIGN_SEEDS = {
         *range(160, 163),
         *range(164, 167),
         *range(168, 171),
+        *range(172, 175),
+        *range(176, 179),
     },
 }
 

@@ -378,8 +378,29 @@ def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     floor = d.how_far["noise_floor"]
     (c,) = [c for c in d.contributions if c["effect"] == "dynamics"]
-    assert 0.75 * floor <= c["own_select_rms"] < floor  # owns less than the floor, and is kept
+    assert OWN_SHARE * floor <= c["own_select_rms"] < floor  # owns less than the floor, and is kept
     assert d.how_far["shrink"] > 0.8
+
+
+def test_a_weak_resonance_beside_a_drift_owns_six_tenths_of_the_floor():
+    """A 120 Hz resonance beside a drift (seed 73 of the truth rig), weakly excited on this
+    trajectory: beside the drift it takes the select RMS from 1.30 to 1.12 nm at a 1.00 nm floor,
+    13 standard errors, in every select block, the BIC better by hundreds, but owns 0.66 of the
+    floor, so three quarters dropped it and the report recording shrank 47 % with the drift
+    alone. With the resonance's fast pole in its form (``Dynamics.tau``) the delays a fast
+    amplifier pole left beside it (0.52-0.67 of the floor) are gone, which three quarters was set
+    to keep out; six tenths of the floor is what takes a residual 17 % above the floor down to it."""
+    e = {"dynamics": 0.7, "drift": 0.7}
+    cands = ("weights", "drift", "dynamics", "delay")
+    d = diagnose(
+        _rec(e, seed=73, duration=12.0), MODEL, _rec(e, seed=73, duration=12.0, traj=573), candidates=cands
+    )
+    assert {"dynamics", "drift"} <= set(d.effects), d.effects
+    floor = d.how_far["noise_floor"]
+    beside = [s for s in d.steps if s["effect"] == "dynamics" and s.get("chosen")]
+    assert beside and OWN_SHARE * floor <= beside[0]["own_rms"] < 0.75 * floor  # the case of the rule
+    assert "delay" not in d.effects
+    assert d.how_far["shrink"] > 0.6
 
 
 def test_the_weights_refit_beside_the_strongest_rate_law_owns_one_and_a_half_floors():
@@ -444,6 +465,45 @@ def test_a_weight_error_is_not_a_rate_law_at_the_edge_of_its_contrast():
     (c,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     assert c.get("at_bound") == {"rate_dependence": ["contrast"]} and not c["accepted"]
     assert d.how_far["shrink"] > 0.5
+
+
+def test_a_weight_error_is_not_a_creep_the_rests_contradict():
+    """Another PI grid (seed 76 of the truth rig): beside the weight refit a creep (modes of 0.2 and
+    0.8 s) took 7 % of what the refit at the model's thresholds leaves on the moves, in three of the
+    four select blocks. Where the input rests every play operator is frozen, so that misfit is a
+    constant there, and a creep relaxes: with it the residual at rest, about each rest's level,
+    went from the floor to 28 floors. A creep that makes the rests worse fits the moves' misfit,
+    not a creep, and it is refused (a real creep, at any magnitude, takes the rests toward the
+    floor)."""
+    e = {"weights": 0.4}
+    d = diagnose(
+        _rec(e, seed=76, duration=12.0),
+        MODEL,
+        _rec(e, seed=76, duration=12.0, traj=576),
+        candidates=("weights", "creep"),
+    )
+    assert d.effects == ["weights"], d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "creep"]
+    rest = c["creep_at_rest"]
+    assert c["creep_against_rests"] and not c["accepted"]
+    assert rest["rms_after"] > 10 * rest["rms_before"] and rest["z"] < -100
+    assert d.how_far["shrink"] > 0.5
+
+
+def test_a_creep_takes_its_rests_toward_the_floor():
+    """A real creep (the truth rig's log law or stretched exponential, seed 72, the weakest
+    magnitude): with it the residual at rest falls, so the rule above leaves it in."""
+    e = {"creep": 0.15}
+    d = diagnose(
+        _rec(e, seed=72, duration=12.0),
+        MODEL,
+        _rec(e, seed=72, duration=12.0, traj=572),
+        candidates=("weights", "creep"),
+    )
+    assert d.effects == ["creep"], d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "creep"]
+    assert c["accepted"] and c["creep_at_rest"]["rms_after"] < c["creep_at_rest"]["rms_before"]
+    assert d.how_far["shrink"] > 0.6
 
 
 def test_a_resonance_at_the_top_frequency_is_not_taken():

@@ -30,8 +30,12 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   (below) only beside an effect that moves there (``MOVES_AT_REST``: a creep, a resonance, a delay,
   a low-pass), not beside one that is still with the input (a rate law, an asymmetry, an encoder
   error: maps of a still input or position);
+- a creep **does not contradict the rests**: where the input rests a creep relaxes and a misfit
+  of the loop (another threshold grid) is a constant, so a creep that makes the residual at rest
+  (about each rest's level, fit and select rows) worse by ``Z_MIN`` standard errors fits the
+  moves' misfit, not a creep, and is refused;
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
-  select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (three quarters) of the
+  select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (six tenths) of the
   floor's RMS, the weights' refit ``REFIT_SHARE`` (one and a half) floors. The candidates are
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
   another candidate (the weight refit above all: N free slopes) can always absorb in part. A first
@@ -82,11 +86,12 @@ from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
 # beside another physical effect a name must own this share of the noise floor's RMS of the select
-# RMS, the weights' refit all of it. Near the floor a whole floor is out of reach: an effect that
-# takes a select RMS below 1.41 times the floor down to it owns less. Three quarters is what takes a
-# residual 25 % above the floor down to it (a resonance beside a drift owned 0.87 of the floor, an
-# asymmetry beside creep 0.84; the delays a fast amplifier pole leaves beside a resonance 0.52-0.67)
-OWN_SHARE = 0.75
+# RMS. Near the floor a whole floor is out of reach: an effect that takes a select RMS below 1.41
+# times the floor down to it owns less. Six tenths is what takes a residual 17 % above the floor
+# down to it (weakly excited resonances beside a drift or an encoder error owned 0.66-0.73 of the
+# floor; the delays a fast amplifier pole left beside a resonance, 0.52-0.67, which three quarters
+# was set to keep out, are gone since the resonance's form has that pole, ``Dynamics.tau``)
+OWN_SHARE = 0.6
 # the effects with a time of their own, which move while the input rests (a creep relaxes, a mode or a
 # low-pass settles, a delay plays the move out); the others map a still input or position to a
 # constant there, so beside them what a drift closes at rest is its own
@@ -235,6 +240,16 @@ def search(
             creep_pays = row_stats(f, no_creep, None, bool(no_creep.names - {"weights"}))["accepted"]
             if creep_pays:
                 stats = dict(stats, accepted=False, beside_creep_not_at_rest=True)
+        if "creep" in parts and model_rests.rows.size:
+            # a creep relaxes where the input rests; a misfit of the loop (another threshold grid)
+            # is a constant there. A creep that makes the rests worse fits the moves' misfit
+            rest_p = model_rests.centred((y - parent.pred)[model_rests.rows])
+            rest_c = model_rests.centred((y - f.pred)[model_rests.rows])
+            drop, se = mse_drop(rest_p, rest_c, floor)
+            at = {"rms_before": rms(rest_p), "rms_after": rms(rest_c), "z": drop / se if se > 0 else 0.0}
+            stats = dict(stats, creep_at_rest=at)
+            if at["z"] <= -Z_MIN:
+                stats = dict(stats, accepted=False, creep_against_rests=True)
         edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt, prob.chain.rates))}
         if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
             stats = dict(stats, at_bound=edge, accepted=False)
