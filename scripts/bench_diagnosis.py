@@ -77,14 +77,15 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # an effect owns beside another went to six tenths (shaped on the resonances beside a drift or an
 # encoder error of seeds 73 and 74), so 72-75 are design seeds too. Seeds 76-79 ran untouched with
 # it; then a creep that makes the rests worse is refused (shaped on the weight errors of seed 76),
-# so 76-79 are design seeds too. Seeds 80-83 ran untouched with it; the next untouched run is
-# ``--first-seed 84``
+# so 76-79 are design seeds too. Seeds 80-83 and 84-87 ran untouched with it; then an asymmetry whose
+# slope zigzags is at the edge of its form (shaped on the weight-error null case of seed 185), so
+# 84-87 are design seeds too; the next untouched run is ``--first-seed 88``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
-        s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76) for k in (0, 1)
+        s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84) for k in (0, 1)
     },
-    "pair": {*range(12), *range(28, 80)},
+    "pair": {*range(12), *range(28, 80), *range(84, 88)},
     "null": {
         100,
         101,
@@ -104,6 +105,7 @@ DESIGN_SEEDS = {
         *range(168, 171),
         *range(172, 175),
         *range(176, 179),
+        *range(184, 187),
     },
 }
 

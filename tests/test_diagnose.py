@@ -11,7 +11,7 @@ from hil import trajectories as T
 from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
-from hil.diagnose.fit import CONTRAST_EDGE, F_MAX, RATE_CONTRAST, at_bound, rate_contrast
+from hil.diagnose.fit import CONTRAST_EDGE, F_MAX, RATE_CONTRAST, ZIGZAG_SHARE, at_bound, rate_contrast
 from hil.diagnose.roles import make_roles
 from hil.diagnose.search import AT_FLOOR, OWN_SHARE, REFIT_SHARE
 from hil.experiment import Experiment, run
@@ -445,6 +445,44 @@ def test_a_rate_law_at_the_edge_of_its_contrast_is_at_bound():
     assert at_bound("rate_dependence", {"rate_dependence": flat}, 1e-3, rates) == ["contrast"]
     assert at_bound("rate_dependence", {"rate_dependence": steep}, 1e-3, rates) == []
     assert at_bound("rate_dependence", {"rate_dependence": flat}, 1e-3) == []  # no rates, no verdict
+
+
+def test_an_asymmetry_whose_slope_zigzags_is_at_bound():
+    """The dead zones' gains: one sign (a convex or concave map, as the truth rig's quadratic) or
+    one change of sign (an S, as on the real DBO data) are inside the form; two changes (the slope
+    falls, rises and falls again) are not, unless the odd one is under ``ZIGZAG_SHARE`` of the
+    largest (it does not bend the map)."""
+    lv = [2e-6, 4e-6, 6e-6]
+
+    def edge(g):
+        return at_bound("asymmetry", {"asymmetry": {"levels": lv, "gains": g}}, 1e-3)
+
+    assert edge([0.0014, 0.0007, 0.0012]) == []  # the truth rig's quadratic
+    assert edge([0.057, -0.020, -0.150]) == []  # DBO Model -> Test, first round
+    assert edge([-0.138, 0.446, -0.354]) == ["gains"]  # another PI grid (seed 185)
+    assert edge([0.01, -0.02, 0.01]) == ["gains"]
+    assert edge([0.01, -0.0005, 0.01]) == []  # the odd one too small to bend the map
+    assert ZIGZAG_SHARE == 0.1
+
+
+def test_a_weight_error_is_not_a_zigzag_asymmetry():
+    """Another PI grid (the weight-error null case of seed 185 of the truth rig): beside the weight
+    refit three dead zones of gains -0.14, +0.45 and -0.35 (the map's slope falling, rising and
+    falling by tens of per cent; the truth rig's quadratic asymmetry gives 0.0002-0.0035, all of one
+    sign) took a quarter of what the refit at the model's thresholds leaves, and the report
+    recording got 14 % worse with them. A map whose slope zigzags is no material's; it is at the
+    edge of the form (``at_bound``) and refused."""
+    opts = {"weights": 0.05}  # the bench's weight-error null case: another PI grid, bent 0.3 %
+    d = diagnose(
+        _rec(opts, seed=185, duration=12.0),
+        MODEL,
+        _rec(opts, seed=185, duration=12.0, traj=685),
+        candidates=("weights", "asymmetry"),
+    )
+    assert d.effects == ["weights"], d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "asymmetry"]
+    assert c.get("at_bound") == {"asymmetry": ["gains"]} and not c["accepted"]
+    assert d.how_far["shrink"] > 0.4
 
 
 def test_a_weight_error_is_not_a_rate_law_at_the_edge_of_its_contrast():

@@ -66,6 +66,7 @@ RIDGE = 1e-3  # pull of the weights towards the model's, relative to their colum
 # trajectory it fits the grid's misfit; on another it does not transfer)
 RATE_CONTRAST = 0.5
 CONTRAST_EDGE = 0.1  # a law within this share of ``RATE_CONTRAST`` is at the edge of its form
+ZIGZAG_SHARE = 0.1  # a dead zone's gain below this share of the largest does not bend the map
 # a drift fitted with the weights that leaves a trend at rest of this many standard errors has
 # taken part of the loop's misfit: the drift is then the rate the rests show (``AtRest``)
 Z_REST = 3.0
@@ -311,10 +312,19 @@ def at_bound(name: str, theta: dict, dt: float, rates: tuple[float, float] | Non
     what it fits is a misfit's shape at the edge of what the recording shows, not that effect (a
     "resonance" at the top frequency beside a delay, a "bandwidth" there beside a drift, both fitting
     a fast pole; a rate law that widens the slow moves half as much as the fast ones, fitting
-    another threshold grid)."""
+    another threshold grid). And an asymmetry whose map's slope falls, rises and falls again (or
+    the other way: the dead zones' gains change sign twice, each of the three at least
+    ``ZIGZAG_SHARE`` of the largest): a static map of a material has one curvature, or an S with one
+    inflection; a zigzag of the slope fits the misfit another threshold grid leaves beside the weight
+    refit (gains of 0.14-0.45 where the truth rig's quadratic gives 0.0002-0.0035, all one sign)."""
     th = theta.get(name) or {}
     tol = 1e-3
     out = []
+    if name == "asymmetry" and th.get("gains"):
+        g = np.asarray(th["gains"], float)
+        big = g[np.abs(g) >= ZIGZAG_SHARE * np.max(np.abs(g))]
+        if np.count_nonzero(np.diff(np.sign(big))) >= 2:
+            out.append("gains")
     if name == "rate_dependence" and rates is not None:
         # the law's contrast at its bound: the refinement stops just inside it (beyond, its cost is
         # infinite), so the edge is the last tenth of the way there

@@ -45,9 +45,10 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   noise left once the effect is in, so slow coloured noise counts for few samples);
 - it is **inside its form**: no fitted parameter at the edge of the form (``fit.at_bound``: a
   frequency at the top the sample rate shows, a resonance at its flattest, a second-order bandwidth
-  at its most peaked, a rate law at the least contrast between slow and fast moves it may have). A
-  form pressed against its edge fits the shape of a misfit there (a fast pole of the rig, a delay's
-  form, another threshold grid), not the effect.
+  at its most peaked, a rate law at the least contrast between slow and fast moves it may have, an
+  asymmetry whose slope falls, rises and falls again). A form pressed against its edge fits the
+  shape of a misfit there (a fast pole of the rig, a delay's form, another threshold grid), not the
+  effect.
 
 Effects are added greedily while one pays. When the one that closes most of the gap falls short of
 the blocks only (real, matters, worth its parameters, owns its share), and closes more than any that
@@ -250,7 +251,9 @@ def search(
             stats = dict(stats, creep_at_rest=at)
             if at["z"] <= -Z_MIN:
                 stats = dict(stats, accepted=False, creep_against_rests=True)
-        edge = {p: k for p in parts if (k := at_bound(p, f.theta, prob.chain.dt, prob.chain.rates))}
+        # the asymmetry's gains are linear, solved with the weights: read from the fitted effect
+        th = f.theta | ({"asymmetry": f.params("asymmetry")} if "asymmetry" in parts else {})
+        edge = {p: k for p in parts if (k := at_bound(p, th, prob.chain.dt, prob.chain.rates))}
         if edge:  # the form at its edge fits a misfit's shape, not the effect (``at_bound``)
             stats = dict(stats, at_bound=edge, accepted=False)
         if len(parts) == 2:
