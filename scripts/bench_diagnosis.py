@@ -79,7 +79,8 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # it; then a creep that makes the rests worse is refused (shaped on the weight errors of seed 76),
 # so 76-79 are design seeds too. Seeds 80-83 and 84-87 ran untouched with it; then an asymmetry whose
 # slope zigzags is at the edge of its form (shaped on the weight-error null case of seed 185), so
-# 84-87 are design seeds too; the next untouched run is ``--first-seed 88``
+# 84-87 are design seeds too. Seeds 88-91 and 92-95 ran untouched with it; the next untouched run is
+# ``--first-seed 96``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
