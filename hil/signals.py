@@ -16,6 +16,7 @@ from contextlib import contextmanager
 
 from hil.errors import Interrupted
 
+RETRY_S = 0.005  # a signal that lands in the import machinery is raised this long after [s]
 STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
@@ -40,18 +41,26 @@ class StopRequest:
         self.old: dict = {}
         self._depth = 0
         self._defer = 0
+        self._alarm_old = None
 
     def __call__(self, signum, frame):
         self.signum = signum
         if self._defer:
             return
-        if _in_import_machinery(frame):
+        if _in_import_machinery(frame) and hasattr(signal, "setitimer"):
             # an exception raised here may land in importlib's weakref callback, where Python
-            # prints it with a traceback and drops it: the signal is delivered again, and raised
-            # once the handler runs outside the import machinery
-            signal.raise_signal(signum)
+            # prints it with a traceback and drops it. Raised a moment later instead (an alarm:
+            # delivering the signal again at once runs this handler nested in the same callback)
+            self._alarm_old = signal.signal(signal.SIGALRM, self._alarm)
+            signal.setitimer(signal.ITIMER_REAL, RETRY_S)
             return
         raise Interrupted(f"stopped by {signal_name(signum)}; nothing was driven")
+
+    def _alarm(self, _signum, frame):
+        signal.signal(signal.SIGALRM, self._alarm_old or signal.SIG_DFL)
+        self._alarm_old = None
+        if self.signum is not None:
+            self(self.signum, frame)  # raised now, or (still importing) a moment later again
 
     @property
     def requested(self) -> bool:

@@ -2,6 +2,7 @@
 form than its candidate, held-out data of another trajectory), its data roles and its bad input."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -620,10 +621,13 @@ def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there(monkey
     or an encoder error) is a constant there: what the drift closes at rest is its own. Only beside
     an effect that moves at rest (``MOVES_AT_REST``) must it own a share of the floor there. (That
     rate law is at the edge of its contrast, refused since: the edge is taken off here, so the
-    case this rule was shaped on stays the case.)"""
+    case this rule was shaped on stays the case; and so is the share of the floor it was shaped
+    beside, three quarters, six tenths since.)"""
     import hil.diagnose.fit as fit_module
+    import hil.diagnose.search as search_module
 
     monkeypatch.setattr(fit_module, "CONTRAST_EDGE", -1.0)  # no rate law is at the edge
+    monkeypatch.setattr(search_module, "OWN_SHARE", 0.75)
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "rate_dependence")
     d = diagnose(
@@ -633,7 +637,7 @@ def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there(monkey
     assert any(s["effect"] == "drift+rate_dependence" and s.get("chosen") for s in d.steps)
     (c,) = [c for c in d.candidates if c["effect"] == "drift"]
     rest = c["trend_at_rest"]
-    assert c["accepted"] and rest["pays"] and rest["own_rms"] < OWN_SHARE * d.how_far["noise_floor"]
+    assert c["accepted"] and rest["pays"] and rest["own_rms"] < 0.75 * d.how_far["noise_floor"]
     assert d.how_far["shrink"] > 0.5
 
 
@@ -750,19 +754,28 @@ def test_beside_a_creep_a_drift_must_show_at_rest():
     assert d.how_far["shrink"] > 0.9
 
 
-def test_beside_a_creep_that_was_the_drifts_mimic_the_drift_need_not_show_at_rest():
+def test_beside_a_creep_that_was_the_drifts_mimic_the_drift_need_not_show_at_rest(monkeypatch):
     """A resonance and a drift (seed 63 of the truth rig): alone, a creep (relaxation modes up to a
     quarter of the record) fitted the exponential drift a little better than the ramp and came in
     first; beside it the drift and the resonance as one step took the select RMS from 2.2 nm to
     the floor, but the rests no longer showed the drift (the creep had taken their trend), and the
     rule that beside a creep a drift must show at rest refused them: the verdict was the creep
     alone (report shrink 45 %). With the drift in, the creep no longer pays: it was the drift's
-    mimic, so the rule does not hold, and the elimination drops the creep."""
+    mimic, so the rule does not hold, and the elimination drops the creep. (Since, that creep makes
+    the rests worse, 4.9 standard errors, and is refused before it comes in: the drift comes first.
+    The creep's rule at rest is taken off here, so the case this rule was shaped on stays the
+    case.)"""
+    import hil.diagnose.search as search_module
+
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "creep", "dynamics", "drift")
-    d = diagnose(
-        _rec(e, seed=63, duration=12.0), MODEL, _rec(e, seed=63, duration=12.0, traj=563), candidates=cands
-    )
+    fit, val = _rec(e, seed=63, duration=12.0), _rec(e, seed=63, duration=12.0, traj=563)
+    d = diagnose(fit, MODEL, val, candidates=cands)
+    assert set(d.effects) == {"drift", "dynamics"}, d.effects
+    (c,) = [c for c in d.candidates if c["effect"] == "creep"]
+    assert c.get("creep_against_rests") and d.steps[0]["effect"] == "drift"
+    monkeypatch.setattr(search_module, "CREEP_REST_Z", math.inf)  # no creep is refused at rest
+    d = diagnose(fit, MODEL, val, candidates=cands)
     assert set(d.effects) == {"drift", "dynamics"}, d.effects
     assert d.steps[0]["effect"] == "creep" and d.steps[0].get("chosen")  # the case the rule is for
     assert any(s["effect"] == "creep" and str(s.get("step", "")).startswith("dropped") for s in d.steps)

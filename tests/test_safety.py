@@ -91,26 +91,24 @@ def test_signal_mid_run_drives_0v_and_tells_the_truth(tmp_path, sig):
 def test_a_signal_inside_the_import_machinery_is_raised_once_out_of_it():
     """A SIGINT 0.3 s into ``hil run`` once landed in importlib's module-lock weakref callback: the
     ``Interrupted`` raised there was printed with a traceback ("Exception ignored in ... cb") and
-    dropped. In an importlib frame the handler now delivers the signal again (held pending here by
-    the mask) and raises only where the exception propagates."""
+    dropped. Delivering the signal again at once did not help (0.8 s in, the handler ran nested in
+    the same callback). In an importlib frame the handler now sets the flag and an alarm, and the
+    alarm raises it a moment later, where the exception propagates; its handler is restored."""
     from types import SimpleNamespace
 
     from hil.errors import Interrupted
     from hil.signals import STOP
 
     importing = SimpleNamespace(f_code=SimpleNamespace(co_filename="<frozen importlib._bootstrap>"))
+    before = signal.getsignal(signal.SIGALRM)
     with STOP.installed():
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            STOP(signal.SIGINT, importing)  # not raised in the import machinery
-            assert STOP.requested and signal.SIGINT in signal.sigpending()
-        finally:
-            with pytest.raises(Interrupted, match="SIGINT; nothing was driven"):
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-                for _ in range(1000):  # the handler runs between bytecodes
-                    pass
+        STOP(signal.SIGINT, importing)  # not raised in the import machinery
+        assert STOP.requested
+        with pytest.raises(Interrupted, match="SIGINT; nothing was driven"):
+            time.sleep(2.0)  # the alarm's handler raises it here
         with pytest.raises(Interrupted):  # anywhere else at once
             STOP(signal.SIGINT, sys._getframe())
+    assert signal.getsignal(signal.SIGALRM) == before
 
 
 @pytest.mark.parametrize("delay", [0.3, 0.8])

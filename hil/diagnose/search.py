@@ -32,7 +32,7 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
   error: maps of a still input or position);
 - a creep **does not contradict the rests**: where the input rests a creep relaxes and a misfit
   of the loop (another threshold grid) is a constant, so a creep that makes the residual at rest
-  (about each rest's level, fit and select rows) worse by ``Z_MIN`` standard errors fits the
+  (about each rest's level, fit and select rows) worse by ``CREEP_REST_Z`` standard errors fits the
   moves' misfit, not a creep, and is refused;
 - beside another physical effect, it **owns a share of the noise floor**: its own part of the
   select RMS, ``sqrt(mse_without - mse_with)``, is at least ``OWN_SHARE`` (six tenths) of the
@@ -102,6 +102,9 @@ MOVES_AT_REST = frozenset({"creep", "dynamics", "delay", "bandwidth"})
 # owned 1.1-1.2 floors and made the other recording worse in two of four cases; a weight error
 # owns tens to hundreds of floors)
 REFIT_SHARE = 1.5
+# a creep that makes the residual at rest worse by this many standard errors is refused: a creep
+# relaxes where the input rests, a misfit of the loop is a constant there
+CREEP_REST_Z = Z_MIN
 # near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
 # a name the rest reaches the floor without stays only if it pays by this many standard errors
 Z_AT_FLOOR = 10.0
@@ -249,7 +252,7 @@ def search(
             drop, se = mse_drop(rest_p, rest_c, floor)
             at = {"rms_before": rms(rest_p), "rms_after": rms(rest_c), "z": drop / se if se > 0 else 0.0}
             stats = dict(stats, creep_at_rest=at)
-            if at["z"] <= -Z_MIN:
+            if at["z"] <= -CREEP_REST_Z:
                 stats = dict(stats, accepted=False, creep_against_rests=True)
         # the asymmetry's gains are linear, solved with the weights: read from the fitted effect
         th = f.theta | ({"asymmetry": f.params("asymmetry")} if "asymmetry" in parts else {})
