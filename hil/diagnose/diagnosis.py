@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
 from hil.diagnose.pays import real_and_matters
@@ -122,6 +123,25 @@ def diagnose(
     neither fitted nor scored. Each recording's play state at its start is the virgin one, or the
     state an earlier run left, estimated when it pays (``start_state``; ``hil.diagnose.state``).
     """
+    # one BLAS thread: the fits' matrices are small, and a threaded BLAS spends more on its threads
+    # than it saves (a 40 s recording at 1 kHz: 30.2 s with 2 threads, 24.5 s with one, on 2 cores);
+    # the results are the same to the bit
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _diagnose(
+            rec, model, validate, warmup=warmup, min_shrink=min_shrink, candidates=candidates, lag=lag
+        )
+
+
+def _diagnose(
+    rec: Recording,
+    model: Model,
+    validate: Recording | None,
+    *,
+    warmup: float,
+    min_shrink: float,
+    candidates: tuple[str, ...],
+    lag: int | None,
+) -> Diagnosis:
     unknown = set(candidates) - set(CANDIDATES)
     if unknown:
         raise DiagnosisError(f"unknown candidate(s) {sorted(unknown)}; known: {', '.join(CANDIDATES)}")
