@@ -79,14 +79,18 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # it; then a creep that makes the rests worse is refused (shaped on the weight errors of seed 76),
 # so 76-79 are design seeds too. Seeds 80-83 and 84-87 ran untouched with it; then an asymmetry whose
 # slope zigzags is at the edge of its form (shaped on the weight-error null case of seed 185), so
-# 84-87 are design seeds too. Seeds 88-91 and 92-95 ran untouched with it; the next untouched run is
-# ``--first-seed 96``
+# 84-87 are design seeds too. Seeds 88-91 and 92-95 ran untouched with it. Seeds 96-99 ran untouched
+# with it (2026-12-22); then a drift the rests show may not cost the moves a larger share of their
+# gap than it closes at rest (shaped on the coloured-noise null case of seed 196), so 96-99 are
+# design seeds too. Seeds 100-103 ran untouched with it; the next untouched run is ``--first-seed 104``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
-        s + k for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84) for k in (0, 1)
+        s + k
+        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96)
+        for k in (0, 1)
     },
-    "pair": {*range(12), *range(28, 80), *range(84, 88)},
+    "pair": {*range(12), *range(28, 80), *range(84, 88), *range(96, 100)},
     "null": {
         100,
         101,
@@ -107,6 +111,7 @@ DESIGN_SEEDS = {
         *range(172, 175),
         *range(176, 179),
         *range(184, 187),
+        *range(196, 199),
     },
 }
 

@@ -127,6 +127,9 @@ def test_validate_of_another_length_with_warmup_via_the_cli(tmp_path, capsys):
         ("range", "outside the model's amplifier range"),
         ("gaps", "uneven sampling or a gap"),
         ("out_over_input", "overwrite an input"),
+        ("y_in_um", "is y in metres"),
+        ("t_in_ms", "is t in seconds"),
+        ("validate_t_in_ms", "val.csv: sampled every 1 s (1 Hz), under a hundredth"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, case, msg):
@@ -154,6 +157,15 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, case, msg):
         _csv(fit, Recording({k: v[keep] for k, v in rec.columns.items()}, {}, "x"))
     elif case == "out_over_input":
         args += ["--model-out", str(fit)]
+    elif case == "y_in_um":  # another tool's units (tester 19: exit 0, weights 10^6 too large)
+        _csv(fit, Recording({"t": rec.t, "u": rec.u, "y": rec.y * 1e6}, {}, "x"))
+    elif case in ("t_in_ms", "validate_t_in_ms"):
+        src = rec if case == "t_in_ms" else _rec({}, seed=0, duration=3.0, traj=500)
+        ms = Recording({"t": src.t * 1e3, "u": src.u, "y": src.y}, {}, "x")
+        if case == "t_in_ms":
+            _csv(fit, ms)
+        else:
+            args += ["--validate", str(_csv(tmp_path / "val.csv", ms))]
     before = fit.read_bytes()
     assert main(args) == 2
     err = capsys.readouterr().err
@@ -1116,3 +1128,22 @@ def test_a_recording_at_one_rate_has_no_rate_dependence_candidate():
     (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     assert "one rate" in rd["error"]
     assert d.verdict == "none" and d.effects == [], (d.verdict, d.effects)
+
+
+def test_a_drift_the_rests_show_may_not_cost_the_moves_more_than_it_closes_there():
+    """Slow sensor noise (an AR(1) of 3 nm, 0.3 s; the null case of seed 196 of the truth rig)
+    moved the three rests of the fit recording alike, at 3.9 and 4.6 standard errors: a "drift" of
+    9.7 nm/s read at rest, which closed 42 % of the gap there and opened the select gap seven times
+    over (3.2 -> 23 nm), and was taken (report 3.1 -> 33 nm). A drift the rests show may cost the
+    moves some of their gap (the weights trade the loop's misfit between blocks: 2 % on the cases
+    the rule was made for) but not a larger share than it closes at rest."""
+    cands = ("weights", "drift")
+    kw = {"coloured": 3e-9}
+    fit, val = _rec({}, seed=196, duration=12.0, **kw), _rec({}, seed=196, duration=12.0, traj=696, **kw)
+    d = diagnose(fit, MODEL, val, candidates=cands)
+    (c,) = [c for c in d.candidates if c["effect"] == "drift"]
+    rest = c["trend_at_rest"]
+    assert rest["pays"] and rest["gap_closed"] >= 0.05 and rest["moves_pay_for_it"], rest
+    assert c["gap_closed"] < -1.0 and not c["accepted"], c
+    assert d.verdict == "none" and d.effects == [], d.effects
+    assert d.how_far["rms_after"] < 1.2 * d.how_far["rms_before"]

@@ -22,10 +22,15 @@ from typing import Any
 import numpy as np
 
 from hil.errors import DiagnosisError
+from hil.hysteresis import PrandtlIshlinskii
 from hil.model import Model
+from hil.physics import AmplifierModel
 from hil.recording import Recording
 
 MIN_SAMPLES = 200
+# a recording whose scale is this far from the model's is in other units (y in um, t in ms), or
+# of another actuator: refused before anything is fitted to it
+UNIT_FACTOR = 100.0
 
 
 # a loop recording may miss a few ticks (the loop was late: no row, the node held its command); at
@@ -105,6 +110,20 @@ def check_recording(rec: Recording, model: Model, what: str = "recording") -> No
         raise DiagnosisError(
             f"{rec.source}: the recorded input spans [{lo:.4g}, {hi:.4g}] V, outside the model's "
             f"amplifier range [{a.v_min}, {a.v_max}] V ({model.source}): wrong model file?"
+        )
+    rate = model.controller.rate
+    if 1.0 / dt < rate / UNIT_FACTOR:
+        raise DiagnosisError(
+            f"{rec.source}: sampled every {dt:.4g} s ({1 / dt:.4g} Hz), under a hundredth of the model's "
+            f"loop rate ({rate:g} Hz): is t in seconds (a column in ms reads as 1000 times slower)?"
+        )
+    # the position the model predicts from this input (its PI alone) against the recorded one
+    pred = PrandtlIshlinskii(model.thresholds, model.weights).simulate(AmplifierModel(a, dt).apply(u))
+    span, span_y = float(np.ptp(pred)), float(np.ptp(y))
+    if span > 100 * model.encoder.resolution and not span / UNIT_FACTOR <= span_y <= span * UNIT_FACTOR:
+        raise DiagnosisError(
+            f"{rec.source}: y spans {span_y:.4g} m where the model predicts {span:.4g} m from this input "
+            f"({model.source}): is y in metres (a column in um reads as 10^6 times larger)? wrong model file?"
         )
 
 

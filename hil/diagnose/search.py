@@ -290,7 +290,12 @@ def search(
             rb, ra = rms_within_rests(y - parent.pred), rms_within_rests(y - f.pred)
             g0, g1 = gap(rb * rb, floor), gap(ra * ra, floor)
             rest["gap_closed"] = 1.0 - g1 / g0 if g0 > 0 else 0.0
-            shown_at_rest = rest["pays"] and rest["gap_closed"] >= min_shrink
+            # the moves may lose some of their gap to it (the weights refitted beside it trade the
+            # loop's misfit between blocks: 2 % on the cases the rule was made for), but not a larger
+            # share than it closes at rest: slow sensor noise that moved three rests alike gave a
+            # "drift" that opened the select gap seven times over (null case of seed 196)
+            rest["moves_pay_for_it"] = bool(gap_closed < -rest["gap_closed"])
+            shown_at_rest = rest["pays"] and rest["gap_closed"] >= min_shrink and not rest["moves_pay_for_it"]
             rest["rate_read_at_rest"] = f.drift_at_rest
             rest["own_rms"] = math.sqrt(max(rb * rb - ra * ra, 0.0))
         own = math.sqrt(max(before * before - after * after, 0.0))  # its own part of the RMS
