@@ -82,7 +82,9 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # 84-87 are design seeds too. Seeds 88-91 and 92-95 ran untouched with it. Seeds 96-99 ran untouched
 # with it (2026-12-22); then a drift the rests show may not cost the moves a larger share of their
 # gap than it closes at rest (shaped on the coloured-noise null case of seed 196), so 96-99 are
-# design seeds too. Seeds 100-103 ran untouched with it; the next untouched run is ``--first-seed 104``
+# design seeds too. Seeds 100-103 ran untouched with it; then the resonance was prewarped at its
+# f_n (an outside tester's finding, not shaped on any seed): 88-95 and 100-103 ran again with it,
+# and 104-107 untouched; the next untouched run is ``--first-seed 108``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {

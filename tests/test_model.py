@@ -110,15 +110,25 @@ def test_effect_streaming_equals_batch(name, params):
     [(3.0, 0.01, 0.0), (120.0, 0.05, 0.0), (400.0, 0.6, 0.0), (120.0, 0.05, 8e-5), (60.0, 0.3, 1e-3)],
 )
 def test_the_resonance_is_scipys_bilinear_transform(f_n, zeta, tau):
-    """``Dynamics.coeffs`` writes the bilinear transform out; it must be ``cont2discrete``'s, with
-    the fast pole ``1 / (1 + tau s)`` too."""
-    from scipy.signal import cont2discrete
+    """``Dynamics.coeffs`` writes the bilinear transform prewarped at ``f_n`` out; it must be
+    scipy's (``bilinear`` at the prewarped rate), with the fast pole ``1 / (1 + tau s)`` too; and
+    the sampled mode has the continuous one's response at ``f_n`` (unwarped, a 150 Hz mode at
+    1 kHz was read as 162 Hz)."""
+    from scipy.signal import bilinear, freqs, freqz
 
     from hil.effects.dynamics import Dynamics
 
+    dt = 1e-3
     wn = 2 * np.pi * f_n
     den = np.polymul([1.0, 2 * zeta * wn, wn * wn], [tau, 1.0]) if tau else [1.0, 2 * zeta * wn, wn * wn]
-    bd, ad, _ = cont2discrete(([wn * wn], den), 1e-3, method="bilinear")
-    b, a = Dynamics(f_n=f_n, zeta=zeta, tau=tau).coeffs(1e-3)
+    fs_warped = 0.5 * wn / np.tan(0.5 * wn * dt)  # s = 2 fs (z - 1) / (z + 1), prewarped at wn
+    bd, ad = bilinear([wn * wn], den, fs=fs_warped)
+    b, a = Dynamics(f_n=f_n, zeta=zeta, tau=tau).coeffs(dt)
     np.testing.assert_allclose(b, np.ravel(bd), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(a, ad, rtol=1e-9, atol=1e-15)
+    _, h_d = freqz(b, a, worN=[wn * dt])
+    _, h_c = freqs([wn * wn], den, worN=[wn])
+    if not tau:  # the prewarp is exact at wn for the mode alone
+        np.testing.assert_allclose(h_d, h_c, rtol=1e-9)
+    _, h_unwarped = freqz(*bilinear([wn * wn], den, fs=1 / dt), worN=[wn * dt])
+    assert abs(h_d[0] - h_c[0]) <= abs(h_unwarped[0] - h_c[0]) + 1e-12

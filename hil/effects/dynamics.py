@@ -3,8 +3,9 @@
 ``H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2) / (1 + tau s)`` with ``w_n = 2 pi f_n``; ``f_n`` [Hz],
 ``zeta`` [-], ``tau`` [s]: a fast real pole seen with the mode (the amplifier's driver, the
 sensor's filter), which a resonance's phase shows as a lag; 0 (the default) leaves the mode alone.
-Discretised with the bilinear transform (not prewarped: ``cont2discrete`` ignores ``alpha`` for
-"bilinear", and the written-out form keeps its coefficients), unit gain at DC.
+Discretised with the bilinear transform prewarped at ``f_n``, unit gain at DC: the sampled mode
+resonates at ``f_n`` itself, so the ``f_n`` a diagnosis fits is the physical one (unwarped, a mode
+at f read as tan(pi f T) / (pi T): 150 Hz at 1 kHz as 162 Hz, an outside tester's finding).
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ class Dynamics(Effect):
         if wn * dt >= np.pi:  # above Nyquist: the resonance is not seen at this rate
             return np.array([1.0]), np.array([1.0])
         z = self.params["zeta"]
-        # the bilinear transform s = k (z - 1) / (z + 1), k = 2 / dt, of wn^2 / (s^2 + 2 zeta wn s + wn^2)
-        # (``cont2discrete(..., method="bilinear")`` written out: the search evaluates it thousands
-        # of times)
-        k = 2.0 / dt
+        # the bilinear transform s = k (z - 1) / (z + 1) of wn^2 / (s^2 + 2 zeta wn s + wn^2), prewarped
+        # at wn: k = wn / tan(wn dt / 2) (2 / dt unwarped), written out: the search evaluates it
+        # thousands of times
+        k = wn / np.tan(0.5 * wn * dt)
         c, d = k * k + wn * wn, 2 * z * wn * k
         a = np.array([c + d, 2 * (wn * wn - k * k), c - d])
         b = wn * wn * np.array([1.0, 2.0, 1.0])
