@@ -1147,3 +1147,26 @@ def test_a_drift_the_rests_show_may_not_cost_the_moves_more_than_it_closes_there
     assert c["gap_closed"] < -1.0 and not c["accepted"], c
     assert d.verdict == "none" and d.effects == [], d.effects
     assert d.how_far["rms_after"] < 1.2 * d.how_far["rms_before"]
+
+
+def test_effects_the_recording_cannot_tell_apart_are_said():
+    """A delay of a fraction of a sample and the amplifier's low-pass fit a smooth recording alike
+    (an outside tester: a 0.6-sample delay called a 266 Hz bandwidth, 0.1 % apart, and nothing said
+    so). The step taken lists those that explained the select data as well (``as_well``) and the
+    CLI says the recording cannot tell them apart; where one is clearly better, nothing is said."""
+    from hil.cli.diagnose import alike_notes
+
+    cands = ("weights", "delay", "bandwidth")
+    e = {"delay": 0.15}
+    d = diagnose(
+        _rec(e, seed=0, duration=12.0), MODEL, _rec(e, seed=0, duration=12.0, traj=500), candidates=cands
+    )
+    (step,) = [s for s in d.steps if s.get("chosen")]
+    assert step["effect"] == "delay" and step["as_well"] == ["bandwidth"], step
+    (note,) = alike_notes(d.steps, d.effects)
+    assert "delay was taken, but bandwidth explained the select data as well" in note
+    e = {"delay": 0.4}
+    d = diagnose(
+        _rec(e, seed=96, duration=12.0), MODEL, _rec(e, seed=96, duration=12.0, traj=596), candidates=cands
+    )
+    assert d.effects == ["delay"] and alike_notes(d.steps, d.effects) == []

@@ -144,7 +144,25 @@ def main(a) -> int:
         )
         for line in start_state_notes(res.start_state, model.amplifier.v_min < 0):
             print(line)
+        for line in alike_notes(res.steps, res.effects):
+            print(line)
     return 0
+
+
+def alike_notes(steps: list[dict], effects: list[str]) -> list[str]:
+    """A note for each accepted effect that others explained as well on select data (within one
+    standard error, or within 5 % of the gap above the floor: ``as_well`` in its step), which the
+    recording cannot tell apart from it."""
+    out = []
+    for s in steps:
+        names = s["effect"].split("+")
+        if s.get("chosen") and s.get("as_well") and set(names) <= set(effects):
+            out.append(
+                f"note: {s['effect']} was taken, but {', '.join(s['as_well'])} explained the select data as "
+                "well (within one standard error or 5 % of the gap): this recording cannot tell them "
+                "apart (a recording with faster moves, or the other trajectory as the fit recording, may)"
+            )
+    return out
 
 
 def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:

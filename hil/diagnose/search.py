@@ -359,7 +359,10 @@ def search(
             if f is best_f or drop <= se or g_best >= (1 - min_shrink) * g:
                 near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
-        return near[0][2], near[0][3]
+        # the others that explain the select data as well (within one standard error): this
+        # recording cannot tell them from the one taken (a delay under a sample and a low-pass)
+        as_well = [r["effect"] for _, _, r, _ in near[1:]]
+        return dict(near[0][2], as_well=as_well), near[0][3]
 
     def pairs(parent: Fit, among: list[tuple[str, str]]) -> list[tuple[dict, Fit]]:
         """Each pair ``a+b`` of ``among`` added to ``parent`` as one step, fitted afresh."""
@@ -411,7 +414,7 @@ def search(
             tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
             break
         r, f = choose(paying)
-        tried.extend(dict(x, round=len(steps) + 1) for x, _ in rows if x is not r)
+        tried.extend(dict(x, round=len(steps) + 1) for x, _ in rows if x["effect"] != r["effect"])
         steps.append(dict(r, round=len(steps) + 1, chosen=True))
         current = f
         for name in r["effect"].split("+"):
