@@ -27,6 +27,15 @@ def _rec(effects, seed=0, duration=8.0, traj=None, **kw):
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
 
 
+def _bench_case(effects, seed, candidates=CANDIDATES, **kw):
+    """A case as ``scripts/bench_diagnosis.py`` runs it: a 12 s fit recording of the truth rig of
+    ``seed`` and a 12 s validation recording of the same rig along another trajectory, diagnosed."""
+    fit = _rec(effects, seed=seed, duration=12.0, **kw)
+    return diagnose(
+        fit, MODEL, _rec(effects, seed=seed, duration=12.0, traj=seed + 500, **kw), candidates=candidates
+    )
+
+
 def _pi(v, r, w):
     """A PI model's output, written here apart from ``hil.hysteresis``: play operators
     ``z_i = max(v - r_i, min(v + r_i, z_i))`` from the virgin state, weighted by ``w``."""
@@ -354,9 +363,7 @@ def test_pair_second_effect_found():
     alone and the pair is still needed.)"""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "dynamics", "drift")  # no pairs but the one: a lean test
-    d = diagnose(
-        _rec(e, seed=6, duration=12.0), MODEL, _rec(e, seed=6, duration=12.0, traj=506), candidates=cands
-    )
+    d = _bench_case(e, 6, cands)
     (first,) = [s for s in d.steps if s.get("chosen") and s["round"] == 1]
     assert first["effect"] == "drift+dynamics"
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
@@ -385,9 +392,7 @@ def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
     what takes a residual 25 % above the floor down to it."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "dynamics")
-    d = diagnose(
-        _rec(e, seed=33, duration=12.0), MODEL, _rec(e, seed=33, duration=12.0, traj=533), candidates=cands
-    )
+    d = _bench_case(e, 33, cands)
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     floor = d.how_far["noise_floor"]
     (c,) = [c for c in d.contributions if c["effect"] == "dynamics"]
@@ -405,9 +410,7 @@ def test_a_weak_resonance_beside_a_drift_owns_six_tenths_of_the_floor():
     to keep out; six tenths of the floor is what takes a residual 17 % above the floor down to it."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "dynamics", "delay")
-    d = diagnose(
-        _rec(e, seed=73, duration=12.0), MODEL, _rec(e, seed=73, duration=12.0, traj=573), candidates=cands
-    )
+    d = _bench_case(e, 73, cands)
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     floor = d.how_far["noise_floor"]
     beside = [s for s in d.steps if s["effect"] == "dynamics" and s.get("chosen")]
@@ -424,9 +427,7 @@ def test_the_weights_refit_beside_the_strongest_rate_law_owns_one_and_a_half_flo
     half floors (``REFIT_SHARE``)."""
     e = {"rate_dependence": 1.0}
     cands = ("weights", "rate_dependence")
-    d = diagnose(
-        _rec(e, seed=40, duration=12.0), MODEL, _rec(e, seed=40, duration=12.0, traj=540), candidates=cands
-    )
+    d = _bench_case(e, 40, cands)
     assert d.effects == ["rate_dependence"], d.effects
     floor = d.how_far["noise_floor"]
     (w,) = [s for s in d.steps if s["effect"] == "weights" and str(s.get("step", "")).startswith("dropped")]
@@ -486,12 +487,7 @@ def test_a_weight_error_is_not_a_zigzag_asymmetry():
     recording got 14 % worse with them. A map whose slope zigzags is no material's; it is at the
     edge of the form (``at_bound``) and refused."""
     opts = {"weights": 0.05}  # the bench's weight-error null case: another PI grid, bent 0.3 %
-    d = diagnose(
-        _rec(opts, seed=185, duration=12.0),
-        MODEL,
-        _rec(opts, seed=185, duration=12.0, traj=685),
-        candidates=("weights", "asymmetry"),
-    )
+    d = _bench_case(opts, 185, ("weights", "asymmetry"))
     assert d.effects == ["weights"], d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "asymmetry"]
     assert c.get("at_bound") == {"asymmetry": ["gains"]} and not c["accepted"]
@@ -506,12 +502,7 @@ def test_a_weight_error_is_not_a_rate_law_at_the_edge_of_its_contrast():
     0.08-0.15. Pressed against the edge of its form the law fits the grid's misfit, not a rate
     dependence (``at_bound``), and it is refused."""
     e = {"weights": 1.0}
-    d = diagnose(
-        _rec(e, seed=68, duration=12.0),
-        MODEL,
-        _rec(e, seed=68, duration=12.0, traj=568),
-        candidates=("weights", "rate_dependence"),
-    )
+    d = _bench_case(e, 68, ("weights", "rate_dependence"))
     assert d.effects == ["weights"], d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     assert c.get("at_bound") == {"rate_dependence": ["contrast"]} and not c["accepted"]
@@ -527,12 +518,7 @@ def test_a_weight_error_is_not_a_creep_the_rests_contradict():
     not a creep, and it is refused (a real creep, at any magnitude, takes the rests toward the
     floor)."""
     e = {"weights": 0.4}
-    d = diagnose(
-        _rec(e, seed=76, duration=12.0),
-        MODEL,
-        _rec(e, seed=76, duration=12.0, traj=576),
-        candidates=("weights", "creep"),
-    )
+    d = _bench_case(e, 76, ("weights", "creep"))
     assert d.effects == ["weights"], d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "creep"]
     rest = c["creep_at_rest"]
@@ -545,12 +531,7 @@ def test_a_creep_takes_its_rests_toward_the_floor():
     """A real creep (the truth rig's log law or stretched exponential, seed 72, the weakest
     magnitude): with it the residual at rest falls, so the rule above leaves it in."""
     e = {"creep": 0.15}
-    d = diagnose(
-        _rec(e, seed=72, duration=12.0),
-        MODEL,
-        _rec(e, seed=72, duration=12.0, traj=572),
-        candidates=("weights", "creep"),
-    )
+    d = _bench_case(e, 72, ("weights", "creep"))
     assert d.effects == ["creep"], d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "creep"]
     assert c["accepted"] and c["creep_at_rest"]["rms_after"] < c["creep_at_rest"]["rms_before"]
@@ -564,9 +545,7 @@ def test_a_resonance_at_the_top_frequency_is_not_taken():
     a resonance (``at_bound``), and it is refused."""
     e = {"rate_dependence": 0.7, "delay": 0.7}
     cands = ("weights", "rate_dependence", "delay", "dynamics")
-    d = diagnose(
-        _rec(e, seed=36, duration=12.0), MODEL, _rec(e, seed=36, duration=12.0, traj=536), candidates=cands
-    )
+    d = _bench_case(e, 36, cands)
     assert {"rate_dependence", "delay"} <= set(d.effects) and "dynamics" not in d.effects, d.effects
     edge = [s for s in d.steps if s["effect"] == "dynamics" and s.get("at_bound")]
     assert edge and not any(s["accepted"] for s in edge)
@@ -581,9 +560,7 @@ def test_a_resonance_a_drift_masks_in_some_blocks_is_tried_with_it():
     with the drift it pays in every block."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "creep", "dynamics", "drift")
-    d = diagnose(
-        _rec(e, seed=41, duration=12.0), MODEL, _rec(e, seed=41, duration=12.0, traj=541), candidates=cands
-    )
+    d = _bench_case(e, 41, cands)
     assert {"dynamics", "drift"} <= set(d.effects) and "creep" not in d.effects, d.effects
     (first,) = [c for c in d.candidates if c["effect"] == "dynamics"]
     assert first["short_of_blocks"] and not first["accepted"]  # the case the rule is for
@@ -595,7 +572,7 @@ def test_weight_refit_beside_an_effect_must_own_the_noise_floor():
     trajectory (significant, in every select block, a better BIC) but owns less than the sensor
     noise of the select RMS, so it is not claimed beside the drift."""
     e = {"drift": 1.0}
-    d = diagnose(_rec(e, seed=0, duration=12.0), MODEL, _rec(e, seed=0, duration=12.0, traj=500))
+    d = _bench_case(e, 0)
     assert d.effects == ["drift"] and d.verdict == "drift"
     (w,) = [s for s in d.steps if s["effect"] == "weights" and str(s.get("step", "")).startswith("dropped")]
     assert w["z"] >= 3 and w["delta_bic"] < 0 and w["gap_closed"] >= 0.05  # it pays by every other rule
@@ -611,9 +588,7 @@ def test_a_resonance_seen_through_a_fast_pole_is_one_effect():
     fast pole (``Dynamics``' ``tau``, up to a pole at the sample rate: ``TAU_MAX``): one effect."""
     e = {"dynamics": 1.0}
     cands = ("weights", "dynamics", "delay")
-    d = diagnose(
-        _rec(e, seed=53, duration=12.0), MODEL, _rec(e, seed=53, duration=12.0, traj=553), candidates=cands
-    )
+    d = _bench_case(e, 53, cands)
     assert d.effects == ["dynamics"], d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "dynamics"]
     pole = 1 / (2 * np.pi * 2000.0)  # the truth rig's amplifier pole [s]
@@ -642,9 +617,7 @@ def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there(monkey
     monkeypatch.setattr(search_module, "OWN_SHARE", 0.75)
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "rate_dependence")
-    d = diagnose(
-        _rec(e, seed=56, duration=12.0), MODEL, _rec(e, seed=56, duration=12.0, traj=556), candidates=cands
-    )
+    d = _bench_case(e, 56, cands)
     assert "drift" in d.effects and "weights" in d.effects, d.effects
     assert any(s["effect"] == "drift+rate_dependence" and s.get("chosen") for s in d.steps)
     (c,) = [c for c in d.candidates if c["effect"] == "drift"]
@@ -661,9 +634,7 @@ def test_a_resonance_has_a_peak_a_sub_sample_delay_is_not_one():
     resonance's mimicry of a 3.9-sample delay under creep, seed 1, within 2 % of its select RMS.)"""
     e = {"delay": 0.15}
     cands = ("weights", "delay", "dynamics")
-    d = diagnose(
-        _rec(e, seed=28, duration=12.0), MODEL, _rec(e, seed=28, duration=12.0, traj=528), candidates=cands
-    )
+    d = _bench_case(e, 28, cands)
     first = {c["effect"]: c for c in d.candidates}
     assert first["dynamics"]["params"]["zeta"] <= 0.5
     assert first["delay"]["rms_after"] < first["dynamics"]["rms_after"]
@@ -737,9 +708,7 @@ def test_a_drift_at_rests_of_one_kind_is_read_there_when_steady():
     does not: steady at rests of one kind, the drift's rate is read there and it pays."""
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "creep")
-    d = diagnose(
-        _rec(e, seed=37, duration=12.0), MODEL, _rec(e, seed=37, duration=12.0, traj=537), candidates=cands
-    )
+    d = _bench_case(e, 37, cands)
     assert {"weights", "drift"} <= set(d.effects), d.effects
     (row,) = [s for s in d.steps if s["effect"] == "drift" and s.get("chosen")]
     rest = row["trend_at_rest"]
@@ -756,9 +725,7 @@ def test_beside_a_creep_a_drift_must_show_at_rest():
     must show at rest, and this one does not."""
     e = {"creep": 1.0}
     cands = ("weights", "creep", "drift")
-    d = diagnose(
-        _rec(e, seed=48, duration=12.0), MODEL, _rec(e, seed=48, duration=12.0, traj=548), candidates=cands
-    )
+    d = _bench_case(e, 48, cands)
     assert "drift" not in d.effects and "creep" in d.effects, d.effects
     refused = [s for s in d.steps if s["effect"] == "drift" and s.get("beside_creep_not_at_rest")]
     assert refused and not any(s["accepted"] for s in refused)
@@ -801,16 +768,12 @@ def test_a_drift_under_a_misfit_of_the_hysteresis_form_is_found_at_rest():
     drift, nothing moves at rest."""
     cands = ("weights", "drift", "creep")  # linear candidates only: a lean test
     e = {"weights": 0.7, "drift": 0.7}
-    d = diagnose(
-        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
-    )
+    d = _bench_case(e, 1, cands)
     assert set(d.effects) == {"weights", "drift"}, d.effects
     (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
     assert step["trend_at_rest"]["pays"]
     e = {"weights": 0.7}
-    d = diagnose(
-        _rec(e, seed=1, duration=12.0), MODEL, _rec(e, seed=1, duration=12.0, traj=501), candidates=cands
-    )
+    d = _bench_case(e, 1, cands)
     assert d.effects == ["weights"], d.effects
     (drift,) = [s for s in d.steps if s["effect"] == "drift"]
     assert not drift["trend_at_rest"]["pays"] and not drift["accepted"]
@@ -824,9 +787,7 @@ def test_a_drift_the_rests_show_pays_where_the_loops_misfit_hides_it_on_the_move
     the rests show, both ways, so it pays there alone (the code before refused it)."""
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "creep")
-    d = diagnose(
-        _rec(e, seed=2, duration=12.0), MODEL, _rec(e, seed=2, duration=12.0, traj=502), candidates=cands
-    )
+    d = _bench_case(e, 2, cands)
     assert set(d.effects) == {"weights", "drift"}, d.effects
     (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
     rest = step["trend_at_rest"]
@@ -841,9 +802,7 @@ def test_a_creeps_slow_tail_is_no_drift():
     recording was 34 % worse with it)."""
     e = {"asymmetry": 0.7, "creep": 0.7}
     cands = ("weights", "drift", "creep", "asymmetry")
-    d = diagnose(
-        _rec(e, seed=30, duration=12.0), MODEL, _rec(e, seed=30, duration=12.0, traj=530), candidates=cands
-    )
+    d = _bench_case(e, 30, cands)
     assert "drift" not in d.effects and {"creep", "asymmetry"} <= set(d.effects), d.effects
     split = [s for s in d.steps if s["effect"] == "drift" and s.get("trend_at_rest", {}).get("split")]
     assert split and not any(s["accepted"] for s in split)
@@ -1094,7 +1053,7 @@ def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
     the weights' refit pays in half the blocks (any effect in three of four), so the verdict is the
     weight error, not ``unexplained``."""
     e = {"weights": 0.15}
-    d = diagnose(_rec(e, seed=4, duration=12.0), MODEL, _rec(e, seed=4, duration=12.0, traj=504))
+    d = _bench_case(e, 4)
     w = d.candidates[0]
     assert w["effect"] == "weights" and w["of"] == "nominal"
     paying, seen = map(int, w["select_blocks_paying"].split("/"))
@@ -1109,7 +1068,7 @@ def test_a_weak_resonance_just_above_the_floor_is_kept():
     that gap at many standard errors: the backward elimination keeps it (``Z_AT_FLOOR``), where
     before "the rest is at the noise floor" dropped it and the verdict was ``none``."""
     e = {"dynamics": 0.4}
-    d = diagnose(_rec(e, seed=9, duration=12.0), MODEL, _rec(e, seed=9, duration=12.0, traj=509))
+    d = _bench_case(e, 9)
     floor = d.how_far["noise_floor"]
     assert d.candidates[0]["rms_before"] <= AT_FLOOR * floor  # the case the rule is for
     assert d.verdict == "dynamics", (d.verdict, d.effects)
@@ -1138,9 +1097,7 @@ def test_a_drift_the_rests_show_may_not_cost_the_moves_more_than_it_closes_there
     moves some of their gap (the weights trade the loop's misfit between blocks: 2 % on the cases
     the rule was made for) but not a larger share than it closes at rest."""
     cands = ("weights", "drift")
-    kw = {"coloured": 3e-9}
-    fit, val = _rec({}, seed=196, duration=12.0, **kw), _rec({}, seed=196, duration=12.0, traj=696, **kw)
-    d = diagnose(fit, MODEL, val, candidates=cands)
+    d = _bench_case({}, 196, cands, coloured=3e-9)
     (c,) = [c for c in d.candidates if c["effect"] == "drift"]
     rest = c["trend_at_rest"]
     assert rest["pays"] and rest["gap_closed"] >= 0.05 and rest["moves_pay_for_it"], rest
@@ -1158,15 +1115,11 @@ def test_effects_the_recording_cannot_tell_apart_are_said():
 
     cands = ("weights", "delay", "bandwidth")
     e = {"delay": 0.15}
-    d = diagnose(
-        _rec(e, seed=0, duration=12.0), MODEL, _rec(e, seed=0, duration=12.0, traj=500), candidates=cands
-    )
+    d = _bench_case(e, 0, cands)
     (step,) = [s for s in d.steps if s.get("chosen")]
     assert step["effect"] == "delay" and step["as_well"] == ["bandwidth"], step
     (note,) = alike_notes(d.steps, d.effects)
     assert "delay was taken, but bandwidth explained the select data as well" in note
     e = {"delay": 0.4}
-    d = diagnose(
-        _rec(e, seed=96, duration=12.0), MODEL, _rec(e, seed=96, duration=12.0, traj=596), candidates=cands
-    )
+    d = _bench_case(e, 96, cands)
     assert d.effects == ["delay"] and alike_notes(d.steps, d.effects) == []

@@ -359,8 +359,8 @@ def search(
             if f is best_f or drop <= se or g_best >= (1 - min_shrink) * g:
                 near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
-        # the others that explain the select data as well (within one standard error): this
-        # recording cannot tell them from the one taken (a delay under a sample and a low-pass)
+        # the others that explain the select data as well (the ``near`` above): this recording
+        # cannot tell them from the one taken (a delay under a sample and a low-pass)
         as_well = [r["effect"] for _, _, r, _ in near[1:]]
         return dict(near[0][2], as_well=as_well), near[0][3]
 
