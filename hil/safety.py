@@ -4,13 +4,18 @@
   few ticks each time, is a limit cycle at the rails: the feedback is unstable (e.g. a far too high
   ``beta``). A reference beyond the actuator's reach saturates at one limit and is not stopped.
 - Bounded error: the tracking error can never exceed ``|y_ref| + the stroke`` while the encoder and
-  the loop work; beyond ``margin`` times that, the loop stops.
+  the loop work; beyond ``margin`` times that, the loop stops. When the command has just been
+  swinging between the limits, more slowly than a limit cycle at the rails, the error grew in an
+  oscillation: the loop is unstable (a lightly damped resonance the feedback excites rings past the
+  static stroke), and it is said so, not blamed on the encoder.
 
 Both are called from the tick only when something is already unusual (a clipped command, a large
 error), so a normal tick pays two float comparisons.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -29,20 +34,37 @@ class Watchdog:
     """Rail-to-rail swings and the error bound, at the loop's period ``dt`` [s].
 
     ``swings``: rail-to-rail swings in a row, each within ``within`` ticks of the last, that make
-    the loop unstable; ``error_bound`` [m] (``inf``: off).
+    the loop unstable; ``error_bound`` [m] (``inf``: off); ``oscillation`` [s]: an error beyond the
+    bound after at least two swings, each within this of the last and the last this recent, is an
+    oscillation (down to 10 Hz at the default 0.05 s).
     """
 
-    def __init__(self, dt: float, error_bound: float = np.inf, swings: int = 20, within: int = 5):
+    def __init__(
+        self,
+        dt: float,
+        error_bound: float = np.inf,
+        swings: int = 20,
+        within: int = 5,
+        oscillation: float = 0.05,
+    ):
         self.dt = float(dt)
         self.error_bound = float(error_bound)
         self.swings, self.within = int(swings), int(within)
+        self.slow = max(int(math.ceil(oscillation / self.dt)), self.within)
         self._side = 0
         self._k_last = -(10**9)
         self._k_swing = -(10**9)  # tick of the last change of side
         self._count = 0
+        self._k_turn = -(10**9)  # tick of the last change of side, however slow
+        # clips in a row on alternating sides, each within ``slow`` ticks of the last (the first of a
+        # series counts one: two swings are three)
+        self._turns = 0
 
     def clipped(self, k: int, side: int) -> None:
         """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit."""
+        if side != self._side:
+            self._turns = self._turns + 1 if k - self._k_turn <= self.slow else 1
+            self._k_turn = k
         if k - self._k_last > self.within:
             self._count = 0  # a pause: the swings so far were not a limit cycle
         elif side != self._side:
@@ -61,6 +83,15 @@ class Watchdog:
 
     def error(self, k: int, e: float) -> None:
         """Tick ``k`` has ``|e|`` above the bound."""
+        if self._turns >= 3 and k - self._k_last <= self.slow:
+            raise Unstable(
+                f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound "
+                f"{self.error_bound:.3g} m (reference plus the actuator's whole stroke) while the command "
+                f"swings between the amplifier's limits ({self._turns - 1} swings, each within "
+                f"{self.slow * self.dt * 1e3:g} ms): "
+                "the loop is unstable, an oscillation growing past the stroke (a lightly damped "
+                "resonance the feedback excites? lower beta or kp)"
+            )
         raise ErrorBound(
             f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound {self.error_bound:.3g} m "
             "(reference plus the actuator's whole stroke): the encoder or the loop is not working"

@@ -175,6 +175,36 @@ def test_error_beyond_the_stroke_is_stopped(tmp_path):
     _assert_stopped_safely(res, "ErrorBound")
 
 
+def test_a_resonance_the_feedback_excites_is_called_unstable_not_an_encoder_fault(tmp_path):
+    # an outside tester's run: a 45 Hz mode at damping 0.05 under the default beta rings rail to rail
+    # every 11 ticks (too slow for the limit-cycle watch) and past the stroke; the error bound
+    # stopped it, blaming the encoder
+    p = tmp_path / "ringing.toml"
+    p.write_text(DEFAULT_TOML + "\n[effects.dynamics]\nf_n = 45.0\nzeta = 0.05\ntau = 0.0\n")
+    res = run(_exp(tmp_path, "ring", MODEL, duration=0.5, sim_model=load_model(p)), raise_errors=False)
+    assert isinstance(res.error, Unstable), res.error
+    assert "oscillation growing past the stroke" in str(res.error) and res.stats.clipped > 0
+    _assert_stopped_safely(res, "Unstable")
+
+
+def test_an_error_beyond_the_bound_is_an_oscillation_only_after_recent_swings():
+    from hil.safety import Watchdog
+
+    wd = Watchdog(1e-3, error_bound=1e-5)
+    wd.clipped(10, 1)
+    wd.clipped(30, -1)  # one swing: not yet an oscillation
+    with pytest.raises(ErrorBound, match="the encoder or the loop is not working"):
+        wd.error(40, 2e-5)
+    wd.clipped(50, 1)  # two swings, 20 ticks apart
+    with pytest.raises(Unstable, match="2 swings, each within 50 ms"):
+        wd.error(60, 2e-5)
+    with pytest.raises(ErrorBound):  # the last swing long ago: not this error's cause
+        wd.error(200, 2e-5)
+    wd.clipped(300, -1)  # a swing 250 ticks after the last starts a new series
+    with pytest.raises(ErrorBound):
+        wd.error(301, 2e-5)
+
+
 class _Boom:
     def __init__(self):
         self.k = 0
