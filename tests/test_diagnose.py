@@ -1123,3 +1123,18 @@ def test_effects_the_recording_cannot_tell_apart_are_said():
     e = {"delay": 0.4}
     d = _bench_case(e, 96, cands)
     assert d.effects == ["delay"] and alike_notes(d.steps, d.effects) == []
+
+
+def test_an_augmented_model_diagnosed_again_is_said_not_comparable(tmp_path, capsys):
+    """An augmented model carries its effects; diagnosed again its candidates' weights are solved on
+    the bare PI without them (an outside tester: a weight refit read 5.6 nm beside a nominal of
+    1.5 nm), so the command says so; against the bare model it says nothing of the kind."""
+    fit = _csv(tmp_path / "fit.csv", _rec({"creep": 1.0}, seed=3, duration=4.0))
+    aug = tmp_path / "aug.toml"
+    assert main(["diagnose", str(fit), "--model", str(DEFAULT_MODEL), "--model-out", str(aug)]) == 0
+    assert "the model carries effects" not in capsys.readouterr().out
+    assert "[effects.creep]" in aug.read_text()
+    args = ["diagnose", str(fit), "--model", str(aug), "--model-out", str(tmp_path / "again.toml")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "note: the model carries effects (creep)" in out and "before it was augmented" in out

@@ -146,7 +146,23 @@ def main(a) -> int:
             print(line)
         for line in alike_notes(res.steps, res.effects):
             print(line)
+        for line in carried_effects_notes(model):
+            print(line)
     return 0
+
+
+def carried_effects_notes(model) -> list[str]:
+    """A model that already carries effects (an augmented model diagnosed again): the nominal and
+    every candidate's prediction run them, but the weights of every candidate are solved on the bare
+    PI's play outputs, without them, so the candidates' rows are not comparable with the nominal."""
+    if not model.effects:
+        return []
+    names = ", ".join(sorted(model.effects))
+    return [
+        f"note: the model carries effects ({names}): the nominal runs with them, but every candidate's "
+        "weights are solved on the bare PI without them, so the candidates are not comparable with "
+        "the nominal; diagnose against the model before it was augmented"
+    ]
 
 
 def alike_notes(steps: list[dict], effects: list[str]) -> list[str]:
