@@ -1138,3 +1138,17 @@ def test_an_augmented_model_diagnosed_again_is_said_not_comparable(tmp_path, cap
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "note: the model carries effects (creep)" in out and "before it was augmented" in out
+
+
+def test_an_augmented_model_worse_on_the_report_data_is_said():
+    """The report data took no part in any choice, so a model worse there than the one given is
+    said plainly (a weight refit that took up a remanent state on a staircase missed the other
+    recording by 300 nm, against 1.4 nm before, and the command printed only the figures)."""
+    from hil.cli.diagnose import worse_notes
+
+    hf = {"rms_before": 1.39e-9, "rms_after": 3.15e-7}
+    (note,) = worse_notes(hf, validated=True)
+    assert "on the --validate recording the augmented model is worse" in note and "3.15e-07 m" in note
+    assert "held-out final block" in worse_notes(hf, validated=False)[0]
+    assert worse_notes({"rms_before": 3.15e-7, "rms_after": 1.39e-9}, validated=True) == []
+    assert worse_notes({"rms_before": 1e-9, "rms_after": 1e-9}, validated=True) == []

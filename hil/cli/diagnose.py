@@ -148,7 +148,23 @@ def main(a) -> int:
             print(line)
         for line in carried_effects_notes(model):
             print(line)
+        for line in worse_notes(hf, val is not None):
+            print(line)
     return 0
+
+
+def worse_notes(how_far: dict, validated: bool) -> list[str]:
+    """The augmented model doing worse than the model given on the report data, which took no part
+    in any choice: what the fit recording chose does not hold there."""
+    before, after = how_far["rms_before"], how_far["rms_after"]
+    if not (after > before):
+        return []
+    where = "the --validate recording" if validated else "the held-out final block"
+    return [
+        f"note: on {where} the augmented model is worse than the model given ({after:.3g} m against "
+        f"{before:.3g} m): what the fit recording chose does not hold there; do not use it as it is "
+        "(fit on a recording that moves through the whole loop, from a known start state)"
+    ]
 
 
 def carried_effects_notes(model) -> list[str]:
