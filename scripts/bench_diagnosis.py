@@ -84,7 +84,10 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # gap than it closes at rest (shaped on the coloured-noise null case of seed 196), so 96-99 are
 # design seeds too. Seeds 100-103 ran untouched with it; then the resonance was prewarped at its
 # f_n (an outside tester's finding, not shaped on any seed): 88-95 and 100-103 ran again with it,
-# and 104-107 untouched; the next untouched run is ``--first-seed 108``
+# and 104-107 untouched. Seeds 108-111 and 112-115 ran untouched with it; then the start state was
+# judged with the first round's best effect beside it (shaped on a staircase recorded over
+# udp_multicast, not on any seed), which changed no virgin case of 88-95 and 100-115; the next
+# untouched run is ``--first-seed 116``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {

@@ -172,3 +172,45 @@ def test_the_notes_on_a_start_state():
     (note,) = start_state_notes({"recording": hidden}, True)
     assert "may start where an earlier run left" in note and "4.18e-07 m to 2.5e-08 m" in note
     assert "hil run --demag N" in note
+
+
+def test_a_staircase_after_an_earlier_run_beside_a_resonance_keeps_the_weights():
+    """A node that persists between runs (``hil sim`` in another process): a triangle, then a
+    staircase that starts where the triangle left the plays, on a rig with a 250 Hz mode. From the
+    virgin state a weight refit beside the resonance took up the remanence on the staircase and
+    missed the triangle by 315 nm (1.4 nm before): the state was judged against the resonance and a
+    refit together, with only a refit beside it. A state that explains most of the nominal's misfit
+    is judged with the resonance beside it too: it is taken and the weights are left alone."""
+    from hil.model import model_from_dict
+    from hil.physics.actuator import Actuator
+
+    doc = {
+        "hysteresis": {"thresholds": list(R), "weights": list(W)},
+        "amplifier": {"v_min": V_MIN, "v_max": V_MAX},
+        "encoder": {
+            "signal_period": MODEL.encoder.signal_period,
+            "interpolation": MODEL.encoder.interpolation,
+        },
+        "effects": {"dynamics": {"f_n": 250.0, "zeta": 0.15, "tau": 0.0}},
+    }
+    rig = model_from_dict(doc, "rig")
+    dt, n = 1e-3, 8000
+    t = np.arange(2 * n) * dt
+    tri = np.interp(np.arange(n), [0, 2000, 4000, 6000, 8000], [0.0, 220.0, 0.0, 220.0, 0.0])  # [V]
+    levels = [-30.0, 0.0, 75.0, 145.0, 218.0, 218.0, 218.0, 218.0, 218.0, 218.0]
+    stair = np.repeat(levels, n // len(levels)).astype(float)  # as the loop drove it: steps, a hold
+    u = np.concatenate([tri, stair])
+    y = Actuator(rig).simulate(t, u)
+    rng = np.random.default_rng(5)
+    y = y + 2e-10 * rng.standard_normal(y.size)
+    res = MODEL.encoder.resolution
+    y = np.round(y / res) * res
+
+    def rec(a, b):
+        return Recording({"t": t[a:b] - t[a], "u": u[a:b], "y": y[a:b]}, {}, "rig")
+
+    d = diagnose(rec(n, 2 * n), MODEL, rec(0, n))
+    assert not d.start_state["recording"]["virgin"] and d.start_state["validation"]["virgin"]
+    assert d.start_state["recording"]["judged_beside"] == ["dynamics"]
+    assert d.effects == ["dynamics"], d.effects
+    assert d.how_far["rms_after"] < 0.5 * d.how_far["rms_before"], d.how_far

@@ -216,7 +216,10 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
             f"(start_state in the JSON); {fix}"
         )
     rec = start_state.get("recording", {})
-    if rec.get("beyond_the_first_round") is False and rec["select_rms"] < 0.5 * rec["select_rms_virgin"]:
+    from hil.diagnose.diagnosis import STATE_EXPLAINS
+
+    most = rec.get("select_rms", math.inf) < STATE_EXPLAINS * rec.get("select_rms_virgin", 0.0)
+    if rec.get("beyond_the_first_round") is False and most:
         notes.append(
             "note: the recording may start where an earlier run left the actuator: a start state "
             f"takes the nominal model's select RMS from {rec['select_rms_virgin']:.3g} m to "

@@ -30,6 +30,11 @@ def _gap(r: float, floor: float) -> float:
     return math.sqrt(max(r * r - floor * floor, 0.0))
 
 
+# a start state that takes the nominal's select RMS below this share of the virgin state's explains
+# most of its misfit: it is judged with the first round's effect beside it as well
+STATE_EXPLAINS = 0.5
+
+
 def _fit_start_state(
     model: Model, rec: Recording, chain: Chain, roles: Roles, floor: float, min_shrink: float
 ) -> tuple[np.ndarray | None, dict]:
@@ -196,19 +201,29 @@ def _diagnose(
     # where an earlier run left the plays (``hil.diagnose.state``): a state that pays beyond the
     # virgin one (the model's weights held) and, with the weights refitted beside it, beyond the
     # best candidate of the search's first round (a small state takes up a creep's start or a weight
-    # error, which the effect explains better); with it the chain starts there and the search runs
-    # again
+    # error, which the effect explains better). A state that explains most of the nominal's misfit
+    # (``STATE_EXPLAINS``) is judged with that candidate's effect refitted beside it too: a weight
+    # refit beside a resonance took up a remanent state on a staircase (418 -> 19 nm with the
+    # weights held) and missed the other recording by 300 nm; a state that took up 19 % of another
+    # threshold grid's misfit beside a rate law is not one. With it the chain starts there and the
+    # search runs again
     state, start_state = _fit_start_state(model, rec, chain, roles, floor, min_shrink)
     if state is not None:
         sel = roles.select
-        # as a candidate is: with the weights refitted beside it
         on_state = chain.at_state(state)
-        f = Problem(on_state, y, np.asarray(model.weights, float)).fit(
-            frozenset({"weights"}), roles.fit, {}, hint
-        )
-        beyond = bool(
-            real_and_matters(y[sel] - sr.best_first.pred[sel], y[sel] - f.pred[sel], floor, min_shrink)
-        )
+        best = sr.best_first
+
+        def beyond_best(names: frozenset) -> bool:
+            f = Problem(on_state, y, np.asarray(model.weights, float)).fit(
+                names, roles.fit, {}, hint, start=best.theta or None
+            )
+            return bool(real_and_matters(y[sel] - best.pred[sel], y[sel] - f.pred[sel], floor, min_shrink))
+
+        beyond = beyond_best(frozenset({"weights"}))
+        most = start_state["select_rms"] < STATE_EXPLAINS * start_state["select_rms_virgin"]
+        if not beyond and most and best.names - {"weights"}:
+            beyond = beyond_best(frozenset({"weights"}) | best.names)
+            start_state["judged_beside"] = sorted(best.names - {"weights"})
         start_state["beyond_the_first_round"] = beyond
         if beyond:
             chain = on_state
