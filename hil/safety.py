@@ -55,22 +55,20 @@ class Watchdog:
         self._k_last = -(10**9)
         self._k_swing = -(10**9)  # tick of the last change of side
         self._count = 0
-        self._k_turn = -(10**9)  # tick of the last change of side, however slow
         # clips in a row on alternating sides, each within ``slow`` ticks of the last (the first of a
         # series counts one: two swings are three)
         self._turns = 0
 
     def clipped(self, k: int, side: int) -> None:
         """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit."""
-        if side != self._side:
-            self._turns = self._turns + 1 if k - self._k_turn <= self.slow else 1
-            self._k_turn = k
         if k - self._k_last > self.within:
             self._count = 0  # a pause: the swings so far were not a limit cycle
-        elif side != self._side:
-            if k - self._k_swing > self.within:
-                self._count = 0  # clipped at one limit since the last swing: not a limit cycle
-            self._count += 1
+        if side != self._side:
+            self._turns = self._turns + 1 if k - self._k_swing <= self.slow else 1
+            if k - self._k_last <= self.within:
+                if k - self._k_swing > self.within:
+                    self._count = 0  # clipped at one limit since the last swing: not a limit cycle
+                self._count += 1
             self._k_swing = k
             if self._count >= self.swings:
                 raise Unstable(

@@ -181,19 +181,11 @@ def test_a_staircase_after_an_earlier_run_beside_a_resonance_keeps_the_weights()
     missed the triangle by 315 nm (1.4 nm before): the state was judged against the resonance and a
     refit together, with only a refit beside it. A state that explains most of the nominal's misfit
     is judged with the resonance beside it too: it is taken and the weights are left alone."""
-    from hil.model import model_from_dict
+    from dataclasses import replace
+
     from hil.physics.actuator import Actuator
 
-    doc = {
-        "hysteresis": {"thresholds": list(R), "weights": list(W)},
-        "amplifier": {"v_min": V_MIN, "v_max": V_MAX},
-        "encoder": {
-            "signal_period": MODEL.encoder.signal_period,
-            "interpolation": MODEL.encoder.interpolation,
-        },
-        "effects": {"dynamics": {"f_n": 250.0, "zeta": 0.15, "tau": 0.0}},
-    }
-    rig = model_from_dict(doc, "rig")
+    rig = replace(MODEL, effects={"dynamics": {"f_n": 250.0, "zeta": 0.15, "tau": 0.0}})
     dt, n = 1e-3, 8000
     t = np.arange(2 * n) * dt
     tri = np.interp(np.arange(n), [0, 2000, 4000, 6000, 8000], [0.0, 220.0, 0.0, 220.0, 0.0])  # [V]

@@ -218,8 +218,11 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
     rec = start_state.get("recording", {})
     from hil.diagnose.diagnosis import STATE_EXPLAINS
 
-    most = rec.get("select_rms", math.inf) < STATE_EXPLAINS * rec.get("select_rms_virgin", 0.0)
-    if rec.get("beyond_the_first_round") is False and most:
+    most = (
+        rec.get("beyond_the_first_round") is False
+        and rec["select_rms"] < STATE_EXPLAINS * rec["select_rms_virgin"]
+    )
+    if most:
         notes.append(
             "note: the recording may start where an earlier run left the actuator: a start state "
             f"takes the nominal model's select RMS from {rec['select_rms_virgin']:.3g} m to "
