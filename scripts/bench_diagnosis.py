@@ -87,7 +87,9 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # and 104-107 untouched. Seeds 108-111 and 112-115 ran untouched with it; then the start state was
 # judged with the first round's best effect beside it (shaped on a staircase recorded over
 # udp_multicast, not on any seed), which changed no virgin case of 88-95 and 100-115; the next
-# untouched run is ``--first-seed 116``
+# untouched run is ``--first-seed 116``. Select blocks in pieces (``--select-pieces 4``) were studied
+# on 88-91, 100-103 and 108-111 and not adopted (``PIECES_STUDIED``: with pieces they are not
+# untouched); a layout or rule shaped from that study makes them design seeds
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
@@ -119,6 +121,10 @@ DESIGN_SEEDS = {
         *range(196, 199),
     },
 }
+
+
+# the seeds the select layout in pieces was studied on (2026-12-22; singles and pairs)
+PIECES_STUDIED = {*range(88, 92), *range(100, 104), *range(108, 112)}
 
 
 def cases(magnitudes, seeds, null_seeds, pair_seeds=None):
@@ -154,12 +160,12 @@ def _rec(model, effects, seed, traj, duration, opts, before=0.0):
 
 
 def run_case(args):
-    kind, effects, seed, opts, duration, before = args
+    kind, effects, seed, opts, duration, before, pieces = args
     model = load_model()
     fit = _rec(model, effects, seed, seed, duration, opts, before)
     val = _rec(model, effects, seed, seed + 500, duration, opts, before)
     t0 = time.process_time()
-    d = diagnose(fit, model, val)
+    d = diagnose(fit, model, val, select_pieces=pieces)
     hf = d.how_far
     return {
         "kind": kind,
@@ -199,6 +205,13 @@ def main() -> dict:
         help="seconds of an earlier run (then a rest at 0 V) before every recording: each starts in the "
         "remanent state that run left, not the virgin one",
     )
+    ap.add_argument(
+        "--select-pieces",
+        type=int,
+        default=1,
+        help="each select block as this many short pieces spread over the recording (1: contiguous "
+        "blocks, the layout the rules were shaped on; README, 'The select layout')",
+    )
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -207,6 +220,8 @@ def main() -> dict:
         ap.error(f"--first-seed must be >= 0, not {a.first_seed}")
     if not a.before >= 0:
         ap.error(f"--before must be >= 0 s, not {a.before}")
+    if a.select_pieces < 1:
+        ap.error(f"--select-pieces must be >= 1, not {a.select_pieces}")
     f0 = a.first_seed
     seeds = {
         "single": list(range(f0, f0 + a.seeds)),
@@ -214,7 +229,7 @@ def main() -> dict:
         "null": [100 + s for s in range(f0, f0 + a.null_seeds)],
     }
     grid = cases(mags, seeds["single"], seeds["null"], seeds["pair"])
-    todo = [(*c, a.duration, a.before) for c in grid]
+    todo = [(*c, a.duration, a.before, a.select_pieces) for c in grid]
     t_all = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
         rows = list(ex.map(run_case, todo))
@@ -255,17 +270,19 @@ def main() -> dict:
     fit = _rec(model, {"creep": 0.6, "delay": 0.6}, 5, 5, 40.0, {})
     val = _rec(model, {"creep": 0.6, "delay": 0.6}, 5, 505, 40.0, {})
     t0 = time.perf_counter()
-    diagnose(fit, model, val)
+    diagnose(fit, model, val, select_pieces=a.select_pieces)
     t40 = time.perf_counter() - t0
     n_spurious = sum(1 for r in rows if r["spurious"])
     out = {
         "cases": len(rows),
         "seeds": seeds,
         "before_s": a.before,
+        "select_pieces": a.select_pieces,
         # cases where a recording's start state was estimated (not virgin): each recording of the
         # truth rig starts virgin unless --before
         "start_state_estimated": sum(1 for r in rows if r["start_state_estimated"]),
-        "untouched": not any(set(seeds[k]) & DESIGN_SEEDS[k] for k in seeds),
+        "untouched": not any(set(seeds[k]) & DESIGN_SEEDS[k] for k in seeds)
+        and not (a.select_pieces != 1 and set(seeds["single"] + seeds["pair"]) & PIECES_STUDIED),
         "single_accuracy": float(np.mean([r["correct"] for r in singles])),
         "pair_both_found": float(np.mean([r["correct"] for r in pairs])) if pairs else None,
         "spurious_case_rate": n_spurious / len(rows),

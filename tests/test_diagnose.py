@@ -95,6 +95,32 @@ def test_roles_never_overlap():
     assert rv.report.size == 0 and rv.report_validate.size > 2000
 
 
+def test_select_blocks_are_contiguous_or_spread_over_the_recording():
+    """The select blocks the search's "three of four" rule counts: by default four contiguous
+    sixteenths; with ``pieces`` each block is that many short pieces across the whole recording.
+    Either way the blocks are disjoint, cover the select rows, and a missed tick's row leaves them."""
+    t = np.arange(8000) * 1e-3
+    for pieces in (1, 4):
+        r = make_roles(t, 0.0, t, pieces=pieces)
+        blocks = r.select_blocks
+        assert len(blocks) == 4 and sum(b.size for b in blocks) == r.select.size
+        assert np.array_equal(np.sort(np.concatenate(blocks)), r.select)
+        spans = [float(t[b[-1]] - t[b[0]]) for b in blocks]
+        runs = [1 + int(np.count_nonzero(np.diff(b) > 1)) for b in blocks]
+        assert runs == [pieces] * 4
+        if pieces == 1:
+            assert max(spans) < 0.1 * t[-1]  # one sixteenth each
+        else:
+            assert min(spans) > 0.7 * t[-1]  # every block sees the whole recording
+    filled = np.zeros(t.size, bool)
+    filled[r.select_blocks[2][:5]] = True
+    kept = r.without(filled)
+    assert kept.select_blocks[2].size == r.select_blocks[2].size - 5
+    assert not set(kept.select_blocks[2]) & set(np.flatnonzero(filled))
+    with pytest.raises(DiagnosisError, match="pieces"):
+        make_roles(t, 0.0, pieces=0)
+
+
 def test_validate_of_another_length_with_warmup_via_the_cli(tmp_path, capsys):
     """Issue 9's crash: a --validate recording of another length together with --warmup. The
     augmented model goes beside the recording and runs in the simulator; the JSON is strict."""

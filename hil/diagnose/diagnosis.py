@@ -120,6 +120,7 @@ def diagnose(
     min_shrink: float = 0.05,
     candidates: tuple[str, ...] = CANDIDATES,
     lag: int | None = None,
+    select_pieces: int = 1,
 ) -> Diagnosis:
     """Diagnose ``rec`` against ``model``; held-out figures on ``validate`` (another recording of
     the same rig, any trajectory) or on the final block of ``rec``.
@@ -127,13 +128,22 @@ def diagnose(
     ``warmup`` [s]: the start of each recording, simulated (the model's memory builds up) but
     neither fitted nor scored. Each recording's play state at its start is the virgin one, or the
     state an earlier run left, estimated when it pays (``start_state``; ``hil.diagnose.state``).
+    ``select_pieces``: each select block as this many short pieces spread over the recording (1,
+    the default: one contiguous block; ``make_roles``), for the benchmark's study of the layout.
     """
     # one BLAS thread: the fits' matrices are small, and a threaded BLAS spends more on its threads
     # than it saves (a 40 s recording at 1 kHz: 30.2 s with 2 threads, 24.5 s with one, on 2 cores);
     # the results are the same to the bit
     with threadpool_limits(limits=1, user_api="blas"):
         return _diagnose(
-            rec, model, validate, warmup=warmup, min_shrink=min_shrink, candidates=candidates, lag=lag
+            rec,
+            model,
+            validate,
+            warmup=warmup,
+            min_shrink=min_shrink,
+            candidates=candidates,
+            lag=lag,
+            select_pieces=select_pieces,
         )
 
 
@@ -146,6 +156,7 @@ def _diagnose(
     min_shrink: float,
     candidates: tuple[str, ...],
     lag: int | None,
+    select_pieces: int,
 ) -> Diagnosis:
     unknown = set(candidates) - set(CANDIDATES)
     if unknown:
@@ -173,7 +184,8 @@ def _diagnose(
     if validate is not None:  # where its input has wiped the start state of the plays it wipes
         vchain0 = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
         horizon = memory_horizon(vchain0.v, np.asarray(model.thresholds, float))
-    roles = make_roles(rec.t, warmup, None if validate is None else validate.t, horizon=horizon).without(
+    tv = None if validate is None else validate.t
+    roles = make_roles(rec.t, warmup, tv, pieces=select_pieces, horizon=horizon).without(
         unmeasured(rec, filled),
         None if validate is None or filled_v is None else unmeasured(validate, filled_v),
     )

@@ -2,7 +2,8 @@
 
 - ``fit``: the samples every candidate's parameters are fitted on;
 - ``select``: interleaved blocks of the fit recording, never fitted, on which every choice is
-  made (which effect is accepted, the search, the model order);
+  made (which effect is accepted, the search, the model order); each block is a few short pieces
+  spread over the whole recording, so that every block sees every kind of move it makes;
 - ``report``: the samples the held-out figures come from, touched by no choice: the
   ``--validate`` recording, or else the final block of the one recording.
 
@@ -149,6 +150,9 @@ class Roles:
     report: np.ndarray
     report_validate: np.ndarray | None = None
     offset_validate: np.ndarray | None = None
+    # the select rows split into the blocks an effect must pay in (``search``), each a subset of
+    # ``select``; none given: ``select`` is one block
+    select_blocks: tuple[np.ndarray, ...] = ()
 
     @property
     def model_rows(self) -> np.ndarray:
@@ -164,7 +168,10 @@ class Roles:
         rv, ov = self.report_validate, self.offset_validate
         if filled_validate is not None and rv is not None and ov is not None:
             rv, ov = keep(rv, filled_validate), keep(ov, filled_validate)
-        return Roles(keep(self.fit, filled), keep(self.select, filled), keep(self.report, filled), rv, ov)
+        blocks = tuple(keep(b, filled) for b in self.select_blocks)
+        return Roles(
+            keep(self.fit, filled), keep(self.select, filled), keep(self.report, filled), rv, ov, blocks
+        )
 
     def summary(self, t: np.ndarray, tv: np.ndarray | None) -> dict[str, dict[str, Any]]:
         """Each role's sample count and time spans [s] (``tv``: the validation recording's times)."""
@@ -209,11 +216,22 @@ def make_roles(
     *,
     select_fraction: float = 0.25,
     blocks: int = 4,
+    pieces: int = 1,
     report_fraction: float = 0.2,
     horizon: int = 0,
 ) -> Roles:
     """The roles of every sample (see the module docstring); ``horizon``: the validation
-    recording's ``memory_horizon``."""
+    recording's ``memory_horizon``.
+
+    The select rows are ``blocks * pieces`` equal pieces evenly spaced over the live recording,
+    piece ``j`` in block ``j % blocks``; with ``pieces`` 1 (the rules were shaped on it) each block
+    is one contiguous sixteenth of the recording. Those four can all fall on rests and slow moves
+    while the steps fall between them: a resonance the steps ring then owns 0.67 nm of the select
+    RMS and 4.6 nm of the fit's, and is lost beside an encoder error or a drift. Pieces spread over
+    the recording (``pieces`` 4) see every kind of move in every block, but the rules as they stand
+    do not carry over to it (README, "The select layout")."""
+    if blocks < 1 or pieces < 1:
+        raise DiagnosisError(f"select blocks and pieces must be at least 1, got {blocks} and {pieces}")
     live = np.flatnonzero(t - t[0] >= warmup)
     report = np.array([], int)
     if tv is None:
@@ -221,11 +239,15 @@ def make_roles(
         report, live = live[live.size - n_rep :], live[: live.size - n_rep]
     n = live.size
     sel = np.zeros(n, bool)
-    length = int(round(select_fraction * n / blocks))
-    for b in range(blocks):
-        start = int(round((b + 0.5) * n / blocks - length / 2))
-        sel[max(0, start) : start + length] = True
-    roles = Roles(live[~sel], live[sel], report)
+    block = np.full(n, -1)
+    k = blocks * pieces
+    length = int(round(select_fraction * n / k))
+    for j in range(k):
+        start = max(0, int(round((j + 0.5) * n / k - length / 2)))
+        sel[start : start + length] = True
+        block[start : start + length] = j % blocks
+    select_blocks = tuple(live[block == b] for b in range(blocks))
+    roles = Roles(live[~sel], live[sel], report, select_blocks=select_blocks)
     if min(roles.fit.size, roles.select.size) < MIN_SAMPLES // 2 or (
         tv is None and report.size < MIN_SAMPLES // 2
     ):

@@ -82,7 +82,7 @@ import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem, at_bound
 from hil.diagnose.pays import Z_MIN, gap, mse_drop, rms
-from hil.diagnose.roles import MAX_MISSED_RUN, Roles
+from hil.diagnose.roles import Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
@@ -206,8 +206,7 @@ def search(
         s2 = float(r @ r) / r.size + 1e-300
         return n * math.log(s2) + (f.n_params + 1) * math.log(n)
 
-    cut = np.flatnonzero(np.diff(sel) > 1 + MAX_MISSED_RUN)  # a missed tick's row does not split a block
-    blocks = np.split(sel, cut + 1)
+    blocks = [b for b in roles.select_blocks if b.size] or [sel]
     # where the input rests (the PI's states frozen): in the fit recording's fit and select rows, the
     # input still to within what moves the model's steepest branch by the noise floor
     slope = float(np.sum(np.abs(prob.w0))) or 1.0
