@@ -2,8 +2,8 @@
 
 - ``fit``: the samples every candidate's parameters are fitted on;
 - ``select``: interleaved blocks of the fit recording, never fitted, on which every choice is
-  made (which effect is accepted, the search, the model order); each block is a few short pieces
-  spread over the whole recording, so that every block sees every kind of move it makes;
+  made (which effect is accepted, the search, the model order): four contiguous blocks, or each
+  block as short pieces spread over the recording (``make_roles``' ``pieces``, not the default);
 - ``report``: the samples the held-out figures come from, touched by no choice: the
   ``--validate`` recording, or else the final block of the one recording.
 
@@ -238,14 +238,13 @@ def make_roles(
         n_rep = int(round(report_fraction * live.size))
         report, live = live[live.size - n_rep :], live[: live.size - n_rep]
     n = live.size
-    sel = np.zeros(n, bool)
-    block = np.full(n, -1)
+    block = np.full(n, -1)  # each live row's select block, -1: a fit row
     k = blocks * pieces
     length = int(round(select_fraction * n / k))
     for j in range(k):
         start = max(0, int(round((j + 0.5) * n / k - length / 2)))
-        sel[start : start + length] = True
         block[start : start + length] = j % blocks
+    sel = block >= 0
     select_blocks = tuple(live[block == b] for b in range(blocks))
     roles = Roles(live[~sel], live[sel], report, select_blocks=select_blocks)
     if min(roles.fit.size, roles.select.size) < MIN_SAMPLES // 2 or (
