@@ -5,11 +5,13 @@ One ``StopRequest`` per process (signals are per process). While the loop is dri
 *defers* the signal: the handler only sets a flag, which the loop reads at each tick boundary, so a
 stop never lands between a command and its record, and the loop's own exit path drives 0 V. At any
 other moment (start-up, between tuning experiments) nothing is driven, and the handler raises
-``Interrupted`` at once.
+``Interrupted`` at once, or a moment later where an exception would be lost (importlib's
+bootstrap, numba's compiler, llvmlite's bindings).
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from contextlib import contextmanager
@@ -27,10 +29,31 @@ def signal_name(signum: int | None) -> str:
         return str(signum)
 
 
+# the packages an exception must not be raised inside: numba's compiler (start-up compiles the
+# kernels) catches it and reports a compile error, and llvmlite's ctypes callbacks swallow it (a
+# SIGINT 2.5 s into a cold start was printed as "Exception ignored" with a traceback and the run
+# ended on numba's "RuntimeError: no compiled object yet"; 0.8 s in, a binding object interrupted
+# before it set its pointer failed again in its ``__del__`` at exit, printed as a traceback)
+_NO_RAISE_IN = tuple(f"{os.sep}{pkg}{os.sep}" for pkg in ("numba", "llvmlite"))
+
+
 def _in_import_machinery(frame) -> bool:
     """Is ``frame`` a frame of importlib's own bootstrap (not the code of a module it runs)?"""
     code = getattr(frame, "f_code", None)
     return code is not None and str(getattr(code, "co_filename", "")).startswith("<frozen importlib")
+
+
+def _unsafe_to_raise(frame) -> bool:
+    """Would an exception raised in ``frame`` be caught, swallowed or printed rather than stop the
+    command: importlib's bootstrap there, or numba or llvmlite anywhere on the stack?"""
+    if _in_import_machinery(frame):
+        return True
+    while frame is not None:
+        code = getattr(frame, "f_code", None)
+        if code is not None and any(p in str(getattr(code, "co_filename", "")) for p in _NO_RAISE_IN):
+            return True
+        frame = getattr(frame, "f_back", None)
+    return False
 
 
 class StopRequest:
@@ -47,9 +70,10 @@ class StopRequest:
         self.signum = signum
         if self._defer:
             return
-        if _in_import_machinery(frame) and hasattr(signal, "setitimer"):
-            # an exception raised here may land in importlib's weakref callback, where Python
-            # prints it with a traceback and drops it. Raised a moment later instead (an alarm:
+        if _unsafe_to_raise(frame) and hasattr(signal, "setitimer"):
+            # an exception raised here may land in importlib's weakref callback or a ctypes callback,
+            # where Python prints it with a traceback and drops it, or in a compiler that reports it
+            # as its own error. Raised a moment later instead, once out of there (an alarm:
             # delivering the signal again at once runs this handler nested in the same callback)
             self._alarm_old = signal.signal(signal.SIGALRM, self._alarm)
             signal.setitimer(signal.ITIMER_REAL, RETRY_S)

@@ -111,6 +111,32 @@ def test_a_signal_inside_the_import_machinery_is_raised_once_out_of_it():
     assert signal.getsignal(signal.SIGALRM) == before
 
 
+@pytest.mark.parametrize(
+    "inner", ["/usr/lib/python3.11/functools.py", "/x/site-packages/llvmlite/binding/ffi.py"]
+)
+def test_a_signal_while_numba_compiles_is_raised_once_out_of_it(inner):
+    """A SIGINT during start-up's compile of the kernels landed in llvmlite (a ctypes callback that
+    swallowed it, then numba's "RuntimeError: no compiled object yet" ended the run; or a binding
+    object's constructor, whose ``__del__`` printed a traceback at exit: CI, 2026-12-22). With
+    numba or llvmlite anywhere on the stack the handler sets the flag and raises a moment later."""
+    from types import SimpleNamespace
+
+    from hil.errors import Interrupted
+    from hil.signals import STOP
+
+    def frame(path, back=None):
+        return SimpleNamespace(f_code=SimpleNamespace(co_filename=path), f_back=back)
+
+    compiling = frame(inner, frame("/x/site-packages/numba/core/compiler.py", frame("/x/hil/loop.py")))
+    with STOP.installed():
+        STOP(signal.SIGINT, compiling)  # not raised inside the compiler
+        assert STOP.requested
+        with pytest.raises(Interrupted, match="SIGINT; nothing was driven"):
+            time.sleep(2.0)  # the alarm's handler raises it here, out of numba
+        with pytest.raises(Interrupted):  # in our own code at once
+            STOP(signal.SIGINT, frame("/x/hil/loop.py", frame("/x/hil/cli/run.py")))
+
+
 @pytest.mark.parametrize("delay", [0.3, 0.8])
 def test_sigint_during_start_up_is_one_line(tmp_path, delay):
     proc, rec, _ = _spawn(tmp_path, f"early{int(delay * 10)}")
