@@ -93,6 +93,9 @@ class Clock(ABC):
     answer_wait: float = 0.0  # how long a tick may wait for the node's answer [s]
     t_tick: float = 0.0  # perf_counter when the tick was released (before any on_tick work)
     missed: int = 0  # ticks skipped because the loop was late
+    # ticks due on the wall clock: the loop collects the garbage before its first tick so that no
+    # collector pause falls inside one (a full collection of a large process takes ~0.1 s)
+    deadlines: bool = True
 
     @abstractmethod
     def start(self) -> None:
@@ -231,6 +234,7 @@ class LockStepClock(Clock):
         self.k = -1
 
     answer_wait = 0.0  # the node answers within the step
+    deadlines = False  # simulated time: a collector pause delays no tick
 
     def wait(self) -> int:
         self.step_node()

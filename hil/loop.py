@@ -452,7 +452,8 @@ class HilLoop:
         warm_up()
         # the long first collection now, not between the handshake and tick 0 (``_run`` then
         # only looks at what is newer); the exchange keeps going until the loop starts
-        gc.collect()
+        if self.clock.deadlines:
+            gc.collect()
         gc.freeze()
         try:
             self._handshake()
@@ -643,7 +644,8 @@ class HilLoop:
         frames0 = self.frames
         cpu0 = wall0 = 0.0  # process CPU and wall clock at the first tick [s]
         try:
-            gc.collect()
+            if clock.deadlines:
+                gc.collect()
             gc.freeze()
             gc.disable()
             clock.start()

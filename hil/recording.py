@@ -9,6 +9,7 @@ The writer flushes every row, so an interrupted run leaves a valid file.
 from __future__ import annotations
 
 import csv
+import functools
 import importlib
 import json
 import math
@@ -29,6 +30,12 @@ REQUIRED = ("t", "u", "y")
 
 
 def package_versions() -> dict:
+    """The versions of Python and of the packages a recording depends on (read once a process)."""
+    return dict(_package_versions())
+
+
+@functools.cache
+def _package_versions() -> dict:
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in ("piezo-hil", "numpy", "scipy", "python-can", "cantools", "numba"):
         try:
