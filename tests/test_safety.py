@@ -453,3 +453,21 @@ def test_a_failure_before_tick_0_leaves_the_garbage_collector_as_it_was(monkeypa
     res = run(exp, raise_errors=False)
     assert isinstance(res.error, UnexpectedStop) and "clock refused" in str(res.error)
     assert gc.isenabled() and gc.get_freeze_count() == frozen
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_the_full_garbage_collection_before_tick_0_only_with_deadlines(monkeypatch, realtime):
+    """A real-time loop collects the garbage before its first tick (no collector pause in a tick);
+    a lock-step run skips that long collection, and both leave the collector as they found it."""
+    import gc
+
+    full = []
+    collect = gc.collect
+    monkeypatch.setattr(gc, "collect", lambda *a: full.append(a) or collect(*a))
+    frozen = gc.get_freeze_count()
+    traj = T.by_name("triangle", MODEL, 0.05)
+    bus = BusConfig("virtual", f"gc-deadlines-{realtime}")
+    res = run(Experiment(MODEL, traj, rate=1000.0, bus=bus, realtime=realtime), raise_errors=False)
+    assert res.error is None and res.stats.ticks > 0, res.error  # real time may miss ticks under load
+    assert (len(full) >= 1) == realtime, full
+    assert gc.isenabled() and gc.get_freeze_count() == frozen
