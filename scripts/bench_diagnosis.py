@@ -89,7 +89,11 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # udp_multicast, not on any seed), which changed no virgin case of 88-95 and 100-115; the next
 # untouched run is ``--first-seed 116``. Select blocks in pieces (``--select-pieces 4``) were studied
 # on 88-91, 100-103 and 108-111 and not adopted (``PIECES_STUDIED``: with pieces they are not
-# untouched); a layout or rule shaped from that study makes them design seeds
+# untouched); a layout or rule shaped from that study makes them design seeds. On 2026-12-24 two
+# pieces per block (100-103) and two rules (a share of the floor of one half, and the elimination's
+# BIC counted with the noise of the search's end; 108-111) were tried and not adopted, and the
+# missed resonances of pairs of seeds 88, 102, 108, 110, 111 and 115 were probed: a rule shaped
+# from those probes makes those pair seeds design seeds
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {

@@ -1,4 +1,7 @@
+import fcntl
 import os
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -12,7 +15,40 @@ settings.register_profile("dev", max_examples=200, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+# the modules whose tests only compute (numerics, lock-step loops on the in-process virtual bus): with
+# pytest-xdist (``-n 2``, the README's test command) they run beside one another. Every other test
+# (real-time ticks, udp_multicast, other processes, signals) runs alone: it holds the CPU lock
+# below exclusively, so no other worker's test takes the cores its deadlines need. They run in this
+# order, after all the tests that run alone: the longest first, the quick ones fill the end
+PARALLEL_SAFE = (
+    "test_diagnose",
+    "test_tuning",
+    "test_start_state",
+    "test_hysteresis",
+    "test_model",
+    "test_protocol",
+)
+
+
+def _module(item) -> str:
+    return item.module.__name__.rpartition(".")[2]
+
+
+def _parallel_safe(item) -> bool:
+    return _module(item) in PARALLEL_SAFE
+
+
+def pytest_configure(config):
+    # the scheduler keeps two tests queued per worker (xdist's default, a quarter of what is left, would
+    # hold a worker's tests that run alone behind the other worker's long parallel-safe ones)
+    if hasattr(config.option, "maxschedchunk") and config.option.maxschedchunk is None:
+        config.option.maxschedchunk = 1
+
+
 def pytest_collection_modifyitems(config, items):
+    # the tests that run alone first, those that share the CPU after (a stable sort, the same on
+    # every worker): the workers then take turns through the first and run the rest side by side
+    items.sort(key=lambda item: PARALLEL_SAFE.index(_module(item)) + 1 if _parallel_safe(item) else 0)
     if os.environ.get("PIEZO_HIL_INTERFACE"):
         return
     skip = pytest.mark.skip(
@@ -43,3 +79,32 @@ def every_bus_shut_down():
         leaked = {ch: len(q) for ch, q in virtual.channels.items() if q}
         virtual.channels.clear()  # the next test starts clean either way
     assert not leaked, f"virtual CAN buses left open (channel: count): {leaked}"
+
+
+@contextmanager
+def _cpu_lock(run: str, shared: bool):
+    """A readers-writer lock across the xdist workers of run ``run``: shared for a parallel-safe test,
+    exclusive otherwise. A turnstile gives the exclusive one priority: while it waits, no new shared
+    test starts."""
+    base = Path(tempfile.gettempdir()) / f"piezo-hil-tests-{run}"
+    with open(f"{base}.turnstile", "a") as gate, open(f"{base}.cpu", "a") as cpu:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(cpu, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        finally:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(cpu, fcntl.LOCK_UN)
+
+
+@pytest.fixture(autouse=True)
+def cpu_alone_unless_parallel_safe(request):
+    """Under pytest-xdist, a test outside ``PARALLEL_SAFE`` runs with no other test beside it."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if not run:
+        yield
+        return
+    with _cpu_lock(run, _parallel_safe(request.node)):
+        yield

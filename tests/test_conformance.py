@@ -39,7 +39,8 @@ def node():
     channel, port = f"239.75.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}", rnd.randrange(20000, 60000)
     env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
     proc = subprocess.Popen(
-        [sys.executable, str(NODE), str(P.REPO_DBC), "udp_multicast", channel, "60", "0.5"],  # 0.5 s watchdog
+        # 0.5 s watchdog; alive for 600 s (ended at teardown): under xdist a test may wait its turn
+        [sys.executable, str(NODE), str(P.REPO_DBC), "udp_multicast", channel, "600", "0.5"],
         env=env,
         stderr=subprocess.PIPE,
         text=True,
