@@ -1,6 +1,12 @@
 import fcntl
 import os
 import tempfile
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # one BLAS thread per worker (set before numpy loads): two workers of two threads each on two
+    # cores only contend
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 from contextlib import contextmanager
 from pathlib import Path
 
