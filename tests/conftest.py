@@ -1,14 +1,13 @@
 import fcntl
 import os
-import tempfile
+from contextlib import contextmanager
+from pathlib import Path
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # one BLAS thread per worker (set before numpy loads): two workers of two threads each on two
     # cores only contend
     for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(_var, "1")
-from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
 from can.interfaces import virtual
@@ -36,12 +35,10 @@ PARALLEL_SAFE = (
 )
 
 
-def _module(item) -> str:
-    return item.module.__name__.rpartition(".")[2]
-
-
-def _parallel_safe(item) -> bool:
-    return _module(item) in PARALLEL_SAFE
+def _rank(item) -> int:
+    """0 for a test that runs alone, else 1 + its module's place in ``PARALLEL_SAFE``."""
+    module = item.module.__name__.rpartition(".")[2]
+    return PARALLEL_SAFE.index(module) + 1 if module in PARALLEL_SAFE else 0
 
 
 def pytest_configure(config):
@@ -54,7 +51,7 @@ def pytest_configure(config):
 def pytest_collection_modifyitems(config, items):
     # the tests that run alone first, those that share the CPU after (a stable sort, the same on
     # every worker): the workers then take turns through the first and run the rest side by side
-    items.sort(key=lambda item: PARALLEL_SAFE.index(_module(item)) + 1 if _parallel_safe(item) else 0)
+    items.sort(key=_rank)
     if os.environ.get("PIEZO_HIL_INTERFACE"):
         return
     skip = pytest.mark.skip(
@@ -88,12 +85,11 @@ def every_bus_shut_down():
 
 
 @contextmanager
-def _cpu_lock(run: str, shared: bool):
-    """A readers-writer lock across the xdist workers of run ``run``: shared for a parallel-safe test,
-    exclusive otherwise. A turnstile gives the exclusive one priority: while it waits, no new shared
-    test starts."""
-    base = Path(tempfile.gettempdir()) / f"piezo-hil-tests-{run}"
-    with open(f"{base}.turnstile", "a") as gate, open(f"{base}.cpu", "a") as cpu:
+def _cpu_lock(folder: Path, shared: bool):
+    """A readers-writer lock across the processes that share ``folder``: shared for a parallel-safe
+    test, exclusive otherwise. A turnstile gives the exclusive one priority: while it waits, no new
+    shared test starts."""
+    with open(folder / "cpu.turnstile", "a") as gate, open(folder / "cpu.lock", "a") as cpu:
         fcntl.flock(gate, fcntl.LOCK_EX)
         try:
             fcntl.flock(cpu, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
@@ -106,11 +102,11 @@ def _cpu_lock(run: str, shared: bool):
 
 
 @pytest.fixture(autouse=True)
-def cpu_alone_unless_parallel_safe(request):
-    """Under pytest-xdist, a test outside ``PARALLEL_SAFE`` runs with no other test beside it."""
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if not run:
+def cpu_alone_unless_parallel_safe(request, tmp_path_factory):
+    """Under pytest-xdist, a test outside ``PARALLEL_SAFE`` runs with no other test beside it. The
+    lock lives in the run's base temporary folder (each worker's is inside it; pytest cleans it up)."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
         yield
         return
-    with _cpu_lock(run, _parallel_safe(request.node)):
+    with _cpu_lock(tmp_path_factory.getbasetemp().parent, _rank(request.node) > 0):
         yield

@@ -1,12 +1,12 @@
 """The lock that keeps a test with deadlines alone under pytest-xdist (``tests/conftest.py``)."""
 
 import threading
-import uuid
+from pathlib import Path
 
 from conftest import PARALLEL_SAFE, _cpu_lock
 
 
-def _holder(run: str, shared: bool, entered: threading.Event, leave: threading.Event) -> threading.Thread:
+def _holder(run: Path, shared: bool, entered: threading.Event, leave: threading.Event) -> threading.Thread:
     def hold():
         with _cpu_lock(run, shared):
             entered.set()
@@ -17,8 +17,8 @@ def _holder(run: str, shared: bool, entered: threading.Event, leave: threading.E
     return t
 
 
-def test_shared_holders_meet_and_an_exclusive_one_waits_for_them_and_keeps_new_ones_out():
-    run = uuid.uuid4().hex
+def test_shared_holders_meet_and_an_exclusive_one_waits_for_them_and_keeps_new_ones_out(tmp_path):
+    run = tmp_path
     a_in, a_out, b_in, b_out, x_in, x_out, c_in, c_out = (threading.Event() for _ in range(8))
     a = _holder(run, True, a_in, a_out)
     assert a_in.wait(10)
