@@ -92,16 +92,20 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # untouched); a layout or rule shaped from that study makes them design seeds. On 2026-12-24 two
 # pieces per block (100-103) and two rules (a share of the floor of one half, and the elimination's
 # BIC counted with the noise of the search's end; 108-111) were tried and not adopted, and the
-# missed resonances of pairs of seeds 88, 102, 108, 110, 111 and 115 were probed: a rule shaped
-# from those probes makes those pair seeds design seeds
+# missed resonances of pairs of seeds 88, 102, 108, 110, 111 and 115 were probed. Then (2026-12-24,
+# second session) a contiguous select block that sees far more or far less than its share of the
+# input's fast changes was moved onto its share (``hil.diagnose.roles.balanced_starts``), shaped from
+# those probes and tried on 108-111: pairs 88, 102, 108-111 and 115, singles 108-109 and nulls
+# 208-210 are design seeds. Seeds 116-131 ran untouched with it (four runs, pre-committed); the next
+# untouched run is ``--first-seed 132``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
         s + k
-        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96)
+        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96, 108)
         for k in (0, 1)
     },
-    "pair": {*range(12), *range(28, 80), *range(84, 88), *range(96, 100)},
+    "pair": {*range(12), *range(28, 80), *range(84, 89), *range(96, 100), 102, *range(108, 112), 115},
     "null": {
         100,
         101,
@@ -123,6 +127,7 @@ DESIGN_SEEDS = {
         *range(176, 179),
         *range(184, 187),
         *range(196, 199),
+        *range(208, 211),
     },
 }
 

@@ -13,7 +13,7 @@ from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import CANDIDATES, Diagnosis, DiagnosisError, diagnose
 from hil.diagnose.fit import CONTRAST_EDGE, F_MAX, RATE_CONTRAST, ZIGZAG_SHARE, at_bound, rate_contrast
-from hil.diagnose.roles import make_roles
+from hil.diagnose.roles import balanced_starts, make_roles
 from hil.diagnose.search import AT_FLOOR, OWN_SHARE, REFIT_SHARE
 from hil.experiment import Experiment, run
 from hil.model import DEFAULT_MODEL, load_model
@@ -27,13 +27,14 @@ def _rec(effects, seed=0, duration=8.0, traj=None, **kw):
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")
 
 
-def _bench_case(effects, seed, candidates=CANDIDATES, **kw):
+def _bench_case(effects, seed, candidates=CANDIDATES, select_balanced=True, **kw):
     """A case as ``scripts/bench_diagnosis.py`` runs it: a 12 s fit recording of the truth rig of
-    ``seed`` and a 12 s validation recording of the same rig along another trajectory, diagnosed."""
+    ``seed`` and a 12 s validation recording of the same rig along another trajectory, diagnosed.
+    ``select_balanced=False``: the fixed select blocks the rules before 2026-12-24 were shaped on,
+    where a rule's test needs the case it was shaped on (moved blocks see other rows)."""
     fit = _rec(effects, seed=seed, duration=12.0, **kw)
-    return diagnose(
-        fit, MODEL, _rec(effects, seed=seed, duration=12.0, traj=seed + 500, **kw), candidates=candidates
-    )
+    val = _rec(effects, seed=seed, duration=12.0, traj=seed + 500, **kw)
+    return diagnose(fit, MODEL, val, candidates=candidates, select_balanced=select_balanced)
 
 
 def _pi(v, r, w):
@@ -389,7 +390,7 @@ def test_pair_second_effect_found():
     alone and the pair is still needed.)"""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "dynamics", "drift")  # no pairs but the one: a lean test
-    d = _bench_case(e, 6, cands)
+    d = _bench_case(e, 6, cands, select_balanced=False)  # the blocks it was shaped on
     (first,) = [s for s in d.steps if s.get("chosen") and s["round"] == 1]
     assert first["effect"] == "drift+dynamics"
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
@@ -418,7 +419,7 @@ def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
     what takes a residual 25 % above the floor down to it."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "dynamics")
-    d = _bench_case(e, 33, cands)
+    d = _bench_case(e, 33, cands, select_balanced=False)  # the blocks it was shaped on
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     floor = d.how_far["noise_floor"]
     (c,) = [c for c in d.contributions if c["effect"] == "dynamics"]
@@ -436,7 +437,7 @@ def test_a_weak_resonance_beside_a_drift_owns_six_tenths_of_the_floor():
     to keep out; six tenths of the floor is what takes a residual 17 % above the floor down to it."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "dynamics", "delay")
-    d = _bench_case(e, 73, cands)
+    d = _bench_case(e, 73, cands, select_balanced=False)  # the blocks it was shaped on
     assert {"dynamics", "drift"} <= set(d.effects), d.effects
     floor = d.how_far["noise_floor"]
     beside = [s for s in d.steps if s["effect"] == "dynamics" and s.get("chosen")]
@@ -586,7 +587,7 @@ def test_a_resonance_a_drift_masks_in_some_blocks_is_tried_with_it():
     with the drift it pays in every block."""
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "creep", "dynamics", "drift")
-    d = _bench_case(e, 41, cands)
+    d = _bench_case(e, 41, cands, select_balanced=False)  # the blocks it was shaped on
     assert {"dynamics", "drift"} <= set(d.effects) and "creep" not in d.effects, d.effects
     (first,) = [c for c in d.candidates if c["effect"] == "dynamics"]
     assert first["short_of_blocks"] and not first["accepted"]  # the case the rule is for
@@ -643,7 +644,7 @@ def test_beside_an_effect_still_at_rest_a_drift_owns_what_it_closes_there(monkey
     monkeypatch.setattr(search_module, "OWN_SHARE", 0.75)
     e = {"weights": 0.7, "drift": 0.7}
     cands = ("weights", "drift", "rate_dependence")
-    d = _bench_case(e, 56, cands)
+    d = _bench_case(e, 56, cands, select_balanced=False)  # the blocks it was shaped on
     assert "drift" in d.effects and "weights" in d.effects, d.effects
     assert any(s["effect"] == "drift+rate_dependence" and s.get("chosen") for s in d.steps)
     (c,) = [c for c in d.candidates if c["effect"] == "drift"]
@@ -775,12 +776,12 @@ def test_beside_a_creep_that_was_the_drifts_mimic_the_drift_need_not_show_at_res
     e = {"dynamics": 0.7, "drift": 0.7}
     cands = ("weights", "creep", "dynamics", "drift")
     fit, val = _rec(e, seed=63, duration=12.0), _rec(e, seed=63, duration=12.0, traj=563)
-    d = diagnose(fit, MODEL, val, candidates=cands)
+    d = diagnose(fit, MODEL, val, candidates=cands, select_balanced=False)  # the blocks it was shaped on
     assert set(d.effects) == {"drift", "dynamics"}, d.effects
     (c,) = [c for c in d.candidates if c["effect"] == "creep"]
     assert c.get("creep_against_rests") and d.steps[0]["effect"] == "drift"
     monkeypatch.setattr(search_module, "CREEP_REST_Z", math.inf)  # no creep is refused at rest
-    d = diagnose(fit, MODEL, val, candidates=cands)
+    d = diagnose(fit, MODEL, val, candidates=cands, select_balanced=False)
     assert set(d.effects) == {"drift", "dynamics"}, d.effects
     assert d.steps[0]["effect"] == "creep" and d.steps[0].get("chosen")  # the case the rule is for
     assert any(s["effect"] == "creep" and str(s.get("step", "")).startswith("dropped") for s in d.steps)
@@ -1060,7 +1061,9 @@ def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependenc
     fit_rec = record(4)
     d = diagnose(fit_rec, MODEL, record(504))
     assert d.verdict == "weights", (d.verdict, d.effects)
-    assert d.how_far["shrink"] > 0.3
+    # 0.31 with the select blocks at fixed places, 0.25 with the first one moved onto the input's
+    # fast changes (``balanced_starts``): the ridge of the refit is chosen on the select rows
+    assert d.how_far["shrink"] > 0.2
     (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     p = rd["params"]
     slow, fast = recorded_rates(fit_rec.u, 1e-3)
@@ -1079,7 +1082,7 @@ def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
     the weights' refit pays in half the blocks (any effect in three of four), so the verdict is the
     weight error, not ``unexplained``."""
     e = {"weights": 0.15}
-    d = _bench_case(e, 4)
+    d = _bench_case(e, 4, select_balanced=False)  # the blocks it was shaped on
     w = d.candidates[0]
     assert w["effect"] == "weights" and w["of"] == "nominal"
     paying, seen = map(int, w["select_blocks_paying"].split("/"))
@@ -1094,7 +1097,7 @@ def test_a_weak_resonance_just_above_the_floor_is_kept():
     that gap at many standard errors: the backward elimination keeps it (``Z_AT_FLOOR``), where
     before "the rest is at the noise floor" dropped it and the verdict was ``none``."""
     e = {"dynamics": 0.4}
-    d = _bench_case(e, 9)
+    d = _bench_case(e, 9, select_balanced=False)  # the blocks it was shaped on
     floor = d.how_far["noise_floor"]
     assert d.candidates[0]["rms_before"] <= AT_FLOOR * floor  # the case the rule is for
     assert d.verdict == "dynamics", (d.verdict, d.effects)
@@ -1178,3 +1181,45 @@ def test_an_augmented_model_worse_on_the_report_data_is_said():
     assert "held-out final block" in worse_notes(hf, validated=False)[0]
     assert worse_notes({"rms_before": 3.15e-7, "rms_after": 1.39e-9}, validated=True) == []
     assert worse_notes({"rms_before": 1e-9, "rms_after": 1e-9}, validated=True) == []
+
+
+def test_select_blocks_move_to_see_the_inputs_fast_changes():
+    """``balanced_starts``: a sine's select blocks stay where ``make_roles`` puts them; on steps and
+    dwells a block that holds no step is moved, within its quarter, to one that holds its share; a
+    flat input gives the starts back. Only the input decides."""
+    n, length, blocks = 8000, 500, 4
+    starts = [int(round((j + 0.5) * n / blocks - length / 2)) for j in range(blocks)]
+    k = np.arange(n)
+    sine = np.sin(2 * np.pi * k / 1000)
+    assert balanced_starts(sine, starts, length, blocks) == starts
+    assert balanced_starts(np.ones(n), starts, length, blocks) == starts
+    steps = np.repeat(np.arange(n // 400) % 2, 400).astype(float)  # a step every 400 rows
+    steps[: n // 2] = np.repeat(np.arange(n // 4000) % 2, 2000)  # first half: every 2000
+    moved = balanced_starts(steps, starts, length, blocks)
+    for j, (s0, s1) in enumerate(zip(starts, moved, strict=True)):
+        a = np.diff(steps[s1 - 1 : s1 + length + 1], 2) ** 2  # centred on the block's rows
+        assert j * n // blocks <= s1 and s1 + length <= (j + 1) * n // blocks
+        if j < 2:  # the slow half: blocks at the centre of a dwell move onto a step
+            assert s1 != s0 and a.sum() > 0
+        else:  # a step every 400 rows: every block of 500 already holds its share
+            assert s1 == s0
+    t = k * 1e-3
+    r = make_roles(t, 0.0, t, balance_on=steps)
+    assert [int(b[0]) for b in r.select_blocks] == moved
+
+
+def test_a_resonance_the_steps_ring_is_seen_by_select_blocks_moved_onto_them():
+    """A 120 Hz resonance beside an encoder error (seed 108 of the truth rig, the case the moved
+    blocks were shaped on): at fixed places three of the four select blocks fall on dwells and
+    slow moves, the resonance owns 0.62 of the floor there and is lost (report shrink 0.48). Moved
+    onto their share of the input's fast changes (``balanced_starts``), the blocks see the steps
+    that ring the mode: both effects are found and the other trajectory shrinks far more."""
+    e = {"dynamics": 0.7, "encoder_error": 0.7}
+    fixed = _bench_case(e, 108, select_balanced=False)
+    moved = _bench_case(e, 108)
+    assert "dynamics" not in fixed.effects, fixed.effects  # the case the layout is for
+    assert fixed.roles["select"]["t_spans"] != moved.roles["select"]["t_spans"]
+    assert {"dynamics", "encoder_error"} <= set(moved.effects), moved.effects
+    (c,) = [c for c in moved.contributions if c["effect"] == "dynamics"]
+    assert c["own_select_rms"] > moved.how_far["noise_floor"]
+    assert moved.how_far["shrink"] > fixed.how_far["shrink"] + 0.2

@@ -121,6 +121,7 @@ def diagnose(
     candidates: tuple[str, ...] = CANDIDATES,
     lag: int | None = None,
     select_pieces: int = 1,
+    select_balanced: bool = True,
 ) -> Diagnosis:
     """Diagnose ``rec`` against ``model``; held-out figures on ``validate`` (another recording of
     the same rig, any trajectory) or on the final block of ``rec``.
@@ -130,6 +131,10 @@ def diagnose(
     state an earlier run left, estimated when it pays (``start_state``; ``hil.diagnose.state``).
     ``select_pieces``: each select block as this many short pieces spread over the recording (1,
     the default: one contiguous block; ``make_roles``), for the benchmark's study of the layout.
+    ``select_balanced``: a contiguous select block that sees far more or far less of the input's
+    fast changes than its share is moved within its quarter to one that sees its share
+    (``balanced_starts``); False keeps every block at its fixed place (the layout before
+    2026-12-24, on which the rules' own tests show the case each rule was shaped on).
     """
     # one BLAS thread: the fits' matrices are small, and a threaded BLAS spends more on its threads
     # than it saves (a 40 s recording at 1 kHz: 30.2 s with 2 threads, 24.5 s with one, on 2 cores);
@@ -144,6 +149,7 @@ def diagnose(
             candidates=candidates,
             lag=lag,
             select_pieces=select_pieces,
+            select_balanced=select_balanced,
         )
 
 
@@ -157,6 +163,7 @@ def _diagnose(
     candidates: tuple[str, ...],
     lag: int | None,
     select_pieces: int,
+    select_balanced: bool,
 ) -> Diagnosis:
     unknown = set(candidates) - set(CANDIDATES)
     if unknown:
@@ -185,7 +192,14 @@ def _diagnose(
         vchain0 = Chain(model, validate.t, validate.u, int(validate.meta.get("y_lag_samples", lag)))
         horizon = memory_horizon(vchain0.v, np.asarray(model.thresholds, float))
     tv = None if validate is None else validate.t
-    roles = make_roles(rec.t, warmup, tv, pieces=select_pieces, horizon=horizon).without(
+    roles = make_roles(
+        rec.t,
+        warmup,
+        tv,
+        pieces=select_pieces,
+        horizon=horizon,
+        balance_on=rec.u if select_balanced else None,
+    ).without(
         unmeasured(rec, filled),
         None if validate is None or filled_v is None else unmeasured(validate, filled_v),
     )

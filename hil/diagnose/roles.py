@@ -2,8 +2,10 @@
 
 - ``fit``: the samples every candidate's parameters are fitted on;
 - ``select``: interleaved blocks of the fit recording, never fitted, on which every choice is
-  made (which effect is accepted, the search, the model order): four contiguous blocks, or each
-  block as short pieces spread over the recording (``make_roles``' ``pieces``, not the default);
+  made (which effect is accepted, the search, the model order): four contiguous blocks, each
+  moved within its quarter where it would see far more or far less than its share of the input's
+  fast changes (``balanced_starts``), or each block as short pieces spread over the recording
+  (``make_roles``' ``pieces``, not the default);
 - ``report``: the samples the held-out figures come from, touched by no choice: the
   ``--validate`` recording, or else the final block of the one recording.
 
@@ -139,6 +141,53 @@ def check_warmup(warmup: float, rec: Recording) -> None:
         )
 
 
+# a select block sees its share of the input's fast changes when it holds between a third of and
+# three times its share of the rows' share of them (``balanced_starts``); one moved to see them
+# lands where it holds between half and twice that share
+BALANCE_KEEP = 3.0
+BALANCE_MOVE = 2.0
+
+
+def balanced_starts(u: np.ndarray, starts: list[int], length: int, blocks: int) -> list[int]:
+    """The first row of each contiguous select block, moved where needed so that every block sees
+    the input's fast changes in proportion to its rows.
+
+    Fast changes: the energy of the input's second difference [V^2] (the steps and turning points
+    that ring a resonance and show a delay or a low-pass), capped at its 99.9th percentile so that
+    one glitch in a recording does not own it. A block whose share of that energy is within
+    ``BALANCE_KEEP`` of its share of the rows stays where it is (a sine's blocks all do); one
+    outside is moved within its own ``1/blocks`` of the live rows to the nearest start where its
+    share is within ``BALANCE_MOVE``; where no such start exists it stays. On a recording of steps
+    and dwells the four blocks at fixed places can all fall on dwells and slow moves while the steps
+    fall between them: a resonance the steps ring then owns 0.67 nm of the select RMS and 4.6 nm of
+    the fit rows' (seed 108), and is lost beside an encoder error or a drift. Only the input decides
+    this, never the position measured."""
+    n = u.size
+    if n < 3 or length < 1:
+        return starts
+    a = np.zeros(n)
+    a[1:-1] = np.diff(u, 2) ** 2
+    a = np.minimum(a, np.quantile(a, 0.999))
+    c = np.concatenate([[0.0], np.cumsum(a)])
+    total = c[-1]
+    if not total > 0:
+        return starts
+    fair = length / n
+    out = []
+    for j, s0 in enumerate(starts):
+        s0 = min(s0, n - length)
+        share = (c[s0 + length] - c[s0]) / total / fair
+        if 1 / BALANCE_KEEP <= share <= BALANCE_KEEP:
+            out.append(s0)
+            continue
+        lo, hi = int(j * n / blocks), max(int(j * n / blocks), int((j + 1) * n / blocks) - length)
+        cand = np.arange(lo, min(hi, n - length) + 1)
+        shares = (c[cand + length] - c[cand]) / total / fair
+        ok = cand[(shares >= 1 / BALANCE_MOVE) & (shares <= BALANCE_MOVE)]
+        out.append(int(ok[np.argmin(np.abs(ok - s0))]) if ok.size else s0)
+    return out
+
+
 @dataclass
 class Roles:
     """Sample indices of each role: ``fit``, ``select`` and (without a validation recording)
@@ -219,6 +268,7 @@ def make_roles(
     pieces: int = 1,
     report_fraction: float = 0.2,
     horizon: int = 0,
+    balance_on: np.ndarray | None = None,
 ) -> Roles:
     """The roles of every sample (see the module docstring); ``horizon``: the validation
     recording's ``memory_horizon``.
@@ -227,9 +277,11 @@ def make_roles(
     piece ``j`` in block ``j % blocks``; with ``pieces`` 1 (the rules were shaped on it) each block
     is one contiguous sixteenth of the recording. Those four can all fall on rests and slow moves
     while the steps fall between them: a resonance the steps ring then owns 0.67 nm of the select
-    RMS and 4.6 nm of the fit's, and is lost beside an encoder error or a drift. Pieces spread over
-    the recording (``pieces`` 4) see every kind of move in every block, but the rules as they stand
-    do not carry over to it (README, "The select layout")."""
+    RMS and 4.6 nm of the fit's, and is lost beside an encoder error or a drift. ``balance_on``
+    (the recording's input [V]; ``diagnose`` passes it unless ``select_balanced=False``) moves such
+    a block within its quarter onto its share of the input's fast changes (``balanced_starts``).
+    Pieces spread over the recording (``pieces`` 4, never moved) see every kind of move in every
+    block, but the rules as they stand do not carry over to it (README, "The select layout")."""
     if blocks < 1 or pieces < 1:
         raise DiagnosisError(f"select blocks and pieces must be at least 1, got {blocks} and {pieces}")
     live = np.flatnonzero(t - t[0] >= warmup)
@@ -241,8 +293,10 @@ def make_roles(
     block = np.full(n, -1)  # each live row's select block, -1: a fit row
     k = blocks * pieces
     length = int(round(select_fraction * n / k))
-    for j in range(k):
-        start = max(0, int(round((j + 0.5) * n / k - length / 2)))
+    starts = [max(0, int(round((j + 0.5) * n / k - length / 2))) for j in range(k)]
+    if balance_on is not None and pieces == 1:
+        starts = balanced_starts(np.asarray(balance_on, float)[live], starts, length, blocks)
+    for j, start in enumerate(starts):
         block[start : start + length] = j % blocks
     sel = block >= 0
     select_blocks = tuple(live[block == b] for b in range(blocks))
