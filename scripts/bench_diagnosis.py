@@ -96,16 +96,27 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # second session) a contiguous select block that sees far more or far less than its share of the
 # input's fast changes was moved onto its share (``hil.diagnose.roles.balanced_starts``), shaped from
 # those probes and tried on 108-111: pairs 88, 102, 108-111 and 115, singles 108-109 and nulls
-# 208-210 are design seeds. Seeds 116-131 ran untouched with it (four runs, pre-committed); the next
-# untouched run is ``--first-seed 132``
+# 208-210 are design seeds. Seeds 116-131 ran untouched with it (four runs, pre-committed); then the
+# weights' refit from the nominal must beat its refit on rolls of the residual (``ROLLS``; shaped on
+# the coloured-noise null case of seed 230), so 128-131 are design seeds too; the next untouched run
+# is ``--first-seed 132``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
         s + k
-        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96, 108)
+        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96, 108, 128)
         for k in (0, 1)
     },
-    "pair": {*range(12), *range(28, 80), *range(84, 89), *range(96, 100), 102, *range(108, 112), 115},
+    "pair": {
+        *range(12),
+        *range(28, 80),
+        *range(84, 89),
+        *range(96, 100),
+        102,
+        *range(108, 112),
+        115,
+        *range(128, 132),
+    },
     "null": {
         100,
         101,
@@ -128,6 +139,7 @@ DESIGN_SEEDS = {
         *range(184, 187),
         *range(196, 199),
         *range(208, 211),
+        *range(228, 231),
     },
 }
 

@@ -1223,3 +1223,27 @@ def test_a_resonance_the_steps_ring_is_seen_by_select_blocks_moved_onto_them():
     (c,) = [c for c in moved.contributions if c["effect"] == "dynamics"]
     assert c["own_select_rms"] > moved.how_far["noise_floor"]
     assert moved.how_far["shrink"] > fixed.how_far["shrink"] + 0.2
+
+
+def test_slow_noise_is_no_weight_error_when_the_refit_closes_as_much_of_its_rolls(monkeypatch):
+    """Coloured sensor noise three times the white floor (null case of seed 230 of the truth rig):
+    the weights' refit from the nominal closes 35 % of the select gap in every block at 78 standard
+    errors and a better BIC, and the report recording of another trajectory gets 31 % worse. The
+    same refit on the nominal's residual rolled in time (its colour kept, its tie to the input cut)
+    closes as much on one roll of ``ROLLS``: chance, not a weight error. A weight error beats all of
+    its rolls."""
+    import hil.diagnose.search as search_module
+
+    opts = {"coloured": 3e-9}
+    fit, val = _rec({}, seed=230, duration=12.0, **opts), _rec({}, seed=230, duration=12.0, traj=730, **opts)
+    d = diagnose(fit, MODEL, val)
+    assert d.effects == [], d.effects
+    w = d.candidates[0]
+    assert w["effect"] == "weights" and w["not_beyond_its_rolls"]
+    assert w["z"] > 10 and w["delta_bic"] < 0 and w["gap_closed"] <= w["rolled_gap_closed_max"]
+    monkeypatch.setattr(search_module, "ROLLS", 0)  # no rolls: the case the rule is for
+    assert diagnose(fit, MODEL, val).effects == ["weights"]
+    monkeypatch.undo()
+    d = _bench_case({"weights": 0.15}, 4)
+    w = d.candidates[0]
+    assert d.verdict == "weights" and w["gap_closed"] > w["rolled_gap_closed_max"] + 0.2

@@ -108,6 +108,35 @@ CREEP_REST_Z = Z_MIN
 # near the floor, where the noise's own standard error is least sure (coloured noise, quantisation),
 # a name the rest reaches the floor without stays only if it pays by this many standard errors
 Z_AT_FLOOR = 10.0
+# the weights' refit from the nominal model must close more of the select gap than it closes on
+# each of this many rolls of the nominal's residual in time (``rolled_gap_closed``): a roll keeps
+# the residual's colour and cuts its tie to the input. Slow sensor noise three times the white floor
+# took a refit of the loop to 34 % of the gap at 78 standard errors (null case of seed 230), where
+# its rolls reached 4-38 %; weight errors close 58-76 % against rolls at 14-37 %
+ROLLS = 19
+
+
+def rolled_gap_closed(prob: Problem, nominal: Fit, roles: Roles, floor: float, hint: dict) -> list[float]:
+    """The share of the select gap above ``floor`` the weights' refit closes on the nominal model's
+    output plus its residual rolled by each of ``ROLLS`` shifts (a twentieth of the recording to
+    nineteen twentieths): what a refit of the loop closes of noise of the residual's own colour,
+    tied to the input by chance alone."""
+    n = prob.y.size
+    r = prob.y - nominal.pred
+    sel = roles.select
+    b = rms(r[sel])
+    g0 = gap(b * b, floor)
+    if not g0 > 0 or n < 40:
+        return []
+    out = []
+    for k in np.linspace(n / 20, n - n / 20, ROLLS).astype(int):
+        rolled = Problem(prob.chain, nominal.pred + np.roll(r, int(k)), prob.w0)
+        rolled.select, rolled.floor, rolled.min_shrink = sel, prob.floor, prob.min_shrink
+        f = rolled.fit(frozenset({"weights"}), roles.fit, {}, hint)
+        rb, ra = rms(rolled.y[sel] - nominal.pred[sel]), rms(rolled.y[sel] - f.pred[sel])
+        g0, g1 = gap(rb * rb, floor), gap(ra * ra, floor)
+        out.append(1.0 - g1 / g0 if g0 > 0 else 0.0)
+    return out
 
 
 def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, int]], rate: float) -> dict:
@@ -332,6 +361,12 @@ def search(
     effects = [c for c in candidates if c != "weights"]
     base = prob.fit(frozenset({"weights"}), fitrows, {}, hint)
     first_round = [dict(row(base, nominal, "weights"), of="nominal")]
+    if "weights" in candidates:
+        w_row = first_round[0]
+        rolled = rolled_gap_closed(prob, nominal, roles, floor, hint)
+        w_row["rolled_gap_closed_max"] = max(rolled, default=-math.inf)
+        if w_row["accepted"] and not w_row["gap_closed"] > w_row["rolled_gap_closed_max"]:
+            w_row.update(accepted=False, not_beyond_its_rolls=True)
     fits: dict[str, Fit] = {}
     for name in effects:
         try:
