@@ -98,8 +98,9 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # those probes and tried on 108-111: pairs 88, 102, 108-111 and 115, singles 108-109 and nulls
 # 208-210 are design seeds. Seeds 116-131 ran untouched with it (four runs, pre-committed); then the
 # weights' refit from the nominal must beat its refit on rolls of the residual (``ROLLS``; shaped on
-# the coloured-noise null case of seed 230), so 128-131 are design seeds too; the next untouched run
-# is ``--first-seed 132``
+# the coloured-noise null case of seed 230), so 128-131 are design seeds too. Seeds 132-147 ran
+# untouched with it (four runs, pre-committed: every goal met); the next untouched run is
+# ``--first-seed 148``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {

@@ -111,8 +111,8 @@ Z_AT_FLOOR = 10.0
 # the weights' refit from the nominal model must close more of the select gap than it closes on
 # each of this many rolls of the nominal's residual in time (``rolled_gap_closed``): a roll keeps
 # the residual's colour and cuts its tie to the input. Slow sensor noise three times the white floor
-# took a refit of the loop to 34 % of the gap at 78 standard errors (null case of seed 230), where
-# its rolls reached 4-38 %; weight errors close 58-76 % against rolls at 14-37 %
+# took a refit of the loop to 35 % of the gap at 78 standard errors (null case of seed 230), where
+# one of its rolls reached 39 %; weight errors close 58-77 % where their rolls reach at most 15-37 %
 ROLLS = 19
 
 
