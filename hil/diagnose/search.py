@@ -219,7 +219,8 @@ def search(
     hint: dict,
 ) -> SearchResult:
     y, sel, fitrows = prob.y, roles.select, roles.fit
-    neff_cache: dict[int, float] = {}
+    # by id, with the fit kept alive beside its figure: a freed fit's id is reused by a new one
+    neff_cache: dict[int, tuple[Fit, float]] = {}
 
     def sel_rms(f: Fit) -> float:
         return rms(y[sel] - f.pred[sel])
@@ -227,8 +228,8 @@ def search(
     def n_eff(f: Fit) -> float:
         if id(f) not in neff_cache:
             r = y[fitrows] - f.pred[fitrows]
-            neff_cache[id(f)] = max(fitrows.size / integrated_time(r), 10.0)
-        return neff_cache[id(f)]
+            neff_cache[id(f)] = (f, max(fitrows.size / integrated_time(r), 10.0))
+        return neff_cache[id(f)][1]
 
     def bic(f: Fit, n: float) -> float:
         r = y[fitrows] - f.pred[fitrows]
