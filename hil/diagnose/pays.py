@@ -20,6 +20,13 @@ def gap(mse: float, floor: float) -> float:
     return math.sqrt(max(mse - floor * floor, 0.0))
 
 
+def gap_closed(before: float, after: float, floor: float) -> float:
+    """The share of the gap above the noise floor that going from RMS ``before`` to ``after`` [m]
+    closes (0 where there is no gap)."""
+    g0, g1 = gap(before * before, floor), gap(after * after, floor)
+    return 1.0 - g1 / g0 if g0 > 0 else 0.0
+
+
 def mse_drop(r_parent: np.ndarray, r_child: np.ndarray, floor: float) -> tuple[float, float]:
     """The drop of the mean square error from ``r_parent`` to ``r_child`` (same held-out samples)
     and the standard error white sensor noise of RMS ``floor`` gives it.

@@ -81,7 +81,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem, at_bound
-from hil.diagnose.pays import Z_MIN, gap, mse_drop, rms
+from hil.diagnose.pays import Z_MIN, gap, gap_closed, mse_drop, rms
 from hil.diagnose.roles import Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
@@ -124,18 +124,15 @@ def rolled_gap_closed(prob: Problem, nominal: Fit, roles: Roles, floor: float, h
     n = prob.y.size
     r = prob.y - nominal.pred
     sel = roles.select
-    b = rms(r[sel])
-    g0 = gap(b * b, floor)
-    if not g0 > 0 or n < 40:
+    if n < 40 or not gap(rms(r[sel]) ** 2, floor) > 0:
         return []
     out = []
     for k in np.linspace(n / 20, n - n / 20, ROLLS).astype(int):
         rolled = Problem(prob.chain, nominal.pred + np.roll(r, int(k)), prob.w0)
         rolled.select, rolled.floor, rolled.min_shrink = sel, prob.floor, prob.min_shrink
         f = rolled.fit(frozenset({"weights"}), roles.fit, {}, hint)
-        rb, ra = rms(rolled.y[sel] - nominal.pred[sel]), rms(rolled.y[sel] - f.pred[sel])
-        g0, g1 = gap(rb * rb, floor), gap(ra * ra, floor)
-        out.append(1.0 - g1 / g0 if g0 > 0 else 0.0)
+        rr = rolled.y[sel] - nominal.pred[sel]  # the rolled residual on the select rows
+        out.append(gap_closed(rms(rr), rms(rolled.y[sel] - f.pred[sel]), floor))
     return out
 
 
@@ -297,8 +294,7 @@ def search(
     ) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
-        g0, g1 = gap(before * before, floor), gap(after * after, floor)
-        gap_closed = 1.0 - g1 / g0 if g0 > 0 else 0.0
+        closed = gap_closed(before, after, floor)
         drop, se = mse_drop(y[sel] - parent.pred[sel], y[sel] - f.pred[sel], floor)
         z = drop / se if se > 0 else (math.inf if drop > 0 else 0.0)
         n = n_eff(f)  # the noise left once the effect is in
@@ -317,13 +313,12 @@ def search(
             # at rest the loop's misfit is a constant per rest: what a trend closes of the gap there
             # is its own, however large the misfit that hides it on the moves
             rb, ra = rms_within_rests(y - parent.pred), rms_within_rests(y - f.pred)
-            g0, g1 = gap(rb * rb, floor), gap(ra * ra, floor)
-            rest["gap_closed"] = 1.0 - g1 / g0 if g0 > 0 else 0.0
+            rest["gap_closed"] = gap_closed(rb, ra, floor)
             # the moves may lose some of their gap to it (the weights refitted beside it trade the
             # loop's misfit between blocks: 2 % on the cases the rule was made for), but not a larger
             # share than it closes at rest: slow sensor noise that moved three rests alike gave a
             # "drift" that opened the select gap seven times over (null case of seed 196)
-            rest["moves_pay_for_it"] = bool(gap_closed < -rest["gap_closed"])
+            rest["moves_pay_for_it"] = bool(closed < -rest["gap_closed"])
             shown_at_rest = rest["pays"] and rest["gap_closed"] >= min_shrink and not rest["moves_pay_for_it"]
             rest["rate_read_at_rest"] = f.drift_at_rest
             rest["own_rms"] = math.sqrt(max(rb * rb - ra * ra, 0.0))
@@ -333,12 +328,12 @@ def search(
         # real, matters, worth its parameters and its own, but not in enough blocks: another effect
         # the blocks it loses show may mask it (``masked`` in the search)
         everywhere = paying >= need or (rest is not None and rest["pays"])
-        short_of_blocks = z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and owns and not everywhere
+        short_of_blocks = z >= Z_MIN and closed >= min_shrink and d_bic < 0 and owns and not everywhere
         return {
             "rms_before": before,
             "rms_after": after,
             "shrink": shrink,
-            "gap_closed": gap_closed,
+            "gap_closed": closed,
             "z": min(z, 1e6),
             "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
@@ -348,7 +343,7 @@ def search(
             **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
                 (
-                    (z >= Z_MIN and gap_closed >= min_shrink and d_bic < 0 and everywhere and owns)
+                    (z >= Z_MIN and closed >= min_shrink and d_bic < 0 and everywhere and owns)
                     or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not moving))
                 )
                 and not (rest is not None and (rest["against"] or rest["split"]))
@@ -365,8 +360,8 @@ def search(
     if "weights" in candidates:
         w_row = first_round[0]
         rolled = rolled_gap_closed(prob, nominal, roles, floor, hint)
-        w_row["rolled_gap_closed_max"] = max(rolled, default=-math.inf)
-        if w_row["accepted"] and not w_row["gap_closed"] > w_row["rolled_gap_closed_max"]:
+        w_row["rolled_gap_closed_max"] = max(rolled) if rolled else None
+        if rolled and w_row["accepted"] and not float(w_row["gap_closed"]) > max(rolled):
             w_row.update(accepted=False, not_beyond_its_rolls=True)
     fits: dict[str, Fit] = {}
     for name in effects:
