@@ -4,6 +4,11 @@ The rest of the code only sees ``can.BusABC``: the virtual interface in tests an
 (or any python-can back end) on a rig. Every keyword python-can's ``can.Bus`` takes (``fd``,
 ``data_bitrate``, a bit ``timing``, back-end keywords such as ``app_name``) passes through, from
 the options or from the python-can configuration (``~/.canrc``, ``can.rc``, ``CAN_INTERFACE``, ...).
+
+``udp_multicast`` (the bus between processes without kernel CAN) is opened with a hop limit of 0
+unless the user gives one: python-can's default of 1 sends every frame onto the local network, 0
+delivers it to this machine's sockets only. A node on another machine needs ``hop_limit=1``
+(``--bus-option hop_limit=1`` or the key in the python-can configuration), given on purpose.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from hil.errors import BadInput, BusConfigError, BusError
 from hil.validate import one_line
 
 VIRTUAL_CHANNEL = "piezo-hil"
+# udp_multicast's hop limit unless the user gives one: frames stay on this machine
+UDP_HOP_LIMIT = 0
 # given as fields, never as free options
 _FIELDS = ("interface", "channel", "bitrate")
 # python-can's configuration keys for a bit timing (``can.util._dict2timing``)
@@ -71,6 +78,11 @@ class BusConfig:
         bitrate = self.bitrate if self.bitrate is not None else user.get("bitrate")
         opts = {k: v for k, v in user.items() if k not in _FIELDS and v is not None}
         opts.update(self.options)
+        if interface == "udp_multicast":
+            # python-can's default hop limit of 1 sends every frame onto the local network; 0 (IPv4
+            # TTL 0) delivers it to this machine's sockets only. A node on another machine is the
+            # user's explicit choice (--bus-option hop_limit=1, or the key in the configuration)
+            opts.setdefault("hop_limit", UDP_HOP_LIMIT)
         bitrate = None if bitrate is None else int(bitrate)
         return BusConfig(interface, channel, bitrate, with_timing(opts), self.context)
 
@@ -417,6 +429,8 @@ def _text(key: str, v: Any) -> str:
         return str(v)
     if key.endswith("bitrate") and isinstance(v, int | float) and not isinstance(v, bool):
         return _rate(v)
+    if key == "hop_limit" and v == 0:
+        return "0: this machine only"
     return str(v)
 
 

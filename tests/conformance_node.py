@@ -6,7 +6,8 @@ enough for the host's loop to close. Usage:
 
     python conformance_node.py DBC INTERFACE CHANNEL [SECONDS [WATCHDOG]]
 
-(bus keyword arguments such as the udp_multicast port come from python-can's ``CAN_CONFIG``).
+(bus keyword arguments such as the udp_multicast port come from python-can's ``CAN_CONFIG``; on
+udp_multicast the hop limit is 0 unless that configuration names one, so no frame leaves the machine).
 """
 
 from __future__ import annotations
@@ -138,7 +139,12 @@ def main() -> int:
     WATCHDOG = float(sys.argv[5]) if len(sys.argv) > 5 else WATCHDOG
     db = cantools.database.load_file(dbc, strict=True)
     cmd_id = db.get_message_by_name("AmpCommand").frame_id
-    bus = can.Bus(interface=interface, channel=channel, can_filters=[{"can_id": cmd_id, "can_mask": 0x7FF}])
+    extra = {}
+    configured = can.util.load_config(config={"interface": interface})
+    if interface == "udp_multicast" and "hop_limit" not in configured:
+        extra["hop_limit"] = 0  # TTL 0: delivered to this machine's sockets only
+    filters = [{"can_id": cmd_id, "can_mask": 0x7FF}]
+    bus = can.Bus(interface=interface, channel=channel, can_filters=filters, **extra)
     node = Node(db, bus)
     print("conformance node ready", file=sys.stderr, flush=True)
     t0 = time.monotonic()

@@ -9,8 +9,12 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(_var, "1")
 
+import socket
+
+import can
 import pytest
 from can.interfaces import virtual
+from can.interfaces.udp_multicast import bus as udp_multicast
 from hypothesis import settings
 
 # CI draws the same examples every run (a green main stays green); HYPOTHESIS_PROFILE=dev explores
@@ -82,6 +86,63 @@ def every_bus_shut_down():
         leaked = {ch: len(q) for ch, q in virtual.channels.items() if q}
         virtual.channels.clear()  # the next test starts clean either way
     assert not leaked, f"virtual CAN buses left open (channel: count): {leaked}"
+
+
+_CAN_VARIABLES = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def no_python_can_config_of_the_user():
+    """The suite does not depend on the user's python-can configuration (``~/.canrc``, ``CAN_*``
+    variables): in this process none is read, from the first fixture on. A test about that
+    configuration writes its own (``tests/test_bus.py``'s ``no_user_config``); subprocesses get the
+    environment without the variables, and every bus they open is named on their command line."""
+    with pytest.MonkeyPatch.context() as mp:
+        for var in [v for v in os.environ if v.startswith(_CAN_VARIABLES)]:
+            mp.delenv(var)
+        mp.setattr(can, "rc", {})
+        mp.setattr(can.util, "CONFIG_FILES", [])
+        yield
+
+
+def multicast_hops(sock: socket.socket) -> int:
+    """The hop limit (IPv4 TTL, IPv6 hops) of a UDP socket's multicast datagrams."""
+    if sock.family == socket.AF_INET6:
+        return sock.getsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS)
+    return sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL)
+
+
+_UDP_SOCKETS: list[tuple[str, int]] = []  # (group:port, hop limit) of each socket not yet checked
+
+
+@pytest.fixture(autouse=True, scope="session")
+def every_udp_multicast_socket_is_seen():
+    """Every udp_multicast socket this process opens (the package's, a test's, python-can's own) is
+    noted with its hop limit as it is made, fixtures of any scope included."""
+    create = udp_multicast.GeneralPurposeUdpMulticastBus._create_socket
+
+    def noted(self, address_family):
+        sock = create(self, address_family)
+        _UDP_SOCKETS.append((f"{self.group}:{self.port}", multicast_hops(sock)))
+        return sock
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(udp_multicast.GeneralPurposeUdpMulticastBus, "_create_socket", noted)
+        yield
+
+
+@pytest.fixture(autouse=True)
+def udp_multicast_stays_on_this_machine(every_udp_multicast_socket_is_seen):
+    """Fail a test after which a udp_multicast socket (opened by it, or by a fixture it used) has
+    a hop limit above 0: with python-can's default of 1 every frame is sent onto the local network,
+    not only to this machine's processes. Yields a function that lists the sockets the test opened
+    so far."""
+    before = len(_UDP_SOCKETS)
+    yield lambda: _UDP_SOCKETS[before:]
+    seen = list(_UDP_SOCKETS)
+    _UDP_SOCKETS.clear()
+    beyond = [(where, hops) for where, hops in seen if hops > 0]
+    assert not beyond, f"udp_multicast sockets that would transmit beyond this machine: {beyond}"
 
 
 @contextmanager

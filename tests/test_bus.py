@@ -1,6 +1,7 @@
 """python-can's bus options, all of them: fields, free keywords, the user's python-can configuration
 (a real config file and ``can.rc``), bit timings; the bus named before anything moves; bus load."""
 
+import argparse
 import json
 
 import can
@@ -84,9 +85,10 @@ def test_a_configuration_naming_no_interface_applies_to_the_one_given(no_user_co
     monkeypatch.setenv("CAN_CONFIG", json.dumps({"port": 43999, "fd": False}))
     assert BusConfig().resolved().interface == "virtual"
     cfg = BusConfig("udp_multicast", "239.74.163.11").resolved()
-    assert cfg.options == {"port": 43999, "fd": False}
+    assert cfg.options == {"port": 43999, "fd": False, "hop_limit": 0}
     monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "pcan", "port": 43999}))
-    assert BusConfig("udp_multicast", "239.74.163.11").resolved().options == {}  # another bus's
+    # another bus's keys do not apply; the hop limit is ours
+    assert BusConfig("udp_multicast", "239.74.163.11").resolved().options == {"hop_limit": 0}
 
 
 def test_python_can_rc_reaches_a_real_back_end(no_user_config, monkeypatch):
@@ -184,9 +186,48 @@ def test_description_names_what_python_can_fills_in():
     # rigs on one machine can be told apart (and kept apart by their port)
     text = BusConfig("udp_multicast").describe()
     group = can.interfaces.udp_multicast.UdpMulticastBus.DEFAULT_GROUP_IPv6
-    assert text == f"udp_multicast:{group} (default channel, default port=43113)"
+    here = "hop_limit=0: this machine only"
+    assert text == f"udp_multicast:{group} (default channel, {here}, default port=43113)"
     text = BusConfig("udp_multicast", "239.74.163.3", options={"port": 45000}).describe()
-    assert text == "udp_multicast:239.74.163.3 (port=45000)"
+    assert text == "udp_multicast:239.74.163.3 (hop_limit=0: this machine only, port=45000)"
+
+
+def test_a_user_canrc_holding_a_hop_limit_is_read_only_where_asked(no_user_config):
+    """A user's ``~/.canrc`` with ``hop_limit = 0`` (a safety net for udp_multicast) is honoured when
+    read, and an explicit hop limit of the configuration or of ``--bus-option`` is the user's."""
+    (no_user_config / ".canrc").write_text("[default]\ninterface = udp_multicast\nhop_limit = 0\n")
+    assert BusConfig().resolved().options["hop_limit"] == 0
+    (no_user_config / ".canrc").write_text("[default]\ninterface = udp_multicast\nhop_limit = 1\n")
+    assert BusConfig().resolved().options["hop_limit"] == 1  # python-can parses it as an integer
+
+
+@pytest.mark.parametrize("asked, hops", [({}, 0), ({"hop_limit": 1}, 1), ({"hop_limit": 3}, 3)])
+def test_udp_multicast_stays_on_this_machine_unless_the_user_gives_a_hop_limit(asked, hops):
+    cfg = BusConfig("udp_multicast", "239.74.163.14", options=asked).resolved()
+    assert cfg.options["hop_limit"] == hops
+    assert BusConfig("udp_multicast", "239.74.163.14", options=asked).as_dict()["hop_limit"] == hops
+    assert "hop_limit" not in BusConfig("virtual").resolved().options  # only udp_multicast has one
+
+
+def test_the_bus_the_cli_opens_on_udp_multicast_sends_with_ttl_0(udp_multicast_stays_on_this_machine):
+    """The socket itself, as ``hil monitor`` / ``hil run`` open it (``open_bus`` on the options the
+    command line gives): its IP_MULTICAST_TTL is 0, so the kernel delivers each frame to this
+    machine's sockets and transmits none."""
+    from conftest import multicast_hops
+
+    from hil.cli.common import bus_args, bus_config
+
+    parser = argparse.ArgumentParser()
+    bus_args(parser)
+    argv = ["--interface", "udp_multicast", "--channel", "239.74.163.15", "--bus-option", "port=43997"]
+    args = parser.parse_args(argv)
+    bus = open_bus(bus_config(args))
+    try:
+        assert multicast_hops(bus._multicast._socket) == 0
+        bus.send(can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False))
+    finally:
+        bus.shutdown()
+    assert udp_multicast_stays_on_this_machine() == [("239.74.163.15:43997", 0)]
 
 
 def test_udp_multicast_without_msgpack_names_the_extra_that_installs_it(no_user_config, monkeypatch):

@@ -57,7 +57,7 @@ def node():
 
 
 def _status(channel, port) -> dict:
-    b = can.Bus(interface="udp_multicast", channel=channel, port=port)
+    b = can.Bus(interface="udp_multicast", channel=channel, port=port, hop_limit=0)
     try:
         end = time.monotonic() + 5
         while time.monotonic() < end:

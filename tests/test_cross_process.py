@@ -51,12 +51,13 @@ class Sim:
         cmd += ["sim", "--interface", "udp_multicast", "--channel", self.channel, "--watchdog", "0.5", *args]
         self.proc = subprocess.Popen(cmd, env=self.env, stderr=subprocess.PIPE, text=True)
         self.banner = self.proc.stderr.readline()  # printed once the bus is open
-        if not ("bus udp_multicast" in self.banner and "watchdog 500 ms" in self.banner):
+        # the node's own bus line says its hop limit: 0, so no frame of the test leaves the machine
+        if not all(w in self.banner for w in ("bus udp_multicast", "hop_limit=0", "watchdog 500 ms")):
             self.close()  # never leave a node process behind a failed start
             raise AssertionError(f"hil sim did not start: {self.banner!r}")
 
     def bus(self, **kw) -> can.BusABC:
-        return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, **kw)
+        return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, hop_limit=0, **kw)
 
     def status(self) -> dict:
         """The node's next AmpStatus frame, decoded (the node's own word on its output)."""

@@ -20,7 +20,8 @@ def bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--channel",
         help="channel, e.g. can0, vcan0 or a udp_multicast group (two rigs on one machine: "
-        "give each its own --bus-option port=N)",
+        "give each its own --bus-option port=N; udp_multicast stays on this machine, hop limit 0, "
+        "unless --bus-option hop_limit=1 reaches a node on another machine of the network segment)",
     )
     g.add_argument("--bitrate", type=V.bitrate, help="(nominal) bit rate [bit/s]; also the bus load's base")
     g.add_argument(
