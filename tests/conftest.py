@@ -36,6 +36,7 @@ PARALLEL_SAFE = (
     "test_hysteresis",
     "test_model",
     "test_protocol",
+    "test_physics_truth",
 )
 
 
