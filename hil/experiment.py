@@ -67,6 +67,9 @@ class Experiment:
 
 @dataclass
 class Result:
+    """What ``run`` hands back: the statistics, the recording's path, the error that stopped the
+    run (``None`` when it completed), the tick times [s] and reference [m], the simulated node."""
+
     stats: LoopStats
     record: Path | None
     error: Exception | None

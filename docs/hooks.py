@@ -1,0 +1,212 @@
+"""mkdocs hooks: the parts of the site generated from the code at build time, so they cannot drift.
+
+A page asks for a generated part with an HTML comment on a line of its own:
+
+- ``<!-- hil:cli -->``: every ``hil`` subcommand's ``--help``, from ``hil.cli.build_parser()``;
+- ``<!-- hil:stops -->``: every exception a run or a command stops with, from ``hil.errors``, with
+  its exit code and its docstring's first sentence;
+- ``<!-- hil:api -->``: each public name of ``hil`` (``hil._EXPORTS``): a one-line summary table,
+  then its reference from the docstrings (mkdocstrings);
+- ``<!-- hil:bench NAME -->``: the table of ``docs/benchmarks/NAME.json`` (written by
+  ``docs/benchmarks/record.py``: the command, the machine and the script's ``--json`` output); a
+  missing file renders as a note naming the command that writes it.
+
+The functions are importable (``tests/test_docs.py`` checks the CLI reference covers the parser).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import os
+import re
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+DOCS = Path(__file__).resolve().parent
+BENCH = DOCS / "benchmarks"
+HELP_COLUMNS = 100  # argparse wraps --help to the terminal: a fixed width, so the page is stable
+
+_MARK = re.compile(r"^<!-- hil:(\w+)(?: (\S+))? -->$", re.M)
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+@contextmanager
+def _columns(width: int):
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(width)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = old
+
+
+def commands(parser: argparse.ArgumentParser | None = None) -> list[tuple[str, argparse.ArgumentParser, str]]:
+    """Every command of the parser, depth first: ``(prog, parser, one-line help)``, the top first."""
+    if parser is None:
+        from hil.cli import build_parser
+
+        parser = build_parser()
+    out = [(parser.prog, parser, parser.description or "")]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help or "" for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                for prog, p, h in commands(sub):
+                    if p is sub:
+                        h = helps.get(name, "") or (sub.description or "")
+                    out.append((prog, p, h))
+    return out
+
+
+def cli_reference(parser: argparse.ArgumentParser | None = None) -> str:
+    """Markdown: an index of the commands, then each command's ``--help`` exactly as printed."""
+    cmds = commands(parser)
+    lines = ["| command | what |", "|---|---|"]
+    for prog, _, h in cmds[1:]:
+        lines.append(f"| [`{prog}`](#{_anchor(prog)}) | {_cell(h)} |")
+    with _columns(HELP_COLUMNS):
+        for prog, p, _ in cmds:
+            head = f"## `{prog}` {{ #{_anchor(prog)} }}"
+            lines += ["", head, "", "```text", p.format_help().rstrip(), "```"]
+    return "\n".join(lines) + "\n"
+
+
+def _anchor(prog: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", prog.lower()).strip("-")
+
+
+def _cell(text: str) -> str:
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
+def _summary(obj: object) -> str:
+    """The first sentence of ``obj``'s docstring, on one line."""
+    doc = inspect.getdoc(obj) or ""
+    first = " ".join(doc.split("\n\n", 1)[0].split())
+    m = re.match(r"(.+?[.!?])(?:\s|$)", first)
+    return m.group(1) if m else first
+
+
+# --------------------------------------------------------------------------- stops and exit codes
+
+
+def stops() -> str:
+    """Markdown: every exception of ``hil.errors`` with the exit code the ``hil`` command gives it."""
+    from hil import errors
+
+    rows = ["| name | exit code | kind | what |", "|---|---|---|---|"]
+    classes = [c for c in vars(errors).values() if isinstance(c, type) and issubclass(c, errors.HilError)]
+    classes.sort(
+        key=lambda c: (not issubclass(c, errors.LoopError), issubclass(c, errors.BadInput), c.__name__)
+    )
+    for c in classes:
+        if issubclass(c, errors.BadInput):
+            code, kind = 2, "bad input"
+        elif issubclass(c, errors.RunError):
+            code = 1
+            stopped = issubclass(c, (errors.LoopError, errors.BusError))
+            kind = "run stopped (`stop_reason`)" if stopped else "run"
+        else:
+            code, kind = "-", "root"
+        rows.append(f"| `{c.__name__}` | {code} | {kind} | {_cell(_summary(c))} |")
+    return "\n".join(rows) + "\n"
+
+
+# --------------------------------------------------------------------------- the Python API
+
+
+def api() -> str:
+    """Markdown: the public names of ``hil`` with a one-line summary each, then their reference."""
+    import hil
+
+    rows = ["| name | module | summary |", "|---|---|---|"]
+    blocks = []
+    for name, module in hil._EXPORTS.items():
+        obj = getattr(hil, name)
+        rows.append(f"| [`{name}`](#{module}.{name}) | `{module}` | {_cell(_summary(obj))} |")
+        blocks.append(f"::: {module}.{name}")
+    return "\n".join(rows) + "\n\n" + "\n\n".join(blocks) + "\n"
+
+
+# --------------------------------------------------------------------------- benchmarks
+
+
+def _flatten(value: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    if isinstance(value, dict):
+        out: list[tuple[str, Any]] = []
+        for k, v in value.items():
+            out += _flatten(v, f"{prefix}.{k}" if prefix else str(k))
+        return out
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        out = []
+        for i, v in enumerate(value):
+            out += _flatten(v, f"{prefix}[{i}]")
+        return out
+    return [(prefix, value)]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return {True: "yes", False: "no", None: "-"}[v]
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def bench(name: str) -> str:
+    """Markdown: the table of ``docs/benchmarks/NAME.json``, or a note when it was not recorded."""
+    path = BENCH / f"{name}.json"
+    if not path.exists():
+        return (
+            f'!!! note "Not recorded in this tree"\n    `docs/benchmarks/{name}.json` is absent: '
+            f"`python docs/benchmarks/record.py scripts/{name}.py` writes it (the script's `--json` "
+            "output, with the command and the machine), and this page renders it.\n"
+        )
+    doc = json.loads(path.read_text())
+    m = doc.get("machine", {})
+    lines = [
+        f"Command: `{doc.get('command', '?')}`",
+        "",
+        "Machine: " + ", ".join(f"{k} {_fmt(v)}" for k, v in m.items()),
+        "",
+        "| figure | value |",
+        "|---|---|",
+    ]
+    lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in _flatten(doc.get("result", {}))]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- the mkdocs event
+
+
+def render(markdown: str) -> str:
+    """Replace every ``<!-- hil:... -->`` mark of a page by its generated part."""
+
+    def part(m: re.Match[str]) -> str:
+        kind, arg = m.group(1), m.group(2)
+        if kind == "cli":
+            return cli_reference()
+        if kind == "stops":
+            return stops()
+        if kind == "api":
+            return api()
+        if kind == "bench" and arg:
+            return bench(arg)
+        raise ValueError(f"unknown generated part {m.group(0)!r}")
+
+    return _MARK.sub(part, markdown)
+
+
+def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
+    """mkdocs: generate the marked parts of each page."""
+    return render(markdown)
