@@ -22,7 +22,8 @@ REPO = HERE.parent.parent
 
 
 def machine() -> dict[str, object]:
-    """What the figures depend on: the CPU, its cores, the memory, Python, the kernel, the commit."""
+    """What the figures depend on: the CPU, its cores, the memory, Python, the kernel, the commit,
+    and the load the machine had when the run started."""
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -40,6 +41,7 @@ def machine() -> dict[str, object]:
     commit = subprocess.run(
         ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
@@ -47,6 +49,7 @@ def machine() -> dict[str, object]:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "commit": commit or None,
+        "load_average_1min": round(load, 2) if load is not None else None,  # other work on the machine
     }
 
 
@@ -56,11 +59,12 @@ def main(argv: list[str]) -> int:
         return 2
     script, *args = argv
     cmd = ["python", script, *args, "--json"]
+    before = machine()  # the load before the run, not the run's own
     out = subprocess.run([sys.executable, script, *args, "--json"], cwd=REPO, capture_output=True, text=True)
     if out.returncode != 0:
         sys.stderr.write(out.stderr)
         return out.returncode
-    doc = {"command": shlex.join(cmd), "machine": machine(), "result": json.loads(out.stdout)}
+    doc = {"command": shlex.join(cmd), "machine": before, "result": json.loads(out.stdout)}
     target = HERE / (Path(script).stem + ".json")
     target.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"wrote {target.relative_to(REPO)}", file=sys.stderr)
