@@ -3,7 +3,7 @@
 Overwritten logs, a demagnetising prefix beyond the tick limit, outputs in folders that do not
 exist, binary files given as text, bus-open failures (one line; exit 2 for a bus that cannot exist),
 a fault given twice, an unknown configuration context, truncated recordings, a monitor calling a
-stopped loop running, and README figures that must be the tool's own.
+stopped loop running, and documented figures that must be the tool's own.
 """
 
 import gc
@@ -25,7 +25,7 @@ from hil.model import DEFAULT_MODEL
 from hil.monitor import Monitor
 from hil.recording import load_recording
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+DOCS = Path(__file__).resolve().parent.parent / "docs"  # where the documentation states each figure once
 PNG = b"\x89PNG\r\n\x1a\n" + bytes(range(256))
 
 
@@ -341,13 +341,13 @@ def test_the_loop_is_running_only_while_its_status_frames_keep_coming():
     assert snap["loop"]["running"] is False and snap["loop"]["tracking_error_m"] is not None
 
 
-# --------------------------------------------------------------------------- 9. README figures
+# --------------------------------------------------------------------------- 9. documented figures
 
 
 def test_readme_bus_rate_limit_is_the_tools():
     from hil.validate import max_realtime_rate
 
-    said = re.findall(r"([\d,]+) Hz at 1 Mbit/s", README.read_text())
+    said = re.findall(r"([\d,]+) Hz at 1 Mbit/s", (DOCS / "rig.md").read_text())
     assert said and {int(s.replace(",", "")) for s in said} == {round(max_realtime_rate(1_000_000))}
 
 
@@ -357,7 +357,7 @@ def test_readme_procedure_2_experiments_are_what_the_demo_prints(tmp_path):
     (the tuning is lock-step whatever the demo's final runs; their period does not enter it)."""
     from hil.compare import compare
 
-    said = re.findall(r"Procedure 2 \(auto, (\d+) experiments\)", README.read_text())
+    said = re.findall(r"Procedure 2 \(auto, (\d+) experiments\)", (DOCS / "tuning.md").read_text())
     res = compare(tmp_path, period=0.25, periods=1, realtime=False)
     assert said == [str(res["tuning_experiments"])]
 
