@@ -91,7 +91,8 @@ def _summary(obj: object) -> str:
     """The first sentence of ``obj``'s docstring, on one line."""
     doc = inspect.getdoc(obj) or ""
     first = " ".join(doc.split("\n\n", 1)[0].split())
-    m = re.match(r"(.+?[.!?])(?:\s|$)", first)
+    # a sentence ends before a capital letter (not at "eq. (6)", "e.g. ``x``")
+    m = re.match(r"(.+?[.!?])(?=\s+[A-Z]|\s*$)", first)
     return m.group(1) if m else first
 
 
@@ -178,11 +179,15 @@ def bench(name: str) -> str:
         f"Command: `{doc.get('command', '?')}`",
         "",
         "Machine: " + ", ".join(f"{k} {_fmt(v)}" for k, v in m.items()),
-        "",
-        "| figure | value |",
-        "|---|---|",
     ]
-    lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in _flatten(doc.get("result", {}))]
+    # one table per top-level key of the result (a run, a rate, the goals), in the script's order
+    groups: dict[str, list[tuple[str, Any]]] = {}
+    for k, v in _flatten(doc.get("result", {})):
+        head, _, rest = k.partition(".")
+        groups.setdefault(head if rest else "", []).append((rest or k, v))
+    for head, rows in groups.items():
+        lines += ["", f"**{head}**" if head else "", "", "| figure | value |", "|---|---|"]
+        lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in rows]
     return "\n".join(lines) + "\n"
 
 

@@ -151,7 +151,7 @@ def test_benchmark_tables_render_from_json_and_a_missing_file_is_a_note(tmp_path
     (tmp_path / "b.json").write_text(
         json.dumps({"command": "python b.py --json", "result": {"x": {"y": 1.5}}})
     )
-    assert "| `x.y` | 1.5 |" in hooks.bench("b")
+    assert "**x**" in hooks.bench("b") and "| `y` | 1.5 |" in hooks.bench("b")
     note = hooks.bench("bench_nothing")
     assert "record.py scripts/bench_nothing.py" in note
 
