@@ -105,7 +105,10 @@ def measure_process(model, rate, seconds, load=False, priority=None) -> dict:
     with ``priority``, the loop's thread SCHED_FIFO at it and the node's one above."""
     channel = f"239.76.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
     port = random.randrange(20000, 60000)
-    env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
+    env = {
+        **os.environ,
+        "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port, "hop_limit": 0}),
+    }
     cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
     cmd += ["sim", "--interface", "udp_multicast", "--channel", channel]
     if priority:

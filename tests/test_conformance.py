@@ -37,7 +37,10 @@ def test_the_conformance_node_uses_nothing_from_hil():
 def node():
     rnd = random.Random(os.getpid() * 7919 + time.monotonic_ns())
     channel, port = f"239.75.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}", rnd.randrange(20000, 60000)
-    env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port})}
+    env = {
+        **os.environ,
+        "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": port, "hop_limit": 0}),
+    }
     proc = subprocess.Popen(
         # 0.5 s watchdog; alive for 600 s (ended at teardown): under xdist a test may wait its turn
         [sys.executable, str(NODE), str(P.REPO_DBC), "udp_multicast", channel, "600", "0.5"],
@@ -57,7 +60,7 @@ def node():
 
 
 def _status(channel, port) -> dict:
-    b = can.Bus(interface="udp_multicast", channel=channel, port=port)
+    b = can.Bus(interface="udp_multicast", channel=channel, port=port, hop_limit=0)
     try:
         end = time.monotonic() + 5
         while time.monotonic() < end:
@@ -72,7 +75,7 @@ def _status(channel, port) -> dict:
 @pytest.mark.parametrize("rate", [1000.0, 2000.0])
 def test_loop_drives_a_node_written_from_the_contract(node, monkeypatch, tmp_path, rate):
     channel, port = node
-    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": port}))
+    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": port, "hop_limit": 0}))
     exp = Experiment(
         MODEL,
         T.by_name("triangle", MODEL, 1.0),

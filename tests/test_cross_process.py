@@ -44,7 +44,10 @@ class Sim:
 
     def __init__(self, *args: str):
         self.channel, self.port = _group()
-        self.env = {**os.environ, "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": self.port})}
+        self.env = {
+            **os.environ,
+            "CAN_CONFIG": json.dumps({"interface": "udp_multicast", "port": self.port, "hop_limit": 0}),
+        }
         cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
         # a watchdog of 0.5 s: this (virtual, 2-core) machine stalls a process for 50 ms at times,
         # which trips the contract's 50 ms; the tests check behaviour, tests/test_node.py the watchdog
@@ -56,7 +59,7 @@ class Sim:
             raise AssertionError(f"hil sim did not start: {self.banner!r}")
 
     def bus(self, **kw) -> can.BusABC:
-        return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, **kw)
+        return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port, hop_limit=0, **kw)
 
     def status(self) -> dict:
         """The node's next AmpStatus frame, decoded (the node's own word on its output)."""
@@ -85,7 +88,9 @@ class Sim:
 
 
 def _run(sim: Sim, monkeypatch, tmp_path, rate: float, seconds: float, **kw):
-    monkeypatch.setenv("CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": sim.port}))
+    monkeypatch.setenv(
+        "CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": sim.port, "hop_limit": 0})
+    )
     exp = Experiment(
         MODEL,
         T.by_name("triangle", MODEL, seconds),
