@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +28,7 @@ LOG_SUFFIXES: tuple[str, ...] = tuple(
     sorted(set(can.io.logger.MESSAGE_WRITERS) & set(can.io.player.MESSAGE_READERS))
 )
 REORDER_S = 0.05  # a frame reaches the log at most this much after a later one [s]
+FLUSH_STALL_S = 5.0  # a buffering writer whose queue does not shrink for this long is dead [s]
 
 
 def log_suffix(path: str | Path) -> str:
@@ -117,8 +119,27 @@ class CanLog:
         if self.logger is not None:
             while self._heap:
                 self._write(heapq.heappop(self._heap)[2])
+            _flush_buffered(self.logger, self.path)
             self.logger.stop()
             self.logger = None
+
+
+def _flush_buffered(logger: can.io.generic.MessageWriter, path: Path | None) -> None:
+    """Wait until a writer that buffers in a thread (python-can's ``SqliteWriter``) has taken every
+    frame from its queue: its ``stop()`` writes one last batch of at most 500 and drops the rest (a
+    1 s lock-step run kept 474 of 1,009 commands). Once the queue is empty, the frames its thread
+    holds are written by ``stop()``. A queue that stops shrinking (the thread died) is an error."""
+    buffer = getattr(logger, "buffer", None)
+    if not isinstance(logger, can.BufferedReader) or buffer is None:
+        return
+    left, since = buffer.qsize(), time.monotonic()
+    while left:
+        time.sleep(0.005)
+        now_left = buffer.qsize()
+        if now_left < left:
+            left, since = now_left, time.monotonic()
+        elif time.monotonic() - since > FLUSH_STALL_S:
+            raise RecordingError(f"{path}: the CAN log's writer thread stopped with {left} frames unwritten")
 
 
 class LoggedBus:

@@ -243,3 +243,26 @@ def test_run_log_holds_the_loop_status_frames_and_the_answers_to_the_last_comman
     n_cmd = sum(m.arbitration_id == CMD for m in frames)
     n_enc = sum(m.arbitration_id == ENC for m in frames)
     assert res.stats.stop_reason == "completed" and n_cmd == n_enc  # the 0 V stops' answers too
+
+
+@pytest.mark.parametrize(
+    ("suffix", "realtime"),
+    [pytest.param(p.values[0], False, id=p.id, marks=p.marks) for p in _formats()]
+    + [pytest.param(".db", True, id="db-realtime")],
+)
+def test_every_format_logs_every_command_of_a_run(tmp_path, suffix, realtime):
+    # issue 32 item 3: python-can's SqliteWriter buffers in a thread and its stop() wrote one last
+    # batch of 500 frames: a 1 s lock-step run kept 474 of its 1,009 commands in a .db log
+    log = tmp_path / f"all{suffix}"
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 1.2),
+        duration=1.2,
+        realtime=realtime,
+        bus=BusConfig("virtual", f"canlog-all{suffix}{realtime}"),
+        log=log,
+    )
+    res = run(exp)
+    n_cmd = sum(m.arbitration_id == CMD for m in can.LogReader(str(log)))
+    assert res.node is not None and res.node.commands > 600  # more than one batch of the .db writer
+    assert n_cmd == res.node.commands  # every command the node received is in the log
