@@ -80,12 +80,26 @@ class Model:
     effects: dict[str, dict[str, Any]] = field(default_factory=dict)
     source: str = "<memory>"
     notes: dict[str, dict[str, Any]] = field(default_factory=dict)  # [identification], [meta]
+    # [hysteresis] identified_span [V]: the inputs the weights were identified from (None: not said)
+    identified_span: tuple[float, float] | None = None
+
+    def voltage_range(self) -> tuple[float, float]:
+        """The inputs [V] this model may be driven over: the amplifier's range, narrowed to the span
+        its weights were identified from (widened to the rest, 0 V, where the model starts), if the
+        file says it. Beyond the span the weights are a guess the data never checked."""
+        lo, hi = self.amplifier.v_min, self.amplifier.v_max
+        if self.identified_span is None:
+            return lo, hi
+        s_lo, s_hi = min(self.identified_span[0], 0.0), max(self.identified_span[1], 0.0)
+        return max(lo, s_lo), min(hi, s_hi)
 
     def to_toml(self) -> str:
         """The model as a TOML model file."""
         lines = ["[hysteresis]"]
         lines.append(f"thresholds = {_toml_list(self.thresholds)}")
         lines.append(f"weights = {_toml_list(self.weights)}")
+        if self.identified_span is not None:
+            lines.append(f"identified_span = {_toml_list(self.identified_span)}  # V")
         for name, obj in (("amplifier", self.amplifier), ("encoder", self.encoder)):
             lines.append(f"\n[{name}]")
             for k, v in asdict(obj).items():
@@ -183,6 +197,7 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         r, w = check_thresholds(hyst["thresholds"], hyst["weights"])
     except ValueError as exc:
         raise ModelFileError(f"{src}: [hysteresis] {exc}") from None
+    span = _span(hyst.get("identified_span"), src)
     amp = _fill(Amplifier, _section(doc, "amplifier", src, True), "amplifier", src, ("v_min", "v_max"))
     if not amp.v_min < amp.v_max:
         raise ModelFileError(f"{src}: [amplifier] needs v_min < v_max, got {amp.v_min}, {amp.v_max}")
@@ -246,7 +261,23 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         effects={k: dict(v) for k, v in effects.items()},
         source=src,
         notes={k: dict(doc[k]) for k in ("identification", "meta") if isinstance(doc.get(k), dict)},
+        identified_span=span,
     )
+
+
+def _span(value: Any, src: str) -> tuple[float, float] | None:
+    """``[hysteresis] identified_span``: two finite voltages, the lower first; absent: ``None``."""
+    if value is None:
+        return None
+    ok = isinstance(value, list) and len(value) == 2
+    ok = ok and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    )
+    if not ok or not value[0] <= value[1]:
+        raise ModelFileError(
+            f"{src}: [hysteresis] identified_span must be [v_lo, v_hi] in V with v_lo <= v_hi, got {value!r}"
+        )
+    return float(value[0]), float(value[1])
 
 
 def load_model(path: str | Path | None = None) -> Model:

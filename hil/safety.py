@@ -96,6 +96,47 @@ class Watchdog:
         )
 
 
+def reach_problem(model, reference, dt: float) -> str | None:
+    """Why the reference ``y_ref`` [m] per tick of ``dt`` [s] cannot be tracked within the model's
+    input range (``Model.voltage_range``), or ``None``: the voltage the model's inverse needs for it,
+    from rest, is the feedforward's and, in steady state, what feedback alone would have to command.
+    Known before tick 0, so a reference in the wrong unit (um for m) is refused before it is driven."""
+    from hil.hysteresis import InverseFeedforward, PrandtlIshlinskii
+
+    lo, hi = model.voltage_range()
+    ref = np.asarray(reference, float)
+    if not ref.size:
+        return None
+    where = (
+        "the amplifier's range"
+        if (lo, hi) == (model.amplifier.v_min, model.amplifier.v_max)
+        else "the data's span, [hysteresis] identified_span"
+    )
+    try:
+        u = InverseFeedforward(model.thresholds, model.weights).run(ref)
+    except ValueError:  # a model without an inverse (run without feedforward): its reach from rest
+        pi = PrandtlIshlinskii(model.thresholds, model.weights)
+        y_lo, y_hi = (float(pi.simulate(np.array([0.0, v]))[-1]) for v in (lo, hi))
+        out = np.flatnonzero((ref < min(y_lo, 0.0)) | (ref > max(y_hi, 0.0)))
+        if not out.size:
+            return None
+        k = int(out[0])
+        return (
+            f"y_ref {ref[k]:.4g} m at t={k * dt:.4g} s is beyond the model's reach from rest "
+            f"[{y_lo:.4g}, {y_hi:.4g}] m over [{lo:g}, {hi:g}] V ({where})"
+        )
+    tol = 1e-9 * (hi - lo)
+    out = np.flatnonzero((u < lo - tol) | (u > hi + tol))
+    if not out.size:
+        return None
+    k = int(out[0])
+    kp = int(np.argmax(u)) if u[k] > hi else int(np.argmin(u))  # the worst, on the side first left
+    return (
+        f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs {u[kp]:.4g} V (the model's inverse), "
+        f"outside [{lo:g}, {hi:g}] V ({where}) in {out.size} of {ref.size} ticks from t={k * dt:.4g} s"
+    )
+
+
 def error_bound(model, reference, margin: float = 3.0) -> float:
     """``margin`` times (the largest ``|y_ref|`` plus the model's stroke) [m]."""
     a = model.amplifier

@@ -95,22 +95,34 @@ def step(amplitude: float, duration: float = 1.0, t_step: float = 0.1) -> Trajec
 
 
 def triangle(
-    amplitude: float, period: float, duration: float, offset: float = 0.0, dt: float = 1e-3
+    amplitude: float,
+    period: float,
+    duration: float,
+    offset: float = 0.0,
+    dt: float = 1e-3,
+    floor: float | None = None,
 ) -> Trajectory:
     """A triangle from ``offset`` up to ``offset + amplitude`` [m] and back, ``period`` [s]:
-    breakpoints at its corners, exact at any sample rate (``dt`` is kept for callers; unused)."""
+    breakpoints at its corners, exact at any sample rate (``dt`` is kept for callers; unused).
+    ``floor`` [m]: after the first rise, the troughs are there instead of at ``offset`` (a
+    unipolar actuator's falling branch does not come back to where it started at rest)."""
     corners = np.arange(0.0, duration, period / 2)
     t = np.append(corners, duration) if corners.size == 0 or corners[-1] < duration else corners
     phase = (t / period) % 1.0
     tri = np.where(phase < 0.5, 2 * phase, 2 - 2 * phase)
-    return Trajectory(t, offset + amplitude * tri, "triangle")
+    y = offset + amplitude * tri
+    if floor is not None:
+        later = t >= period / 2  # from the first peak on
+        y[later] = floor + tri[later] * (offset + amplitude - floor)
+    return Trajectory(t, y, "triangle")
 
 
 def band_inputs(thresholds: ArrayLike, v_max: float, margin: float = 0.5) -> np.ndarray:
     """Inputs ``a_k`` [V] a ``margin`` of the way from ``r_k`` to ``r_{k+1}`` (``v_max`` after the
-    last): from rest, operators ``1..k`` are dragged at ``a_k`` and the others are not."""
+    last, and never beyond it): from rest, operators ``1..k`` are dragged at ``a_k`` and the others
+    are not."""
     r = np.asarray(thresholds, float)
-    return r + margin * (np.append(r[1:], v_max) - r)
+    return r + margin * (np.minimum(np.append(r[1:], v_max), v_max) - r)
 
 
 def staircase(
@@ -157,7 +169,8 @@ def demagnetised(traj: Trajectory, cycles: int, period: float, dt: float = 1e-3)
 
 
 def from_csv(path: str | Path) -> Trajectory:
-    """A reference from a CSV file with columns ``t`` [s] and ``y_ref`` (or ``y``) [m]."""
+    """A reference from a CSV file with columns ``t`` [s] and ``y_ref`` (or ``y``) [m], on its own
+    time: a first ``t`` after 0 holds the first value from 0 until then (never shifted to 0)."""
     p = Path(path)
     try:
         with p.open(newline="") as f:
@@ -180,22 +193,38 @@ def from_csv(path: str | Path) -> Trajectory:
         raise ValueError(f"{p}: NaN or infinite value in the trajectory")
     if np.any(np.diff(t) <= 0):
         raise ValueError(f"{p}: time must be strictly increasing")
-    return Trajectory(t - t[0], y, p.name)
+    if t[0] < 0:
+        raise ValueError(f"{p}: the trajectory starts at t = {t[0]:g} s: its time must start at 0 or later")
+    if t[0] > 0:  # held from 0: a run starts at 0, and a prefix (--demag) joins it there
+        t, y = np.r_[0.0, t], np.r_[y[0], y]
+    return Trajectory(t, y, p.name)
+
+
+BUILT_IN = ("triangle", "staircase", "step")
+TOP = 0.8  # the built-in references reach the model's output at this share of its highest input
+FLOOR = 0.1  # a triangle's troughs: its falling branch this share of the input range above the lowest
 
 
 def by_name(name: str, model: Model, duration: float) -> Trajectory:
-    """The ``--trajectory`` option: ``triangle``, ``staircase``, ``step`` or a CSV file."""
+    """The ``--trajectory`` option: ``triangle``, ``staircase``, ``step`` or a CSV file. The built-in
+    ones stay within the model's input range (``Model.voltage_range``): the triangle's top is the
+    output at ``TOP`` of its highest input from rest; its troughs are at 0, or where a unipolar
+    range's falling branch still reaches (``FLOOR`` of the range above its lowest input)."""
     from hil.hysteresis import PrandtlIshlinskii
 
+    lo, hi = model.voltage_range()
     pi = PrandtlIshlinskii(model.thresholds, model.weights)
-    stroke = float(pi.simulate(np.array([0.0, 0.8 * model.amplifier.v_max]))[-1])
+    top, low = TOP * hi, lo + FLOOR * (hi - lo)
+    _, stroke, trough = (float(v) for v in pi.simulate(np.array([0.0, top, low])))
     if name == "triangle":
-        return triangle(stroke, min(2.0, duration / 2) if duration > 0 else 2.0, duration)
+        period = min(2.0, duration / 2) if duration > 0 else 2.0
+        return triangle(stroke, period, duration, floor=trough if trough > 0 else None)
     if name == "step":
         return step(stroke / 2, duration)
     if name == "staircase":
         hold = max(duration / (2 * len(model.thresholds) + 1), 1e-3)
-        return staircase(model.thresholds, model.weights, model.amplifier.v_max, hold)
+        upto = int(np.count_nonzero(np.asarray(model.thresholds) < hi))
+        return staircase(model.thresholds, model.weights, hi, hold, upto=upto)
     if name.endswith(".csv") or Path(name).exists():
         return from_csv(name)
     raise ValueError(f"unknown trajectory {name!r}: use triangle, staircase, step or a CSV file")

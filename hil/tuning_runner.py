@@ -123,8 +123,8 @@ class Runner:
                 raise
             self.save()
             raise TuningError(
-                f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
-                f"experiments already done are in {self.out}"
+                f"experiment {k} ({parameter} = {value:.6g}) stopped: {type(exc).__name__}: {exc}; the "
+                f"{len(self.steps)} experiments already done are in {self.out}"
             ) from exc
         if self._bar is not None:
             self._bar.update(1)

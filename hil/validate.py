@@ -189,13 +189,17 @@ def check_run(
     rate_from: str = "--rate",
     duration_from: str = "--duration",
 ) -> int:
-    """A run of ``duration`` [s] at ``rate_hz``: at least one tick, at most ``MAX_TICKS``, and on
-    the wall clock no faster than the bus carries. Returns the number of ticks."""
+    """A run of ``duration`` [s] at ``rate_hz``: at least two ticks (one has no rate, no period
+    and no answer to its command), at most ``MAX_TICKS``, and on the wall clock no faster than the
+    bus carries. Returns the number of ticks."""
     r = number(rate_hz, rate_from, lo=0.0, lo_open=True, hi=MAX_RATE_HZ)
     d = number(duration, duration_from, lo=0.0, lo_open=True)
     n = round(d * r)
-    if n < 1:
-        raise BadInput(f"{duration_from} {d:g} s is shorter than one tick at {r:g} Hz")
+    if n < 2:
+        raise BadInput(
+            f"{duration_from} {d:g} s is {n} tick{'s' * (n != 1)} at {r:g} Hz: a run needs at least two "
+            f"({2 / r:g} s)"
+        )
     if n > MAX_TICKS:
         raise BadInput(
             f"{duration_from} {d:g} s at {r:g} Hz is {n:,} ticks; at most {MAX_TICKS:,} in one run"

@@ -338,23 +338,13 @@ def test_real_interface_round_trip(tmp_path):
     assert res.stats.ticks > 0
 
 
-def test_cli_warns_on_unreachable_trajectory(tmp_path, capsys):
+def test_cli_refuses_an_unreachable_trajectory_and_warns_when_allowed(tmp_path, capsys):
     traj = tmp_path / "far.csv"
     traj.write_text("t,y_ref\n0,0\n0.1,3e-5\n0.5,3e-5\n")
-    code = main(
-        [
-            "run",
-            "--trajectory",
-            str(traj),
-            "--duration",
-            "0.5",
-            "--record",
-            str(tmp_path / "r.csv"),
-            "--channel",
-            "cli-far",
-        ]
-    )
-    assert code == 0
+    args = ["run", "--trajectory", str(traj), "--duration", "0.5", "--record", str(tmp_path / "r.csv")]
+    assert main([*args, "--channel", "cli-far"]) == 2  # known before tick 0 (issue 32 item 1)
+    assert "far.csv" in capsys.readouterr().err and not (tmp_path / "r.csv").exists()
+    assert main([*args, "--channel", "cli-far", "--allow-saturation"]) == 0
     assert "beyond the amplifier" in capsys.readouterr().err
 
 

@@ -295,7 +295,7 @@ def test_realtime_rate_limit_follows_the_bit_rate():
         (["run", "--realtime", "--rate", "5000"], "bus carries"),
         (["run", "--duration", "0"], "--duration"),
         (["run", "--duration", "-5"], "--duration"),
-        (["run", "--duration", "1e-5"], "shorter than one tick"),
+        (["run", "--duration", "1e-5"], "0 ticks at 1000 Hz: a run needs at least two"),
         (["run", "--bitrate", "-5"], "--bitrate"),
         (["run", "--fault", "drop=nan"], "fault drop"),
         (["run", "--fault", "silent_at=-1"], "fault silent_at"),

@@ -104,10 +104,14 @@ def main(a) -> int:
         raise BadInput(f"the identified model could not be inverted ({exc}); nothing written") from None
     summary = ident.summary()
     summary["amplifier"] = {"v_min": lo, "v_max": hi}
+    # a range the data never visited is not granted (hil run refuses beyond it), unless asked for
+    span = (float(rec.u.min()), float(rec.u.max())) if a.v_min is None and a.v_max is None else None
+    summary["identified_span"] = span
     if a.out:
         amp = base.amplifier if base else Amplifier(lo, hi)
         amp.v_min, amp.v_max = lo, hi
         model = ident.to_model(amp, base, source=str(a.recording))
+        model.identified_span = span
         import tomllib
 
         from hil.model import model_from_dict
@@ -131,6 +135,7 @@ def main(a) -> int:
                 else "no held-out part (--train-fraction 1); "
             )
             + f"amplifier [{lo:g}, {hi:g}] V"
+            + (f", identified over [{span[0]:.4g}, {span[1]:.4g}] V (hil run keeps to it)" if span else "")
             + (f"; y paired with u {ident.lag_samples} sample(s) before it" if ident.lag_samples else "")
         )
         if ident.start_state is not None:

@@ -12,6 +12,7 @@ from hil.cli.common import announce, bus_args, bus_config, expected_load_warning
 from hil.model import load_model
 
 DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
+DEFAULT_DURATION = 4.0  # s: a built-in trajectory's, unless --duration (a CSV one runs its own)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,9 +20,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
     r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
     r.add_argument("--trajectory", default="triangle", help="triangle (default), staircase, step or FILE.csv")
-    r.add_argument("--duration", type=V.positive, default=4.0, help="[s] (default 4)")
+    r.add_argument(
+        "--duration",
+        type=V.positive,
+        help=f"[s] (default: a CSV trajectory's own, {DEFAULT_DURATION:g} for the built-in ones)",
+    )
     r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
+    r.add_argument(
+        "--allow-saturation",
+        action="store_true",
+        help="run a reference that needs more than the model's input range (checked before tick 0; "
+        "refused without this)",
+    )
     r.add_argument(
         "--record",
         type=V.path,
@@ -75,7 +86,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(a: argparse.Namespace) -> int:
     from firmware_sim.faults import FaultConfig
     from hil import trajectories
-    from hil.errors import AmplifierFault, NodeDisabled, SecondHost, SecondNode, StatusLost, Unstable
+    from hil.errors import (
+        AmplifierFault,
+        BadInput,
+        NodeDisabled,
+        SecondHost,
+        SecondNode,
+        StaleEncoder,
+        StatusLost,
+        Unstable,
+    )
     from hil.experiment import Experiment, run
     from hil.files import check_outputs
     from hil.recording import sidecar_path
@@ -93,19 +113,11 @@ def main(a: argparse.Namespace) -> int:
     if a.demag and model.amplifier.v_min >= 0:
         raise ValueError("--demag needs a bipolar amplifier (the model's v_min < 0)")
     bus = bus_config(a)
-    V.check_run(
-        rate,
-        a.duration,
-        realtime=a.realtime or not bus.is_virtual,
-        bitrate=bus.nominal_bitrate,
-        rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
-    )
-    V.check_demag(a.demag, DEMAG_PERIOD, rate, a.duration)  # the prefix is sampled: before it is built
     from hil.clocks import check_rt_priority
 
     check_rt_priority(a.rt_priority)  # None: nothing asked
     faults = FaultConfig.parse(a.fault) if a.fault else None
-    traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None
+    traj_file = a.trajectory if a.trajectory not in trajectories.BUILT_IN else None
     check_outputs(
         {
             "--record": a.record,
@@ -120,12 +132,31 @@ def main(a: argparse.Namespace) -> int:
         from hil.files import check_text
 
         check_text(traj_file, "--trajectory", "CSV trajectory text file")
-    traj = trajectories.by_name(a.trajectory, model, a.duration)
-    duration = a.duration
+    given = a.duration if a.duration is not None else None if traj_file else DEFAULT_DURATION
+    traj = trajectories.by_name(a.trajectory, model, DEFAULT_DURATION if given is None else given)
+    plain = traj.duration if given is None else given  # a CSV trajectory's own, unless --duration
+    V.check_run(
+        rate,
+        plain,
+        realtime=a.realtime or not bus.is_virtual,
+        bitrate=bus.nominal_bitrate,
+        rate_from="--rate" if a.rate is not None else f"{model.source}: [controller] rate",
+        duration_from="--duration" if given is not None else f"--trajectory {traj_file}: its duration",
+    )
+    V.check_demag(a.demag, DEMAG_PERIOD, rate, plain)  # the prefix is sampled: before it is built
+    duration = plain
     if a.demag:
-        plain = traj.duration
+        bare = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
-        duration = a.duration + (traj.duration - plain)
+        duration = plain + (traj.duration - bare)
+    if not a.allow_saturation:
+        from hil.safety import reach_problem
+
+        problem = reach_problem(model, traj.sample(1.0 / rate, duration), 1.0 / rate)
+        if problem is not None:  # known before tick 0: nothing is driven
+            raise BadInput(
+                f"--trajectory {traj_file or traj.name}: {problem}; --allow-saturation runs it anyway"
+            )
     exp = Experiment(
         model,
         traj,
@@ -181,9 +212,21 @@ def main(a: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     if res.error is not None:
-        print(f"hil run: stopped: {res.error}", file=sys.stderr)
+        hint = ""
+        if isinstance(res.error, StaleEncoder) and exp.is_realtime() and not stats.get("rt_priority"):
+            hint = (
+                "; this run had no real-time priority: on a busy machine --rt-priority N "
+                "(SCHED_FIFO, needs CAP_SYS_NICE) keeps the loop on time"
+            )
+        print(f"hil run: stopped: {stop_line(res.error)}{hint}", file=sys.stderr)
         return 1
     return 0
+
+
+def stop_line(error: BaseException) -> str:
+    """The stop as the one-line error says it: its name (``AmplifierFault``, ``SecondNode``,
+    ``NodeTooSlow``, ...) then its message, as ``--json``'s ``stop_reason`` has it."""
+    return f"{type(error).__name__}: {error}"
 
 
 def _wrong(stats: dict) -> str:

@@ -1,0 +1,190 @@
+"""Issue 32, the run side: nothing a user does drives the rail. A reference is checked against the
+model's input range before tick 0; a model keeps to the span it was identified from; a CSV
+trajectory runs on its own time; the built-in references fit the model; the stop line names the
+stop."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hil import trajectories as T
+from hil.cli import main
+from hil.hysteresis import PrandtlIshlinskii
+from hil.model import load_model
+from hil.recording import load_recording
+from hil.safety import reach_problem, stroke
+
+MODEL = load_model()
+
+
+def _csv(path, t, y):
+    rows = zip(np.asarray(t, float).tolist(), np.asarray(y, float).tolist(), strict=True)
+    path.write_text("t,y_ref\n" + "".join(f"{a!r},{b!r}\n" for a, b in rows))
+    return path
+
+
+def _run(tmp_path, *args: str) -> int:
+    return main(["run", "--record", str(tmp_path / "r.csv"), "--channel", f"hostile-{tmp_path.name}", *args])
+
+
+# --------------------------------------------------------------------------- item 1
+
+
+def test_a_reference_beyond_the_stroke_is_refused_before_anything_is_driven(tmp_path, capsys):
+    # a CSV in um where m is meant: y_ref = 2 "m" ran 2,000 ticks at the rail, exit 0
+    traj = _csv(tmp_path / "um.csv", [0.0, 1.0, 2.0], [0.0, 2.0, 0.0])
+    assert _run(tmp_path, "--trajectory", str(traj)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "um.csv" in err and "y_ref 2 m" in err, err
+    assert "--allow-saturation" in err and "[-250, 250] V" in err
+    assert not (tmp_path / "r.csv").exists()  # refused before the bus or a file was opened
+
+
+def test_allow_saturation_runs_it_and_warns(tmp_path, capsys):
+    top = stroke(MODEL.thresholds, MODEL.weights, MODEL.amplifier.v_min, MODEL.amplifier.v_max)
+    traj = _csv(tmp_path / "far.csv", [0.0, 0.1, 0.2], [0.0, 1.5 * top, 1.5 * top])
+    assert _run(tmp_path, "--trajectory", str(traj), "--allow-saturation") == 0
+    assert "beyond the amplifier's" in capsys.readouterr().err
+
+
+def test_the_check_follows_the_inverse_not_only_the_peak():
+    # within the stroke at its peak, but the falling branch of a unipolar model cannot come back to
+    # 0: its inverse needs a negative voltage, and the check says so
+    uni = load_model()
+    uni.amplifier.v_min = 0.0
+    y = PrandtlIshlinskii(uni.thresholds, uni.weights).simulate(np.array([0.0, 200.0]))[-1]
+    ref = np.r_[np.linspace(0, y, 100), np.linspace(y, 0, 100)]
+    assert reach_problem(MODEL, ref, 1e-3) is None
+    problem = reach_problem(uni, ref, 1e-3)
+    assert problem is not None and "outside [0, 250] V" in problem
+
+
+# --------------------------------------------------------------------------- item 2
+
+
+def _recording_0_to_3_6(tmp_path):
+    """A DBO-like recording: 0 to 3.6 V, a PI output in m."""
+    t = np.arange(4000) * 1e-3
+    u = 1.8 * (1 - np.cos(2 * np.pi * t))  # 0 .. 3.6 V
+    y = PrandtlIshlinskii([0.0, 0.9, 1.8], [2e-6, 1e-6, 0.5e-6]).simulate(u)
+    p = tmp_path / "lowv.csv"
+    rows = zip(t.tolist(), u.tolist(), y.tolist(), strict=True)
+    p.write_text("t,u,y\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in rows))
+    return p
+
+
+def test_identify_records_the_span_and_run_keeps_to_it(tmp_path, capsys):
+    rec = _recording_0_to_3_6(tmp_path)
+    out = tmp_path / "m.toml"
+    assert main(["identify", str(rec), "--n", "3", "--out", str(out)]) == 0
+    model = load_model(out)
+    assert model.identified_span == pytest.approx((0.0, 3.6), abs=1e-6)
+    assert model.voltage_range() == pytest.approx((0.0, 3.6), abs=1e-6)
+    # the default triangle fits the span: it runs, never beyond 3.6 V
+    capsys.readouterr()
+    assert _run(tmp_path, "--model", str(out), "--duration", "0.5", "--json") == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["ff_saturated"] == 0 and stats["clipped"] == 0
+    assert load_recording(tmp_path / "r.csv").u.max() <= 3.6 + 1e-3
+    # what the old default triangle asked for (200 V on that stage) is refused, naming the span
+    y200 = PrandtlIshlinskii(model.thresholds, model.weights).simulate(np.array([0.0, 200.0]))[-1]
+    traj = _csv(tmp_path / "high.csv", [0.0, 0.5], [0.0, y200])
+    assert _run(tmp_path, "--model", str(out), "--trajectory", str(traj), "--force") == 2
+    err = capsys.readouterr().err
+    assert "identified_span" in err and "high.csv" in err
+
+
+def test_a_range_asked_for_is_granted(tmp_path):
+    rec = _recording_0_to_3_6(tmp_path)
+    out = tmp_path / "m.toml"
+    assert main(["identify", str(rec), "--n", "3", "--v-min", "-10", "--v-max", "10", "--out", str(out)]) == 0
+    model = load_model(out)
+    assert model.identified_span is None and model.voltage_range() == (-10.0, 10.0)
+
+
+@pytest.mark.parametrize("span", ["[1.0]", "[3.0, 1.0]", '["a", 2]', "[0, nan]"])
+def test_a_malformed_span_is_a_model_file_error(tmp_path, capsys, span):
+    p = tmp_path / "bad.toml"
+    text = MODEL.to_toml().replace("[amplifier]", f"identified_span = {span}\n\n[amplifier]", 1)
+    p.write_text(text.replace("[hysteresis]\n", "[hysteresis]\n", 1))
+    assert _run(tmp_path, "--model", str(p)) == 2
+    assert "identified_span" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- items 6, 7
+
+
+def test_a_csv_trajectory_runs_its_own_duration_and_time(tmp_path, capsys):
+    # 6: a 6 s CSV was cut to the default 4 s and reported completed; 7: its first t of 1 s was
+    # shifted to 0 (the peak at 1 s instead of 2 s)
+    traj = _csv(tmp_path / "late.csv", [1.0, 2.0, 3.0, 6.0], [0.0, 4e-6, 0.0, 0.0])
+    assert _run(tmp_path, "--trajectory", str(traj), "--rate", "200", "--json") == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["ticks"] == 1200  # 6 s at 200 Hz
+    rec = load_recording(tmp_path / "r.csv")
+    assert rec.t[np.argmax(rec["y_ref"])] == pytest.approx(2.0)
+    assert np.all(rec["y_ref"][rec.t < 1.0] == 0.0)  # held at its first value until its first t
+    assert json.loads((tmp_path / "r.json").read_text())["trajectory"]["duration"] == 6.0
+    # --duration still cuts it when given
+    assert _run(tmp_path, "--trajectory", str(traj), "--rate", "200", "--duration", "1", "--force") == 0
+    assert load_recording(tmp_path / "r.csv").t.size == 200
+
+
+def test_a_trajectory_before_time_zero_is_refused(tmp_path, capsys):
+    traj = _csv(tmp_path / "neg.csv", [-1.0, 1.0], [0.0, 1e-6])
+    assert _run(tmp_path, "--trajectory", str(traj)) == 2
+    assert "neg.csv" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- item 13
+
+
+@pytest.mark.parametrize("v_min", [-250.0, -50.0, -5.0, 0.0])
+@pytest.mark.parametrize("name", list(T.BUILT_IN))
+def test_the_built_in_references_fit_the_models_range(name, v_min):
+    model = load_model()
+    model.amplifier.v_min = v_min
+    traj = T.by_name(name, model, 4.0)
+    assert reach_problem(model, traj.sample(1e-3, 4.0), 1e-3) is None
+
+
+def test_a_unipolar_model_runs_the_default_triangle_unsaturated(tmp_path, capsys):
+    # saturated in 128 ticks, max |e| 1.4 um
+    uni = tmp_path / "uni.toml"
+    uni.write_text(MODEL.to_toml().replace("v_min = -250.0", "v_min = 0.0"))
+    assert _run(tmp_path, "--model", str(uni), "--duration", "3", "--json") == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["ff_saturated"] == 0 and stats["clipped"] == 0
+    assert stats["max_abs_error_m"] < 1e-8
+
+
+def test_the_default_models_triangle_is_unchanged():
+    traj = T.by_name("triangle", MODEL, 4.0)
+    assert traj.y.min() == 0.0 and np.all(traj.y[::2] == 0.0)
+
+
+# --------------------------------------------------------------------------- items 24, 25
+
+
+def test_a_run_of_one_tick_is_refused(tmp_path, capsys):
+    assert _run(tmp_path, "--trajectory", "step", "--duration", "0.001") == 2
+    assert "1 tick at 1000 Hz" in capsys.readouterr().err
+
+
+def test_the_stop_line_names_the_stop(tmp_path, capsys):
+    assert _run(tmp_path, "--duration", "0.3", "--fault", "amp_fault_at=0.1") == 1
+    err = capsys.readouterr().err
+    assert "hil run: stopped: AmplifierFault: " in err, err
+
+
+def test_a_stale_encoder_without_real_time_priority_suggests_it(tmp_path, capsys):
+    assert _run(tmp_path, "--duration", "0.3", "--fault", "silent_at=0.1", "--realtime") == 1
+    line = [x for x in capsys.readouterr().err.splitlines() if "stopped:" in x][0]
+    assert "StaleEncoder: " in line and "--rt-priority" in line, line
+    # in lock-step, priority is no answer
+    assert _run(tmp_path, "--duration", "0.3", "--fault", "silent_at=0.1", "--force") == 1
+    line = [x for x in capsys.readouterr().err.splitlines() if "stopped:" in x][0]
+    assert "StaleEncoder: " in line and "--rt-priority" not in line, line
