@@ -19,7 +19,7 @@ DEMO_RT_PRIORITY = 50  # the real-time runs' SCHED_FIFO priority, where the kern
 def demo(out: Path, seconds: float = 4.0) -> dict:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    claim_folder(out)
+    claim_folder(out, owner="demo")  # its scratch folder: the next demo rewrites it, nothing else
     print(f"piezo-hil demo: plots and recordings go to {out.resolve()}/")
 
     # 1. the hysteresis core: Example 2 of the paper

@@ -102,6 +102,11 @@ class Unstable(LoopError):
     """The command swings from one amplifier limit to the other: the closed loop is unstable."""
 
 
+class EncoderScale(LoopError):
+    """The position answers the first commands with a gain the model cannot have: the host's
+    encoder scale (or the model's weights) is off by a factor, and driving on would drive the rail."""
+
+
 class ErrorBound(LoopError):
     """The tracking error exceeds what the actuator's stroke allows: the loop is not tracking."""
 

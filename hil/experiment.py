@@ -23,7 +23,7 @@ from hil.loop import Clock, HilLoop, LockStepClock, LoopStats, RealTimeClock, no
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import RecordingWriter
-from hil.safety import Watchdog, error_bound
+from hil.safety import ScaleCheck, Watchdog, error_bound, stroke
 from hil.seams import Feedforward, Recorder
 from hil.trajectories import Trajectory
 
@@ -53,6 +53,9 @@ class Experiment:
     node_thread: bool = False  # real time on the virtual bus: node on its own thread and clock
     publish_status: bool | None = None  # LoopStatus frames for monitors; default: in real time only
     rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
+    # stop on an encoder scale the first commands' response refutes (hil.safety.ScaleCheck); only
+    # with the feedforward, whose weights are then trusted (feedback alone: e.g. identification)
+    check_scale: bool = True
     meta: dict = field(default_factory=dict)
 
     def is_realtime(self) -> bool:
@@ -167,6 +170,15 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
             watchdog=Watchdog(dt, error_bound(model, ref)),
+            scale_check=ScaleCheck(
+                model.thresholds,
+                model.weights,
+                model.encoder.resolution,
+                stroke(model.thresholds, model.weights, model.amplifier.v_min, model.amplifier.v_max),
+                dt,
+            )
+            if exp.check_scale and exp.use_feedforward
+            else None,
         )
         error = None
         LOG.info(

@@ -58,15 +58,24 @@ def _writable_folder(folder: Path, what: str) -> None:
 MARKER = ".piezo-hil"  # in every output folder a command made or found empty
 
 
-def claim_folder(path: str | Path) -> Path:
+def claim_folder(path: str | Path, owner: str = "") -> Path:
     """Create the output folder ``path`` (its parent exists, checked by ``check_outputs``) and
     mark it as piezo-hil's when it was made here or found empty; a folder already holding files
-    (the user's, entered with ``--force``) is left unmarked."""
+    (the user's, entered with ``--force``) is left unmarked. The mark names the ``owner`` (the
+    command whose scratch folder it is, e.g. ``demo``), so no other command's folder is taken."""
     p = Path(path)
     p.mkdir(exist_ok=True)
     if not any(p.iterdir()):
-        (p / MARKER).touch()
+        (p / MARKER).write_text(owner)
     return p
+
+
+def _marked_by(folder: Path, owner: str) -> bool:
+    """Whether ``folder`` carries the mark of ``owner`` (``claim_folder``)."""
+    try:
+        return (folder / MARKER).read_text().strip() == owner
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def check_outputs(
@@ -76,6 +85,7 @@ def check_outputs(
     force: bool = False,
     folders: tuple[str, ...] = (),
     scratch: tuple[str, ...] = (),
+    owner: str = "",
 ) -> None:
     """Refuse outputs that would destroy an input, each other, or an existing file.
 
@@ -83,7 +93,8 @@ def check_outputs(
     path (``None``: not given). Names in ``folders`` are output folders: the command creates the
     folder (its parent must exist) and its content is the command's business; the others are files,
     whose folder must exist, or be one of the output folders (given before them). An existing
-    non-empty output folder needs ``force``; one named in ``scratch`` not when it is marked.
+    non-empty output folder needs ``force``; one named in ``scratch`` not when it carries the mark
+    of ``owner`` (a tuning folder is not the demo's scratch folder).
     """
     from hil.recording import sidecar_path
 
@@ -106,7 +117,7 @@ def check_outputs(
             if p.exists() and not p.is_dir():
                 raise BadInput(f"{name} {p} is a file; give a folder")
             _writable_folder(p if p.exists() else p.parent, f"{name} {p}")
-            marked = name in scratch and (p / MARKER).exists()
+            marked = name in scratch and _marked_by(p, owner)
             if p.is_dir() and not force and not marked and any(p.iterdir()):
                 kind = "holds files piezo-hil did not write" if name in scratch else "exists and is not empty"
                 raise BadInput(

@@ -40,6 +40,7 @@ from hil.errors import (
     AmplifierFault,
     BadInput,
     BusError,
+    EncoderScale,
     ErrorBound,
     Interrupted,
     LoopError,
@@ -57,7 +58,7 @@ from hil.errors import (
     Unstable,
 )
 from hil.hysteresis import warm_up
-from hil.safety import Watchdog
+from hil.safety import ScaleCheck, Watchdog
 from hil.signals import STOP, signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
@@ -84,6 +85,7 @@ __all__ = [
     "Interrupted",
     "Unstable",
     "ErrorBound",
+    "EncoderScale",
     "UnexpectedStop",
     "node_filters",
 ]
@@ -167,6 +169,7 @@ class HilLoop:
         preview: int = 1,
         watchdog: Watchdog | None = None,
         bus_name: str | None = None,
+        scale_check: ScaleCheck | None = None,
     ) -> None:
         self.bus = bus
         self.clock = clock
@@ -184,6 +187,7 @@ class HilLoop:
         self.require_heartbeat = require_heartbeat
         self.preview = int(preview)
         self.watchdog = watchdog or Watchdog(clock.dt)
+        self.scale_check = scale_check  # None: the encoder scale is not checked
         self.bus_name = bus_name or str(getattr(bus, "channel_info", "the bus"))
         c = self.codec
         self._id_cmd = c.message("AmpCommand").frame_id
@@ -631,6 +635,9 @@ class HilLoop:
         executed = np.zeros(n, dtype=bool)
         fresh = np.zeros(n, dtype=bool)
         err = np.zeros(n)
+        cmd = np.zeros(n)  # the commands, for the scale check
+        scale = self.scale_check
+        check_at = scale.first if scale is not None else n  # the next tick the scale check runs at
         perf = time.perf_counter
         clock = self.clock
         stop = self._stop
@@ -722,6 +729,9 @@ class HilLoop:
                 err[k] = e
                 if rec is not None:
                     rec(k * dt, u, y, y_ref, e, u_ff, u_fb, 1.0 if got else 0.0)
+                cmd[k] = u
+                if k == check_at:  # a few ticks of the first second only
+                    check_at = scale.at(k, cmd, ref[: k + 1] - err[: k + 1], fresh)  # type: ignore[union-attr]
         finally:
             wall = perf() - wall0 if wall0 else 0.0
             if wall > 0:

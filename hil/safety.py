@@ -3,6 +3,10 @@
 - Saturation: the command swinging from one amplifier limit to the other, again and again, within a
   few ticks each time, is a limit cycle at the rails: the feedback is unstable (e.g. a far too high
   ``beta``). A reference beyond the actuator's reach saturates at one limit and is not stopped.
+- Encoder scale: the position's response to the first commands against the model's prediction for
+  them (``ScaleCheck``): a response that is the prediction times a factor far from 1 is a host
+  encoder scale (``[encoder]``) other than the node's, e.g. 4 um / 16384 read as 0.5 um / 4096;
+  the loop would drive the actuator to twice (or half) every reference and on to the rail.
 - Bounded error: the tracking error can never exceed ``|y_ref| + the stroke`` while the encoder and
   the loop work; beyond ``margin`` times that, the loop stops. When the command has just been
   swinging between the limits, more slowly than a limit cycle at the rails, the error grew in an
@@ -19,7 +23,7 @@ import math
 
 import numpy as np
 
-from hil.errors import ErrorBound, Unstable
+from hil.errors import EncoderScale, ErrorBound, Unstable
 
 
 def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
@@ -94,6 +98,69 @@ class Watchdog:
             f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound {self.error_bound:.3g} m "
             "(reference plus the actuator's whole stroke): the encoder or the loop is not working"
         )
+
+
+SCALE_BAND = (0.6, 1 / 0.6)  # measured / predicted response a model may be off by and still be run
+SCALE_FIT = 0.95  # the least correlation of response and prediction that makes the factor a scale
+SCALE_SHARE = 0.05  # the prediction must have moved this share of the stroke (and SCALE_COUNTS)
+SCALE_COUNTS = 100
+
+
+class ScaleCheck:
+    """The encoder scale, from the response to the first commands (``EncoderScale`` if wrong).
+
+    At ticks ``first, 2 first, 4 first, ...`` up to ``last`` the loop hands the commands and the
+    positions so far (``at``); once the model's prediction for those commands (the PI model from
+    rest, y[k] answering u[k-1]) or the position has moved ``SCALE_SHARE`` of the stroke and
+    ``SCALE_COUNTS`` counts, the displacement measured is fitted as the prediction times a factor: a good fit
+    (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND`` cannot be a model's error of
+    fit; it is a scale. A response that is no scaled copy of the prediction (a resonance, noise) is
+    not judged here. The loop pays a store and a comparison a tick, and one simulation a check.
+    """
+
+    def __init__(
+        self,
+        thresholds,
+        weights,
+        resolution: float,
+        reach: float,
+        dt: float,
+        first: int = 16,
+        last: int = 1024,
+    ):
+        from hil.hysteresis import PrandtlIshlinskii
+
+        self.pi = PrandtlIshlinskii(thresholds, weights)
+        self.res, self.dt = float(resolution), float(dt)
+        self.need = max(SCALE_SHARE * float(reach), SCALE_COUNTS * self.res)
+        self.first, self.last = int(first), int(last)
+        self.factor: float | None = None  # measured / predicted, once judged
+
+    def at(self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray) -> int:
+        """Judge ticks ``0..k`` (commands ``u``, positions ``y`` [m], ``fresh`` answers); return the
+        next tick to be called at (one past any tick: done)."""
+        done = 1 << 62
+        nxt = 2 * k if 2 * k <= self.last else done
+        if k < 2 or not fresh[0]:
+            return done if not fresh[0] else nxt
+        pred = self.pi.simulate(np.r_[0.0, u[:k]])[1:]  # y[j + 1] answers u[j], from rest at 0 V
+        ok = fresh[1 : k + 1]
+        dm, dy = pred[ok], y[1 : k + 1][ok] - y[0]
+        if dm.size < 2 or max(np.max(np.abs(dm)), np.max(np.abs(dy))) < self.need:
+            return nxt
+        mm, yy, my = float(dm @ dm), float(dy @ dy), float(dm @ dy)
+        factor = my / mm
+        fit = my / np.sqrt(mm * yy) if yy > 0 else 1.0  # not moving at all: a factor 0, exactly
+        self.factor = factor
+        if abs(fit) >= SCALE_FIT and not SCALE_BAND[0] <= factor <= SCALE_BAND[1]:
+            peak = int(np.argmax(np.abs(dm)))
+            raise EncoderScale(
+                f"the position moved {factor:.3g} times what the model predicts for the first {k} "
+                f"commands ({dy[peak] * 1e6:.3g} um for {dm[peak] * 1e6:.3g} um at t={k * self.dt:.4g} "
+                f"s): the host's encoder scale ([encoder] signal_period / interpolation, "
+                f"{self.res * 1e12:.4g} pm a count) is not the node's, or the weights are off that much"
+            )
+        return done
 
 
 def reach_problem(model, reference, dt: float) -> str | None:

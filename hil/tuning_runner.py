@@ -115,6 +115,9 @@ class Runner:
             faults=self.faults,
             rt_priority=self.rt_priority,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
+            # the host's weights are the guess being tuned: a response far from their prediction is
+            # what tuning is for, not an encoder scale (hil.safety.ScaleCheck)
+            check_scale=False,
         )
         try:
             res = run(exp)

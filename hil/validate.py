@@ -88,10 +88,18 @@ operators = _argtype("operators", lo=1, hi=MAX_OPERATORS, integer=True)  # --n
 
 
 def path(text: str) -> str:
-    """A file or folder name (an output's): not empty (``--out ""`` once wrote nothing, exit 0)."""
+    """A file or folder name (an output's): not empty (``--out ""`` once wrote nothing, exit 0) and
+    not ``-``, which means stdout wherever it is taken (``path_or_stdout``), never a file named ``-``."""
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path; give a file or folder name")
+    if text.strip() == "-":
+        raise argparse.ArgumentTypeError("'-' means stdout, which this output cannot go to; give a file name")
     return text
+
+
+def path_or_stdout(text: str) -> str:
+    """An output that may go to stdout: ``-``, else a file name as ``path`` takes it."""
+    return text if text.strip() == "-" else path(text)
 
 
 def check_operators(thresholds: list[float] | None, what: str = "--thresholds") -> None:

@@ -18,7 +18,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil.cli import main
-from hil.model import DEFAULT_MODEL
+from hil.model import DEFAULT_MODEL, load_model
+from hil.recording import load_recording
+from hil.safety import stroke
 
 TALLY: Counter = Counter()
 _channels = itertools.count()
@@ -318,3 +320,46 @@ def test_identify_and_diagnose(data):
             argv = ["diagnose", str(rec), "--model", str(model), "--model-out", str(d / "aug.toml")]
             argv += _opts(data.draw, {"--warmup": number_text, "--lag": number_text})
         _hil(argv, [rec, model])
+
+
+# --------------------------------------------------------------------------- trajectories (issue 32)
+# a CSV trajectory on its own time (a first t after 0, never shifted) and its own duration, within
+# the stroke or beyond it (a CSV in um where m is meant): beyond is refused before tick 0, within runs
+_MODEL = load_model()
+STROKE = stroke(_MODEL.thresholds, _MODEL.weights, _MODEL.amplifier.v_min, _MODEL.amplifier.v_max)
+
+
+@settings(PROPS, max_examples=30)
+@given(st.data())
+def test_run_a_trajectory_with_an_offset_within_or_beyond_the_stroke(data):
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        n = data.draw(st.integers(2, 6))
+        offset = data.draw(st.one_of(st.sampled_from([0.0, 0.005, 0.01]), st.floats(0.0, 0.02)))
+        steps = data.draw(st.lists(st.floats(1e-3, 6e-3), min_size=n - 1, max_size=n - 1))
+        t = offset + np.r_[0.0, np.cumsum(steps)]
+        share = data.draw(st.one_of(st.sampled_from([0.5, 0.98, 1.05, 1e6]), st.floats(0.0, 2.0)))
+        y = share * STROKE * np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)))
+        traj, rec = d / "traj.csv", d / "r.csv"
+        rows = zip(t.tolist(), y.tolist(), strict=True)
+        traj.write_text("t,y_ref\n" + "".join(f"{a!r},{b!r}\n" for a, b in rows))
+        argv = [
+            "run",
+            "--trajectory",
+            str(traj),
+            "--record",
+            str(rec),
+            "--channel",
+            f"props-{next(_channels)}",
+        ]
+        code, text = _hil(argv, [traj])
+        peak, ticks = float(np.max(np.abs(y))), round(float(t[-1]) * 1000.0)
+        if peak > STROKE * (1 + 1e-9):  # beyond any voltage from any state: refused, nothing run
+            assert code == 2 and "traj.csv" in text and "--allow-saturation" in text, text
+            assert not rec.exists()
+        elif peak <= 0.99 * STROKE and ticks >= 2:  # reachable from any state of the bipolar model
+            assert code == 0, text
+            r = load_recording(rec)
+            assert r.t.size == ticks  # its own duration
+            want = np.interp(r.t, t, y)  # its own time: the first value held until its first t
+            assert np.allclose(r["y_ref"], want, rtol=0, atol=1e-6 * STROKE), (t, y)

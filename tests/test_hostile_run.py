@@ -188,3 +188,93 @@ def test_a_stale_encoder_without_real_time_priority_suggests_it(tmp_path, capsys
     assert _run(tmp_path, "--duration", "0.3", "--fault", "silent_at=0.1", "--force") == 1
     line = [x for x in capsys.readouterr().err.splitlines() if "stopped:" in x][0]
     assert "StaleEncoder: " in line and "--rt-priority" not in line, line
+
+
+# --------------------------------------------------------------------------- item 26
+
+
+def _encoder(tmp_path, name, period, interpolation):
+    p = tmp_path / name
+    text = MODEL.to_toml().replace("signal_period = 5e-07", f"signal_period = {period!r}")
+    p.write_text(text.replace("interpolation = 4096", f"interpolation = {interpolation}"))
+    return p
+
+
+@pytest.mark.parametrize(
+    ("period", "interpolation", "factor"),
+    [(4e-6, 16384, 0.5), (0.5e-6, 1024, 0.25), (0.5e-6, 16384, 4.0), (0.25e-6, 4096, 2.0)],
+)
+def test_an_encoder_scale_other_than_the_nodes_stops_before_driving_further(
+    tmp_path, capsys, period, interpolation, factor
+):
+    # a node with 4 um / 16384 run by a host model of 0.5 um / 4096 ran to completed, 4.6 um off
+    node = _encoder(tmp_path, "node.toml", period, interpolation)
+    assert _run(tmp_path, "--sim-model", str(node), "--json") == 1
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["stop_reason"].startswith("EncoderScale: ")
+    assert f"moved {factor:.3g} times what the model predicts" in stats["stop_reason"]
+    assert stats["ticks"] <= 128 and stats["clipped"] == 0  # within the first 0.13 s, off the rails
+
+
+@pytest.mark.parametrize("w1", [0.75, 1.4])
+def test_a_model_roughly_off_is_run_not_called_a_scale(tmp_path, capsys, w1):
+    # a tuning starts from a guess: the first weight 0.75 or 1.4 times the node's
+    node = tmp_path / "node.toml"
+    node.write_text(MODEL.to_toml().replace("weights = [3e-08", f"weights = [{3e-8 * w1!r}"))
+    assert _run(tmp_path, "--sim-model", str(node), "--duration", "0.5", "--json") == 0
+    assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
+
+
+# ----------------------------------------------------------- items 18 (in test_monitor), 19, 20, 23
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["tune", "hysteresis", "--grow-to", "8"], "--grow-to needs --target-rms"),
+        (["tune", "hysteresis", "--target-rms", "1e-9"], "--target-rms needs --grow-to"),
+        (["tune", "spring", "--n", "4"], "--n is an option of hil tune hysteresis"),
+        (["tune", "spring", "--grow-to", "8", "--target-rms", "1e-9"], "--grow-to is an option of"),
+        (["tune", "hysteresis", "--amplitude", "1e-6"], "--amplitude is an option of hil tune spring"),
+    ],
+)
+def test_a_tuning_option_that_would_do_nothing_is_refused(tmp_path, capsys, argv, says):
+    assert main([*argv, "--out", str(tmp_path / "t"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "t").exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["diagnose", "rec.csv", "--model-out", "-"],
+        ["run", "--record", "-"],
+        ["identify", "rec.csv", "--out", "-"],
+        ["tune", "spring", "--out", "-"],
+    ],
+)
+def test_a_dash_is_stdout_never_a_file_named_dash(tmp_path, monkeypatch, capsys, argv):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert "'-' means stdout" in capsys.readouterr().err
+    assert not (tmp_path / "-").exists()
+
+
+def test_the_demo_does_not_take_a_tuning_folder_for_its_own(tmp_path, capsys):
+    from hil.files import check_outputs, claim_folder
+
+    tuning = claim_folder(tmp_path / "tuning")  # as hil tune marks it
+    (tuning / "tuned_model.toml").write_text("x")
+    assert main(["demo", "--out", str(tuning)]) == 2
+    assert "--out" in capsys.readouterr().err and (tuning / "tuned_model.toml").read_text() == "x"
+    own = claim_folder(tmp_path / "demo", owner="demo")  # as hil demo marks it
+    (own / "fig.png").write_bytes(b"png")
+    check_outputs({"--out": own}, folders=("--out",), scratch=("--out",), owner="demo")  # its own: fine
+
+
+def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys):
+    # an identification run (feedback only) or a tuning trusts no weights: no scale is judged
+    node = _encoder(tmp_path, "node.toml", 4e-6, 16384)
+    assert _run(tmp_path, "--sim-model", str(node), "--no-ff", "--duration", "0.5", "--json") == 0
+    assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"

@@ -139,9 +139,14 @@ def test_tracking_error_of_a_running_loop(tmp_path):
 
 
 def test_cli_monitor_once_json(capsys):
-    assert main(["monitor", "--once", "--json", "--duration", "0.05", "--channel", "monitor-cli"]) == 0
-    snap = json.loads(capsys.readouterr().out)
+    # nobody on the bus: the snapshot still comes, and it is said that nothing was heard (exit 1;
+    # issue 32 item 18: no bus line, exit 0)
+    assert main(["monitor", "--once", "--json", "--duration", "0.05", "--channel", "monitor-cli"]) == 1
+    out = capsys.readouterr()
+    snap = json.loads(out.out)
     assert snap["frames"] == 0 and snap["node"]["state"] is None
+    assert "hil monitor: bus virtual:monitor-cli" in out.err
+    assert "nothing heard on virtual:monitor-cli" in out.err
     assert main(["monitor", "--once", "--duration", "0", "--channel", "monitor-cli"]) == 2
     assert "--duration: must be > 0" in capsys.readouterr().err
 
@@ -158,7 +163,9 @@ def test_cli_monitor_lines_without_a_terminal(capsys):
         node.stop()
         node_bus.shutdown()
     assert code == 0
-    lines = capsys.readouterr().out.strip().splitlines()
+    out = capsys.readouterr()
+    assert "hil monitor: bus virtual:monitor-live" in out.err and "nothing heard" not in out.err
+    lines = out.out.strip().splitlines()
     assert len(lines) >= 2
     # no loop, no commands: the node answers none, but its status and heartbeat keep coming
     assert "state=DISABLED" in lines[-1] and "AmpStatus=" in lines[-1]

@@ -26,6 +26,6 @@ def main(a) -> int:
     from hil.files import check_outputs
 
     # the demo's own folder, rewritten each time; never a folder of the user's own files
-    check_outputs({"--out": a.out}, folders=("--out",), scratch=("--out",), force=a.force)
+    check_outputs({"--out": a.out}, folders=("--out",), scratch=("--out",), owner="demo", force=a.force)
     demo(Path(a.out), seconds=a.seconds)
     return 0

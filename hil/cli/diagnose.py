@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
         "--json",
         nargs="?",
         const="-",
-        type=V.path,
+        type=V.path_or_stdout,
         help="write the result as JSON to this file ('-' or no value: stdout)",
     )
     g.add_argument(

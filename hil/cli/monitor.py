@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from hil import validate as V
 from hil.cli.common import bus_args, bus_config
@@ -63,9 +64,22 @@ def main(a: argparse.Namespace) -> int:
         else:
             print(one_line(snap), flush=True)
 
-    bus = open_bus(cfg)
+    bus = open_bus(cfg)  # a bus that fails to open is the one line
+    t0 = time.monotonic()
     try:
+        where = cfg.checked().describe()
+        inproc = " (in-process: only this process's frames reach it)" if cfg.is_virtual else ""
+        print(f"hil monitor: bus {where}{inproc}", file=sys.stderr)
         watch(bus, mon, show, interval=a.interval, duration=duration, once=a.once)
     finally:
         bus.shutdown()
+    if not mon.frames:  # an empty view is no news that all is well
+        print(
+            f"hil monitor: nothing heard on {where} in {time.monotonic() - t0:.1f} s: no node and no "
+            "loop there (another --interface or --channel?"
+            + (" the in-process virtual bus never carries another process's frames" if cfg.is_virtual else "")
+            + ")",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -73,6 +73,28 @@ def add_parser(sub) -> None:
     t.set_defaults(fn=main)
 
 
+ONLY_FOR = {  # options that one procedure takes and the other would silently ignore
+    "spring": ("amplitude",),
+    "hysteresis": ("n", "thresholds", "start", "grow_to", "target_rms"),
+}
+
+
+def check_options(a) -> None:
+    """Refuse an option that would do nothing: one of the other procedure's, or one of the pair
+    ``--grow-to`` / ``--target-rms`` without the other (step 6 needs both)."""
+    for what, names in ONLY_FOR.items():
+        given = [n for n in names if getattr(a, n, None) is not None]
+        if what != a.what and given:
+            opt = "--" + given[0].replace("_", "-")
+            raise V.BadInput(f"{opt} is an option of hil tune {what}, not of hil tune {a.what}")
+    if a.what == "hysteresis" and (a.grow_to is None) != (a.target_rms is None):
+        have, miss = ("--grow-to", "--target-rms") if a.target_rms is None else ("--target-rms", "--grow-to")
+        raise V.BadInput(
+            f"{have} needs {miss}: step 6 doubles the operators up to --grow-to while the asymptotic "
+            "errors' RMS exceeds --target-rms; give both or neither"
+        )
+
+
 def main(a) -> int:
 
     from hil.files import check_outputs
@@ -80,6 +102,7 @@ def main(a) -> int:
     from hil.tuning_runner import DEMAG_PERIOD
 
     V.check_operators(a.thresholds)
+    check_options(a)
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     if a.log:
