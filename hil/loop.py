@@ -730,8 +730,9 @@ class HilLoop:
                 if rec is not None:
                     rec(k * dt, u, y, y_ref, e, u_ff, u_fb, 1.0 if got else 0.0)
                 cmd[k] = u
-                if k == check_at:  # a few ticks of the first second only
-                    check_at = scale.at(k, cmd, ref[: k + 1] - err[: k + 1], fresh)  # type: ignore[union-attr]
+                if k >= check_at:  # a few ticks of the first second only
+                    y_k = ref[: k + 1] - err[: k + 1]
+                    check_at = scale.at(k, cmd, y_k, fresh, executed)  # type: ignore[union-attr]
         finally:
             wall = perf() - wall0 if wall0 else 0.0
             if wall > 0:

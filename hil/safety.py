@@ -136,14 +136,21 @@ class ScaleCheck:
         self.first, self.last = int(first), int(last)
         self.factor: float | None = None  # measured / predicted, once judged
 
-    def at(self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray) -> int:
-        """Judge ticks ``0..k`` (commands ``u``, positions ``y`` [m], ``fresh`` answers); return the
-        next tick to be called at (one past any tick: done)."""
+    def at(
+        self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray, executed: np.ndarray | None = None
+    ) -> int:
+        """Judge ticks ``0..k`` (commands ``u``, positions ``y`` [m], ``fresh`` answers, the ticks
+        ``executed``: a missed one held the command before it); return the next tick to be called
+        at (one past any tick: done)."""
         done = 1 << 62
         nxt = 2 * k if 2 * k <= self.last else done
         if k < 2 or not fresh[0]:
             return done if not fresh[0] else nxt
-        pred = self.pi.simulate(np.r_[0.0, u[:k]])[1:]  # y[j + 1] answers u[j], from rest at 0 V
+        u = u[:k]
+        if executed is not None and not executed[:k].all():  # real time: a missed tick held
+            idx = np.maximum.accumulate(np.where(executed[:k], np.arange(k), 0))
+            u = u[idx]
+        pred = self.pi.simulate(np.r_[0.0, u])[1:]  # y[j + 1] answers u[j], from rest at 0 V
         ok = fresh[1 : k + 1]
         dm, dy = pred[ok], y[1 : k + 1][ok] - y[0]
         if dm.size < 2 or max(np.max(np.abs(dm)), np.max(np.abs(dy))) < self.need:

@@ -278,3 +278,18 @@ def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys):
     node = _encoder(tmp_path, "node.toml", 4e-6, 16384)
     assert _run(tmp_path, "--sim-model", str(node), "--no-ff", "--duration", "0.5", "--json") == 0
     assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
+
+
+def test_the_scale_check_holds_the_command_over_missed_ticks():
+    # in real time a missed tick sends nothing: the actuator holds the last command (not 0 V), and
+    # the prediction must too, or a busy machine reads as a wrong scale
+    from hil.safety import ScaleCheck
+
+    pi = PrandtlIshlinskii(MODEL.thresholds, MODEL.weights)
+    u = np.r_[np.linspace(0.0, 100.0, 40), np.full(160, 100.0)]
+    executed = np.ones(u.size, bool)
+    executed[40:120:2] = False
+    y = np.r_[0.0, pi.simulate(u)][: u.size]  # y[k] answers u[k-1]
+    sc = ScaleCheck(MODEL.thresholds, MODEL.weights, MODEL.encoder.resolution, 11e-6, 1e-3)
+    assert sc.at(128, np.where(executed, u, 0.0), y, executed, executed) > 1024  # judged, done
+    assert sc.factor == pytest.approx(1.0, abs=1e-9)
