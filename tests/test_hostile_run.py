@@ -293,3 +293,10 @@ def test_the_scale_check_holds_the_command_over_missed_ticks():
     sc = ScaleCheck(MODEL.thresholds, MODEL.weights, MODEL.encoder.resolution, 11e-6, 1e-3)
     assert sc.at(128, np.where(executed, u, 0.0), y, executed, executed) > 1024  # judged, done
     assert sc.factor == pytest.approx(1.0, abs=1e-9)
+
+
+def test_one_side_asked_for_is_granted_the_other_keeps_to_the_data(tmp_path):
+    rec = _recording_0_to_3_6(tmp_path)
+    out = tmp_path / "m.toml"
+    assert main(["identify", str(rec), "--n", "3", "--v-max", "10", "--out", str(out)]) == 0
+    assert load_model(out).identified_span == pytest.approx((0.0, 10.0), abs=1e-6)
