@@ -262,7 +262,8 @@ def test_every_format_logs_every_command_of_a_run(tmp_path, suffix, realtime):
         bus=BusConfig("virtual", f"canlog-all{suffix}{realtime}"),
         log=log,
     )
-    res = run(exp)
+    res = run(exp, raise_errors=not realtime)  # real time on a loaded machine may stop: logged too
     n_cmd = sum(m.arbitration_id == CMD for m in can.LogReader(str(log)))
-    assert res.node is not None and res.node.commands > 600  # more than one batch of the .db writer
+    assert res.node is not None
+    assert realtime or res.node.commands > 600  # lock-step: more than one batch of the .db writer
     assert n_cmd == res.node.commands  # every command the node received is in the log

@@ -353,8 +353,12 @@ def test_run_a_trajectory_with_an_offset_within_or_beyond_the_stroke(data):
             f"props-{next(_channels)}",
         ]
         code, text = _hil(argv, [traj])
-        peak, ticks = float(np.max(np.abs(y))), round(float(t[-1]) * 1000.0)
-        if peak > STROKE * (1 + 1e-9):  # beyond any voltage from any state: refused, nothing run
+        ticks = round(float(t[-1]) * 1000.0)  # its own duration at 1 kHz: ticks 0 .. ticks - 1
+        sampled = np.interp(np.arange(max(ticks, 1)) * 1e-3, t, y)  # what the loop is asked for
+        peak = float(np.max(np.abs(sampled)))
+        if ticks < 2:
+            assert code == 2 and "a run needs at least two" in text, text
+        elif peak > STROKE * (1 + 1e-9):  # beyond any voltage from any state: refused, nothing run
             assert code == 2 and "traj.csv" in text and "--allow-saturation" in text, text
             assert not rec.exists()
         elif peak <= 0.99 * STROKE and ticks >= 2:  # reachable from any state of the bipolar model
