@@ -105,8 +105,8 @@ def main(a) -> int:
     summary = ident.summary()
     summary["amplifier"] = {"v_min": lo, "v_max": hi}
     # a range the data never visited is not granted (hil run refuses beyond it), unless asked for
-    span = (float(rec.u.min()) if a.v_min is None else lo, float(rec.u.max()) if a.v_max is None else hi)
-    span = None if span == (lo, hi) else span
+    seen = (float(rec.u.min()) if a.v_min is None else lo, float(rec.u.max()) if a.v_max is None else hi)
+    span = None if seen == (lo, hi) else seen
     summary["identified_span"] = span
     if a.out:
         amp = base.amplifier if base else Amplifier(lo, hi)
