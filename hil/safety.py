@@ -3,6 +3,10 @@
 - Saturation: the command swinging from one amplifier limit to the other, again and again, within a
   few ticks each time, is a limit cycle at the rails: the feedback is unstable (e.g. a far too high
   ``beta``). A reference beyond the actuator's reach saturates at one limit and is not stopped.
+- Encoder scale: the position's response to the first commands against the model's prediction for
+  them (``ScaleCheck``): a response that is the prediction times a factor far from 1 is a host
+  encoder scale (``[encoder]``) other than the node's, e.g. 4 um / 16384 read as 0.5 um / 4096;
+  the loop would drive the actuator to twice (or half) every reference and on to the rail.
 - Bounded error: the tracking error can never exceed ``|y_ref| + the stroke`` while the encoder and
   the loop work; beyond ``margin`` times that, the loop stops. When the command has just been
   swinging between the limits, more slowly than a limit cycle at the rails, the error grew in an
@@ -19,7 +23,7 @@ import math
 
 import numpy as np
 
-from hil.errors import ErrorBound, Unstable
+from hil.errors import EncoderScale, ErrorBound, Unstable
 
 
 def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
@@ -94,6 +98,117 @@ class Watchdog:
             f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound {self.error_bound:.3g} m "
             "(reference plus the actuator's whole stroke): the encoder or the loop is not working"
         )
+
+
+SCALE_BAND = (0.6, 1 / 0.6)  # measured / predicted response a model may be off by and still be run
+SCALE_FIT = 0.95  # the least correlation of response and prediction that makes the factor a scale
+SCALE_SHARE = 0.05  # the prediction must have moved this share of the stroke (and SCALE_COUNTS)
+SCALE_COUNTS = 100
+
+
+class ScaleCheck:
+    """The encoder scale, from the response to the first commands (``EncoderScale`` if wrong).
+
+    At ticks ``first, 2 first, 4 first, ...`` up to ``last`` the loop hands the commands and the
+    positions so far (``at``); once the model's prediction for those commands (the PI model from
+    rest, y[k] answering u[k-1]) or the position has moved ``SCALE_SHARE`` of the stroke and
+    ``SCALE_COUNTS`` counts, the displacement measured is fitted as the prediction times a factor: a good fit
+    (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND`` cannot be a model's error of
+    fit; it is a scale. A response that is no scaled copy of the prediction (a resonance, noise) is
+    not judged here. The loop pays a store and a comparison a tick, and one simulation a check.
+    """
+
+    def __init__(
+        self,
+        thresholds,
+        weights,
+        resolution: float,
+        reach: float,
+        dt: float,
+        first: int = 16,
+        last: int = 1024,
+    ):
+        from hil.hysteresis import PrandtlIshlinskii
+
+        self.pi = PrandtlIshlinskii(thresholds, weights)
+        self.res, self.dt = float(resolution), float(dt)
+        self.need = max(SCALE_SHARE * float(reach), SCALE_COUNTS * self.res)
+        self.first, self.last = int(first), int(last)
+        self.factor: float | None = None  # measured / predicted, once judged
+
+    def at(
+        self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray, executed: np.ndarray | None = None
+    ) -> int:
+        """Judge ticks ``0..k`` (commands ``u``, positions ``y`` [m], ``fresh`` answers, the ticks
+        ``executed``: a missed one held the command before it); return the next tick to be called
+        at (one past any tick: done)."""
+        done = 1 << 62
+        nxt = 2 * k if 2 * k <= self.last else done
+        if k < 2 or not fresh[0]:
+            return done if not fresh[0] else nxt
+        u = u[:k]
+        if executed is not None and not executed[:k].all():  # real time: a missed tick held
+            idx = np.maximum.accumulate(np.where(executed[:k], np.arange(k), 0))
+            u = u[idx]
+        pred = self.pi.simulate(np.r_[0.0, u])[1:]  # y[j + 1] answers u[j], from rest at 0 V
+        ok = fresh[1 : k + 1]
+        dm, dy = pred[ok], y[1 : k + 1][ok] - y[0]
+        if dm.size < 2 or max(np.max(np.abs(dm)), np.max(np.abs(dy))) < self.need:
+            return nxt
+        mm, yy, my = float(dm @ dm), float(dy @ dy), float(dm @ dy)
+        factor = my / mm
+        fit = my / np.sqrt(mm * yy) if yy > 0 else 1.0  # not moving at all: a factor 0, exactly
+        self.factor = factor
+        if abs(fit) >= SCALE_FIT and not SCALE_BAND[0] <= factor <= SCALE_BAND[1]:
+            peak = int(np.argmax(np.abs(dm)))
+            raise EncoderScale(
+                f"the position moved {factor:.3g} times what the model predicts for the first {k} "
+                f"commands ({dy[peak] * 1e6:.3g} um for {dm[peak] * 1e6:.3g} um at t={k * self.dt:.4g} "
+                f"s): the host's encoder scale ([encoder] signal_period / interpolation, "
+                f"{self.res * 1e12:.4g} pm a count) is not the node's, or the weights are off that much"
+            )
+        return done
+
+
+def reach_problem(model, reference, dt: float) -> str | None:
+    """Why the reference ``y_ref`` [m] per tick of ``dt`` [s] cannot be tracked within the model's
+    input range (``Model.voltage_range``), or ``None``: the voltage the model's inverse needs for it,
+    from rest, is the feedforward's and, in steady state, what feedback alone would have to command.
+    Known before tick 0, so a reference in the wrong unit (um for m) is refused before it is driven."""
+    from hil.hysteresis import InverseFeedforward, PrandtlIshlinskii
+
+    lo, hi = model.voltage_range()
+    ref = np.asarray(reference, float)
+    if not ref.size:
+        return None
+    where = (
+        "the amplifier's range"
+        if (lo, hi) == (model.amplifier.v_min, model.amplifier.v_max)
+        else "the data's span, [hysteresis] identified_span"
+    )
+    try:
+        u = InverseFeedforward(model.thresholds, model.weights).run(ref)
+    except ValueError:  # a model without an inverse (run without feedforward): its reach from rest
+        pi = PrandtlIshlinskii(model.thresholds, model.weights)
+        y_lo, y_hi = (float(pi.simulate(np.array([0.0, v]))[-1]) for v in (lo, hi))
+        out = np.flatnonzero((ref < min(y_lo, 0.0)) | (ref > max(y_hi, 0.0)))
+        if not out.size:
+            return None
+        k = int(out[0])
+        return (
+            f"y_ref {ref[k]:.4g} m at t={k * dt:.4g} s is beyond the model's reach from rest "
+            f"[{y_lo:.4g}, {y_hi:.4g}] m over [{lo:g}, {hi:g}] V ({where})"
+        )
+    tol = 1e-9 * (hi - lo)
+    out = np.flatnonzero((u < lo - tol) | (u > hi + tol))
+    if not out.size:
+        return None
+    k = int(out[0])
+    kp = int(np.argmax(u)) if u[k] > hi else int(np.argmin(u))  # the worst, on the side first left
+    return (
+        f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs {u[kp]:.4g} V (the model's inverse), "
+        f"outside [{lo:g}, {hi:g}] V ({where}) in {out.size} of {ref.size} ticks from t={k * dt:.4g} s"
+    )
 
 
 def error_bound(model, reference, margin: float = 3.0) -> float:

@@ -115,6 +115,9 @@ class Runner:
             faults=self.faults,
             rt_priority=self.rt_priority,
             meta={"tuning": self.kind, "parameter": parameter, "value": value},
+            # the host's weights are the guess being tuned: a response far from their prediction is
+            # what tuning is for, not an encoder scale (hil.safety.ScaleCheck)
+            check_scale=False,
         )
         try:
             res = run(exp)
@@ -123,8 +126,8 @@ class Runner:
                 raise
             self.save()
             raise TuningError(
-                f"experiment {k} ({parameter} = {value:.6g}) stopped: {exc}; the {len(self.steps)} "
-                f"experiments already done are in {self.out}"
+                f"experiment {k} ({parameter} = {value:.6g}) stopped: {type(exc).__name__}: {exc}; the "
+                f"{len(self.steps)} experiments already done are in {self.out}"
             ) from exc
         if self._bar is not None:
             self._bar.update(1)
