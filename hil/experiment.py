@@ -53,6 +53,9 @@ class Experiment:
     node_thread: bool = False  # real time on the virtual bus: node on its own thread and clock
     publish_status: bool | None = None  # LoopStatus frames for monitors; default: in real time only
     rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
+    # the augmented feedforward's parts (hil.compensation.PARTS) for a model with [effects.*];
+    # None: all of them; ("hysteresis",): the PI inverse alone, as for a model without effects
+    ff_parts: tuple[str, ...] | None = None
     meta: dict = field(default_factory=dict)
 
     def is_realtime(self) -> bool:
@@ -76,9 +79,17 @@ class Result:
     e: np.ndarray | None = None  # tracking error [m] per tick (NaN for missed ticks)
 
 
-def make_feedforward(model: Model, method: str = "exact") -> HysteresisFeedforward:
-    """The hysteresis inverse of ``model`` within its amplifier's range."""
+def make_feedforward(
+    model: Model, method: str = "exact", *, dt: float | None = None, parts: tuple[str, ...] | None = None
+) -> Feedforward:
+    """The hysteresis inverse of ``model`` within its amplifier's range; for a model with
+    ``[effects.*]`` (an augmented model, as ``hil diagnose`` writes it) and a period ``dt`` [s],
+    the augmented feedforward of ``parts`` (``hil.compensation``), unless ``parts`` is the PI alone."""
     a = model.amplifier
+    if model.effects and dt is not None and method == "exact" and tuple(parts or ()) != ("hysteresis",):
+        from hil.compensation import AugmentedFeedforward
+
+        return AugmentedFeedforward(model, dt, parts=parts)
     return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
 
 
@@ -124,7 +135,11 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
                 raise BadInput(f"lock-step needs the simulated node on the virtual bus, not {cfg.describe()}")
             sim_node = node
             clock = LockStepClock(dt, node.step, sim_time=lambda: sim_node.wall0 + sim_node.now)
-        ff = (exp.feedforward or make_feedforward(model)) if exp.use_feedforward else NoFeedforward()
+        ff = (
+            (exp.feedforward or make_feedforward(model, dt=dt, parts=exp.ff_parts))
+            if exp.use_feedforward
+            else NoFeedforward()
+        )
         fb = Feedback.from_model(model.controller, dt, exp.discretisation)
         # the CAN log first: if it cannot be opened, no recording is left half begun
         canlog = CanLog(exp.log, channel=cfg.channel) if exp.log else None
@@ -167,6 +182,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
             watchdog=Watchdog(dt, error_bound(model, ref)),
+            preview=1 + int(getattr(ff, "preview", 0)),  # a non-causal feedforward reads further ahead
         )
         error = None
         LOG.info(
@@ -185,9 +201,10 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             if raise_errors:
                 raise
         finally:
-            inv = getattr(ff, "inverse", None)
-            if inv is not None:
-                loop.stats.ff_saturated = inv.saturated
+            inv = getattr(ff, "inverse", ff)  # the PI inverse's, or the augmented feedforward's own
+            saturated = getattr(inv, "saturated", None)
+            if saturated is not None:
+                loop.stats.ff_saturated = int(saturated)
             LOG.info("stopped: %s after %d ticks", loop.stats.stop_reason, loop.stats.ticks)
         return Result(
             loop.stats,

@@ -609,6 +609,11 @@ class HilLoop:
         ref = self.reference
         n = ref.size
         ahead = np.concatenate([ref[self.preview :], np.full(min(self.preview, n), ref[-1])])
+        prime = getattr(self.ff, "prime", None)  # a feedforward with a preview: the reference's start
+        if prime is not None and n:
+            prime(np.concatenate([ref[: self.preview], np.full(max(0, self.preview - n), ref[-1])]))
+        # a feedforward that knows the sensor's error corrects the measurement before the feedback
+        correct = getattr(self.ff, "correct_measurement", None)
         dt = self.clock.dt
         ff_step, fb = self.ff.step, self.fb
         fb_step = fb.step
@@ -685,6 +690,8 @@ class HilLoop:
                         )
                     )
                 y = self.counts * res  # type: ignore[operator]  # set by connect()
+                if correct is not None:
+                    y = correct(y)
                 y_ref = ref[k]
                 e = y_ref - y
                 if e > e_max or e < -e_max:

@@ -23,6 +23,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
     r.add_argument("--no-ff", action="store_true", help="feedback only")
     r.add_argument(
+        "--ff-off",
+        type=_parts_arg,
+        default=(),
+        metavar="PART[,PART]",
+        help="for a model with [effects.*] (hil diagnose's augmented model): parts of the augmented "
+        "feedforward to switch off (dynamics, delay, asymmetry, creep, amplifier, encoder_error; "
+        "all of them but hysteresis: the PI inverse alone)",
+    )
+    r.add_argument(
         "--record",
         type=V.path,
         default="run.csv",
@@ -133,6 +142,7 @@ def main(a: argparse.Namespace) -> int:
         duration=duration,
         stale_ticks=a.stale_ticks,
         use_feedforward=not a.no_ff,
+        ff_parts=_ff_parts(a.ff_off),
         bus=bus,
         sim_model=sim_model,
         record=a.record,
@@ -184,6 +194,19 @@ def main(a: argparse.Namespace) -> int:
         print(f"hil run: stopped: {res.error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _parts_arg(text: str) -> tuple[str, ...]:
+    from hil.compensation.feedforward import parts_arg
+
+    return parts_arg(text)
+
+
+def _ff_parts(off: tuple[str, ...]) -> tuple[str, ...] | None:
+    """The augmented feedforward's parts left on by ``--ff-off`` (None: all)."""
+    from hil.compensation import PARTS
+
+    return tuple(p for p in PARTS if p not in off) if off else None
 
 
 def _wrong(stats: dict) -> str:

@@ -169,8 +169,8 @@ def _step_kernel(
 
 
 class MeasurementCorrection:
-    """The encoder's interpolation error taken off the measurement: ``y = y_m - err(y)``, solved by
-    two fixed-point steps from ``y_m`` (the error's slope is far below one)."""
+    """The encoder's interpolation error taken off the measurement: the position ``y`` with
+    ``y + err(y) = y_m``, by two Newton steps from ``y_m`` (the error's slope is far below one)."""
 
     def __init__(self, effect: Any) -> None:
         self.effect = effect
@@ -181,9 +181,12 @@ class MeasurementCorrection:
     def __call__(self, y_m: float) -> float:
         """The position [m] for the measured ``y_m`` [m]."""
         k, a1, p1, a2, p2 = self.k, self.a1, self.p1, self.a2, self.p2
+        sin, cos = math.sin, math.cos
         y = y_m
-        for _ in range(3):
-            y = y_m - a1 * math.sin(k * y + p1) - a2 * math.sin(2 * k * y + p2)
+        for _ in range(2):
+            th = k * y
+            f = y + a1 * sin(th + p1) + a2 * sin(2 * th + p2) - y_m
+            y -= f / (1.0 + k * (a1 * cos(th + p1) + 2 * a2 * cos(2 * th + p2)))
         return y
 
 
@@ -418,3 +421,15 @@ def _check_creep(b: np.ndarray, a: np.ndarray, w: np.ndarray) -> None:
                 f"give the inverse creep operator a pole at |z| = {np.max(np.abs(poles)):.3f} >= 1: "
                 "its inverse would be unstable"
             )
+
+
+def parts_arg(text: str) -> tuple[str, ...]:
+    """``--ff-off``'s value: a comma list of the augmented feedforward's parts (``PARTS``)."""
+    import argparse
+
+    names = tuple(p.strip() for p in text.split(",") if p.strip())
+    bad = [p for p in names if p not in PARTS or p == "hysteresis"]
+    if not names or bad:
+        known = ", ".join(p for p in PARTS if p != "hysteresis")
+        raise argparse.ArgumentTypeError(f"unknown part(s) {', '.join(bad) or repr(text)}; known: {known}")
+    return names

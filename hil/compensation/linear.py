@@ -126,7 +126,7 @@ def stable_inverse(
             if k > MAX_PREVIEW:
                 raise NotInvertible(f"[effects.{name}]: a zero at {beta:.4g} needs a preview of {k} samples")
             coef = -(beta ** -np.arange(k, 0, -1.0))  # z^k ... z^1
-            num = _mul(num, (coef.astype(complex), -k))  # type: ignore[arg-type]
+            num = _mul(num, (coef.astype(complex), -k))
         elif abs(beta.imag) < 1e-3 and beta.real < 0:  # a repeated root at -1 splits by ~1e-5
             br = float(beta.real)
             c2 = (1.0 - br) ** 2
