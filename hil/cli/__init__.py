@@ -20,7 +20,7 @@ import sys
 from hil.errors import BadInput, RunError
 from hil.signals import STOP
 
-COMMANDS = ("demo", "run", "sim", "tune", "identify", "convert", "diagnose", "monitor", "plot")
+COMMANDS = ("demo", "run", "sim", "tune", "learn", "identify", "convert", "diagnose", "monitor", "plot")
 
 # a plain ValueError from a library call is the caller's bad value too (numpy, argparse types)
 BAD_INPUT = (BadInput, ValueError, FileNotFoundError)

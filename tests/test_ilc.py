@@ -1,0 +1,62 @@
+"""``hil learn``: iterative learning control over CAN on the simulated node (lock-step)."""
+
+import json
+import os
+
+import pytest
+
+from hil import trajectories as T
+from hil.bus import BusConfig
+from hil.cli import main
+from hil.compare import default_rig
+from hil.compensation.ilc import learn
+from hil.model import load_model
+
+HOST = load_model()
+
+
+@pytest.mark.parametrize("kind", ["p", "model"])
+def test_learning_reduces_the_error(tmp_path, kind):
+    rig = default_rig()  # creep and a 300 Hz mode the host's PI model lacks
+    host = HOST
+    if kind == "model":  # the model-based update knows the mode
+        from dataclasses import replace
+
+        host = replace(HOST, effects={"dynamics": dict(rig.effects["dynamics"])})
+    res = learn(
+        host,
+        T.by_name("triangle", HOST, 1.0),
+        tmp_path / "ilc",
+        iterations=3,
+        bus=BusConfig("virtual", f"ilc-{kind}-{os.getpid()}"),
+        sim_model=rig,
+        progress=False,
+        kind=kind,
+    )
+    assert len(res.rms) == 4 and len(res.records) == 4
+    assert res.rms[-1] < 0.5 * res.rms[0]
+    assert all(b <= a * 1.05 for a, b in zip(res.rms, res.rms[1:], strict=False))  # no divergence
+    assert (tmp_path / "ilc" / "ilc_rms.png").stat().st_size > 0
+    doc = json.loads((tmp_path / "ilc" / "tuning.json").read_text())
+    assert doc["kind"] == "ilc" and len(doc["steps"]) == 4
+
+
+def test_cli_learn_json(tmp_path, capsys):
+    rig = default_rig()
+    rig.save(tmp_path / "rig.toml")
+    argv = ["learn", "--sim-model", str(tmp_path / "rig.toml"), "--iterations", "2", "--duration", "0.5"]
+    argv += ["--out", str(tmp_path / "l"), "--json", "--no-progress", "--channel", f"ilc-cli-{os.getpid()}"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["iterations"] == 2 and out["rms_error_m"][-1] < out["rms_error_m"][0]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [["--iterations", "0"], ["--gain", "3"], ["--q-hz", "600"], ["--kind", "x"], ["--model", "no.toml"]],
+)
+def test_cli_learn_bad_input_exit_2(tmp_path, capsys, bad):
+    assert main(["learn", "--out", str(tmp_path / "l"), *bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0]
+    assert not (tmp_path / "l").exists()
