@@ -188,7 +188,7 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
 
 def goal(name: str) -> float:
     """The issue's ratio of augmented to Procedure 2's RMS on rig ``name``."""
-    return 0.5 if "dynamics" in RIGS.get(name, {"dynamics": 1}) else 1 / 3
+    return 0.5 if "dynamics" in rig_model(name).effects else 1 / 3
 
 
 def bench_step(n: int = 8, samples: int = 100_000) -> dict:

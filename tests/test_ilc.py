@@ -60,3 +60,15 @@ def test_cli_learn_bad_input_exit_2(tmp_path, capsys, bad):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0]
     assert not (tmp_path / "l").exists()
+
+
+@pytest.mark.parametrize("delay", [0, 2, 5])
+def test_lead_estimated_from_the_feedforward_and_the_position(delay):
+    import numpy as np
+
+    from hil.compensation.ilc import estimate_lead
+
+    u = np.interp(np.arange(4000), [0, 500, 1500, 2500, 3500, 4000], [0, 50, -20, 60, 0, 10])
+    y = np.concatenate([np.zeros(1 + delay), u[: u.size - 1 - delay]]) * 1e-7  # y[k] answers u[k-1-d]
+    y += np.random.default_rng(0).normal(0, 1e-9, y.size)
+    assert estimate_lead(u, y) == delay

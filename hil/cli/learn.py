@@ -20,7 +20,9 @@ def add_parser(sub) -> None:
     t.add_argument("--kind", choices=["p", "model"], default="p", help="P-type (default) or model-based")
     t.add_argument("--gain", type=V.positive, default=0.5, help="learning gain on the error, (0, 2] (0.5)")
     t.add_argument(
-        "--lead", type=V.nonnegative_int, default=0, help="the rig's delay [ticks] beyond the loop's one"
+        "--lead",
+        type=V.nonnegative_int,
+        help="the rig's delay [ticks] beyond the loop's one (default: estimated from the first run)",
     )
     t.add_argument("--q-hz", type=V.positive, default=100.0, help="the Q filter's cut-off [Hz] (default 100)")
     t.add_argument("--rate", type=V.rate, help="loop rate [Hz] (default: the model's controller rate)")
@@ -47,7 +49,7 @@ def main(a) -> int:
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else model
     rate = a.rate if a.rate is not None else model.controller.rate
-    check_settings(a.iterations, a.gain, a.lead, a.q_hz, rate, a.kind)
+    check_settings(a.iterations, a.gain, a.lead or 0, a.q_hz, rate, a.kind)
     bus = bus_config(a)
     V.check_run(rate, a.duration, realtime=not bus.is_virtual, bitrate=bus.nominal_bitrate)
     traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None

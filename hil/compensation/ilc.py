@@ -10,7 +10,8 @@ tracking error ``e_j`` and feedback output ``u_fb_j``,
   as the learning operator: the error contracts by the sensitivity ``S`` per iteration where the
   feedback is strong);
 - ``L e``: P-type, ``e`` read ``1 + lead`` ticks ahead (the loop's own tick and the rig's delay
-  the model lacks), or model-based, the stable inverse of the model's ``dynamics`` and ``delay``
+  the model lacks; ``lead=None`` estimates it from the first run, ``estimate_lead``), or
+  model-based, the stable inverse of the model's ``dynamics`` and ``delay``
   (``hil.compensation.linear``; the feedforward then inverts the PI alone); ``slope`` [m/V] the
   model's mean PI gain over the stroke: the error in volts;
 - ``Q``: a zero-phase low-pass at ``q_hz`` against the noise and the modes learning must not excite.
@@ -133,8 +134,8 @@ def learn(
     out: str | Path,
     *,
     iterations: int = 10,
-    gain: float = 0.8,
-    lead: int = 0,
+    gain: float = 0.5,
+    lead: int | None = None,
     q_hz: float = 100.0,
     kind: str = "p",
     rate: float | None = None,
@@ -152,7 +153,7 @@ def learn(
     from hil.tuning_runner import Runner, TuningStep
 
     rate = float(rate if rate is not None else model.controller.rate)
-    check_settings(iterations, gain, lead, q_hz, rate, kind)
+    check_settings(iterations, gain, 0 if lead is None else lead, q_hz, rate, kind)
     dt = 1.0 / rate
     n = trajectory.sample(dt).size
     inverse = LinearInverse.identity()
@@ -188,7 +189,6 @@ def learn(
     slope = (
         float(PrandtlIshlinskii(model.thresholds, model.weights).simulate(np.array([0.0, reach]))[-1]) / reach
     )
-    shift = 1 + lead
     try:
         for j in range(iterations + 1):
             base = make_feedforward(model, dt=dt, parts=base_parts)
@@ -207,7 +207,13 @@ def learn(
             if j == iterations:
                 break
             e = np.where(good, e, 0.0)
-            u_fb = np.nan_to_num(load_recording(rec)["u_fb"][prefix:][:n])
+            recording = load_recording(rec)
+            u_fb = np.nan_to_num(recording["u_fb"][prefix:][:n])
+            if lead is None:  # from the first run: the rig's delay beyond the loop's tick
+                lead = estimate_lead(recording["u_ff"][prefix:], recording["y"][prefix:])
+                res.settings["lead"] = lead
+                res.settings["lead_estimated"] = True
+            shift = 1 + lead
             le = np.concatenate([e[shift:], np.full(min(shift, n), e[-1])])
             if kind == "model":
                 le = inverse.apply(le)
@@ -219,6 +225,19 @@ def learn(
     res.plot = str(plot_rms(Path(out) / "ilc_rms.png", res.rms))
     runner.save(ilc=res.as_dict())
     return res
+
+
+def estimate_lead(u_ff: np.ndarray, y: np.ndarray, most: int = 50) -> int:
+    """The ticks by which the position answers the feedforward beyond the loop's own one: the peak
+    of the cross-correlation of their second differences (the reversals' kinks), minus one (the
+    feedforward's, not the command's: the feedback's answer to the noise would correlate at 0)."""
+    d2u = np.diff(np.nan_to_num(u_ff), 2)
+    d2y = np.diff(np.nan_to_num(y), 2)
+    n = min(d2u.size, d2y.size)
+    if n <= most:
+        return 0
+    xc = [float(np.dot(d2u[: n - k], d2y[k:n])) for k in range(most + 1)]
+    return max(0, int(np.argmax(xc)) - 1)
 
 
 def plot_rms(path: Path, rms: list[float]) -> Path:
