@@ -15,7 +15,7 @@ import numpy as np
 from hil import plots
 from hil.bus import BusConfig
 from hil.control import HysteresisFeedforward
-from hil.experiment import Experiment, run
+from hil.experiment import Experiment, make_feedforward, run
 from hil.identify import identify
 from hil.model import Model, load_model
 from hil.recording import load_recording
@@ -50,12 +50,15 @@ def compare(
     bus: BusConfig | None = None,
     progress: bool = False,
     rt_priority: int | None = None,
+    augmented: bool = False,
 ) -> dict:
     """Identify, tune, then run the three cases; returns the table and writes the plot.
 
     ``realtime`` applies to the three final runs; identification and tuning run lock-step on the
     in-process virtual bus (and in real time on any other bus); ``rt_priority`` is the real-time
-    runs' SCHED_FIFO priority (``hil.clocks.rt_priority``).
+    runs' SCHED_FIFO priority (``hil.clocks.rt_priority``). ``augmented``: a fourth case, the
+    augmented feedforward (``hil.compensation``) of the model ``hil diagnose`` makes of the
+    identification experiment's recording (against the identified model).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -92,10 +95,21 @@ def compare(
     w_ident = np.maximum(ident.weights, 0.0)
     if w_ident[0] <= 0:
         w_ident[0] = 1e-3 * max(w_ident.max(), 1e-12)
+    if augmented:  # the identification's recording diagnosed (in a worker) while Procedure 2 runs
+        from concurrent.futures import ProcessPoolExecutor
+
+        nominal = copy.deepcopy(host)
+        nominal.thresholds, nominal.weights = [float(x) for x in r], [float(x) for x in w_ident]
+        diag_rec = ident_run.record
+        pool = ProcessPoolExecutor(max_workers=1)
+        diagnosis = pool.submit(_diagnosed, str(diag_rec), nominal)
     # (c) Procedure 2 on the same rig
     runner = Runner(host, out / "procedure2", bus=bus, sim_model=rig, progress=progress)
     tuned = tune_hysteresis(runner, thresholds=r, mode=mode)
     assert tuned.weights is not None  # Procedure 2 always returns weights
+    if augmented:  # done before the real-time runs: nothing of it competes with them
+        aug_model, found = diagnosis.result()
+        pool.shutdown()
     cases = {
         "feedback only": (None, False),
         "identification [9] + feedback": (HysteresisFeedforward(r, w_ident, a.v_min, a.v_max), True),
@@ -111,6 +125,18 @@ def compare(
             "rms_error_m": res.stats.rms_error_m,
             "missed_pct": res.stats.missed_pct,
         }
+    diagnosed: dict = {}
+    if augmented:
+        label = "augmented (diagnosis) + feedback"
+        aug_ff = make_feedforward(aug_model, dt=1.0 / host.controller.rate)
+        res = closed_loop("fig8_augmented", aug_ff, True, rt=realtime)
+        traces[label] = (res.t, res.e)
+        table[label] = {
+            "max_abs_error_m": res.stats.max_abs_error_m,
+            "rms_error_m": res.stats.rms_error_m,
+            "missed_pct": res.stats.missed_pct,
+        }
+        diagnosed = {"effects": found, "feedforward": aug_ff.describe(), "recording": str(diag_rec)}
     plot = plots.error_traces(
         out / "fig8_comparison.png",
         traces,
@@ -127,7 +153,17 @@ def compare(
         "rig_effects": rig.effects,
         "rig_noise_m": rig.encoder.noise,
         "plot": str(plot),
+        **({"diagnosis": diagnosed} if augmented else {}),
     }
+
+
+def _diagnosed(record: str, model: Model) -> tuple[Model, list[str]]:
+    """``hil diagnose`` of one recording against ``model``: the augmented model and the effects
+    found (in a worker process: only these two come back)."""
+    from hil.diagnose import diagnose
+
+    d = diagnose(load_recording(record), model, warmup=0.5)
+    return d.model, list(d.effects)
 
 
 def print_table(result: dict) -> None:

@@ -42,7 +42,9 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
         "virtual CAN bus ..."
     )
     prio = permitted_rt_priority(DEMO_RT_PRIORITY)  # where permitted (root, CAP_SYS_NICE)
-    result = compare(out / "fig8", period=seconds / 2, periods=2, realtime=True, rt_priority=prio)
+    result = compare(
+        out / "fig8", period=seconds / 2, periods=2, realtime=True, rt_priority=prio, augmented=True
+    )
     how = f"SCHED_FIFO {prio}" if prio else "an ordinary task: no real-time priority permitted here"
     print(
         f"    Procedure 2 took {result['tuning_experiments']} closed-loop experiments; final runs in real "
@@ -50,5 +52,10 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
         f"(encoder resolution {model.encoder.resolution * 1e9:.3f} nm):"
     )
     print_table(result)
+    d = result["diagnosis"]
+    print(
+        f"    fourth row: hil diagnose of the identification run: {', '.join(d['effects']) or 'nothing'}; "
+        f"its augmented feedforward inverted {', '.join(d['feedforward'].get('ran', ['hysteresis']))}"
+    )
     print(f"    plot: {result['plot']}")
     return result
