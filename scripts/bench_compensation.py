@@ -11,6 +11,10 @@ cosines, 1.5 Hz and 4.1 Hz):
 - ``procedure2``: the PI inverse of Procedure 2 (auto mode);
 - ``augmented``: ``hil diagnose`` run on one recording (Procedure 2's run on A) against Procedure
   2's model, then its augmented model's feedforward (``hil.compensation``);
+- ``augmented_from_identification``: the same, the diagnosis run on the identification
+  experiment's recording (feedback only, a slower triangle) against the identified model;
+- ``augmented_true_model``: the augmented feedforward of the rig's own model (the compensation's
+  limit, without the diagnosis's errors);
 - ``ilc``: ``hil learn`` on A from Procedure 2's model, 10 iterations; on B its learnt signal
   (a function of time) with Procedure 2's feedforward of B.
 
@@ -63,7 +67,15 @@ RIGS: dict[str, dict] = {
     },
     "demo": {},  # hil.compare.default_rig: creep and a 300 Hz mode
 }
-CASES = ("feedback", "identified", "procedure2", "augmented", "ilc")
+CASES = (
+    "feedback",
+    "identified",
+    "procedure2",
+    "augmented",
+    "augmented_from_identification",
+    "augmented_true_model",
+    "ilc",
+)
 
 
 def rig_model(name: str) -> Model:
@@ -154,6 +166,22 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
         aug_info["parts"] = AugmentedFeedforward(aug, dt).describe()["ran"]
     except ValueError as exc:  # NotInvertible: refused, reported
         aug_info["refused"] = str(exc)
+    # the compensation's own limit: the rig's true effects as the model (no diagnosis)
+    for k, tr in traj.items():
+        table["augmented_true_model"][k] = closed_loop(rig, tr, AugmentedFeedforward(rig, dt))
+    # the same from the identification experiment's recording (as hil demo's fourth row does)
+    t0 = time.perf_counter()
+    nominal = copy.deepcopy(host)
+    nominal.thresholds, nominal.weights = list(map(float, r)), list(map(float, w_id))
+    diag_id = diagnose(rec, nominal, warmup=0.5)
+    timing["diagnosis_identification_s"] = time.perf_counter() - t0
+    aug_info["identification"] = {"effects_found": diag_id.effects, "model_effects": diag_id.model.effects}
+    try:
+        for k, tr in traj.items():
+            ff_id = AugmentedFeedforward(diag_id.model, dt)
+            table["augmented_from_identification"][k] = closed_loop(diag_id.model, tr, ff_id)
+    except ValueError as exc:
+        aug_info["identification"]["refused"] = str(exc)
     # ILC on A from Procedure 2's model, its learnt signal on B
     t0 = time.perf_counter()
     res = learn(
@@ -174,6 +202,10 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
             "augmented_B_over_A": ag["B"]["rms_m"] / ag["A"]["rms_m"],
             "augmented_A_over_floor": ag["A"]["rms_m"] / floor,
         }
+    ai = table["augmented_from_identification"]
+    if ai:
+        ratios["augmented_from_identification_over_procedure2_A"] = ai["A"]["rms_m"] / p2a
+        ratios["augmented_from_identification_B_over_A"] = ai["B"]["rms_m"] / ai["A"]["rms_m"]
     ratios["ilc_B_over_A"] = table["ilc"]["B"]["rms_m"] / table["ilc"]["A"]["rms_m"]
     return {
         "rig": name,
@@ -261,7 +293,7 @@ def _print_rig(res: dict) -> None:
             for k in ("A", "B")
             if k in v
         )
-        print(f"  {case:11s} {cells}")
+        print(f"  {case:29s} {cells}")
     print(
         f"  ratios {json.dumps({k: round(x, 3) for k, x in res['ratios'].items()})}; "
         f"augmented {res['augmented']}"
