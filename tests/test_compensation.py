@@ -150,3 +150,20 @@ def test_cli_refuses_an_unstable_model_with_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "[effects.creep]" in err and len(err.strip().splitlines()) <= 2
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_over_can_the_interpolation_error_is_taken_off_before_the_feedback(tmp_path):
+    rig = _model({"encoder_error": {"amplitude": 8e-9, "period": 0.5e-6, "phase": 0.4}})
+    traj = T.by_name("triangle", rig, 1.0)
+
+    def one(parts, name):
+        exp = Experiment(
+            rig, traj, duration=1.0, bus=BusConfig("virtual", f"enc-{name}-{os.getpid()}"), ff_parts=parts
+        )
+        # the error against the corrected measurement: without the correction the feedback chases
+        # the encoder's cyclic error (and the recorded error is that error)
+        return run(exp).stats.rms_error_m
+
+    on = one(None, "on")
+    off = one(("hysteresis",), "off")
+    assert on < 0.3 * off
