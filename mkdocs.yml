@@ -60,6 +60,7 @@ nav:
   - CAN contract: contract.md
   - Tuning (Procedures 1 and 2): tuning.md
   - Diagnosis: diagnosis.md
+  - Compensation and learning: compensation.md
   - Python API: api.md
   - Benchmarks: benchmarks.md
   - Changelog: changelog.md

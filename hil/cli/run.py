@@ -34,6 +34,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "refused without this)",
     )
     r.add_argument(
+        "--ff-off",
+        type=_parts_arg,
+        default=(),
+        metavar="PART[,PART]",
+        help="for a model with [effects.*] (hil diagnose's augmented model): parts of the augmented "
+        "feedforward to switch off (dynamics, delay, asymmetry, creep, amplifier, encoder_error; "
+        "all of them but hysteresis: the PI inverse alone)",
+    )
+    r.add_argument(
         "--record",
         type=V.path,
         default="run.csv",
@@ -164,6 +173,7 @@ def main(a: argparse.Namespace) -> int:
         duration=duration,
         stale_ticks=a.stale_ticks,
         use_feedforward=not a.no_ff,
+        ff_parts=_ff_parts(a.ff_off),
         bus=bus,
         sim_model=sim_model,
         record=a.record,
@@ -227,6 +237,19 @@ def stop_line(error: BaseException) -> str:
     """The stop as the one-line error says it: its name (``AmplifierFault``, ``SecondNode``,
     ``NodeTooSlow``, ...) then its message, as ``--json``'s ``stop_reason`` has it."""
     return f"{type(error).__name__}: {error}"
+
+
+def _parts_arg(text: str) -> tuple[str, ...]:
+    from hil.compensation.feedforward import parts_arg
+
+    return parts_arg(text)
+
+
+def _ff_parts(off: tuple[str, ...]) -> tuple[str, ...] | None:
+    """The augmented feedforward's parts left on by ``--ff-off`` (None: all)."""
+    from hil.compensation import PARTS
+
+    return tuple(p for p in PARTS if p not in off) if off else None
 
 
 def _wrong(stats: dict) -> str:
