@@ -72,3 +72,14 @@ def test_lead_estimated_from_the_feedforward_and_the_position(delay):
     y = np.concatenate([np.zeros(1 + delay), u[: u.size - 1 - delay]]) * 1e-7  # y[k] answers u[k-1-d]
     y += np.random.default_rng(0).normal(0, 1e-9, y.size)
     assert estimate_lead(u, y) == delay
+
+
+def test_cli_learn_refuses_a_reference_beyond_the_stroke_before_anything_is_driven(tmp_path, capsys):
+    """A CSV in um where m is meant: as ``hil run``, refused before the first iteration (exit 2)."""
+    traj = tmp_path / "um.csv"
+    traj.write_text("t,y_ref\n0,0\n1,2\n2,0\n")
+    argv = ["learn", "--trajectory", str(traj), "--duration", "2", "--iterations", "2"]
+    assert main([*argv, "--out", str(tmp_path / "l")]) == 2
+    err = capsys.readouterr().err
+    assert "um.csv" in err and "outside [-250, 250] V" in err
+    assert not (tmp_path / "l").exists()

@@ -67,6 +67,12 @@ def main(a) -> int:
 
     check_rt_priority(a.rt_priority)
     traj = trajectories.by_name(a.trajectory, model, a.duration)
+    from hil.errors import BadInput
+    from hil.safety import reach_problem
+
+    problem = reach_problem(model, traj.sample(1.0 / rate, a.duration), 1.0 / rate)
+    if problem is not None:  # as hil run: known before the first iteration, nothing is driven
+        raise BadInput(f"--trajectory {a.trajectory}: {problem}")
     announce("learn", bus)
     warn("learn", expected_load_warning(rate, bus, status=not bus.is_virtual))
 
