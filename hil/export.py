@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.errors import BadInput, RecordingError
-from hil.recording import Recording, _units, strict_json
+from hil.recording import Recording, _units, strict_json, to_si
 
 LOG = logging.getLogger(__name__)
 
@@ -42,20 +42,92 @@ def write_mat(rec: Recording, path: str | Path) -> Path:
 
 
 def read_mat(path: str | Path) -> Recording:
-    """Read back a ``.mat`` file written by ``write_mat`` (for checks and round trips)."""
+    """A ``.mat`` recording: the one ``write_mat`` writes, or MATLAB's own vectors ``t``, ``u``,
+    ``y`` (row or column, any other column too) saved with ``save``. Every real vector as long as
+    ``t`` is a column; ``units`` (a struct of unit texts, optional) converts them to SI
+    (``hil.recording.to_si``: a unit that is not the column's quantity is refused, named);
+    ``meta``, if there, is the sidecar as JSON text."""
     from scipy.io import loadmat
     from scipy.io.matlab import MatReadError
 
     try:
         raw = loadmat(str(path), squeeze_me=True, chars_as_strings=True)
-    except (MatReadError, ValueError, TypeError, OSError, NotImplementedError) as exc:
+    except NotImplementedError:  # scipy reads MAT v4 to v7.2, not v7.3 (HDF5)
+        raise RecordingError(
+            f"{path}: a MATLAB v7.3 (HDF5) file, which is not read: save it with save(..., '-v7')"
+        ) from None
+    except (MatReadError, ValueError, TypeError, OSError) as exc:
         why = f"{type(exc).__name__}: {exc}"
-        raise RecordingError(f"{path}: not a MATLAB file hil convert wrote ({why})") from None
-    units = raw.get("units")
-    names = list(units.dtype.names) if units is not None and units.dtype.names else []
-    cols = {n: np.atleast_1d(np.asarray(raw[n], float)) for n in names}
-    meta = json.loads(str(raw["meta"])) if "meta" in raw else {}
-    return Recording(cols, meta, str(path))
+        raise RecordingError(f"{path}: not a MATLAB file ({why})") from None
+    variables = {k: v for k, v in raw.items() if not k.startswith("__")}
+    units = _mat_units(variables.pop("units", None))
+    meta = _mat_meta(variables.pop("meta", None), path)
+    vectors = {
+        k: np.atleast_1d(v)
+        for k, v in variables.items()
+        if isinstance(v, np.ndarray) and v.dtype.kind in "fiub" and v.ndim <= 1 and v.size >= 1
+    }
+    if "t" not in vectors:
+        have = ", ".join(f"{k} {_shape(v)}" for k, v in variables.items()) or "none"
+        raise RecordingError(
+            f"{path}: no vector 't' (the time [s], a row or a column) among its variables ({have})"
+        )
+    n = vectors["t"].size
+    if isinstance(units, dict):  # the columns that units names first, in its order
+        order = [k for k in units if k in vectors] + [k for k in vectors if k not in units]
+    else:
+        order = list(vectors)
+    cols = {k: np.asarray(vectors[k], float) for k in order if vectors[k].size == n}
+    short = [
+        k for k in ("u", "y", *(units if isinstance(units, dict) else ())) if k in vectors and k not in cols
+    ]
+    if short:
+        raise RecordingError(
+            f"{path}: the vectors do not match: 't' has {n} samples, "
+            + ", ".join(f"'{k}' {vectors[k].size}" for k in dict.fromkeys(short))
+        )
+    cols, notes = to_si(cols, units, str(path))
+    return Recording(cols, meta, str(path), notes)
+
+
+def _shape(v: object) -> str:
+    return "x".join(map(str, np.shape(v))) or "scalar"
+
+
+def _mat_units(units: object) -> object:
+    """``units`` as loaded by ``loadmat``: a struct becomes a dict of its fields' values (a
+    text each, when it is right), anything else is passed on for ``to_si`` to refuse."""
+    if units is None:
+        return None
+    if isinstance(units, np.ndarray) and units.dtype.names:
+        return {n: _mat_scalar(units[n]) for n in units.dtype.names}
+    return _mat_scalar(units)
+
+
+def _mat_scalar(v: object) -> object:
+    while isinstance(v, np.ndarray) and v.size == 1 and v.dtype.names is None:
+        v = v.item()
+    if isinstance(v, np.ndarray) and v.size == 0 and v.dtype.kind in "UO":
+        return ""  # MATLAB's '' loads as an empty array
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _mat_meta(meta: object, path: str | Path) -> dict:
+    """``meta``: the sidecar as JSON text (``write_mat``), refused naming the file when it is not."""
+    if meta is None:
+        return {}
+    text = _mat_scalar(meta)
+    if not isinstance(text, str):
+        raise RecordingError(f"{path}: 'meta' must be the sidecar as JSON text, got {_shape(meta)} numbers")
+    try:
+        doc = json.loads(text) if text.strip() else {}
+    except ValueError as exc:
+        raise RecordingError(f"{path}: 'meta' is not JSON text ({exc}; {text[:40]!r})") from None
+    if not isinstance(doc, dict):
+        raise RecordingError(f"{path}: 'meta' is not a JSON object (got {type(doc).__name__})")
+    return doc
 
 
 def write_mdf(rec: Recording, path: str | Path) -> Path:

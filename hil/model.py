@@ -253,7 +253,7 @@ def load_model(path: str | Path | None = None) -> Model:
     """Read a model file (default: the packaged default model)."""
     p = DEFAULT_MODEL if path is None else Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # a BOM (an editor's) is not TOML
     except OSError as exc:
         raise ModelFileError(f"{p}: cannot read model file ({exc.strerror or exc})") from None
     except UnicodeDecodeError:  # an image or any binary file given as the model

@@ -95,9 +95,64 @@ class RecordingWriter:
         self.close()
 
 
+SI_UNITS = {"t": "s", "u": "V", "y": "m", "y_ref": "m", "e": "m", "u_ff": "V", "u_fb": "V", "fresh": "1"}
+# the units a recording's file may name for a column of each SI unit, and their size in it
+# (case-insensitive; the micro sign and the Greek mu both spell micro)
+_SCALES: dict[str, dict[str, float]] = {
+    "s": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "\u00b5s": 1e-6, "\u03bcs": 1e-6, "ns": 1e-9},
+    "m": {
+        "m": 1.0,
+        "mm": 1e-3,
+        "um": 1e-6,
+        "\u00b5m": 1e-6,
+        "\u03bcm": 1e-6,
+        "micron": 1e-6,
+        "nm": 1e-9,
+    },
+    "V": {"v": 1.0, "mv": 1e-3, "kv": 1e3},
+    "1": {"1": 1.0, "-": 1.0},
+}
+
+
 def _units(cols: Iterable[str]) -> dict[str, str]:
-    u = {"t": "s", "u": "V", "y": "m", "y_ref": "m", "e": "m", "u_ff": "V", "u_fb": "V", "fresh": "1"}
-    return {c: u.get(c, "") for c in cols}
+    return {c: SI_UNITS.get(c, "") for c in cols}
+
+
+def to_si(columns: dict[str, np.ndarray], units: Any, where: str) -> tuple[dict[str, np.ndarray], list[str]]:
+    """``columns`` in SI units, scaled by the ``units`` a file names for them (a mapping of column
+    to unit text; ``None`` or an empty unit: already SI), and one note per column scaled. A unit
+    that is not a text, or that cannot be the column's quantity (``y`` in V, ``u`` in furlongs),
+    is a ``RecordingError`` naming ``where`` (the file), the column and the unit: a recording in
+    mm read as m gives weights 1000 times too large, silently."""
+    if units is None:
+        return columns, []
+    if not isinstance(units, dict):
+        raise RecordingError(
+            f'{where}: \'units\' must map each column to its unit (as {{"y": "m"}}), got '
+            f"{type(units).__name__} {str(units)[:40]!r}"
+        )
+    out, notes = dict(columns), []
+    for col, unit in units.items():
+        si = SI_UNITS.get(col)
+        if si is None or col not in out:  # a column of the user's own: its unit is its business
+            continue
+        if unit is None:
+            continue
+        if not isinstance(unit, str):
+            raise RecordingError(f"{where}: the unit of column '{col}' must be a text, got {unit!r}")
+        text = unit.strip()
+        if not text or text == si:
+            continue
+        scale = _SCALES[si].get(text.lower())
+        if scale is None:
+            known = ", ".join(sorted({k for k in _SCALES[si] if k.isascii()} | {si}))
+            raise RecordingError(
+                f"{where}: column '{col}' is in {text!r}, which is not a unit of {si} (known: {known})"
+            )
+        if scale != 1.0:
+            out[col] = np.asarray(out[col], float) * scale
+            notes.append(f"{where}: column '{col}' is in {text}: converted to {si} (x {scale:g})")
+    return out, notes
 
 
 def strict_json(x: Any) -> Any:
@@ -142,8 +197,12 @@ class Recording:
     def slice(self, start: int, stop: int) -> Recording:
         return Recording({k: v[start:stop] for k, v in self.columns.items()}, self.meta, self.source)
 
-    def window(self, t_start: float | None = None, t_end: float | None = None) -> Recording:
-        """The samples with ``t_start <= t <= t_end`` [s], time restarting at 0."""
+    def window(
+        self, t_start: float | None = None, t_end: float | None = None, restart: bool = True
+    ) -> Recording:
+        """The samples with ``t_start <= t <= t_end`` [s], time restarting at 0 (``restart``; the
+        shift is kept in the metadata as ``t_offset`` [s]) or as it was; the metadata says which
+        window (``window``, [s])."""
         if t_start is None and t_end is None:
             return self
         lo = -np.inf if t_start is None else t_start
@@ -152,7 +211,12 @@ class Recording:
         if idx.size < 10:
             raise RecordingError(f"{self.source}: fewer than 10 samples between t = {lo} and {hi} s")
         out = self.slice(int(idx[0]), int(idx[-1]) + 1)
-        out.columns["t"] = out.columns["t"] - out.columns["t"][0]
+        out.meta = {**self.meta, "window": [t_start, t_end]}
+        out.notes = list(self.notes)
+        if restart:
+            t0 = float(out.columns["t"][0])
+            out.columns["t"] = out.columns["t"] - t0
+            out.meta["t_offset"] = float(self.meta.get("t_offset", 0.0)) + t0
         return out
 
 
@@ -249,7 +313,7 @@ def choose_format(path: str | Path, fmt: str | None = None) -> Format:
 def _first_line(p: Path) -> str | None:
     try:
         with p.open("rb") as f:
-            return f.readline(4096).decode("utf-8", "replace").strip()
+            return f.readline(4096).decode("utf-8", "replace").removeprefix("\ufeff").strip()
     except OSError:
         return None
 
@@ -304,7 +368,7 @@ def read_csv(p: Path) -> Recording:
 
 def _load_csv(p: Path) -> Recording:
     try:
-        with p.open(newline="") as f:
+        with p.open(newline="", encoding="utf-8-sig") as f:  # a BOM (a spreadsheet's export) is no text
             reader = csv.reader(f)
             header = next(reader, None)
             if not header:
@@ -328,7 +392,7 @@ def _load_csv(p: Path) -> Recording:
     side = sidecar_path(p)
     if side.exists():
         try:
-            meta = json.loads(side.read_text())
+            meta = json.loads(side.read_text(encoding="utf-8-sig"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
         if not isinstance(meta, dict):
@@ -363,4 +427,5 @@ def _load_csv(p: Path) -> Recording:
         raise RecordingError(f"{p}: {_bad_row(rows, lines, len(header))}") from None
     if data.ndim != 2 or data.shape[1] != len(header):
         raise RecordingError(f"{p}: rows do not match the header's {len(header)} columns")
-    return Recording({h: data[:, i] for i, h in enumerate(header)}, meta, str(p), notes)
+    cols, scaled = to_si({h: data[:, i] for i, h in enumerate(header)}, meta.get("units"), str(side))
+    return Recording(cols, meta, str(p), notes + scaled)

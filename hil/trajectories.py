@@ -160,7 +160,7 @@ def from_csv(path: str | Path) -> Trajectory:
     """A reference from a CSV file with columns ``t`` [s] and ``y_ref`` (or ``y``) [m]."""
     p = Path(path)
     try:
-        with p.open(newline="") as f:
+        with p.open(newline="", encoding="utf-8-sig") as f:  # a spreadsheet's BOM is no column
             rows = list(csv.DictReader(f))
     except OSError as exc:
         raise ValueError(f"{p}: cannot read trajectory ({exc.strerror})") from None

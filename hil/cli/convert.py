@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from hil import validate as V
-from hil.cli.common import read_recording, trim, window_args
+from hil.cli.common import check_window, read_recording, window_args
 from hil.model import load_model
 
 
@@ -46,7 +46,9 @@ def main(a: argparse.Namespace) -> int:
         {"the input": a.input, "the input's sidecar": side if side.exists() else None, "--model": a.model},
         force=a.force,
     )
-    rec = trim(read_recording(a.input, a.format, load_model(a.model) if a.model else None), a)
+    check_window(a)
+    rec = read_recording(a.input, a.format, load_model(a.model) if a.model else None)
+    rec = rec.window(a.t_start, a.t_end, restart=False)  # the times as they were, the window said
     path = export_recording(rec, out)
     print(f"{path}: {rec.t.size} samples, columns {', '.join(rec.columns)}")
     return 0
