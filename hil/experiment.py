@@ -18,7 +18,7 @@ from hil import loopstatus
 from hil.bus import BusConfig, open_bus
 from hil.canlog import CanLog
 from hil.control import Feedback, HysteresisFeedforward, NoFeedforward
-from hil.errors import BadInput
+from hil.errors import BadInput, ModelFileError
 from hil.loop import Clock, HilLoop, LockStepClock, LoopStats, RealTimeClock, node_filters
 from hil.model import Model
 from hil.protocol import Codec
@@ -79,7 +79,10 @@ class Result:
 def make_feedforward(model: Model, method: str = "exact") -> HysteresisFeedforward:
     """The hysteresis inverse of ``model`` within its amplifier's range."""
     a = model.amplifier
-    return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
+    try:
+        return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
+    except ValueError as exc:  # Theorem 6 cannot invert it: name the model file
+        raise ModelFileError(f"{model.source}: [hysteresis] {exc}") from None
 
 
 def run(exp: Experiment, raise_errors: bool = True) -> Result:

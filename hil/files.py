@@ -141,9 +141,20 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             os.fsync(f.fileno())
         os.chmod(tmp, _mode_for(target))  # mkstemp makes 0600: keep the file's (or the umask's) mode
         os.replace(tmp, target)
+    except OSError as exc:  # the temporary file is ours: name the output
+        raise named(exc, target, str(tmp)) from None
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def named(exc: OSError, path: str | Path, instead_of: str | None = None) -> OSError:
+    """``exc`` naming ``path`` when it names no file, or ``instead_of`` (a temporary file): a full
+    disk's ``write`` names none, and "[Errno 28] No space left on device" alone does not say which
+    output filled it."""
+    if exc.filename is not None and str(exc.filename) != instead_of:
+        return exc
+    return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def _mode_for(target: Path) -> int:

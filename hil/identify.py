@@ -3,23 +3,25 @@
 Non-negative least squares of the weights on a recording ``(u, y)``: ``y ~ X w + y_0`` with ``X``
 the play outputs of ``u`` for the thresholds, ``w >= 0`` (``w_1`` kept above a ten-thousandth of the
 data's mean slope, so the model stays invertible: Theorem 6 needs ``w_1 > 0``) and a free offset
-``y_0`` [m] (a position offset of the sensor). Thresholds default to ``N`` equidistant over
-``[0, (max u - min u) / 2)``, which is ``[0, v_max)`` for the paper's symmetric input; their first
-is 0 (Assumption 5).
+``y_0`` [m] (a position offset of the sensor). Thresholds default to ``N`` equidistant over the
+input, ``[0, max |u|)``, which is ``[0, v_max)`` for the paper's symmetric input, or for a
+unipolar input over its loops, ``[0, (max u - min u) / 2)``, when that fits better
+(``_choose_grid``); their first is 0 (Assumption 5).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import lsq_linear
 
 from hil.errors import BadInput
 from hil.hysteresis import PrandtlIshlinskii, check_thresholds
+from hil.validate import MAX_STROKE_M
 
 MAX_ABS_U = 1e4  # V: beyond any piezo amplifier
-MAX_ABS_Y = 1.0  # m: beyond any piezo stroke
+MAX_ABS_Y = MAX_STROKE_M  # m: beyond any piezo stroke
 
 
 @dataclass
@@ -37,6 +39,7 @@ class Identification:
     # left it), and the number of the earlier run's dominant extremes (``hil.diagnose.state``)
     start_state: list[float] | None = None
     start_state_extremes: int = 0
+    notes: list[str] = field(default_factory=list)  # what the fit could not do (one line each)
 
     def to_model(self, amplifier, base=None, source: str = ""):
         """A model file for these weights: ``amplifier``, the encoder from ``base`` (a ``Model``)
@@ -80,13 +83,17 @@ class Identification:
 
 
 def default_thresholds(u: np.ndarray, n: int) -> list[float]:
-    """``N`` thresholds equidistant over ``[0, (max u - min u) / 2)``."""
+    """``N`` thresholds equidistant over ``[0, max |u|)``: the whole input from the virgin state
+    (every play at 0), so each play's threshold is one the input reaches. For the paper's
+    symmetric input that is ``[0, v_max)``; for a unipolar one (0 to 200 V) it is ``[0, 200)``, not
+    half of it: a grid over ``[0, 100)`` has no play for the virgin rise above 100 V, and the
+    start state was bent to take it up ("not in the virgin state" on a fresh recording)."""
     if n < 1:
         raise BadInput(f"--n must be at least 1, got {n}")
-    half = 0.5 * float(np.max(u) - np.min(u))
-    if half <= 0:
+    if not float(np.max(u) - np.min(u)) > 0:
         raise BadInput("the input is constant: nothing to identify")
-    return [half * j / n for j in range(n)]
+    top = float(np.max(np.abs(u)))
+    return [top * j / n for j in range(n)]
 
 
 def identify(
@@ -99,6 +106,7 @@ def identify(
     lag: int = 0,
     start_state: bool = True,
     v_range: tuple[float, float] | None = None,
+    progress: bool | None = False,
 ) -> Identification:
     """Fit weights and offset on the first ``train_fraction`` of the record, score on the rest.
 
@@ -112,6 +120,10 @@ def identify(
     (optional, boolean per sample: a recording's ``fresh`` column) leaves out the samples whose
     ``y`` was held, not measured, from the fit and the score. ``lag`` [samples]: ``y[k]`` answers
     ``u[k - lag]`` (a loop recording's ``y_lag_samples``, 1): the pairs fitted.
+
+    A training part too small to fit is refused (``check_training``), not scored. The cost is
+    linear in the record's length (each fit reduces the rows to a small triangular factor, in
+    blocks); ``progress``: a bar of the fits on stderr (``None``: on a terminal only).
     """
     u = np.asarray(u, float)
     y = np.asarray(y, float)
@@ -136,7 +148,10 @@ def identify(
         raise BadInput("the measured position y is constant: nothing to identify")
     if not 0 < train_fraction <= 1:
         raise BadInput(f"--train-fraction must be in (0, 1], got {train_fraction}")
-    r = default_thresholds(u, n_thresholds) if thresholds is None else list(thresholds)
+    if thresholds is None:
+        r = _choose_grid(u, y, measured, n_thresholds, train_fraction)
+    else:
+        r = list(thresholds)
     try:
         r_arr, _ = check_thresholds(r, np.ones(len(r)))
     except ValueError as exc:
@@ -161,16 +176,32 @@ def identify(
     X = plays(None)
     if keep is not None:
         y, u = y[keep], u[keep]
-    n_train = max(int(round(train_fraction * u.size)), 2)
+    n_train = int(round(train_fraction * u.size))
+    notes = check_training(X, n_train, train_fraction)
     w_floor = 1e-4 * np.ptp(y) / np.ptp(u) if np.ptp(u) > 0 else 0.0
-    sol = _nnls(X, y, np.arange(n_train), w_floor)
+    train = slice(0, n_train)
+    sol = _nnls(X, y, train, w_floor)
     state, order = None, 0
     if start_state and n_train >= 40:
+        from tqdm import tqdm
+
         lo, hi = v_range if v_range is not None else (float(np.min(u_all)), float(np.max(u_all)))
-        state, order = _start_state(plays, X, y, n_train, sol, float(u_all[0]), r_arr, lo, hi, w_floor)
+        bar = tqdm(
+            total=_STATE_FITS,
+            desc="hil identify: start state",
+            unit="fit",
+            leave=False,
+            disable=not progress if progress is not None else None,
+        )
+        try:
+            state, order = _start_state(
+                plays, X, y, n_train, sol, float(u_all[0]), r_arr, lo, hi, w_floor, bar.update
+            )
+        finally:
+            bar.close()
         if state is not None:
             X = plays(state)
-            sol = _nnls(X, y, np.arange(n_train), w_floor)
+            sol = _nnls(X, y, train, w_floor)
     w = sol[: r_arr.size]
     offset = float(sol[-1])
     pred = X @ w + offset
@@ -190,22 +221,129 @@ def identify(
         lag_samples=lag,
         start_state=None if state is None else [float(x) for x in state],
         start_state_extremes=order,
+        notes=notes,
     )
 
 
-def _nnls(X: np.ndarray, y: np.ndarray, rows: np.ndarray, w_floor: float) -> np.ndarray:
+PER_PARAMETER = 10  # training samples per fitted parameter (each weight, the offset), at least
+
+
+def check_training(X: np.ndarray, n_train: int, train_fraction: float) -> list[str]:
+    """Refuse a training part that leaves too little to fit: fewer than ``PER_PARAMETER``
+    samples for each weight and the offset (``dbo.dat --train-fraction 0.001``: 8 samples, a
+    held-out RMS of 132 % of the span, once reported as a result). The notes say which plays the
+    training part never moves while the held-out part does: the input does not reach their
+    thresholds there, so their weights are not fitted but left at 0, and the held-out figure
+    scores that."""
+    n, k = X.shape
+    need = PER_PARAMETER * (k + 1)
+    if n_train < need:
+        raise BadInput(
+            f"--train-fraction {train_fraction:g} leaves {n_train} of {n} samples to fit; {k} weights "
+            f"and an offset need {need} or more ({PER_PARAMETER} each): give a larger fraction or "
+            "fewer operators (--n)"
+        )
+    if n_train >= n:
+        return []
+    idle = np.flatnonzero((np.ptp(X[:n_train], axis=0) == 0) & (np.ptp(X[n_train:], axis=0) > 0))
+    return [
+        f"the training part (the first {n_train} samples) never reaches the threshold of operator "
+        f"{j + 1}, the held-out part does: its weight is not fitted (left at 0)"
+        for j in idle
+    ]
+
+
+_BLOCK = 1 << 16  # rows a least-squares block reduces at once (a few MB, whatever the record's size)
+# the start state's fits, for the progress bar: 2 x (17 grid points + a bounded line search) and
+# 2 x (81 grid points + 80 Nelder-Mead steps), and the judging fits (about 310 in all)
+_STATE_FITS = 2 * (17 + 20) + 2 * (81 + 80) + 3
+
+
+def _reduce(X: np.ndarray, y: np.ndarray, rows: slice | np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The least squares of ``[X, 1] s ~ y`` on ``rows`` reduced to ``(R, q, rho2)``:
+    ``|[X, 1] s - y|^2 = |R s - q|^2 + rho2``, ``R`` upper triangular (columns + 1 square), by
+    a QR factorisation of ``[X, 1, y]`` block by block (the rows are never copied whole)."""
+    idx = np.arange(X.shape[0])[rows] if isinstance(rows, slice) else np.asarray(rows)
+    k = X.shape[1] + 1
+    R = np.zeros((0, k + 1))
+    for s in range(0, idx.size, _BLOCK):
+        part = idx[s : s + _BLOCK]
+        if isinstance(rows, slice):  # contiguous: views, not copies
+            block = np.column_stack(
+                [X[part[0] : part[-1] + 1], np.ones(part.size), y[part[0] : part[-1] + 1]]
+            )
+        else:
+            block = np.column_stack([X[part], np.ones(part.size), y[part]])
+        R = np.linalg.qr(np.vstack([R, block]), mode="r")
+    R = np.vstack([R, np.zeros((max(0, k + 1 - R.shape[0]), k + 1))])
+    return R[:k, :k], R[:k, k], float(R[k, k] ** 2)
+
+
+def _nnls(X: np.ndarray, y: np.ndarray, rows: slice | np.ndarray, w_floor: float) -> np.ndarray:
     """Weights ``>= 0`` (the first at least ``w_floor``) and a free offset, least squares on
-    ``rows``."""
-    A = np.column_stack([X[rows], np.ones(rows.size)])
-    scale = np.linalg.norm(A, axis=0)
+    ``rows`` (on its reduction ``_reduce``: the same solution, at a cost linear in the rows)."""
+    return _nnls_reduced(*_reduce(X, y, rows)[:2], w_floor)
+
+
+def _nnls_reduced(R: np.ndarray, q: np.ndarray, w_floor: float) -> np.ndarray:
+    scale = np.linalg.norm(R, axis=0)  # the columns' norms, as of the rows they reduce
     scale[scale == 0] = 1.0
-    lb = np.zeros(A.shape[1])
+    lb = np.zeros(R.shape[1])
     lb[-1] = -np.inf
     lb[0] = w_floor * scale[0]
-    return lsq_linear(A / scale, y[rows], bounds=(lb, np.inf), method="bvls").x / scale
+    return lsq_linear(R / scale, q, bounds=(lb, np.inf), method="bvls").x / scale
 
 
-def _start_state(plays, X0, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tuple[np.ndarray | None, int]:
+def loop_thresholds(u: np.ndarray, n: int) -> list[float]:
+    """``N`` thresholds equidistant over ``[0, (max u - min u) / 2)``: the plays that the input's
+    loops move again and again (a unipolar input's plays above half its span move on its first
+    rise only)."""
+    half = 0.5 * float(np.max(u) - np.min(u))
+    return [half * j / n for j in range(n)]
+
+
+def _choose_grid(u, y, measured, n: int, train_fraction: float) -> list[float]:
+    """The default thresholds: ``default_thresholds`` (the whole input, the virgin rise included),
+    or ``loop_thresholds`` when the input is unipolar and the loops' finer grid fits the training
+    part's four interleaved select blocks better (weights fitted on the rest, virgin state): a
+    recording of many loops (DBO: 1.11 % held out against 1.79 %) is mostly loops, one rise and
+    fall (a fresh simulator run) mostly its virgin rise."""
+    span = default_thresholds(u, n)
+    loops = loop_thresholds(u, n)
+    n_train = int(round(train_fraction * u.size))
+    if np.allclose(span, loops) or n_train < max(40, PER_PARAMETER * (n + 1)):
+        return span
+    keep = None if measured is None else np.asarray(measured, bool)
+    ym = y if keep is None else y[keep]
+    um = u if keep is None else u[keep]
+    n_train = int(round(train_fraction * um.size))
+    w_floor = 1e-4 * np.ptp(ym) / np.ptp(um) if np.ptp(um) > 0 else 0.0
+    fit, judge = _blocks(n_train)
+    best, out = np.inf, span
+    for r in (span, loops):
+        X = PrandtlIshlinskii(np.asarray(r), np.ones(n)).plays(u)
+        X = X if keep is None else X[keep]
+        s = _nnls(X, ym, fit, w_floor)
+        e = ym[judge] - X[judge] @ s[:-1] - s[-1]
+        if float(e @ e) < best:
+            best, out = float(e @ e), r
+    return out
+
+
+def _blocks(n_train: int) -> tuple[np.ndarray, np.ndarray]:
+    """The training rows less four interleaved select blocks (a quarter of them), and the blocks."""
+    train = np.arange(n_train)
+    sel = np.zeros(n_train, bool)
+    length = max(1, n_train // 16)
+    for b in range(4):
+        start = int(round((b + 0.5) * n_train / 4 - length / 2))
+        sel[max(0, start) : start + length] = True
+    return train[~sel], train[sel]
+
+
+def _start_state(
+    plays, X0, y, n_train, sol, v0, r, v_min, v_max, w_floor, tick=lambda n=1: None
+) -> tuple[np.ndarray | None, int]:
     """The play state at the recording's start (``hil.diagnose.state``) and its order (0: virgin):
     each state judged with the weights refitted for it; fitted on the training part less four
     interleaved select blocks (a quarter of it), each order kept when it pays on those blocks,
@@ -214,25 +352,22 @@ def _start_state(plays, X0, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tu
     from hil.diagnose.where import noise_floor
 
     train = np.arange(n_train)
-    sel = np.zeros(n_train, bool)
-    length = max(1, n_train // 16)
-    for b in range(4):
-        start = int(round((b + 0.5) * n_train / 4 - length / 2))
-        sel[max(0, start) : start + length] = True
-    fit, judge = train[~sel], train[sel]
+    fit, judge = _blocks(n_train)
 
-    def cost_for(rows: np.ndarray):
+    def cost_for(rows: np.ndarray | slice):
         def cost(z: np.ndarray) -> float:  # the weights refitted for each state
-            X = plays(z)
-            sol = _nnls(X, y, rows, w_floor)
-            e = y[rows] - X[rows] @ sol[:-1] - sol[-1]
-            return float(e @ e)
+            R, q, rho2 = _reduce(plays(z), y, rows)
+            s = _nnls_reduced(R, q, w_floor)
+            e = R @ s - q
+            tick()
+            return float(e @ e) + rho2
 
         return cost
 
     def resid(z: np.ndarray) -> np.ndarray:
         X = plays(z)
         s = _nnls(X, y, fit, w_floor)
+        tick()
         return y[judge] - X[judge] @ s[:-1] - s[-1]
 
     floor = noise_floor(y[train] - X0[train] @ sol[:-1] - sol[-1], 1.0, 0.0)
@@ -240,4 +375,4 @@ def _start_state(plays, X0, y, n_train, sol, v0, r, v_min, v_max, w_floor) -> tu
     if k == 0:
         return None, 0
     # the state of that order refitted on the whole training part
-    return estimate_states(cost_for(train), v0, r, v_min, v_max)[k], k
+    return estimate_states(cost_for(slice(0, n_train)), v0, r, v_min, v_max)[k], k

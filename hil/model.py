@@ -17,7 +17,7 @@ import numpy as np
 
 from hil.errors import ModelFileError
 from hil.hysteresis import check_thresholds
-from hil.validate import MAX_RATE_HZ, counts_range, voltage_range
+from hil.validate import MAX_RATE_HZ, MAX_STROKE_M, counts_range, voltage_range
 
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 
@@ -220,7 +220,14 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         raise ModelFileError(f"{src}: [controller] beta, kp and ki must be >= 0 (negative feedback)")
     from hil.safety import stroke
 
-    reach = stroke(r, w, amp.v_min, amp.v_max) / enc.resolution
+    metres = stroke(r, w, amp.v_min, amp.v_max)
+    if metres > MAX_STROKE_M:  # the weights' fault, not the encoder's (weights in um/V, nm/V)
+        raise ModelFileError(
+            f"{src}: [hysteresis] the weights (up to {float(np.max(np.abs(w))):.3g} m/V) give a stroke of "
+            f"{metres:.3g} m over [{amp.v_min:g}, {amp.v_max:g}] V, beyond any piezo actuator "
+            f"({MAX_STROKE_M:g} m): weights are in m/V"
+        )
+    reach = metres / enc.resolution
     c_lo, c_hi = counts_range()
     if reach > min(-c_lo, c_hi):
         raise ModelFileError(

@@ -69,11 +69,18 @@ class RecordingWriter:
             **(meta or {}),
         }
         self.rows = 0
+        self.failed: OSError | None = None  # the write that failed (a full disk), named
         self.write_meta(finished=False)
 
     def write(self, *values: float) -> None:
-        self._f.write(",".join(repr(float(v)) for v in values) + "\n")
-        self._f.flush()
+        try:
+            self._f.write(",".join(repr(float(v)) for v in values) + "\n")
+            self._f.flush()
+        except OSError as exc:  # a full disk: say which file
+            from hil.files import named
+
+            self.failed = named(exc, self.path)
+            raise self.failed from None
         self.rows += 1
 
     def write_meta(self, **extra) -> None:
@@ -84,9 +91,23 @@ class RecordingWriter:
         atomic_write_text(sidecar_path(self.path), json.dumps(strict_json(self.meta), indent=2))
 
     def close(self, **extra) -> None:
+        """Close the CSV and finish the sidecar; after a failed write (a full disk) the sidecar
+        says ``finished: false`` and the error (``write_error``), so the rows written stay
+        readable and the cut one is left out, and the error is not raised a second time."""
+        from hil.files import named
+
         if not self._f.closed:
-            self._f.close()
-        self.write_meta(finished=True, **extra)
+            try:
+                self._f.close()  # flushes again what a failed write left in the buffer
+            except OSError as exc:
+                if self.failed is None:
+                    self.failed = named(exc, self.path)
+                    self.write_meta(finished=False, write_error=str(self.failed), **extra)
+                    raise self.failed from None
+        if self.failed is not None:
+            self.write_meta(finished=False, write_error=str(self.failed), **extra)
+        else:
+            self.write_meta(finished=True, **extra)
 
     def __enter__(self):
         return self
@@ -369,34 +390,35 @@ def read_csv(p: Path) -> Recording:
 def _load_csv(p: Path) -> Recording:
     try:
         with p.open(newline="", encoding="utf-8-sig") as f:  # a BOM (a spreadsheet's export) is no text
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if not header:
-                raise RecordingError(f"{p}: empty file, expected a header row")
-            header = [h.strip() for h in header]
-            rows, lines = [], []  # the rows and their line numbers (for the error that names one)
-            for r in reader:
-                if r:
-                    rows.append(r)
-                    lines.append(reader.line_num)
+            header = next(csv.reader(f), None)
+        if not header:
+            raise RecordingError(f"{p}: empty file, expected a header row")
+        header = [h.strip() for h in header]
         with p.open("rb") as f:  # the writer ends every row with a line end, flushed with it
             size = f.seek(0, 2)
             if size:
                 f.seek(size - 1)
             ended = not size or f.read(1) == b"\n"
+        data = _numbers(p, len(header)) if ended else None
+        rows: list[list[str]] = []
+        lines: list[int] = []  # the rows' line numbers (for the error that names one)
+        if data is None:  # a cut or odd file: row by row, to say where and what
+            with p.open(newline="", encoding="utf-8-sig") as f:
+                reader = csv.reader(f)
+                next(reader, None)
+                for r in reader:
+                    if r:
+                        rows.append(r)
+                        lines.append(reader.line_num)
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise RecordingError(f"{p}: not a text CSV file") from None
-    meta = {}
-    side = sidecar_path(p)
-    if side.exists():
-        try:
-            meta = json.loads(side.read_text(encoding="utf-8-sig"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
-        if not isinstance(meta, dict):
-            raise RecordingError(f"{side}: sidecar is not a JSON object")
+    meta = _sidecar(p)
+    if data is not None:
+        unfinished = meta.get("finished") is False
+        said = f"{p}: the run did not finish (its sidecar says finished: false); {data.shape[0]} rows read"
+        return _csv_recording(p, header, data, [said] if unfinished else [], meta)
     notes = []
     cut = bool(rows) and (len(rows[-1]) != len(header) or (bool(meta) and not ended))
     if cut:
@@ -415,17 +437,57 @@ def _load_csv(p: Path) -> Recording:
             )
     elif meta.get("finished") is False:
         notes.append(f"{p}: the run did not finish (its sidecar says finished: false); {len(rows)} rows read")
-    want = meta.get("rows")
-    if meta.get("finished") is True and isinstance(want, int) and want != len(rows):
-        raise RecordingError(
-            f"{p}: {len(rows)} rows, but its sidecar {side.name} says rows: {want} (finished): "
-            "the file is truncated or was changed after the run"
-        )
     try:
         data = np.array(rows, dtype=float) if rows else np.empty((0, len(header)))
     except ValueError:
         raise RecordingError(f"{p}: {_bad_row(rows, lines, len(header))}") from None
     if data.ndim != 2 or data.shape[1] != len(header):
         raise RecordingError(f"{p}: rows do not match the header's {len(header)} columns")
+    return _csv_recording(p, header, data, notes, meta)
+
+
+def _numbers(p: Path, width: int) -> np.ndarray | None:
+    """The rows under the header as numbers, read by numpy's own parser (a 3.4 M-row recording in
+    seconds, in the array's size); ``None`` when they are not all ``width`` plain numbers, for the
+    row-by-row reader to say where and what."""
+    import warnings
+
+    try:
+        with p.open(encoding="utf-8-sig") as f, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data"
+            f.readline()
+            data = np.loadtxt(f, delimiter=",", comments=None, dtype=float, ndmin=2)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if data.size == 0 or data.shape[1] != width:
+        return None
+    return data
+
+
+def _sidecar(p: Path) -> dict:
+    """The CSV recording ``p``'s JSON sidecar (``{}`` when it has none)."""
+    side = sidecar_path(p)
+    if not side.exists():
+        return {}
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8-sig"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{side}: sidecar is not valid JSON ({exc})") from None
+    except OSError as exc:
+        raise RecordingError(f"{side}: cannot read ({exc.strerror or exc})") from None
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{side}: sidecar is not a JSON object")
+    return meta
+
+
+def _csv_recording(p: Path, header: list[str], data: np.ndarray, notes: list[str], meta: dict) -> Recording:
+    """The recording of a CSV's rows, checked against its sidecar (rows, finished), in SI units."""
+    side = sidecar_path(p)
+    want = meta.get("rows")
+    if meta.get("finished") is True and isinstance(want, int) and want != data.shape[0]:
+        raise RecordingError(
+            f"{p}: {data.shape[0]} rows, but its sidecar {side.name} says rows: {want} (finished): "
+            "the file is truncated or was changed after the run"
+        )
     cols, scaled = to_si({h: data[:, i] for i, h in enumerate(header)}, meta.get("units"), str(side))
     return Recording(cols, meta, str(p), notes + scaled)

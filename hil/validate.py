@@ -23,6 +23,7 @@ MAX_RATE_HZ = 20_000.0  # loop or node rate, any clock: 50 us a tick is the leas
 MAX_TICKS = 10_000_000  # one run: about 0.7 GB of per-tick statistics; 2.8 h at 1 kHz
 MAX_SECONDS = 24 * 3600.0  # a simulated node or a demo run
 MAX_BITRATE = 1_000_000  # classic CAN
+MAX_STROKE_M = 1.0  # m: beyond any piezo actuator's stroke (a model's, a recording's y)
 MAX_OPERATORS = 64  # play operators in one model: the paper uses 4-10; the fit's cost grows as N^2
 
 

@@ -39,7 +39,7 @@ def _identify(path: Path, capsys, *extra: str) -> dict:
 def _error(argv: list[str], capsys, code: int = 2) -> str:
     capsys.readouterr()
     assert main(argv) == code
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [x for x in capsys.readouterr().err.strip().splitlines() if ": bus " not in x]
     assert len(err) == 1, err
     return err[0]
 
@@ -214,3 +214,168 @@ def test_a_bom_is_accepted_in_recordings_trajectories_models_and_sidecars(run_re
     data.write_text(BOM + "".join("\t".join(["1.0"] * 9) + "\n" for _ in range(3)), encoding="utf-8")
     assert load_recording(data).u.tolist() == [1.0, 1.0, 1.0]
     assert _identify(rec, capsys, "--model", str(model)) == _identify(run_rec, capsys, "--model", str(model))
+
+
+# ---------------------------------------------------------------- item 9: the default grid
+
+
+def test_a_fresh_simulator_recording_is_fitted_from_the_virgin_state(run_rec, capsys):
+    rec = load_recording(run_rec)
+    doc = _identify(run_rec, capsys)
+    assert doc["start_state"] is None, doc["start_state"]  # once "starts where an earlier run left"
+    top = float(np.max(np.abs(rec.u[:-1])))  # y[k] answers u[k-1]: the pairs fitted
+    assert doc["thresholds"] == pytest.approx([top * j / 4 for j in range(4)])
+    capsys.readouterr()
+    assert main(["identify", str(run_rec)]) == 0
+    assert "not in the virgin state" not in capsys.readouterr().out
+
+
+def test_the_loop_grid_is_kept_where_the_loops_fit_better(capsys):
+    from hil.identify import default_thresholds, identify, loop_thresholds
+
+    # many loops 0..200 V through a PI whose plays sit in the loops' range: the finer loop grid
+    t, u, _ = _spring(4000)
+    from hil.hysteresis import PrandtlIshlinskii
+
+    y = PrandtlIshlinskii([0.0, 30.0, 60.0, 90.0], [3e-8, 2e-8, 1e-8, 1e-8]).simulate(u)
+    ident = identify(u, y, 4, start_state=False)
+    assert ident.thresholds == pytest.approx(loop_thresholds(u, 4))
+    assert default_thresholds(u, 4) != pytest.approx(loop_thresholds(u, 4))
+
+
+# ---------------------------------------------------------------- item 11: too little to fit
+
+
+@pytest.mark.parametrize("fraction", ["0.001", "0.05", "0.1"])
+def test_a_train_fraction_that_leaves_too_little_is_refused(tmp_path, capsys, fraction):
+    p = tmp_path / "r.csv"
+    p.write_text(_csv(*_spring()))
+    err = _error(["identify", str(p), "--train-fraction", fraction], capsys)
+    assert f"--train-fraction {fraction} leaves" in err and "need 50 or more" in err, err
+    assert main(["identify", str(p), "--train-fraction", "0.2"]) == 0  # 80 samples: enough
+
+
+# ---------------------------------------------------------------- item 15: long recordings
+
+
+def test_the_reduced_fit_is_the_fit_on_the_rows():
+    """The block-wise QR reduction gives the least squares of the rows themselves (a slice or
+    any rows), so a long recording costs its length, not its length times the fits' copies."""
+    from scipy.optimize import lsq_linear
+
+    from hil import identify as I
+
+    rng = np.random.default_rng(3)
+    n = 3 * I._BLOCK + 17
+    X = np.abs(rng.normal(size=(n, 4))).cumsum(axis=0) / n
+    y = X @ [1.0, 0.5, 0.0, 2.0] + 0.3 + rng.normal(0, 0.01, n)
+    rows = np.flatnonzero(rng.random(n) < 0.6)
+    for sel in (slice(0, n - 1000), rows):
+        A = np.column_stack([X[sel], np.ones(X[sel].shape[0])])
+        R, q, rho2 = I._reduce(X, y, sel)
+        s = lsq_linear(A, y[sel]).x
+        np.testing.assert_allclose(R.T @ R, A.T @ A, rtol=1e-9)
+        np.testing.assert_allclose(np.sum((R @ s - q) ** 2) + rho2, np.sum((A @ s - y[sel]) ** 2), rtol=1e-9)
+        got = I._nnls(X, y, sel, 0.0)
+        lb = np.zeros(5)
+        lb[-1] = -np.inf
+        want = lsq_linear(A, y[sel], bounds=(lb, np.inf), method="bvls").x
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+
+
+def test_identify_shows_its_progress_on_stderr(capsys):
+    from hil.identify import identify
+
+    t, u, y = _spring(2000)
+    identify(np.r_[u[1000:], u[:1000]], np.r_[y[1000:], y[:1000]], 4, progress=True)
+    err = capsys.readouterr().err
+    assert "hil identify: start state" in err and "fit" in err, err
+    identify(u, y, 4, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_a_long_csv_is_read_by_the_fast_path_with_the_same_numbers(tmp_path):
+    t, u, y = _spring(5000)
+    p = tmp_path / "long.csv"
+    p.write_text(_csv(t, u, y))
+    rec = load_recording(p)
+    np.testing.assert_array_equal(rec.y, y)
+    # an odd row still gets the row-by-row reader's words
+    p.write_text(_csv(t, u, y).replace(f"{float(y[4000])!r}\n", "x\n", 1))
+    with pytest.raises(RecordingError, match=r"long.csv: line \d+: 'x' is not a number"):
+        load_recording(p)
+
+
+# ---------------------------------------------------------------- items 21, 22: messages
+
+
+def test_identification_errors_name_the_recording(tmp_path, capsys):
+    p = tmp_path / "short.csv"
+    p.write_text("t,u,y\n" + "".join(f"{i * 1e-3!r},{i!r},{i * 1e-8!r}\n" for i in range(5)))
+    err = _error(["identify", str(p)], capsys)
+    assert err.startswith(f"hil identify: error: {p}: identification needs"), err
+    flat = tmp_path / "flat.csv"
+    flat.write_text(_csv(*_spring()[:2], np.full(400, 1e-6)))
+    assert str(flat) in _error(["identify", str(flat)], capsys)
+
+
+def _model_with(tmp_path: Path, weights: str) -> Path:
+    text = DEFAULT_MODEL.read_text()
+    line = next(x for x in text.splitlines() if x.startswith("weights"))
+    p = tmp_path / "m.toml"
+    p.write_text(text.replace(line, f"weights = {weights}"))
+    return p
+
+
+def test_a_model_that_cannot_be_inverted_is_named_by_hil_run(tmp_path, capsys):
+    m = _model_with(tmp_path, "[0.0, 1.2e-8, 0.8e-8, 0.5e-8]")
+    argv = ["run", "--duration", "0.01", "--model", str(m), "--interface", "virtual", "--channel", "i32-w1"]
+    argv += ["--record", str(tmp_path / "r.csv")]
+    err = _error(argv, capsys)
+    assert f"{m}: [hysteresis] the first weight w_1 must be positive" in err, err
+
+
+@pytest.mark.parametrize("weights", ["[1e3, 1e3, 1e3, 1e3]", "[3e-2, 1.2e-2, 0.8e-2, 0.5e-2]"])
+def test_huge_weights_are_named_as_weights_not_as_an_encoder_stroke(tmp_path, weights):
+    from hil.errors import ModelFileError
+
+    with pytest.raises(ModelFileError, match=r"\[hysteresis\] the weights .* m/V\) give a stroke of") as e:
+        load_model(_model_with(tmp_path, weights))
+    assert "[encoder]" not in str(e.value)
+
+
+def test_a_full_disk_names_the_file_it_could_not_write(run_rec, tmp_path):
+    """A write that fails for want of room ("[Errno 27] File too large" under a file-size limit,
+    as "[Errno 28] No space left on device" on a full disk) names the output, and a run's
+    recording keeps what it wrote, its sidecar saying the write failed."""
+    import os
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    def small_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+    env = {**os.environ, "HOME": str(tmp_path)}  # no python-can configuration of the user's
+    code = "import sys; from hil.cli import main; sys.exit(main(sys.argv[1:]))"
+    out = tmp_path / "conv.csv"
+    p = subprocess.run(
+        [sys.executable, "-c", code, "convert", str(run_rec), str(out)],
+        preexec_fn=small_files,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert p.returncode == 2 and f"error: {out}: File too large" in p.stderr, p.stderr
+    rec = tmp_path / "big.csv"
+    argv = ["run", "--duration", "1", "--record", str(rec), "--interface", "virtual", "--channel", "i32-full"]
+    p = subprocess.run(
+        [sys.executable, "-c", code, *argv], preexec_fn=small_files, capture_output=True, text=True, env=env
+    )
+    assert p.returncode == 1 and f"File too large: '{rec}'" in p.stderr, p.stderr
+    side = json.loads(rec.with_suffix(".json").read_text())
+    assert side["finished"] is False and str(rec) in side["write_error"]
+    back = load_recording(rec)
+    assert 10 < back.t.size < 1000 and np.all(np.isfinite(back.y))

@@ -33,6 +33,7 @@ def add_parser(sub) -> None:
     i.add_argument("--out", type=V.path, help="write the identified model file")
     i.add_argument("--force", action="store_true", help="replace an existing --out file")
     i.add_argument("--json", action="store_true")
+    i.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     i.add_argument(
         "--lag",
         type=int,
@@ -81,16 +82,20 @@ def main(a) -> int:
         raise BadInput(f"--thresholds: {max(thresholds):g} V is not below the amplifier's v_max {hi:g} V")
     fresh = rec.columns.get("fresh")  # a loop recording: held samples are not measurements
     lag = int(rec.meta.get("y_lag_samples", 0)) if a.lag is None else a.lag  # as hil diagnose
-    ident = identify(
-        rec.u,
-        rec.y,
-        a.n,
-        thresholds=thresholds,
-        train_fraction=a.train_fraction,
-        measured=None if fresh is None else fresh > 0.5,
-        lag=lag,
-        v_range=(lo, hi),
-    )
+    try:
+        ident = identify(
+            rec.u,
+            rec.y,
+            a.n,
+            thresholds=thresholds,
+            train_fraction=a.train_fraction,
+            measured=None if fresh is None else fresh > 0.5,
+            lag=lag,
+            v_range=(lo, hi),
+            progress=False if a.no_progress else None,  # a bar on a terminal
+        )
+    except BadInput as exc:  # the data's fault, said of the data: name the file
+        raise BadInput(str(exc) if str(exc).startswith("--") else f"{a.recording}: {exc}") from None
     if max(ident.thresholds) >= hi:
         raise BadInput(
             f"threshold {max(ident.thresholds):g} V is not below the amplifier's v_max {hi:g} V: "
@@ -133,6 +138,8 @@ def main(a) -> int:
             + f"amplifier [{lo:g}, {hi:g}] V"
             + (f"; y paired with u {ident.lag_samples} sample(s) before it" if ident.lag_samples else "")
         )
+        for note in ident.notes:
+            print(f"note: {a.recording}: {note}")
         if ident.start_state is not None:
             print(
                 "note: the recording starts where an earlier run left the actuator, not in the virgin "
