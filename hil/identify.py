@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import lsq_linear
+from threadpoolctl import threadpool_limits
 
 from hil.errors import BadInput
 from hil.hysteresis import PrandtlIshlinskii, check_thresholds
@@ -96,6 +97,9 @@ def default_thresholds(u: np.ndarray, n: int) -> list[float]:
     return [top * j / n for j in range(n)]
 
 
+# one BLAS thread: the fits are of a few columns, where threads only fight over the cores (a
+# 340k-row recording: 22 s against 49 s on a loaded 2-core machine), as in the diagnosis
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def identify(
     u,
     y,
@@ -259,27 +263,67 @@ _BLOCK = 1 << 16  # rows a least-squares block reduces at once (a few MB, whatev
 _STATE_FITS = 2 * (17 + 20) + 2 * (81 + 80) + 3
 
 
-def _reduce(X: np.ndarray, y: np.ndarray, rows: slice | np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+Rows = slice | list[slice] | np.ndarray  # a range, ranges, or indices of rows
+
+
+def _parts(X: np.ndarray, y: np.ndarray, rows: Rows):
+    """``(X, y)`` on ``rows`` in blocks of ``_BLOCK`` rows: views for ranges, small copies for
+    index arrays (the rows are never copied whole)."""
+    if isinstance(rows, slice | list):
+        for r in [rows] if isinstance(rows, slice) else rows:
+            lo, hi, _ = r.indices(X.shape[0])
+            for s in range(lo, hi, _BLOCK):
+                e = min(s + _BLOCK, hi)
+                yield X[s:e], y[s:e]
+    else:
+        idx = np.asarray(rows)
+        for s in range(0, idx.size, _BLOCK):
+            part = idx[s : s + _BLOCK]
+            yield X[part], y[part]
+
+
+def _reduce(X: np.ndarray, y: np.ndarray, rows: Rows) -> tuple[np.ndarray, np.ndarray, float]:
     """The least squares of ``[X, 1] s ~ y`` on ``rows`` reduced to ``(R, q, rho2)``:
-    ``|[X, 1] s - y|^2 = |R s - q|^2 + rho2``, ``R`` upper triangular (columns + 1 square), by
-    a QR factorisation of ``[X, 1, y]`` block by block (the rows are never copied whole)."""
-    idx = np.arange(X.shape[0])[rows] if isinstance(rows, slice) else np.asarray(rows)
+    ``|[X, 1] s - y|^2 = |R s - q|^2 + rho2``, ``R`` upper triangular (columns + 1 square): the
+    Cholesky factor of ``[X, 1, y]``'s Gram matrix, summed block by block (one pass of matrix
+    products: linear in the rows, a few MB whatever the record's size), with the columns scaled to
+    unit norm; a Gram matrix that is not positive definite (a play that never moves) by a QR
+    factorisation of the blocks instead. ``rho2`` carries the Gram's rounding: ``_sse`` gives the
+    exact sum of squares of a solution."""
     k = X.shape[1] + 1
-    R = np.zeros((0, k + 1))
-    for s in range(0, idx.size, _BLOCK):
-        part = idx[s : s + _BLOCK]
-        if isinstance(rows, slice):  # contiguous: views, not copies
-            block = np.column_stack(
-                [X[part[0] : part[-1] + 1], np.ones(part.size), y[part[0] : part[-1] + 1]]
-            )
-        else:
-            block = np.column_stack([X[part], np.ones(part.size), y[part]])
-        R = np.linalg.qr(np.vstack([R, block]), mode="r")
-    R = np.vstack([R, np.zeros((max(0, k + 1 - R.shape[0]), k + 1))])
+    G = np.zeros((k + 1, k + 1))
+    for Xb, yb in _parts(X, y, rows):
+        G[:-2, :-2] += Xb.T @ Xb
+        G[:-2, -2] += Xb.sum(axis=0)
+        G[:-2, -1] += Xb.T @ yb
+        G[-2, -2] += Xb.shape[0]
+        G[-2, -1] += yb.sum()
+        G[-1, -1] += yb @ yb
+    G = np.triu(G) + np.triu(G, 1).T
+    d = np.sqrt(np.diag(G))
+    d[d == 0] = 1.0
+    try:
+        L = np.linalg.cholesky(G / np.outer(d, d))
+        R = L.T * d  # the factor of the unscaled Gram: R^T R = G
+    except np.linalg.LinAlgError:
+        R = np.zeros((0, k + 1))
+        for Xb, yb in _parts(X, y, rows):
+            block = np.column_stack([Xb, np.ones(Xb.shape[0]), yb])
+            R = np.linalg.qr(np.vstack([R, block]), mode="r")
+        R = np.vstack([R, np.zeros((max(0, k + 1 - R.shape[0]), k + 1))])
     return R[:k, :k], R[:k, k], float(R[k, k] ** 2)
 
 
-def _nnls(X: np.ndarray, y: np.ndarray, rows: slice | np.ndarray, w_floor: float) -> np.ndarray:
+def _sse(X: np.ndarray, y: np.ndarray, rows: Rows, s: np.ndarray) -> float:
+    """The sum of squares of ``y - X w - y_0`` on ``rows``, ``s = (w, y_0)``, block by block."""
+    out = 0.0
+    for Xb, yb in _parts(X, y, rows):
+        e = yb - Xb @ s[:-1] - s[-1]
+        out += float(e @ e)
+    return out
+
+
+def _nnls(X: np.ndarray, y: np.ndarray, rows: Rows, w_floor: float) -> np.ndarray:
     """Weights ``>= 0`` (the first at least ``w_floor``) and a free offset, least squares on
     ``rows`` (on its reduction ``_reduce``: the same solution, at a cost linear in the rows)."""
     return _nnls_reduced(*_reduce(X, y, rows)[:2], w_floor)
@@ -330,15 +374,16 @@ def _choose_grid(u, y, measured, n: int, train_fraction: float) -> list[float]:
     return out
 
 
-def _blocks(n_train: int) -> tuple[np.ndarray, np.ndarray]:
-    """The training rows less four interleaved select blocks (a quarter of them), and the blocks."""
-    train = np.arange(n_train)
+def _blocks(n_train: int) -> tuple[list[slice], np.ndarray]:
+    """The training rows less four interleaved select blocks (a quarter of them), as ranges, and
+    the blocks' rows."""
     sel = np.zeros(n_train, bool)
     length = max(1, n_train // 16)
     for b in range(4):
         start = int(round((b + 0.5) * n_train / 4 - length / 2))
         sel[max(0, start) : start + length] = True
-    return train[~sel], train[sel]
+    edges = np.flatnonzero(np.diff(np.r_[0, (~sel).astype(np.int8), 0]))  # starts and ends of runs
+    return [slice(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)], np.flatnonzero(sel)
 
 
 def _start_state(
@@ -356,11 +401,10 @@ def _start_state(
 
     def cost_for(rows: np.ndarray | slice):
         def cost(z: np.ndarray) -> float:  # the weights refitted for each state
-            R, q, rho2 = _reduce(plays(z), y, rows)
-            s = _nnls_reduced(R, q, w_floor)
-            e = R @ s - q
+            X = plays(z)
+            s = _nnls_reduced(*_reduce(X, y, rows)[:2], w_floor)
             tick()
-            return float(e @ e) + rho2
+            return _sse(X, y, rows, s)
 
         return cost
 

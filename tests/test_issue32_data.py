@@ -261,26 +261,31 @@ def test_a_train_fraction_that_leaves_too_little_is_refused(tmp_path, capsys, fr
 def test_the_reduced_fit_is_the_fit_on_the_rows():
     """The block-wise QR reduction gives the least squares of the rows themselves (a slice or
     any rows), so a long recording costs its length, not its length times the fits' copies."""
+    import importlib
+
     from scipy.optimize import lsq_linear
 
-    from hil import identify as I
+    I = importlib.import_module("hil.identify")  # the module (hil.identify is also the function)
 
     rng = np.random.default_rng(3)
     n = 3 * I._BLOCK + 17
     X = np.abs(rng.normal(size=(n, 4))).cumsum(axis=0) / n
     y = X @ [1.0, 0.5, 0.0, 2.0] + 0.3 + rng.normal(0, 0.01, n)
     rows = np.flatnonzero(rng.random(n) < 0.6)
-    for sel in (slice(0, n - 1000), rows):
-        A = np.column_stack([X[sel], np.ones(X[sel].shape[0])])
+    for sel in (slice(0, n - 1000), rows, [slice(0, 500), slice(900, n)]):
+        at = np.r_[tuple(sel)] if isinstance(sel, list) else sel  # the same rows, for numpy
+        A = np.column_stack([X[at], np.ones(X[at].shape[0])])
         R, q, rho2 = I._reduce(X, y, sel)
-        s = lsq_linear(A, y[sel]).x
+        s = lsq_linear(A, y[at]).x
         np.testing.assert_allclose(R.T @ R, A.T @ A, rtol=1e-9)
-        np.testing.assert_allclose(np.sum((R @ s - q) ** 2) + rho2, np.sum((A @ s - y[sel]) ** 2), rtol=1e-9)
+        np.testing.assert_allclose(np.sum((R @ s - q) ** 2) + rho2, np.sum((A @ s - y[at]) ** 2), rtol=1e-9)
+        assert I._sse(X, y, sel, s) == pytest.approx(np.sum((A @ s - y[at]) ** 2), rel=1e-12)
         got = I._nnls(X, y, sel, 0.0)
         lb = np.zeros(5)
         lb[-1] = -np.inf
-        want = lsq_linear(A, y[sel], bounds=(lb, np.inf), method="bvls").x
-        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+        want = lsq_linear(A, y[at], bounds=(lb, np.inf), method="bvls").x
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-8)  # the same fit, as well as
+        assert I._sse(X, y, sel, got) <= I._sse(X, y, sel, want) * (1 + 1e-9)  # the data tell
 
 
 def test_identify_shows_its_progress_on_stderr(capsys):
