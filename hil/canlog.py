@@ -181,17 +181,28 @@ def read_can_log(path: str | Path, model=None) -> Recording:
     i_cmd_ctr = codec.signal_names("AmpCommand").index("Counter")
     by_counter: dict[int, float] = {}
     frames = []
+    where: list[int] = []  # each frame's place in the log (1: its first entry)
+    declared = None  # a BLF header's file size [bytes]
+    failed = None
     try:
         with can.LogReader(str(p)) as reader:
-            for msg in reader:
+            declared = getattr(reader, "file_size", None) if log_suffix(p) == ".blf" else None
+            for k, msg in enumerate(reader, 1):
                 if msg.is_error_frame or msg.is_remote_frame:
                     continue
                 if msg.arbitration_id in (cmd_id, enc_id):
                     frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+                    where.append(k)
     except FileNotFoundError:
         raise RecordingError(f"{p}: no such file") from None
     except Exception as exc:  # python-can's readers raise many types on a damaged file
-        raise RecordingError(f"{p}: cannot read CAN log ({exc})") from None
+        failed = exc
+    notes = damage(p, declared, frames)
+    if failed is not None:
+        if not (notes and frames):  # damaged, and not only cut at its end
+            raise RecordingError(f"{p}: cannot read CAN log ({failed})") from None
+        notes[-1] += f" (python-can stopped there: {failed})"
+    frames = longest_run(p, frames, where, notes)
     frames.sort(key=lambda f: f[0])  # stable: equal stamps keep the file's order
     t: list[float] = []
     u: list[float] = []
@@ -229,5 +240,65 @@ def read_can_log(path: str | Path, model=None) -> Recording:
         # each y is the answer to the command whose u it is paired with: no lag
         "y_lag_samples": 0,
         "start_timestamp": float(ta[0]),
+        **({"damage": notes} if notes else {}),
     }
-    return Recording({"t": ta - ta[0], "u": np.asarray(u), "y": np.asarray(y)}, meta, str(p))
+    return Recording({"t": ta - ta[0], "u": np.asarray(u), "y": np.asarray(y)}, meta, str(p), notes)
+
+
+def damage(p: Path, declared: int | None, frames: list) -> list[str]:
+    """What says a CAN log was cut (one note each, naming the file and where): a BLF file shorter
+    than its header says (or a header never completed: the writer did not close it), a text log
+    whose last line has no line end, an ASC log without its closing ``End TriggerBlock``."""
+    notes = []
+    size = p.stat().st_size
+    last = f"; the last frame read is at t = {frames[-1][0] - frames[0][0]:.6g} s" if frames else ""
+    if declared is not None:
+        if declared > size:
+            notes.append(
+                f"{p}: truncated: its header says {declared} bytes, the file has {size}: the frames "
+                f"after the cut are missing ({len(frames)} read{last})"
+            )
+        elif declared < size:
+            notes.append(
+                f"{p}: its header was never completed (the program writing it did not close it): "
+                f"the last frames may be missing ({len(frames)} read{last})"
+            )
+        return notes
+    suffix = log_suffix(p)
+    if suffix not in (".asc", ".log", ".csv", ".trc") or p.suffix.lower() == ".gz":
+        return notes
+    with p.open("rb") as f:
+        f.seek(max(0, size - 256))
+        tail = f.read()
+    if tail and not tail.endswith(b"\n"):
+        notes.append(f"{p}: truncated: its last line has no line end, cut short{last}")
+    elif suffix == ".asc" and b"End TriggerBlock" not in tail:
+        notes.append(f"{p}: truncated: no 'End TriggerBlock' at its end (the log was not closed){last}")
+    return notes
+
+
+def longest_run(p: Path, frames: list, where: list[int], notes: list[str]) -> list:
+    """``frames`` (in the file's order, ``where``: their entries in it) less the parts before
+    or after a jump of their clock back by more than ``REORDER_S`` (a reset clock, two logs
+    joined): the longest stretch is kept and a note in ``notes`` says where each jump is; sorted
+    as one, the stretches would interleave (and the diagnosis blame "uneven sampling")."""
+    if len(frames) < 2:
+        return frames
+    ts = np.fromiter((f[0] for f in frames), float, len(frames))
+    jumps = np.flatnonzero(np.diff(ts) < -REORDER_S) + 1
+    if not jumps.size:
+        return frames
+    edges = [0, *jumps.tolist(), len(frames)]
+    runs = [(b - a, -a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    _, a, b = max(runs)
+    a = -a
+    t0 = ts[0]
+    said = ", ".join(
+        f"entry {where[k]} (from t = {ts[k - 1] - t0:.6g} s to {ts[k] - t0:.6g} s)" for k in jumps[:3]
+    )
+    more = f" and {jumps.size - 3} more" if jumps.size > 3 else ""
+    notes.append(
+        f"{p}: its clock jumps back at {said}{more}: entries {where[a]} to {where[b - 1]}, the longest "
+        "stretch in time order, are read, the other frames left out"
+    )
+    return frames[a:b]

@@ -384,3 +384,64 @@ def test_a_full_disk_names_the_file_it_could_not_write(run_rec, tmp_path):
     assert side["finished"] is False and str(rec) in side["write_error"]
     back = load_recording(rec)
     assert 10 < back.t.size < 1000 and np.all(np.isfinite(back.y))
+
+
+# ---------------------------------------------------------------- item 10: damaged CAN logs
+
+
+@pytest.fixture(scope="module")
+def can_log(tmp_path_factory) -> Path:
+    """A 0.6 s lock-step run's CAN log (.blf)."""
+    d = tmp_path_factory.mktemp("log")
+    argv = ["run", "--duration", "0.6", "--record", str(d / "r.csv"), "--log", str(d / "r.blf")]
+    assert main([*argv, "--interface", "virtual", "--channel", "i32-log"]) == 0
+    return d / "r.blf"
+
+
+def _messages(log: Path) -> list:
+    import can
+
+    with can.LogReader(str(log)) as reader:
+        return list(reader)
+
+
+def _write(msgs: list, path: Path) -> Path:
+    import can
+
+    with can.Logger(str(path)) as out:
+        for m in msgs:
+            out.on_message_received(m)
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_a_truncated_can_log_is_read_with_a_note_saying_so(can_log, tmp_path, suffix):
+    whole = _write(_messages(can_log), tmp_path / f"whole{suffix}")
+    full = load_recording(whole, model=load_model())
+    assert full.notes == [] and "damage" not in full.meta
+    data = whole.read_bytes()
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(data[: len(data) * 6 // 10 + 7])
+    rec = load_recording(cut, model=load_model())
+    assert rec.notes and all(str(cut) in n and "truncated" in n for n in rec.notes), rec.notes
+    assert rec.meta["damage"] == rec.notes
+    assert 0 < rec.t.size < full.t.size
+
+
+def test_a_can_log_whose_clock_jumps_back_is_read_in_its_longest_stretch(can_log, tmp_path):
+    whole = _write(_messages(can_log), tmp_path / "whole.log")
+    lines = whole.read_text().splitlines()
+    k = len(lines) // 3
+    jumped = []  # a canutils log, "(stamp) channel id#data": the clock reset 10 s back after k
+    for i, line in enumerate(lines):
+        stamp, rest = line[1:].split(")", 1)
+        jumped.append(f"({float(stamp) - (10.0 if i >= k else 0.0):.6f}){rest}")
+    log = tmp_path / "jump.log"
+    log.write_text("\n".join(jumped) + "\n")
+    rec = load_recording(log, model=load_model())
+    (note,) = rec.notes
+    assert f"{log}: its clock jumps back at entry {k + 1} (from t = " in note, note
+    assert f"entries {k + 1} to {len(lines)}" in note and "left out" in note, note
+    assert np.all(np.diff(rec.t) > 0) and rec.t[-1] < 0.6  # one stretch, no 10 s gap
+    full = load_recording(whole, model=load_model())
+    assert 0.5 * full.t.size < rec.t.size < full.t.size
