@@ -8,6 +8,7 @@ import contextlib
 import hashlib
 import io
 import itertools
+import json
 import tempfile
 from collections import Counter
 from pathlib import Path
@@ -141,9 +142,10 @@ def _hil(argv: list[str], inputs: list[Path]) -> tuple[int, str]:
     assert code in (0, 1, 2), (argv, code, text)
     assert "Traceback" not in text, (argv, text)
     lines = [x for x in text.splitlines() if x.strip() and "VirtualBus was not properly shut down" not in x]
-    assert all(x.startswith("hil") or x.startswith("piezo node") for x in lines), (argv, text)
+    # ours: "hil ..." lines, the node's, and the notes on what a reader read ("note: FILE: ...")
+    assert all(x.startswith(("hil", "piezo node", "note: ")) for x in lines), (argv, text)
     if code == 2:
-        assert len([x for x in lines if ": bus " not in x]) == 1, (argv, text)
+        assert len([x for x in lines if ": bus " not in x and not x.startswith("note: ")]) == 1, (argv, text)
     for p, digest in before.items():
         assert hashlib.sha256(p.read_bytes()).hexdigest() == digest, (argv, f"{p} was modified")
     return code, text
@@ -318,3 +320,103 @@ def test_identify_and_diagnose(data):
             argv = ["diagnose", str(rec), "--model", str(model), "--model-out", str(d / "aug.toml")]
             argv += _opts(data.draw, {"--warmup": number_text, "--lag": number_text})
         _hil(argv, [rec, model])
+
+
+# ------------------------------------------------ issue 32, the data side: BOM, units, .mat layouts
+
+UNIT_TEXT = st.one_of(
+    st.sampled_from(["s", "ms", "us", "V", "mV", "kV", "m", "mm", "um", "\u00b5m", "nm", "", "furlong", "1"]),
+    st.text(max_size=6),
+)
+units_value = st.one_of(
+    st.none(),
+    st.dictionaries(st.sampled_from(["t", "u", "y", "temp"]), UNIT_TEXT, max_size=4),
+    st.dictionaries(st.sampled_from(["t", "u", "y"]), st.integers(-3, 3), min_size=1, max_size=2),
+    st.sampled_from(["m", 3, 2.5]),
+)
+
+
+@st.composite
+def mat_file(draw, path: Path) -> None:
+    """A ``.mat`` as MATLAB or ``hil convert`` writes it: vectors as rows or columns, of equal or
+    unequal lengths, with or without ``t``, ``units`` of any shape and type, ``meta`` any text."""
+    from scipy.io import savemat
+
+    n = draw(st.integers(2, 300))
+    t = np.arange(n) * 1e-3
+    u = draw(st.floats(1, 250)) * np.sin(2 * np.pi * draw(st.floats(0.5, 20)) * t)
+    doc: dict[str, object] = {"t": t, "u": u, "y": 4e-8 * u}
+    if draw(st.booleans()):
+        doc["y"] = np.asarray(doc["y"]) * 1e3  # in mm, said or not
+    for name in draw(st.lists(st.sampled_from(["t", "u", "y"]), unique=True, max_size=2)):
+        kind = draw(st.sampled_from(["drop", "short", "matrix", "text"]))
+        if kind == "drop":
+            doc.pop(name)
+        elif kind == "short":
+            doc[name] = np.asarray(doc[name])[: max(1, n // 2)]
+        elif kind == "matrix":
+            doc[name] = np.column_stack([doc[name], doc[name]])
+        else:
+            doc[name] = "abc"
+    units = draw(units_value)
+    if units is not None:
+        doc["units"] = units
+    if draw(st.booleans()):
+        doc["meta"] = draw(st.sampled_from(['{"y_lag_samples": 1}', "hello", "[1]", "", '{"a": 1}']))
+    if draw(st.booleans()):
+        doc["temp"] = np.linspace(20, 21, n)
+    savemat(str(path), doc, oned_as=draw(st.sampled_from(["row", "column"])))
+
+
+@PROPS
+@given(st.data())
+def test_identify_and_convert_mat_files_of_any_layout(data):
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        src = d / "rec.mat"
+        data.draw(mat_file(src))
+        out = data.draw(st.sampled_from(["out.csv", "out.mat"]))
+        if data.draw(st.booleans()):
+            argv = ["identify", str(src), "--no-progress"]
+        else:
+            argv = ["convert", str(src), str(d / out)]
+        code, text = _hil(argv, [src])
+        assert "internal error" not in text, (argv, text)  # units of a wrong type: bad input, exit 2
+
+
+@PROPS
+@given(st.data())
+def test_a_bom_and_sidecar_units_are_read_in_every_text_input(data):
+    """A UTF-8 BOM before a recording, its sidecar, a trajectory or a model file changes nothing;
+    units in a sidecar are read (converted to SI) or refused in one line."""
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        rec, model = d / "rec.csv", d / "m.toml"
+        bom = data.draw(st.sampled_from(["\ufeff", ""]))
+        rec.write_text(bom + data.draw(mostly(recording_text(), csv_text)), encoding="utf-8")
+        units = data.draw(units_value)
+        if units is not None or data.draw(st.booleans()):
+            side = {"units": units} if units is not None else {}
+            rec.with_suffix(".json").write_text(data.draw(st.sampled_from(["\ufeff", ""])) + json.dumps(side))
+        model.write_text(data.draw(st.sampled_from(["\ufeff", ""])) + DEFAULT_TOML, encoding="utf-8")
+        what = data.draw(st.sampled_from(["identify", "convert", "run"]))
+        if what == "identify":
+            argv = ["identify", str(rec), "--model", str(model), "--no-progress"]
+        elif what == "convert":
+            argv = ["convert", str(rec), str(d / "out.csv")]
+        else:
+            traj = d / "traj.csv"
+            traj.write_text(bom + "t,y_ref\n0,0\n0.005,1e-7\n0.01,2e-7\n", encoding="utf-8")
+            argv = ["run", "--duration", "0.01", "--model", str(model), "--trajectory", str(traj)]
+            argv += [
+                "--interface",
+                "virtual",
+                "--channel",
+                f"props-{next(_channels)}",
+                "--record",
+                str(d / "r.csv"),
+            ]
+        code, text = _hil(argv, [rec, model])
+        assert "internal error" not in text, (argv, text)
+        if what == "run":
+            assert code == 0, text  # a BOM in the model or the trajectory is no error
