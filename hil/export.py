@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -91,7 +92,8 @@ def read_mat(path: str | Path) -> Recording:
 
 
 def _shape(v: object) -> str:
-    return "x".join(map(str, np.shape(v))) or "scalar"
+    """A MATLAB variable's size in words (``2000x3``), for the message that lists them."""
+    return "x".join(map(str, np.shape(np.asarray(v, dtype=object)))) or "scalar"
 
 
 def _mat_units(units: object) -> object:
@@ -114,7 +116,7 @@ def _mat_scalar(v: object) -> object:
     return v
 
 
-def _mat_meta(meta: object, path: str | Path) -> dict:
+def _mat_meta(meta: object, path: str | Path) -> dict[str, Any]:
     """``meta``: the sidecar as JSON text (``write_mat``), refused naming the file when it is not."""
     if meta is None:
         return {}

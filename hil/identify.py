@@ -399,7 +399,7 @@ def _start_state(
     train = np.arange(n_train)
     fit, judge = _blocks(n_train)
 
-    def cost_for(rows: np.ndarray | slice):
+    def cost_for(rows: Rows):
         def cost(z: np.ndarray) -> float:  # the weights refitted for each state
             X = plays(z)
             s = _nnls_reduced(*_reduce(X, y, rows)[:2], w_floor)
