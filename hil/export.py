@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -172,8 +172,9 @@ def is_recording_mdf(path: str | Path) -> bool:
 
 
 def read_mdf(path: str | Path) -> Recording:
-    """Read back an MDF file written by ``write_mdf``: each channel a column over ``t`` [s], the
-    sidecar from the channel group's comment."""
+    """Read back an MDF file written by ``write_mdf``: each channel a column over ``t`` [s] in SI
+    units (a channel's unit converted, as a ``.mat``'s, by ``hil.recording.to_si``), the sidecar
+    from the channel group's comment."""
     from asammdf import MDF
 
     mdf = MDF(str(path))
@@ -182,19 +183,22 @@ def read_mdf(path: str | Path) -> Recording:
         names = [c.name for c in group.channels if c.name in mdf.channels_db]
         t = None
         cols: dict[str, np.ndarray] = {}
+        units: dict[str, str] = {}
         for n in names:
             sig = mdf.get(n)
             if t is None or n == "time":
                 t = np.asarray(sig.timestamps, float)
             if n != "time":
                 cols[n] = np.asarray(sig.samples, float)
+                units[n] = str(sig.unit or "")
         try:
             meta = json.loads(group.channel_group.comment or "{}")
         except ValueError:
             meta = {}
     finally:
         mdf.close()
-    return Recording({"t": np.asarray(t, float), **cols}, meta if isinstance(meta, dict) else {}, str(path))
+    cols, notes = to_si({"t": np.asarray(t, float), **cols}, units, str(path))
+    return Recording(cols, meta if isinstance(meta, dict) else {}, str(path), notes)
 
 
 def _write_csv(rec: Recording, path: str | Path) -> Path:

@@ -192,6 +192,18 @@ def test_csv_sidecar_units_are_read_too(tmp_path):
         load_recording(p)
 
 
+def test_mdf_channel_units_are_read_too(tmp_path):
+    asammdf = pytest.importorskip("asammdf")
+    t, u, y = _spring()
+    mdf = asammdf.MDF(version="4.10")
+    mdf.append([asammdf.Signal(u, t, name="u", unit="V"), asammdf.Signal(y * 1e9, t, name="y", unit="nm")])
+    mdf.save(str(tmp_path / "nm.mf4"), overwrite=True)
+    mdf.close()
+    rec = load_recording(tmp_path / "nm.mf4")
+    np.testing.assert_allclose(rec.y, y, rtol=1e-12)
+    assert rec.notes and "'y' is in nm" in rec.notes[0]
+
+
 # ---------------------------------------------------------------- item 16: a UTF-8 BOM
 
 
