@@ -135,10 +135,14 @@ def test_mat_vectors_are_read_and_their_units_converted(tmp_path, capsys, oned_a
     np.testing.assert_allclose(rec.t, t, rtol=1e-12)
     np.testing.assert_allclose(rec.u, u, rtol=1e-12)
     np.testing.assert_allclose(rec.y, y, rtol=1e-12)
-    ref = tmp_path / "ref.csv"
-    ref.write_text(_csv(t, u, y))
-    got, want = _identify(p, capsys)["weights"], _identify(ref, capsys)["weights"]
-    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-14)
+    if "weights" not in _REFERENCE:  # the same data as a CSV recording in SI units, fitted once
+        ref = tmp_path / "ref.csv"
+        ref.write_text(_csv(t, u, y))
+        _REFERENCE["weights"] = _identify(ref, capsys)["weights"]
+    np.testing.assert_allclose(_identify(p, capsys)["weights"], _REFERENCE["weights"], rtol=1e-6, atol=1e-14)
+
+
+_REFERENCE: dict[str, list[float]] = {}
 
 
 @pytest.mark.parametrize(
