@@ -173,7 +173,7 @@ def from_csv(path: str | Path) -> Trajectory:
     time: a first ``t`` after 0 holds the first value from 0 until then (never shifted to 0)."""
     p = Path(path)
     try:
-        with p.open(newline="") as f:
+        with p.open(newline="", encoding="utf-8-sig") as f:  # a spreadsheet's BOM is no column
             rows = list(csv.DictReader(f))
     except OSError as exc:
         raise ValueError(f"{p}: cannot read trajectory ({exc.strerror})") from None
