@@ -6,12 +6,18 @@ site_dir: site
 
 theme:
   name: material
-  font: false  # no web fonts fetched: the site reads offline and loads nothing from elsewhere
+  font: false  # no web fonts fetched; the one script loaded from elsewhere is MathJax (below), in the reader's browser
   features:
     - navigation.sections
     - navigation.top
     - content.code.copy
     - search.highlight
+
+extra_javascript:
+  # the equations of docs/tuning.md: the build fetches nothing, the reader's browser loads MathJax
+  # (without it the LaTeX source shows, readable as it is)
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
 
 hooks:
   - docs/hooks.py  # the CLI reference, stop names, API summary and benchmark tables, generated
