@@ -182,7 +182,9 @@ def bench(name: str) -> str:
     ]
     # one table per top-level key of the result (a run, a rate, the goals), in the script's order
     groups: dict[str, list[tuple[str, Any]]] = {}
-    for k, v in _flatten(doc.get("result", {})):
+    # the per-case rows stay in the JSON file (the page names it); the tables give the figures
+    result = {k: v for k, v in doc.get("result", {}).items() if k != "rows"}
+    for k, v in _flatten(result):
         head, _, rest = k.partition(".")
         groups.setdefault(head if rest else "", []).append((rest or k, v))
     for head, rows in groups.items():
