@@ -1247,3 +1247,35 @@ def test_slow_noise_is_no_weight_error_when_the_refit_closes_as_much_of_its_roll
     d = _bench_case({"weights": 0.15}, 4)
     w = d.candidates[0]
     assert d.verdict == "weights" and w["gap_closed"] > w["rolled_gap_closed_max"] + 0.2
+
+
+def test_a_correction_is_said_to_transfer_or_not():
+    """``transfer``: a report shrink below zero, below half the select shrink, or below the weight
+    refit's means the correction does not hold where nothing was chosen; each reason is named."""
+    from hil.diagnose.pays import transfer
+
+    assert transfer(0.9, 0.85, 0.3)["transfers"] is True
+    assert transfer(0.9, 0.39, 0.1)["reasons"][0].startswith("shrinks the report RMS by 39%")
+    worse = transfer(0.9, -1.97, 0.1)
+    assert worse["transfers"] is False and "worse than the nominal" in worse["reasons"][0]
+    below_w = transfer(0.6, 0.5, 0.55)
+    assert below_w["transfers"] is False and "plain weight refit" in below_w["reasons"][0]
+
+
+def test_a_creep_of_the_fit_recording_alone_does_not_transfer(tmp_path, capsys):
+    """Fit on a rig with a creep, report on a recording of the nominal rig: the correction chosen
+    makes the report data worse, and the result and the command say so; on a recording of the
+    same rig it transfers."""
+    fit = _rec({"creep": 1.0}, seed=1)
+    same = diagnose(fit, MODEL, _rec({"creep": 1.0}, seed=1, traj=71))
+    assert same.verdict == "creep" and same.transfers is True
+    other = _rec({}, seed=1, traj=71)
+    d = diagnose(fit, MODEL, other)
+    assert d.verdict == "creep" and d.how_far["shrink"] < 0
+    assert d.transfers is False and d.to_json()["transfers"] is False
+    model = tmp_path / "m.toml"
+    MODEL.save(model)
+    a, b = _csv(tmp_path / "a.csv", fit), _csv(tmp_path / "b.csv", other)
+    assert main(["diagnose", str(a), "--model", str(model), "--validate", str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "transfers: NO" in out and "worse than the nominal model" in out

@@ -150,7 +150,21 @@ def main(a) -> int:
             print(line)
         for line in worse_notes(hf, val is not None):
             print(line)
+        print(transfer_line(res.transfers, hf))
     return 0
+
+
+def transfer_line(transfers: bool | None, how_far: dict) -> str:
+    """Whether the chosen correction holds on the report data (``Diagnosis.transfers``)."""
+    if transfers is None:
+        return "transfers: - (no correction chosen)"
+    tr = how_far["transfer"]
+    if transfers:
+        return (
+            f"transfers: yes (report shrink {tr['report_shrink']:.0%}, select shrink "
+            f"{tr['select_shrink']:.0%}, weight refit alone {tr['weights_report_shrink']:.0%})"
+        )
+    return f"transfers: NO, the correction does not hold on the report data: {'; '.join(tr['reasons'])}"
 
 
 def worse_notes(how_far: dict, validated: bool) -> list[str]:

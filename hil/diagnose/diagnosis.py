@@ -8,7 +8,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
-from hil.diagnose.pays import real_and_matters
+from hil.diagnose.pays import real_and_matters, transfer
 from hil.diagnose.result import Diagnosis, augmented
 from hil.diagnose.roles import Roles, check_recording, check_warmup, fill_missed_ticks, make_roles, unmeasured
 from hil.diagnose.search import AT_FLOOR, SearchResult, rms, search
@@ -349,10 +349,18 @@ def _diagnose(
         else "the final 20 % of the recording (no choice made on it)",
         "by_regime_after": by_regime(rec.t, rec.u, resid_after),
     }
+    # transfer honesty: the report data chose nothing, but say whether the choice holds there
+    # (None: no correction was chosen)
+    shrink_w = 1.0 - rms_weights / rms_before if rms_before > 0 else 0.0
+    sel_final = select_rms(sr.final) if names else sel_nominal
+    tr = transfer(1.0 - sel_final / sel_nominal if sel_nominal > 0 else 0.0, how_far["shrink"], shrink_w)
+    how_far["transfer"] = tr
+    transfers = tr["transfers"] if effects else None
     held = roles.report if vchain is None else np.array([], int)
     return Diagnosis(
         verdict=verdict,
         effects=effects,
+        transfers=transfers,
         candidates=sr.first_round,
         steps=[
             *sr.steps,

@@ -9,6 +9,10 @@ import math
 import numpy as np
 
 Z_MIN = 3.0  # standard errors a select improvement must reach to be real
+# a correction transfers to the report data when it keeps at least this share of the shrink it
+# showed on the select data (besides a report shrink >= 0 and no worse than the weight refit's):
+# a fit that closes 0.9 of the select RMS and 0.39 of the other recording's fits this trajectory
+TRANSFER_SHARE = 0.5
 
 
 def rms(x: np.ndarray) -> float:
@@ -52,3 +56,30 @@ def real_and_matters(r_parent: np.ndarray, r_child: np.ndarray, floor: float, mi
     g0 = gap(float(np.mean(r_parent * r_parent)), floor)
     g1 = gap(float(np.mean(r_child * r_child)), floor)
     return drop >= Z_MIN * se and g0 > 0 and 1.0 - g1 / g0 >= min_shrink
+
+
+def transfer(select_shrink: float, report_shrink: float, weights_report_shrink: float) -> dict:
+    """Whether a chosen correction transfers to the report data (which chose nothing): its report
+    shrink is >= 0, at least ``TRANSFER_SHARE`` of its select shrink, and no smaller than the plain
+    weight refit's report shrink. Shrinks are ``1 - rms_after / rms_nominal``. The reasons it does
+    not are listed (empty when it does)."""
+    reasons = []
+    if report_shrink < 0:
+        reasons.append("worse than the nominal model on the report data")
+    elif report_shrink < TRANSFER_SHARE * select_shrink:
+        reasons.append(
+            f"shrinks the report RMS by {report_shrink:.0%}, less than {TRANSFER_SHARE:.0%} of the "
+            f"{select_shrink:.0%} it shrank on the select data"
+        )
+    if report_shrink < weights_report_shrink:
+        reasons.append(
+            f"shrinks the report RMS less than the plain weight refit ({report_shrink:.0%} against "
+            f"{weights_report_shrink:.0%})"
+        )
+    return {
+        "transfers": not reasons,
+        "select_shrink": select_shrink,
+        "report_shrink": report_shrink,
+        "weights_report_shrink": weights_report_shrink,
+        "reasons": reasons,
+    }

@@ -1,4 +1,28 @@
-"""The result of a diagnosis: a plain data object, its strict JSON form, and the augmented model."""
+"""The result of a diagnosis: a plain data object, its strict JSON form, and the augmented model.
+
+The JSON document (``Diagnosis.to_json``, ``hil diagnose --json``) has these fields:
+
+- ``verdict``: the first physical effect accepted, else ``weights``, else ``none`` (the residual
+  at the noise floor, or following neither the input nor its rate and not far above the floor) or
+  ``unexplained`` (something is there that no candidate explains);
+- ``effects``: every accepted name, the strongest first (``weights``: the PI weights' own refit);
+- ``transfers``: whether the chosen correction holds on the report data, which took part in no
+  choice: true when its report shrink is >= 0, at least half its select shrink and no smaller than
+  the plain weight refit's; false otherwise (do not trust the correction as it is); null when no
+  correction was chosen. The figures and reasons are in ``how_far.transfer``;
+- ``candidates``: each candidate alone beside the weights, on select data; ``steps``: the search's
+  steps (what was tried, accepted or eliminated and why);
+- ``contributions``: each accepted effect's parameters and own share (alone beyond a weight refit,
+  and what the final model loses without it), on select and report data;
+- ``how_far``: report-data figures: RMS before (nominal), with the weight refit alone and after
+  [m], ``shrink`` (``1 - after / before``), the noise floor, the gap above it before and after and
+  the share closed, by regime, and ``transfer`` (``select_shrink``, ``report_shrink``,
+  ``weights_report_shrink``, ``transfers``, ``reasons``);
+- ``roles``: which samples fitted, selected and reported; ``start_state``: each recording's play
+  state at its start (virgin or estimated);
+- ``where``, ``by_regime``, ``spectrum``, ``cross_correlation``: where the nominal's residual lies;
+- ``offset_m`` (the sensor offset fitted), ``lag_samples``, ``effective_samples``.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +44,8 @@ class Diagnosis:
 
     verdict: str
     effects: list[str]
+    # whether the chosen correction holds on the report data (``pays.transfer``); None: none chosen
+    transfers: bool | None
     candidates: list[dict]
     steps: list[dict]
     contributions: list[dict]
@@ -44,6 +70,7 @@ class Diagnosis:
             for k in (
                 "verdict",
                 "effects",
+                "transfers",
                 "candidates",
                 "steps",
                 "contributions",
