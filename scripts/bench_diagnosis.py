@@ -10,7 +10,11 @@ noise, coloured noise, a small weight error). Scoring: a single is right when it
 verdict; a pair when both are found; a spurious effect is any accepted effect not hidden
 ("weights" counts as spurious only where no weight error and no creep was hidden: a creep with
 zero static gain is a weight error at low rates); precision and recall per effect; shrink on the
-report recording only. Printed: the confusion matrix, and with ``--json`` everything as JSON.
+report recording only. The truth rig's weight error is another PI grid, so ``thresholds`` (the
+denser grid refitted) names it too, wherever ``weights`` would (``single_accuracy_weights_strict``:
+the singles with a weight error right only as ``weights``). ``worse_without_transfers_false``: cases
+with a report shrink below zero whose result does not say ``transfers: false``. Printed: the
+confusion matrix, and with ``--json`` everything as JSON.
 
 Goals (issue 9): singles right >= 95 %, pairs both found >= 90 %, a spurious effect in <= 5 % of
 cases, no effect on any null case, median report shrink >= 80 %, a 40 s recording at 1 kHz
@@ -195,6 +199,7 @@ def run_case(args):
         "seed": seed,
         "verdict": d.verdict,
         "effects": d.effects,
+        "transfers": d.transfers,
         "shrink": hf["shrink"],
         "rms_before": hf["rms_before"],
         "rms_after": hf["rms_after"],
@@ -204,9 +209,19 @@ def run_case(args):
     }
 
 
+# the truth rig's weight error is another PI model (twice the operators at other thresholds): the
+# ``thresholds`` candidate (a denser grid refitted) names it as well as the weights' refit does
+LOOP = {"weights", "thresholds"}
+
+
+def _named(effect: str, effects: list[str]) -> bool:
+    """Is the hidden ``effect`` among the accepted ``effects`` (a weight error also as ``thresholds``)?"""
+    return effect in effects or (effect == "weights" and bool(LOOP & set(effects)))
+
+
 def _spurious(row) -> list[str]:
     hidden = set(row["hidden"])
-    allowed = hidden | ({"weights"} if hidden & {"weights", "creep"} else set())
+    allowed = hidden | (LOOP if hidden & {"weights", "creep"} else set())
     return [e for e in row["effects"] if e not in allowed]
 
 
@@ -257,7 +272,7 @@ def main() -> dict:
         rows = list(ex.map(run_case, todo))
     elapsed = time.perf_counter() - t_all
     labels = list(TRUTH_EFFECTS)
-    verdicts = [*labels, "none", "unexplained"]
+    verdicts = [*labels, "thresholds", "none", "unexplained"]
     confusion = {t: dict.fromkeys(verdicts, 0) for t in [*labels, "none"]}
     singles = [r for r in rows if r["kind"] == "single"]
     pairs = [r for r in rows if r["kind"] == "pair"]
@@ -265,22 +280,22 @@ def main() -> dict:
     for r in singles:
         (truth,) = r["hidden"]
         confusion[truth][r["verdict"]] += 1
-        r["correct"] = r["verdict"] == truth
+        r["correct"] = _named(truth, [r["verdict"]])
     for r in pairs:
-        r["correct"] = set(r["hidden"]) <= set(r["effects"])
+        r["correct"] = all(_named(e, r["effects"]) for e in r["hidden"])
     for r in nulls:
         confusion["none"][r["verdict"]] += 1
-        r["correct"] = not [e for e in r["effects"] if e != "weights" or r["kind"] != "null: weight error"]
+        r["correct"] = not [e for e in r["effects"] if e not in LOOP or r["kind"] != "null: weight error"]
     for r in rows:
         r["spurious"] = (
             _spurious(r)
             if not r["kind"].startswith("null")
-            else [e for e in r["effects"] if not (e == "weights" and r["kind"] == "null: weight error")]
+            else [e for e in r["effects"] if not (e in LOOP and r["kind"] == "null: weight error")]
         )
     per_effect = {}
     for e in labels:
-        tp = sum(1 for r in rows if e in r["hidden"] and e in r["effects"])
-        fn = sum(1 for r in rows if e in r["hidden"] and e not in r["effects"])
+        tp = sum(1 for r in rows if e in r["hidden"] and _named(e, r["effects"]))
+        fn = sum(1 for r in rows if e in r["hidden"] and not _named(e, r["effects"]))
         fp = sum(1 for r in rows if e in r["spurious"])
         per_effect[e] = {
             "precision": tp / (tp + fp) if tp + fp else None,
@@ -306,6 +321,16 @@ def main() -> dict:
         "untouched": not any(set(seeds[k]) & DESIGN_SEEDS[k] for k in seeds)
         and not (a.select_pieces != 1 and set(seeds["single"] + seeds["pair"]) & PIECES_STUDIED),
         "single_accuracy": float(np.mean([r["correct"] for r in singles])),
+        # a weight error right only as ``weights`` (the scoring before the ``thresholds`` candidate)
+        "single_accuracy_weights_strict": float(
+            np.mean(
+                [r["verdict"] == "weights" if "weights" in r["hidden"] else r["correct"] for r in singles]
+            )
+        ),
+        # a report shrink below zero with ``transfers`` not false: the user not told
+        "worse_without_transfers_false": sum(
+            1 for r in rows if r["shrink"] < 0 and r["transfers"] is not False
+        ),
         "pair_both_found": float(np.mean([r["correct"] for r in pairs])) if pairs else None,
         "spurious_case_rate": n_spurious / len(rows),
         "null_cases_with_an_effect": sum(1 for r in nulls if not r["correct"]),

@@ -1037,13 +1037,14 @@ def test_a_weight_the_fit_data_never_move_stays_the_models():
     assert fit.n_params == r.size - 1  # the unmoved weight is not counted as a parameter
 
 
-def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependence():
+def test_a_loop_on_another_threshold_grid_is_named_thresholds_not_a_rate_dependence():
     """A loop whose knees lie between the model's (a PI at other thresholds, as a play recursion
-    written here) is a weight error: the weights' refit is the verdict. A rate law saturated at
-    every recorded rate shifts every moving threshold alike, which fits that grid's misfit on one
-    trajectory and does not transfer to another (on the old code the rate candidate took such a
-    law): a rate law must widen the slow moves of the recording at most half as much as the fast
-    ones."""
+    written here) is a threshold grid the model lacks: the ``thresholds`` candidate (a denser grid,
+    the model's own thresholds in it, weights refitted) is the verdict and closes the other
+    recording's gap, where the weights' refit at the model's thresholds closed a quarter of it.
+    A rate law saturated at every recorded rate shifts every moving threshold alike, which fits that
+    grid's misfit on one trajectory and does not transfer to another: a rate law must widen the
+    slow moves of the recording at most half as much as the fast ones."""
     from firmware_sim.truth_rig import excitation
     from hil.diagnose.fit import RATE_CONTRAST, recorded_rates
 
@@ -1060,10 +1061,10 @@ def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependenc
 
     fit_rec = record(4)
     d = diagnose(fit_rec, MODEL, record(504))
-    assert d.verdict == "weights", (d.verdict, d.effects)
-    # 0.31 with the select blocks at fixed places, 0.25 with the first one moved onto the input's
-    # fast changes (``balanced_starts``): the ridge of the refit is chosen on the select rows
-    assert d.how_far["shrink"] > 0.2
+    assert d.verdict == "thresholds", (d.verdict, d.effects)
+    assert d.how_far["shrink"] > 0.6 and d.transfers is True
+    grid = d.model.thresholds
+    assert len(grid) > len(r0) and set(MODEL.thresholds) <= set(grid)
     (rd,) = [c for c in d.candidates if c["effect"] == "rate_dependence"]
     p = rd["params"]
     slow, fast = recorded_rates(fit_rec.u, 1e-3)
@@ -1073,6 +1074,38 @@ def test_a_loop_on_another_threshold_grid_is_a_weight_error_not_a_rate_dependenc
         return a / (1 + a)
 
     assert hill(slow) <= RATE_CONTRAST * hill(fast) + 1e-12, p
+
+
+def test_a_one_operator_model_of_a_creep_free_loop_is_a_threshold_grid_not_a_creep(tmp_path, capsys):
+    """Issue 32, item 12: ``hil identify --n 1`` on a simulated creep-free triangle gives a model with
+    no hysteresis (one play at threshold 0: a gain). Without a candidate for the missing grid the
+    creep's relaxation modes, which lag a triangle into a loop, took the verdict (no rest in a
+    triangle to contradict them). The denser grid explains the loop to the floor."""
+    rec = tmp_path / "run.csv"
+    assert main(["run", "--record", str(rec), "--duration", "4"]) == 0
+    one = tmp_path / "one.toml"
+    assert main(["identify", str(rec), "--n", "1", "--out", str(one)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "d.json"
+    assert (
+        main(
+            [
+                "diagnose",
+                str(rec),
+                "--model",
+                str(one),
+                "--json",
+                str(out),
+                "--model-out",
+                str(tmp_path / "a.toml"),
+            ]
+        )
+        == 0
+    )
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] == "thresholds" and "creep" not in doc["effects"], doc["effects"]
+    assert doc["how_far"]["shrink"] > 0.9 and doc["transfers"] is True
+    assert "transfers: yes" in capsys.readouterr().out
 
 
 def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
@@ -1279,3 +1312,54 @@ def test_a_creep_of_the_fit_recording_alone_does_not_transfer(tmp_path, capsys):
     assert main(["diagnose", str(a), "--model", str(model), "--validate", str(b)]) == 0
     out = capsys.readouterr().out
     assert "transfers: NO" in out and "worse than the nominal model" in out
+
+
+def _added(effect, seed: int, traj: int) -> Recording:
+    """A truth-rig recording without effects, ``effect(t, y)`` [m] added to its position."""
+    t, u, y = truth_record(MODEL, {}, duration=12.0, seed=seed, traj_seed=traj)
+    return Recording({"t": t, "u": u, "y": y + effect(t, y)}, {}, "truth rig")
+
+
+def test_a_warm_up_far_above_the_floor_is_a_drift_of_the_degree_the_data_choose():
+    """An exponential warm-up of 300 nm (time constant 4 s: far from a ramp over 12 s) follows
+    neither the input nor its rate; on the old code its ramp did not pay in every select block and
+    the verdict was ``none``. The drift is a polynomial in time whose degree the select rows choose."""
+
+    def warm(t, y):
+        return 300e-9 * (1 - np.exp(-t / 4.0))
+
+    d = diagnose(_added(warm, 0, 0), MODEL, _added(warm, 0, 500))
+    assert d.verdict == "drift", d.effects
+    (c,) = [c for c in d.contributions if c["effect"] == "drift"]
+    assert len(c["params"]["shape"]) >= 1  # curved: more than a ramp
+    assert d.how_far["shrink"] > 0.9 and d.transfers is True
+
+
+def test_a_residual_far_above_the_floor_is_never_none(monkeypatch):
+    """``none`` is said only of a residual near the noise floor: with every candidate but the
+    weights' refit left out, a slow cycle of 15 nm over a 1 nm floor is ``unexplained``."""
+    from hil.diagnose import diagnosis
+
+    def cycle(t, y):
+        return 15e-9 * np.sin(2 * np.pi * t / 9.0 + 0.7)
+
+    d = diagnose(_added(cycle, 1, 1), MODEL, _added(cycle, 1, 501), candidates=("weights",))
+    assert d.verdict == "unexplained", d.effects
+    assert d.how_far["rms_before"] > diagnosis.NOISE_SIZE * d.how_far["noise_floor"]
+
+
+def test_an_interpolation_error_with_a_third_harmonic_takes_it():
+    """A sin/cos distortion gives a third harmonic of the encoder's phase beside the first: the
+    interpolation error's Fourier order is chosen by the data, and the other recording's gap closes
+    (with two harmonics only it stayed open)."""
+    period = MODEL.encoder.signal_period
+
+    def distorted(t, y):
+        th = 2 * np.pi * y / period
+        return 4e-9 * np.sin(th + 0.3) + 6e-9 * np.sin(3 * th + 1.1)
+
+    d = diagnose(_added(distorted, 0, 0), MODEL, _added(distorted, 0, 500))
+    assert d.verdict == "encoder_error", d.effects
+    (c,) = [c for c in d.contributions if c["effect"] == "encoder_error"]
+    assert c["params"]["amplitudes"] and c["params"]["amplitudes"][0] == pytest.approx(6e-9, rel=0.2)
+    assert d.how_far["rms_after"] < 1.2 * d.how_far["noise_floor"] < d.how_far["rms_before"] / 3

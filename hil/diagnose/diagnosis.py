@@ -24,6 +24,10 @@ from hil.recording import Recording
 # up part of a weight error of another PI grid (a model's own misfit) closed 18 %
 VALIDATION_STATE_SHARE = 0.5
 NOISE_CORRELATION = 0.3  # a residual nothing explains that follows neither u nor its rate closer is noise
+# ... when it is also within this many noise floors on the select data (slow sensor noise of a few
+# floors); a residual far above the floor that nothing explains is ``unexplained``, never ``none``
+# (an ambient drift of tens of nm over a 1 nm floor is not sensor noise)
+NOISE_SIZE = 5.0
 
 
 def _gap(r: float, floor: float) -> float:
@@ -317,7 +321,7 @@ def _diagnose(
         verdict = physical[0]
     elif "weights" in effects:
         verdict = "weights"
-    elif sel_nominal <= AT_FLOOR * floor or not follows_input:
+    elif sel_nominal <= AT_FLOOR * floor or (not follows_input and sel_nominal <= NOISE_SIZE * floor):
         verdict = "none"
     else:
         verdict = "unexplained"

@@ -16,6 +16,13 @@ dependence. A drift is fitted with the rest, unless that leaves a trend where th
 (``AtRest``: no PI of any grid moves there) of ``Z_REST`` standard errors and half the rests' own
 rate: then the loop's misfit has taken part of the ramp, and the drift's rate is the one the rests
 show (a linear constraint: the fit's residual has no trend at rest).
+
+Forms whose order is a count of linear columns have it chosen by the data (``Problem._order``: a
+higher order kept when it pays on the select rows as an effect must): the drift's degree in time
+(1, a ramp, to ``DRIFT_ORDER_MAX``: a warm-up, a slow cycle), the harmonics of the encoder's phase in
+its interpolation error (2 to ``ENCODER_ORDER_MAX``), and the operator count of ``thresholds``: the PI
+refitted on a denser grid (``DENSE_COUNTS``) that holds the model's own thresholds and reaches the
+largest threshold the input can move, for a rig whose loop has knees the model's grid lacks.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from hil.effects import Effect
 from hil.effects.asymmetry import Asymmetry
 from hil.effects.creep import Creep
 from hil.effects.delay import Delay
-from hil.effects.drift import Drift
+from hil.effects.drift import Drift, shape_columns
 from hil.effects.dynamics import Dynamics
 from hil.effects.interpolation_error import InterpolationError
 from hil.effects.rate_dependence import RateDependence, rate_plays
@@ -54,9 +61,22 @@ EFFECT_CANDIDATES = (
     "asymmetry",
     "encoder_error",
     "bandwidth",
+    "thresholds",
 )
 CANDIDATES = ("weights", *EFFECT_CANDIDATES)
 NONLINEAR = ("dynamics", "delay", "rate_dependence", "bandwidth")
+# the operator counts of the ``thresholds`` candidate's denser grids (each with the model's own
+# thresholds in it, so the nominal is nested), over the input's reach: the data choose the count, a
+# denser one kept when it pays on the select rows (``Problem._order``)
+DENSE_COUNTS = (8, 16, 32)
+# the highest degree of the drift's polynomial in time (1: a ramp): the data choose the degree, a
+# higher one kept when it pays on the select rows (``Problem._order``): a warm-up, a slow cycle
+DRIFT_ORDER_MAX = 8
+# the highest harmonic of the encoder's phase in its interpolation error (2: offsets and a gain
+# mismatch); the data choose it as the drift's degree
+ENCODER_ORDER_MAX = 5
+# forms whose order is a count of linear columns, not a parameter
+ORDERS = ("thresholds", "drift", "encoder_error")
 N_CREEP = 6  # relaxation times of the creep basis
 RIDGE = 1e-3  # pull of the weights towards the model's, relative to their columns' energy
 # a rate law must vary over the rates recorded: its widening at the slow quarter of the moves at
@@ -159,6 +179,25 @@ class Chain:
                 self._bw.popitem(last=False)
         return self._bw[key]
 
+    def dense_grid(self, n: int) -> np.ndarray:
+        """A grid of about ``n`` equidistant thresholds [V] from 0 to the largest that can move (half
+        the input's span, or its largest magnitude from the virgin state) or the model's last, the
+        model's own thresholds in it."""
+        top = max(0.5 * float(np.ptp(self.v)), float(np.max(np.abs(self.v))), float(self.r[-1]))
+        fine = np.linspace(0.0, top, n + 1)[:-1] if top > 0 else np.zeros(1)
+        step = fine[1] - fine[0] if fine.size > 1 else 1.0
+        keep = [x for x in fine if np.min(np.abs(self.r - x)) > 0.25 * step]
+        return np.unique(np.concatenate([self.r, keep]))
+
+    def plays_for(self, r: np.ndarray) -> np.ndarray:
+        """The play outputs [V] of thresholds ``r`` (cached), from this chain's start state
+        interpolated over the model's thresholds (virgin: the virgin state)."""
+        key = ("plays", r.tobytes())
+        if key not in self.columns:
+            z0 = None if self.state is None else np.interp(r, self.r, self.state)
+            self.columns[key] = PrandtlIshlinskii(r, np.ones(r.size)).plays(self.v, z0)
+        return self.columns[key]
+
     def shift(self, y: np.ndarray) -> np.ndarray:
         if not self.lag:
             return y
@@ -169,12 +208,19 @@ class Chain:
         weights: np.ndarray | Sequence[float],
         effects: Iterable[Effect] = (),
         bandwidth: Lowpass | None = None,
+        thresholds: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The chain's position [m] (no offset) for ``weights`` and extra ``effects``."""
+        """The chain's position [m] (no offset) for ``weights`` and extra ``effects``, on the
+        model's thresholds or on ``thresholds`` [V] (the ``thresholds`` candidate's grid)."""
         ch = self.with_bandwidth(bandwidth)
         w = np.asarray(weights, float)
         extra = [e.at_state(ch.state) for e in effects]
-        y = ch.actuator.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays @ w, weights=w)
+        if thresholds is None:
+            y = ch.actuator.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays @ w, weights=w)
+        else:
+            r = np.asarray(thresholds, float)
+            act = Actuator(replace(self.model, thresholds=r.tolist(), weights=w.tolist()))
+            y = act.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays_for(r) @ w, weights=w)
         return ch.shift(y)
 
 
@@ -194,14 +240,21 @@ class Fit:
     sse: float = math.inf  # of the linear solve on its rows
     ridge: float = 0.0  # pull of the weights towards the model's
     drift_at_rest: bool = False  # the drift's rate read where the input rests (``Z_REST``)
+    thresholds: np.ndarray | None = None  # the ``thresholds`` candidate's grid [V] (None: the model's)
 
     def predict(self, chain: Chain) -> np.ndarray:
         """The chain's position on another recording (no offset)."""
-        return chain.run(self.weights, self.effects, self.bandwidth)
+        return chain.run(self.weights, self.effects, self.bandwidth, self.thresholds)
 
     def params(self, name: str) -> dict:
         if name == "weights":
             return {"weights": [float(w) for w in self.weights]}
+        if name == "thresholds":
+            assert self.thresholds is not None, "a fit with 'thresholds' in its names has a grid"
+            return {
+                "thresholds": [float(r) for r in self.thresholds],
+                "weights": [float(w) for w in self.weights],
+            }
         if name == "bandwidth":
             assert self.bandwidth is not None, "a fit with 'bandwidth' in its names has one"
             f_c, zeta = self.bandwidth
@@ -388,10 +441,10 @@ class Problem:
         return ch.columns[key]
 
     def _lsq(
-        self, M: np.ndarray, yt: np.ndarray, lb: np.ndarray, k_w: int, ridge: float
+        self, M: np.ndarray, yt: np.ndarray, lb: np.ndarray, k_w: int, ridge: float, w0: np.ndarray
     ) -> tuple[np.ndarray, float, int]:
         """Bounded least squares of ``yt`` on the columns ``M`` and a constant, the first ``k_w``
-        columns the weights (pulled towards the model's by ``ridge``); ``lb``: lower bounds of the
+        columns the weights (pulled towards ``w0``, the model's, by ``ridge``); ``lb``: lower bounds of the
         coefficients, the constant's last. Returned: the coefficients, the residual's sum of
         squares and the number of weights these rows never move."""
         At = np.hstack([M, np.ones((M.shape[0], 1))])
@@ -414,7 +467,7 @@ class Problem:
         if k_w:
             pull = np.where(unmoved[:k_w], 1.0, ridge)
             Hr[np.arange(k_w), np.arange(k_w)] += pull
-            gr[:k_w] += pull * self.w0 * scale[:k_w]
+            gr[:k_w] += pull * w0 * scale[:k_w]
             n_unmoved = int(np.count_nonzero(unmoved[:k_w]))
         Hr[np.diag_indices_from(Hr)] += 1e-10 * np.trace(Hr)
         R = np.linalg.cholesky(Hr).T
@@ -440,11 +493,19 @@ class Problem:
         bw = _lowpass(theta["bandwidth"]) if "bandwidth" in theta else None
         ch = chain.with_bandwidth(bw)
         t, v, dt = ch.t, ch.v, ch.dt
+        r_grid, w0 = ch.r, self.w0
+        if "thresholds" in theta:  # a denser grid, the model's weights on its own thresholds
+            r_grid = ch.dense_grid(int(theta["thresholds"]["n"]))
+            w0 = np.zeros(r_grid.size)
+            w0[np.searchsorted(r_grid, ch.r)] = self.w0
         if "rate_dependence" in theta:
-            P = rate_plays(t, v, ch.r, **theta["rate_dependence"], state=ch.state)
+            state = None if ch.state is None else np.interp(r_grid, ch.r, ch.state)
+            P = rate_plays(t, v, r_grid, **theta["rate_dependence"], state=state)
+        elif "thresholds" in theta:
+            P = ch.plays_for(r_grid)
         else:
             P = ch.plays
-        free_w = "weights" in names
+        free_w = "weights" in names or "thresholds" in names
         cols_in = [P] if free_w else [(P @ self.w0)[:, None]]
         groups: list[tuple[str, int]] = [("w", P.shape[1] if free_w else 0)]
         if not free_w:
@@ -465,7 +526,7 @@ class Problem:
         elif "rate_dependence" in theta or levels:
             M = np.hstack(cols_in)
         else:  # the same columns for every grid point of a delay, resonance or bandwidth: built once
-            key = ("stack", free_w, "creep" in names)
+            key = ("stack", free_w, "creep" in names, r_grid.tobytes())
             if key not in ch.columns:
                 ch.columns[key] = np.hstack(cols_in)
             M = ch.columns[key]
@@ -479,9 +540,12 @@ class Problem:
         M = _output_filter(theta, dt, M, src)
         extra = []
         if "drift" in names:
-            extra.append(("drift", (t - t[0])[src, None]))
+            order = int(theta.get("drift", {}).get("order", 1))
+            tau = (t - t[0])[src]
+            extra.append(("drift", np.column_stack([tau, shape_columns(tau, order, self.T)])))
         if "encoder_error" in names and prev is not None:
-            extra.append(("encoder_error", InterpolationError.columns(prev[src], self.period)))
+            order = int(theta.get("encoder_error", {}).get("order", 2))
+            extra.append(("encoder_error", InterpolationError.columns(prev[src], self.period, order)))
         for g, E in extra:
             groups.append((g, E.shape[1]))
         if extra:
@@ -502,7 +566,7 @@ class Problem:
                 lb[i0 : i0 + k] = 0.0
             i0 += k
         n = rows.size
-        sol, sse, n_unmoved = self._lsq(M[:n], yt[:n], lb, k_w, ridge)
+        sol, sse, n_unmoved = self._lsq(M[:n], yt[:n], lb, k_w, ridge, w0)
         read_at_rest = False
         if rest is not None:
             # the drift fitted with the rest is the efficient estimate while the loop's form is
@@ -517,7 +581,7 @@ class Problem:
                 keep = np.arange(M.shape[1]) != j
                 ramp = M[:n, j]
                 Mc = M[:n][:, keep] - np.outer(ramp, s_M[keep])
-                sol_c, sse, n_unmoved = self._lsq(Mc, yt[:n] - s_y * ramp, np.delete(lb, j), k_w, ridge)
+                sol_c, sse, n_unmoved = self._lsq(Mc, yt[:n] - s_y * ramp, np.delete(lb, j), k_w, ridge, w0)
                 sol = np.insert(sol_c, j, s_y - float(s_M[keep] @ sol_c[:-1]))
                 read_at_rest = True
         # the effect objects from the coefficients
@@ -534,7 +598,14 @@ class Problem:
             elif g == "asymmetry":
                 effects.append(Asymmetry(levels=list(levels), gains=[float(x) for x in c]))
             elif g == "drift":
-                effects.append(Drift(rate=float(c[0]), offset=0.0))
+                effects.append(
+                    Drift(
+                        rate=float(c[0]),
+                        offset=0.0,
+                        shape=[float(x) for x in c[1:]],
+                        span=self.T if k > 1 else 0.0,
+                    )
+                )
             elif g == "encoder_error":
                 effects.append(InterpolationError.from_coefficients(c, self.period))
         if "dynamics" in theta:
@@ -543,8 +614,14 @@ class Problem:
             effects.append(Delay(**theta["delay"]))
         if "rate_dependence" in theta:
             effects.append(RateDependence(**theta["rate_dependence"]))
-        n_par = int(sum(k for _, k in groups)) - n_unmoved + sum(len(theta[k]) for k in theta)
+        # the parameters: the linear ones, and the nonlinear ones (the dense grid's count is fixed by
+        # its columns, counted there)
+        n_par = (
+            int(sum(k for _, k in groups)) - n_unmoved + sum(len(theta[k]) for k in theta if k not in ORDERS)
+        )
         fit = Fit(names, np.asarray(weights, float), effects, float(sol[-1]), theta, n_par, bw)
+        if "thresholds" in theta:
+            fit.thresholds = r_grid
         fit.sse = max(sse, 0.0)
         fit.ridge = ridge
         fit.drift_at_rest = read_at_rest
@@ -577,6 +654,22 @@ class Problem:
         theta = {k: v for k, v in fixed_theta.items() if k in names}
         search = [k for k in names if k in NONLINEAR and k not in theta]
         needs_prev = bool({"asymmetry", "encoder_error"} & names)
+        if "drift" in names and "drift" not in theta:
+            # the drift's degree in time: the data choose it on the select rows (``_order``)
+            coarse0 = rows[:: max(1, rows.size // 8000)]
+            found = [{"order": k} for k in range(1, DRIFT_ORDER_MAX + 1)]
+            theta["drift"] = self._order(names, theta, "drift", found, coarse0)
+        if "encoder_error" in names and "encoder_error" not in theta:
+            coarse0 = rows[:: max(1, rows.size // 8000)]
+            found = [{"order": k} for k in range(2, ENCODER_ORDER_MAX + 1)]
+            theta["encoder_error"] = self._order(
+                names, theta, "encoder_error", found, coarse0, needs_prev=True
+            )
+        if "thresholds" in names and "thresholds" not in theta:
+            # the denser grid's operator count: the data choose it on the select rows (``_order``)
+            counts = [k for k in DENSE_COUNTS if k > self.chain.r.size] or [2 * self.chain.r.size]
+            coarse0 = rows[:: max(1, rows.size // 8000)]
+            theta["thresholds"] = self._order(names, theta, "thresholds", [{"n": k} for k in counts], coarse0)
         # the grid and its refinement on every k-th row (the cost landscape is the same)
         coarse = rows[:: max(1, rows.size // 8000)]
         for name in search:
@@ -664,10 +757,19 @@ class Problem:
         assert best_fit is not None, "no finite select residual for any ridge"
         return best_fit
 
-    def _order(self, names: frozenset, theta: dict, name: str, found: list[dict], rows: np.ndarray) -> dict:
+    def _order(
+        self,
+        names: frozenset,
+        theta: dict,
+        name: str,
+        found: list[dict],
+        rows: np.ndarray,
+        needs_prev: bool = False,
+    ) -> dict:
         """Of ``name``'s best parameters of each order (``found``, lowest first), the highest whose
         extra parameters pay on the select rows as an effect must (``real_and_matters``); the
-        lowest without select rows."""
+        lowest without select rows. ``needs_prev``: a form linearised at the prediction (the
+        encoder's harmonics), solved twice more from it."""
         best = found[0]
         if self.select is None or self.floor is None or len(found) == 1:
             return best
@@ -675,6 +777,9 @@ class Problem:
 
         def resid(th: dict) -> np.ndarray:
             fit = self.finish(self.solve(names, {**theta, name: th}, rows), rows)
+            for _ in range(2 if needs_prev else 0):
+                prev = fit.pred - fit.offset
+                fit = self.finish(self.solve(names, {**theta, name: th}, rows, prev=prev), rows)
             return self.y[sel] - fit.pred[sel]
 
         r_best = resid(best)

@@ -103,7 +103,8 @@ class Diagnosis:
 
 
 def augmented(model: Model, fit: Fit) -> Model:
-    """The model with the fitted weights, effects and amplifier bandwidth."""
+    """The model with the fitted weights (on the ``thresholds`` candidate's grid, when chosen),
+    effects and amplifier bandwidth."""
     effects = dict(model.effects)
     for eff in fit.effects:
         effects[eff.name] = jsonable(eff.params)
@@ -114,6 +115,7 @@ def augmented(model: Model, fit: Fit) -> Model:
         amp = replace(amp, bandwidth=float(fit.bandwidth[0]), damping=float(fit.bandwidth[1]))
     return replace(
         model,
+        thresholds=model.thresholds if fit.thresholds is None else [float(r) for r in fit.thresholds],
         weights=[float(w) for w in fit.weights],
         effects=effects,
         amplifier=amp,

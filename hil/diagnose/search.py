@@ -86,6 +86,8 @@ from hil.diagnose.roles import Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
 AT_FLOOR = 1.3  # a select RMS within this factor of the noise floor is "at the noise floor"
+# the refits of the whole loop: the weights at the model's thresholds, and on a denser grid
+LOOP_REFITS = ("weights", "thresholds")
 # beside another physical effect a name must own this share of the noise floor's RMS of the select
 # RMS. Near the floor a whole floor is out of reach: an effect that takes a select RMS below 1.41
 # times the floor down to it owns less. Six tenths is what takes a residual 17 % above the floor
@@ -116,11 +118,19 @@ Z_AT_FLOOR = 10.0
 ROLLS = 19
 
 
-def rolled_gap_closed(prob: Problem, nominal: Fit, roles: Roles, floor: float, hint: dict) -> list[float]:
-    """The share of the select gap above ``floor`` the weights' refit closes on the nominal model's
-    output plus its residual rolled by each of ``ROLLS`` shifts (a twentieth of the recording to
-    nineteen twentieths): what a refit of the loop closes of noise of the residual's own colour,
-    tied to the input by chance alone."""
+def rolled_gap_closed(
+    prob: Problem,
+    nominal: Fit,
+    roles: Roles,
+    floor: float,
+    hint: dict,
+    names: frozenset = frozenset({"weights"}),
+) -> list[float]:
+    """The share of the select gap above ``floor`` a refit of the loop (``names``: the weights', or
+    the denser grid's of ``thresholds``) closes on the nominal model's output plus its residual
+    rolled by each of ``ROLLS`` shifts (a twentieth of the recording to nineteen twentieths): what a
+    refit of the loop closes of noise of the residual's own colour, tied to the input by chance
+    alone."""
     n = prob.y.size
     r = prob.y - nominal.pred
     sel = roles.select
@@ -130,14 +140,22 @@ def rolled_gap_closed(prob: Problem, nominal: Fit, roles: Roles, floor: float, h
     for k in np.linspace(n / 20, n - n / 20, ROLLS).astype(int):
         rolled = Problem(prob.chain, nominal.pred + np.roll(r, int(k)), prob.w0)
         rolled.select, rolled.floor, rolled.min_shrink = sel, prob.floor, prob.min_shrink
-        f = rolled.fit(frozenset({"weights"}), roles.fit, {}, hint)
+        f = rolled.fit(names, roles.fit, {}, hint)
         rr = rolled.y[sel] - nominal.pred[sel]  # the rolled residual on the select rows
         out.append(gap_closed(rms(rr), rms(rolled.y[sel] - f.pred[sel]), floor))
     return out
 
 
-def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, int]], rate: float) -> dict:
-    """Does residual ``r`` move at rest as a trend of rate ``rate`` [m/s] would?
+def trend_at_rest(
+    r: np.ndarray,
+    t: np.ndarray,
+    at_rest: list[tuple[np.ndarray, int]],
+    rate: float,
+    curve: np.ndarray | None = None,
+) -> dict:
+    """Does residual ``r`` move at rest as a trend of rate ``rate`` [m/s] would (or, for a curved
+    drift, as its ``curve`` [m] over the recording does: ``AtRest.along``, each kind's z its
+    coefficient on the curve over its error, the same z as the slope's for a ramp)?
 
     The slope of ``r`` within each rest (input still: every PI state frozen, whatever its grid)
     pooled over the rests reached from below and, apart, over those reached from above. A drift
@@ -152,14 +170,20 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     errors and a quarter of the slope (a creep moves such rests the drift's way too, but slows)."""
     ar = AtRest(t, at_rest) if at_rest else None
     rr = r[ar.rows] if ar is not None else r[:0]
-    s = ar.slopes(rr) if ar is not None else {}
+    curved = curve is not None and ar is not None
+    if curved:
+        assert ar is not None and curve is not None, "curved: both set"
+        s = ar.along(rr, curve[ar.rows])
+    else:
+        s = ar.slopes(rr) if ar is not None else {}
     z: dict[str, float | None] = {}
     for came_from, key in ((1, "z_from_below"), (-1, "z_from_above")):
-        if came_from not in s or rate == 0:
+        if came_from not in s or (rate == 0 and not curved):
             z[key] = None
             continue
         b, se = s[came_from]
-        z[key] = math.copysign(1.0, rate) * b / se if se > 0 else 0.0
+        sign = 1.0 if curved else math.copysign(1.0, rate)
+        z[key] = sign * b / se if 0 < se < math.inf else 0.0
     seen = [v for v in z.values() if v is not None]
     both = seen if len(seen) == len(z) else []  # the two kinds' z, or none
     pays = bool(both) and min(both) >= Z_MIN
@@ -172,7 +196,11 @@ def trend_at_rest(r: np.ndarray, t: np.ndarray, at_rest: list[tuple[np.ndarray, 
     # the second half of the rests as in the whole, and the first half's is not faster by more
     # than its errors and a quarter of the slope
     steady = None
-    if len(seen) == 1 and ar is not None and rate != 0:
+    if len(seen) == 1 and curved:
+        # a curved drift's rate is its own, not steady: its form is what the rests test
+        steady = bool(seen[0] >= Z_MIN)
+        pays = steady
+    elif len(seen) == 1 and ar is not None and rate != 0:
         (c,) = s
         sign = math.copysign(1.0, rate)
         (b1, e1), (b2, e2) = ar.halves(rr)[c]
@@ -258,8 +286,13 @@ def search(
         parts = name.split("+")  # a pair added together: "a+b"
         beside = bool(f.names - set(parts) - {"weights"})  # another physical effect is in already
         rate = f.params("drift")["rate"] if "drift" in parts else None
+        # a curved drift (a degree above one): the rests test its own curve
+        curve = None
+        if "drift" in parts and f.params("drift").get("shape"):
+            (dr,) = [e for e in f.effects if e.name == "drift"]
+            curve = dr.apply(prob.chain.t, prob.chain.t, np.zeros(prob.chain.t.size))
         moving = bool((f.names - set(parts)) & MOVES_AT_REST)  # ... and one that moves at rest
-        stats = row_stats(f, parent, rate, beside, name == "weights", moving)
+        stats = row_stats(f, parent, rate, beside, name in LOOP_REFITS, moving, curve)
         rest = stats.get("trend_at_rest")
         if "drift" in parts and "creep" in f.names and not (rest and rest["pays"]) and stats["accepted"]:
             # beside a creep a drift must show at rest: on the moves a ramp takes up a creep's
@@ -290,7 +323,13 @@ def search(
         return {"effect": name, "params": f.params(name), **stats}
 
     def row_stats(
-        f: Fit, parent: Fit, rate: float | None, beside: bool, refit: bool = False, moving: bool = True
+        f: Fit,
+        parent: Fit,
+        rate: float | None,
+        beside: bool,
+        refit: bool = False,
+        moving: bool = True,
+        curve: np.ndarray | None = None,
     ) -> dict:
         before, after = sel_rms(parent), sel_rms(f)
         shrink = 1.0 - after / before if before > 0 else 0.0
@@ -307,7 +346,9 @@ def search(
         # in three of every four
         trend = rate is not None
         need = seen if trend else math.ceil((0.5 if refit else 0.75) * seen)
-        rest = trend_at_rest(y - parent.pred, prob.chain.t, at_rest, rate) if rate is not None else None
+        rest = (
+            trend_at_rest(y - parent.pred, prob.chain.t, at_rest, rate, curve) if rate is not None else None
+        )
         shown_at_rest = False
         if rest is not None and at_rest:
             # at rest the loop's misfit is a constant per rest: what a trend closes of the gap there
@@ -374,6 +415,14 @@ def search(
         r = row(f, base, name)
         r["of"] = "weights"
         r["shrink_vs_nominal"] = 1.0 - sel_rms(f) / sel_rms(nominal) if sel_rms(nominal) > 0 else 0.0
+        if name == "thresholds" and r["accepted"]:
+            # a refit of the loop on a denser grid, held to the weights' rolls rule (slow noise)
+            rolled = rolled_gap_closed(prob, nominal, roles, floor, hint, f.names)
+            closed = gap_closed(sel_rms(nominal), sel_rms(f), floor)
+            r["rolled_gap_closed_max"] = max(rolled) if rolled else None
+            if rolled and not closed > max(rolled):
+                r.update(accepted=False, not_beyond_its_rolls=True)
+                fits.pop(name)  # out of the search: what it closes, a refit closes of noise
         first_round.append(r)
 
     def choose(paying: list[tuple[dict, Fit]]) -> tuple[dict, Fit]:

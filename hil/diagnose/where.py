@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -125,6 +126,24 @@ class AtRest:
             b = float(tt @ zc) / s_tt
             e = zc - b * tt
             out[c] = (b, float(np.sqrt(np.mean(e * e) * integrated_time(e) / s_tt)))
+        return out
+
+    def along(self, z: np.ndarray, g: np.ndarray) -> dict[int, tuple[float, float]]:
+        """Per kind of rest: the coefficient of ``z`` on ``g`` (both about each rest's own mean) and
+        its error, as ``slopes`` for a curve ``g`` in place of the time (1: ``z`` moves at rest as
+        ``g`` does; for ``g`` a ramp of rate ``a`` it is the slope over ``a``)."""
+        out = {}
+        for c, (at, _, segs) in self._groups.items():
+            zz, gg = z[at], g[at]
+            zc = np.concatenate([zz[s] - zz[s].mean() for s in segs])
+            gc = np.concatenate([gg[s] - gg[s].mean() for s in segs])
+            s_gg = float(gc @ gc)
+            if not s_gg > 0:
+                out[c] = (0.0, math.inf)
+                continue
+            b = float(gc @ zc) / s_gg
+            e = zc - b * gc
+            out[c] = (b, float(np.sqrt(np.mean(e * e) * integrated_time(e) / s_gg)))
         return out
 
     def halves(self, z: np.ndarray) -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
