@@ -356,8 +356,9 @@ def _diagnose(
     # transfer honesty: the report data chose nothing, but say whether the choice holds there
     # (None: no correction was chosen)
     shrink_w = 1.0 - rms_weights / rms_before if rms_before > 0 else 0.0
+    shrink_r = 1.0 - rms_after / rms_before if rms_before > 0 else 0.0  # how_far["shrink"]
     sel_final = select_rms(sr.final) if names else sel_nominal
-    tr = transfer(1.0 - sel_final / sel_nominal if sel_nominal > 0 else 0.0, how_far["shrink"], shrink_w)
+    tr = transfer(1.0 - sel_final / sel_nominal if sel_nominal > 0 else 0.0, shrink_r, shrink_w)
     how_far["transfer"] = tr
     transfers = tr["transfers"] if effects else None
     held = roles.report if vchain is None else np.array([], int)
