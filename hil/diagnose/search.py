@@ -4,8 +4,8 @@ Every candidate is a re-identification: the PI weights and the effect fitted joi
 ``weights`` alone is the base every effect must beat. ``thresholds`` (the PI on a denser grid) is a
 refit of the loop as the weights' is, held to the same rules (half the blocks, ``REFIT_SHARE``
 beside another effect, beyond its ``ROLLS``). A drift of a degree above one (a curve in time) is
-tested at rest along its own curve (``AtRest.along``) where a ramp is tested by its slope. A name (an effect, or the weights' own refit)
-*pays* beyond a parent set when, on the select samples:
+tested at rest along its own curve (``AtRest.along``) where a ramp is tested by its slope. A name
+(an effect, or the weights' own refit) *pays* beyond a parent set when, on the select samples:
 
 - it is **real**: the drop of the select mean square error is at least ``Z_MIN`` standard errors
   of what the sensor noise could do (``mse_drop``);
