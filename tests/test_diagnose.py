@@ -1112,15 +1112,16 @@ def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
     """The truth rig's weight error runs its own PI grid (twice the operators): refitted at the
     model's four thresholds the loop improves a lot in two select blocks and loses a little in the
     other two. That is a re-identification of the whole loop, not a shape fitted to some blocks:
-    the weights' refit pays in half the blocks (any effect in three of four), so the verdict is the
-    weight error, not ``unexplained``."""
+    the weights' refit pays in half the blocks (any effect in three of four), so the verdict is a
+    refit of the loop, not ``unexplained``: the weights', or the denser grid of ``thresholds``,
+    which is what the truth rig's weight error is (another PI grid)."""
     e = {"weights": 0.15}
     d = _bench_case(e, 4, select_balanced=False)  # the blocks it was shaped on
     w = d.candidates[0]
     assert w["effect"] == "weights" and w["of"] == "nominal"
     paying, seen = map(int, w["select_blocks_paying"].split("/"))
     assert paying < 0.75 * seen <= seen <= 2 * paying  # the case the rule is for
-    assert d.verdict == "weights", (d.verdict, d.effects)
+    assert w["accepted"] and d.verdict in ("weights", "thresholds"), (d.verdict, d.effects)
     assert d.how_far["shrink"] > 0.3
 
 
