@@ -88,7 +88,11 @@ def test_missing_model_file_is_named(tmp_path):
 @pytest.mark.parametrize(
     "name, params",
     [(n, {}) for n in sorted(EFFECTS)]
-    + [("rate_dependence", {"rate_tau": 3e-3}), ("dynamics", {"tau": 8e-5})],
+    + [("rate_dependence", {"rate_tau": 3e-3}), ("dynamics", {"tau": 8e-5})]
+    + [
+        ("drift", {"shape": [2e-9, -1e-9], "span": 0.05}),
+        ("encoder_error", {"amplitudes": [1e-9], "phases": [0.4]}),
+    ],
 )
 def test_effect_streaming_equals_batch(name, params):
     """Each effect's streaming form (the simulator's tick) equals its array form (the diagnosis)."""
