@@ -8,7 +8,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from hil.diagnose.fit import CANDIDATES, Chain, Fit, Problem
-from hil.diagnose.pays import real_and_matters
+from hil.diagnose.pays import real_and_matters, transfer
 from hil.diagnose.result import Diagnosis, augmented
 from hil.diagnose.roles import Roles, check_recording, check_warmup, fill_missed_ticks, make_roles, unmeasured
 from hil.diagnose.search import AT_FLOOR, SearchResult, rms, search
@@ -24,6 +24,10 @@ from hil.recording import Recording
 # up part of a weight error of another PI grid (a model's own misfit) closed 18 %
 VALIDATION_STATE_SHARE = 0.5
 NOISE_CORRELATION = 0.3  # a residual nothing explains that follows neither u nor its rate closer is noise
+# ... when it is also within this many noise floors on the select data (slow sensor noise of a few
+# floors); a residual far above the floor that nothing explains is ``unexplained``, never ``none``
+# (an ambient drift of tens of nm over a 1 nm floor is not sensor noise)
+NOISE_SIZE = 5.0
 
 
 def _gap(r: float, floor: float) -> float:
@@ -317,7 +321,7 @@ def _diagnose(
         verdict = physical[0]
     elif "weights" in effects:
         verdict = "weights"
-    elif sel_nominal <= AT_FLOOR * floor or not follows_input:
+    elif sel_nominal <= AT_FLOOR * floor or (not follows_input and sel_nominal <= NOISE_SIZE * floor):
         verdict = "none"
     else:
         verdict = "unexplained"
@@ -349,10 +353,19 @@ def _diagnose(
         else "the final 20 % of the recording (no choice made on it)",
         "by_regime_after": by_regime(rec.t, rec.u, resid_after),
     }
+    # transfer honesty: the report data chose nothing, but say whether the choice holds there
+    # (None: no correction was chosen)
+    shrink_w = 1.0 - rms_weights / rms_before if rms_before > 0 else 0.0
+    shrink_r = 1.0 - rms_after / rms_before if rms_before > 0 else 0.0  # how_far["shrink"]
+    sel_final = select_rms(sr.final) if names else sel_nominal
+    tr = transfer(1.0 - sel_final / sel_nominal if sel_nominal > 0 else 0.0, shrink_r, shrink_w)
+    how_far["transfer"] = tr
+    transfers = tr["transfers"] if effects else None
     held = roles.report if vchain is None else np.array([], int)
     return Diagnosis(
         verdict=verdict,
         effects=effects,
+        transfers=transfers,
         candidates=sr.first_round,
         steps=[
             *sr.steps,
