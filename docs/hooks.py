@@ -180,10 +180,12 @@ def bench(name: str) -> str:
         "",
         "Machine: " + ", ".join(f"{k} {_fmt(v)}" for k, v in m.items()),
     ]
+    result = {k: v for k, v in doc.get("result", {}).items() if k != "rows"}
+    if isinstance(result.get("rigs"), dict):  # a comparison per rig (bench_compensation)
+        lines += ["", *_rig_tables(result.pop("rigs"))]
     # one table per top-level key of the result (a run, a rate, the goals), in the script's order
     groups: dict[str, list[tuple[str, Any]]] = {}
     # the per-case rows stay in the JSON file (the page names it); the tables give the figures
-    result = {k: v for k, v in doc.get("result", {}).items() if k != "rows"}
     for k, v in _flatten(result):
         head, _, rest = k.partition(".")
         groups.setdefault(head if rest else "", []).append((rest or k, v))
@@ -191,6 +193,41 @@ def bench(name: str) -> str:
         lines += ["", f"**{head}**" if head else "", "", "| figure | value |", "|---|---|"]
         lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in rows]
     return "\n".join(lines) + "\n"
+
+
+def _rig_tables(rigs: dict[str, Any]) -> list[str]:
+    """Markdown lines: RMS [nm] of each case on each rig, on the trajectory recorded or learnt (A)
+    and a new one (B), with the noise floor; then each rig's ratios beside its goal."""
+    cases: list[str] = []
+    for r in rigs.values():
+        cases += [c for c in r.get("table", {}) if c not in cases]
+    out = [
+        "**RMS error [nm], A / B** (A: the trajectory recorded or learnt, B: a new one)",
+        "",
+        "| rig | floor | " + " | ".join(cases) + " |",
+        "|---|---|" + "---|" * len(cases),
+    ]
+    for name, r in rigs.items():
+        cells = []
+        for c in cases:
+            v = r.get("table", {}).get(c) or {}
+            ab = [f"{v[k]['rms_m'] * 1e9:.2f}" if k in v else "-" for k in ("A", "B")]
+            cells.append(" / ".join(ab) if v else "-")
+        floor = r.get("noise_floor_m")
+        out.append(f"| {name} | {_fmt(floor * 1e9) if floor else '-'} | " + " | ".join(cells) + " |")
+    keys: list[str] = []
+    for r in rigs.values():
+        keys += [k for k in r.get("ratios", {}) if k not in keys]
+    out += ["", "**Ratios**", "", "| rig | goal | " + " | ".join(f"`{k}`" for k in keys) + " |"]
+    out.append("|---|---|" + "---|" * len(keys))
+    for name, r in rigs.items():
+        ratios = r.get("ratios", {})
+        out.append(
+            f"| {name} | {_fmt(r.get('goal_ratio'))} | "
+            + " | ".join(_fmt(ratios.get(k)) for k in keys)
+            + " |"
+        )
+    return out
 
 
 # --------------------------------------------------------------------------- the mkdocs event

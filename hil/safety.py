@@ -113,8 +113,9 @@ class ScaleCheck:
     positions so far (``at``); once the model's prediction for those commands (the PI model from
     rest, y[k] answering u[k-1]) or the position has moved ``SCALE_SHARE`` of the stroke and
     ``SCALE_COUNTS`` counts, the displacement measured is fitted as the prediction times a factor: a good fit
-    (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND`` cannot be a model's error of
-    fit; it is a scale. A response that is no scaled copy of the prediction (a resonance, noise) is
+    (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND``, at two checks in a row (the
+    second at twice the ticks, unless the first was the last), cannot be a model's error of fit or
+    a glitch; it is a scale. A response that is no scaled copy of the prediction (a resonance, noise) is
     not judged here. The loop pays a store and a comparison a tick, and one simulation a check.
     """
 
@@ -135,6 +136,7 @@ class ScaleCheck:
         self.need = max(SCALE_SHARE * float(reach), SCALE_COUNTS * self.res)
         self.first, self.last = int(first), int(last)
         self.factor: float | None = None  # measured / predicted, once judged
+        self.suspect: float | None = None  # a factor out of the band, to be seen again
 
     def at(
         self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray, executed: np.ndarray | None = None
@@ -160,6 +162,11 @@ class ScaleCheck:
         fit = my / np.sqrt(mm * yy) if yy > 0 else 1.0  # not moving at all: a factor 0, exactly
         self.factor = factor
         if abs(fit) >= SCALE_FIT and not SCALE_BAND[0] <= factor <= SCALE_BAND[1]:
+            if self.suspect is None and nxt != done:
+                # a wrong scale lasts: judged again at twice the ticks before the run is stopped,
+                # so one glitch of a loaded machine (a burst of late answers) is not called a scale
+                self.suspect = factor
+                return nxt
             peak = int(np.argmax(np.abs(dm)))
             raise EncoderScale(
                 f"the position moved {factor:.3g} times what the model predicts for the first {k} "

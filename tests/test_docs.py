@@ -156,6 +156,27 @@ def test_benchmark_tables_render_from_json_and_a_missing_file_is_a_note(tmp_path
     assert "record.py scripts/bench_nothing.py" in note
 
 
+def test_a_comparison_per_rig_renders_as_a_table_of_rigs_and_cases(tmp_path, monkeypatch):
+    hooks = _hooks()
+    monkeypatch.setattr(hooks, "BENCH", tmp_path)
+    rig = {
+        "noise_floor_m": 1e-9,
+        "table": {
+            "feedback": {"A": {"rms_m": 2.1e-7}, "B": {"rms_m": 2.8e-7}},
+            "ilc": {"A": {"rms_m": 1.08e-9}},
+        },
+        "ratios": {"ilc_B_over_A": 6.1},
+        "goal_ratio": 0.5,
+    }
+    doc = {"command": "python c.py --json", "result": {"rigs": {"creep": rig}, "step": {"step_us_best": 5.3}}}
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    text = hooks.bench("c")
+    assert "| rig | floor | feedback | ilc |" in text
+    assert "| creep | 1 | 210.00 / 280.00 | 1.08 / - |" in text
+    assert "| creep | 0.5 | 6.1 |" in text
+    assert "| `step_us_best` | 5.3 |" in text  # the rest as figures
+
+
 def test_an_unknown_generated_part_fails_the_build():
     with pytest.raises(ValueError, match="unknown generated part"):
         _hooks().render("<!-- hil:nothing -->\n")

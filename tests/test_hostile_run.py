@@ -15,7 +15,7 @@ from hil.cli import main
 from hil.hysteresis import PrandtlIshlinskii
 from hil.model import load_model
 from hil.recording import load_recording
-from hil.safety import reach_problem, stroke
+from hil.safety import SCALE_BAND, reach_problem, stroke
 
 MODEL = load_model()
 
@@ -213,7 +213,8 @@ def test_an_encoder_scale_other_than_the_nodes_stops_before_driving_further(
     stats = json.loads(capsys.readouterr().out)
     assert stats["stop_reason"].startswith("EncoderScale: ")
     assert f"moved {factor:.3g} times what the model predicts" in stats["stop_reason"]
-    assert stats["ticks"] <= 128 and stats["clipped"] == 0  # within the first 0.13 s, off the rails
+    # seen at two checks in a row (64 and 128 ticks), within the first 0.13 s, off the rails
+    assert stats["ticks"] <= 129 and stats["clipped"] == 0
 
 
 @pytest.mark.parametrize("w1", [0.75, 1.4])
@@ -278,6 +279,27 @@ def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys):
     node = _encoder(tmp_path, "node.toml", 4e-6, 16384)
     assert _run(tmp_path, "--sim-model", str(node), "--no-ff", "--duration", "0.5", "--json") == 0
     assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
+
+
+def test_one_glitch_is_not_called_a_scale_a_lasting_factor_is():
+    # a burst of late answers on a loaded machine made one check read 0.3 and stopped a good run
+    # (the conformance node at 2 kHz): the factor must be seen again at twice the ticks
+    from hil.errors import EncoderScale
+    from hil.safety import ScaleCheck
+
+    pi = PrandtlIshlinskii(MODEL.thresholds, MODEL.weights)
+    u = np.linspace(0.0, 150.0, 300)
+    y = np.r_[0.0, pi.simulate(u)][: u.size]
+    fresh = np.ones(u.size, bool)
+    sc = ScaleCheck(MODEL.thresholds, MODEL.weights, MODEL.encoder.resolution, 11e-6, 1e-3, last=256)
+    glitch = y.copy()
+    glitch[1:129] *= 0.3  # the first 128 answers read 0.3 times the motion, the rest right
+    assert sc.at(128, u, glitch, fresh) == 256 and sc.suspect == pytest.approx(0.3)
+    assert sc.at(256, u, y, fresh) > 256 and SCALE_BAND[0] <= sc.factor <= SCALE_BAND[1]
+    sc = ScaleCheck(MODEL.thresholds, MODEL.weights, MODEL.encoder.resolution, 11e-6, 1e-3, last=256)
+    assert sc.at(128, u, 0.3 * y, fresh) == 256
+    with pytest.raises(EncoderScale, match="moved 0.3 times"):
+        sc.at(256, u, 0.3 * y, fresh)
 
 
 def test_the_scale_check_holds_the_command_over_missed_ticks():
