@@ -104,6 +104,7 @@ SCALE_BAND = (0.6, 1 / 0.6)  # measured / predicted response a model may be off 
 SCALE_FIT = 0.95  # the least correlation of response and prediction that makes the factor a scale
 SCALE_SHARE = 0.05  # the prediction must have moved this share of the stroke (and SCALE_COUNTS)
 SCALE_COUNTS = 100
+SCALE_FRESH = 0.9  # the least share of fresh answers in a window the scale is judged on
 
 
 class ScaleCheck:
@@ -112,11 +113,13 @@ class ScaleCheck:
     At ticks ``first, 2 first, 4 first, ...`` up to ``last`` the loop hands the commands and the
     positions so far (``at``); once the model's prediction for those commands (the PI model from
     rest, y[k] answering u[k-1]) or the position has moved ``SCALE_SHARE`` of the stroke and
-    ``SCALE_COUNTS`` counts, the displacement measured is fitted as the prediction times a factor: a good fit
-    (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND``, at two checks in a row (the
-    second at twice the ticks, unless the first was the last), cannot be a model's error of fit or
-    a glitch; it is a scale. A response that is no scaled copy of the prediction (a resonance, noise) is
-    not judged here. The loop pays a store and a comparison a tick, and one simulation a check.
+    ``SCALE_COUNTS`` counts, the displacement measured is fitted as the prediction times a factor:
+    a good fit (correlation >= ``SCALE_FIT``) with a factor outside ``SCALE_BAND``, at two checks in
+    a row (the second at twice the ticks, unless the first was the last), cannot be a model's error
+    of fit or a glitch; it is a scale. A window whose answers are fresh for less than
+    ``SCALE_FRESH`` of its ticks is not judged (a stale answer holds an old position): the next one
+    is. A response that is no scaled copy of the prediction (a resonance, noise) is not judged here.
+    The loop pays a store and a comparison a tick, and one simulation a check.
     """
 
     def __init__(
@@ -154,6 +157,9 @@ class ScaleCheck:
             u = u[idx]
         pred = self.pi.simulate(np.r_[0.0, u])[1:]  # y[j + 1] answers u[j], from rest at 0 V
         ok = fresh[1 : k + 1]
+        sent = k if executed is None else int(executed[:k].sum())  # a missed tick asks no answer
+        if ok.sum() < SCALE_FRESH * sent:  # a link that answers late: a held position is no response
+            return nxt
         dm, dy = pred[ok], y[1 : k + 1][ok] - y[0]
         if dm.size < 2 or max(np.max(np.abs(dm)), np.max(np.abs(dy))) < self.need:
             return nxt

@@ -302,6 +302,24 @@ def test_one_glitch_is_not_called_a_scale_a_lasting_factor_is():
         sc.at(256, u, 0.3 * y, fresh)
 
 
+def test_a_window_of_stale_answers_is_not_judged_the_next_fresh_one_is():
+    # a node process stalled at the start of a run (hundreds of stale answers at 2 kHz) was judged
+    # on the few fresh ones at 512 ticks, 0.53, and a good run stopped as EncoderScale
+    from hil.safety import ScaleCheck
+
+    pi = PrandtlIshlinskii(MODEL.thresholds, MODEL.weights)
+    u = np.linspace(0.0, 150.0, 600)
+    y = np.r_[0.0, pi.simulate(u)][: u.size]
+    fresh = np.ones(u.size, bool)
+    fresh[20:60] = False  # stale: the position held
+    held = y.copy()
+    held[20:60] = 0.3 * y[20:60]
+    sc = ScaleCheck(MODEL.thresholds, MODEL.weights, MODEL.encoder.resolution, 11e-6, 1e-3, last=512)
+    assert sc.at(128, u, held, fresh) == 256 and sc.factor is None  # 69 % fresh: not judged
+    assert sc.at(256, u, held, fresh) == 512 and sc.factor is None  # 84 %: still not
+    assert sc.at(512, u, held, fresh) > 512 and sc.factor == pytest.approx(1.0, abs=1e-9)  # 92 %
+
+
 def test_the_scale_check_holds_the_command_over_missed_ticks():
     # in real time a missed tick sends nothing: the actuator holds the last command (not 0 V), and
     # the prediction must too, or a busy machine reads as a wrong scale
