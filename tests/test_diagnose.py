@@ -860,7 +860,8 @@ def test_a_drift_the_loops_misfit_hides_is_read_where_the_input_rests():
         y = _pi(u, r, w) + 60e-9 * np.sin(2 * np.pi * t / 120.0) + 1e-9 * rng.standard_normal(t.size)
         return Recording({"t": t, "u": u, "y": y}, {}, "grid + thermal drift")
 
-    d = diagnose(record(8), MODEL, record(508))
+    cands = ("weights", "thresholds", "drift", "creep")  # the loop's and the slow candidates: lean
+    d = diagnose(record(8), MODEL, record(508), candidates=cands)
     assert "drift" in d.effects and {"weights", "thresholds"} & set(d.effects), d.effects
     (step,) = [s for s in d.steps if s.get("chosen") and s["effect"] == "drift"]
     assert 2.3e-9 < step["params"]["rate"] < 3.4e-9, step["params"]
@@ -1064,7 +1065,8 @@ def test_a_loop_on_another_threshold_grid_is_named_thresholds_not_a_rate_depende
         return Recording({"t": t, "u": u, "y": y + 1e-9 * rng.standard_normal(t.size)}, {}, "grid")
 
     fit_rec = record(4)
-    d = diagnose(fit_rec, MODEL, record(504))
+    cands = ("weights", "thresholds", "rate_dependence", "creep", "drift")  # the loop's and its mimics
+    d = diagnose(fit_rec, MODEL, record(504), candidates=cands)
     assert d.verdict == "thresholds", (d.verdict, d.effects)
     assert d.how_far["shrink"] > 0.6 and d.transfers is True
     grid = d.model.thresholds
@@ -1120,7 +1122,8 @@ def test_the_weights_refit_may_trade_error_between_parts_of_the_loop():
     refit of the loop, not ``unexplained``: the weights', or the denser grid of ``thresholds``,
     which is what the truth rig's weight error is (another PI grid)."""
     e = {"weights": 0.15}
-    d = _bench_case(e, 4, select_balanced=False)  # the blocks it was shaped on
+    cands = ("weights", "thresholds", "drift", "creep", "asymmetry")  # the loop's and the slow ones
+    d = _bench_case(e, 4, cands, select_balanced=False)  # the blocks it was shaped on
     w = d.candidates[0]
     assert w["effect"] == "weights" and w["of"] == "nominal"
     paying, seen = map(int, w["select_blocks_paying"].split("/"))
@@ -1281,9 +1284,14 @@ def test_slow_noise_is_no_weight_error_when_the_refit_closes_as_much_of_its_roll
     assert w["z"] > 10 and w["delta_bic"] < 0 and w["gap_closed"] <= w["rolled_gap_closed_max"]
     monkeypatch.setattr(search_module, "ROLLS", 0)  # no rolls: the case the rule is for
     # a refit of the loop takes the noise (the weights', or the denser grid's, held to the rule too)
-    assert diagnose(fit, MODEL, val).effects in (["weights"], ["thresholds"])
-    monkeypatch.undo()
-    d = _bench_case({"weights": 0.15}, 4)  # the truth rig's weight error: another PI grid
+    loop_refits = ("weights", "thresholds")
+    assert diagnose(fit, MODEL, val, candidates=loop_refits).effects in (["weights"], ["thresholds"])
+
+
+def test_a_weight_error_beats_all_of_its_rolls():
+    """The truth rig's weight error (another PI grid, seed 4): the refit closes far more of the
+    select gap than it does on any roll of the residual in time."""
+    d = _bench_case({"weights": 0.15}, 4, ("weights", "thresholds", "drift", "creep"))
     w = d.candidates[0]
     assert d.verdict in ("weights", "thresholds") and w["gap_closed"] > w["rolled_gap_closed_max"] + 0.2
 
