@@ -17,7 +17,7 @@ from hil.bus import BusConfig
 from hil.control import HysteresisFeedforward
 from hil.experiment import Experiment, make_feedforward, run
 from hil.identify import identify
-from hil.model import Model, load_model
+from hil.model import Model, load_model, worse_problem
 from hil.recording import load_recording
 from hil.trajectories import triangle
 from hil.tuning import Runner, equidistant_thresholds, tune_hysteresis
@@ -128,7 +128,10 @@ def compare(
     diagnosed: dict = {}
     if augmented:
         label = "augmented (diagnosis) + feedback"
-        aug_ff = make_feedforward(aug_model, dt=1.0 / host.controller.rate)
+        worse = worse_problem(aug_model)
+        # a diagnosis that did worse on its report data than the identified model: the row runs the
+        # identified model, as hil run refuses the other (said in the result)
+        aug_ff = make_feedforward(nominal if worse else aug_model, dt=1.0 / host.controller.rate)
         res = closed_loop("fig8_augmented", aug_ff, True, rt=realtime)
         traces[label] = (res.t, res.e)
         table[label] = {
@@ -136,7 +139,12 @@ def compare(
             "rms_error_m": res.stats.rms_error_m,
             "missed_pct": res.stats.missed_pct,
         }
-        diagnosed = {"effects": found, "feedforward": aug_ff.describe(), "recording": str(diag_rec)}
+        diagnosed = {
+            "effects": found,
+            "feedforward": aug_ff.describe(),
+            "recording": str(diag_rec),
+            "worse": worse,  # None, or why the identified model ran in its place
+        }
     plot = plots.error_traces(
         out / "fig8_comparison.png",
         traces,

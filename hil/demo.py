@@ -53,9 +53,16 @@ def demo(out: Path, seconds: float = 4.0) -> dict:
     )
     print_table(result)
     d = result["diagnosis"]
-    print(
-        f"    fourth row: hil diagnose of the identification run: {', '.join(d['effects']) or 'nothing'}; "
-        f"its augmented feedforward inverted {', '.join(d['feedforward'].get('ran', ['hysteresis']))}"
-    )
+    found = ", ".join(d["effects"]) or "nothing"
+    if d.get("worse"):
+        print(
+            f"    fourth row: hil diagnose of the identification run: {found}; its model did worse than "
+            "the identified one on the held-out block, so the row runs the identified model"
+        )
+    else:
+        print(
+            f"    fourth row: hil diagnose of the identification run: {found}; "
+            f"its augmented feedforward inverted {', '.join(d['feedforward'].get('ran', ['hysteresis']))}"
+        )
     print(f"    plot: {result['plot']}")
     return result

@@ -2,7 +2,9 @@
 
 Required sections are ``[hysteresis]`` (thresholds [V], weights [m/V]), ``[amplifier]``
 (``v_min``, ``v_max`` [V]) and ``[encoder]`` (``signal_period`` [m], ``interpolation`` counts per
-period). Optional: more amplifier and encoder fields, ``[controller]`` and ``[effects.NAME]``.
+period). Optional: more amplifier and encoder fields, ``[controller]`` and ``[effects.NAME]``;
+``[diagnosis]`` in a model ``hil diagnose`` wrote: what its correction did on the report data
+(``worse_problem``).
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ from hil.validate import MAX_RATE_HZ, MAX_STROKE_M, counts_range, voltage_range
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 
 
-# [identification] and [meta] are free-form notes (fit figures, provenance), not read by the tools
-KNOWN_SECTIONS = {"hysteresis", "amplifier", "encoder", "controller", "effects", "identification", "meta"}
+# [identification] and [meta] are free-form notes (fit figures, provenance), not read by the tools;
+# [diagnosis] is what the diagnosis that wrote the model saw on its report data (``worse_problem``)
+NOTES = ("identification", "meta", "diagnosis")
+KNOWN_SECTIONS = {"hysteresis", "amplifier", "encoder", "controller", "effects", *NOTES}
 
 
 @dataclass
@@ -267,7 +271,7 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         controller=ctl,
         effects={k: dict(v) for k, v in effects.items()},
         source=src,
-        notes={k: dict(doc[k]) for k in ("identification", "meta") if isinstance(doc.get(k), dict)},
+        notes={k: dict(doc[k]) for k in NOTES if isinstance(doc.get(k), dict)},
         identified_span=span,
     )
 
@@ -301,3 +305,25 @@ def load_model(path: str | Path | None = None) -> Model:
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{p}: not valid TOML ({exc})") from None
     return model_from_dict(doc, str(p))
+
+
+def worse_problem(model: Model) -> str | None:
+    """Why ``model`` must not be the feedforward as it is, or ``None``: a model ``hil diagnose``
+    wrote whose correction did worse on the report data (which chose nothing) than the model it
+    was diagnosed against (``[diagnosis] report_shrink`` < 0). Its corrections fitted the fit
+    recording, not the rig: run the model it was diagnosed against, or diagnose a recording that
+    passes the input's range more than once."""
+    d = model.notes.get("diagnosis", {})
+    shrink = d.get("report_shrink")
+    if not isinstance(shrink, (int, float)) or isinstance(shrink, bool) or not shrink < 0:
+        return None
+    before, after = d.get("report_rms_before_m"), d.get("report_rms_after_m")
+    figures = (
+        f" (report RMS {before:.3g} m -> {after:.3g} m)"
+        if isinstance(before, (int, float)) and isinstance(after, (int, float))
+        else ""
+    )
+    return (
+        f"{model.source}: [diagnosis] its correction did worse than the model it was diagnosed "
+        f"against on the report data{figures}"
+    )

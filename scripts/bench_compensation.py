@@ -13,6 +13,9 @@ cosines, 1.5 Hz and 4.1 Hz):
   2's model, then its augmented model's feedforward (``hil.compensation``);
 - ``augmented_from_identification``: the same, the diagnosis run on the identification
   experiment's recording (feedback only, a slower triangle) against the identified model;
+- in both: where the diagnosis's model did worse on its report data than the model it was
+  diagnosed against (``[diagnosis] report_shrink`` < 0), ``hil run`` refuses it and the user runs
+  that model: the case runs it too, the refused model's own figures kept as ``unguarded``;
 - ``augmented_true_model``: the augmented feedforward of the rig's own model (the compensation's
   limit, without the diagnosis's errors);
 - ``ilc``: ``hil learn`` on A from Procedure 2's model, 10 iterations; on B its learnt signal
@@ -48,7 +51,7 @@ from hil.compensation.ilc import LearntFeedforward, learn
 from hil.control import HysteresisFeedforward
 from hil.experiment import Experiment, make_feedforward, run
 from hil.identify import identify
-from hil.model import Model, load_model
+from hil.model import Model, load_model, worse_problem
 from hil.recording import load_recording
 from hil.trajectories import Trajectory, triangle
 from hil.tuning import Runner, equidistant_thresholds, tune_hysteresis
@@ -159,10 +162,14 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
     diag = diagnose(load_recording(p2_rec), p2, warmup=0.5)
     aug = diag.model
     timing["diagnosis_s"] = time.perf_counter() - t0
-    aug_info: dict = {"effects_found": diag.effects, "verdict": diag.verdict, "model_effects": aug.effects}
+    aug_info: dict = {
+        "effects_found": diag.effects,
+        "verdict": diag.verdict,
+        "model_effects": aug.effects,
+        **said(diag),
+    }
     try:
-        for k, tr in traj.items():
-            table["augmented"][k] = closed_loop(aug, tr, AugmentedFeedforward(aug, dt))
+        guarded(table, "augmented", aug, p2, traj, closed_loop, dt, aug_info)
         aug_info["parts"] = AugmentedFeedforward(aug, dt).describe()["ran"]
     except ValueError as exc:  # NotInvertible: refused, reported
         aug_info["refused"] = str(exc)
@@ -175,13 +182,18 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
     nominal.thresholds, nominal.weights = list(map(float, r)), list(map(float, w_id))
     diag_id = diagnose(rec, nominal, warmup=0.5)
     timing["diagnosis_identification_s"] = time.perf_counter() - t0
-    aug_info["identification"] = {"effects_found": diag_id.effects, "model_effects": diag_id.model.effects}
+    id_info: dict = {
+        "effects_found": diag_id.effects,
+        "model_effects": diag_id.model.effects,
+        **said(diag_id),
+    }
+    aug_info["identification"] = id_info
     try:
-        for k, tr in traj.items():
-            ff_id = AugmentedFeedforward(diag_id.model, dt)
-            table["augmented_from_identification"][k] = closed_loop(diag_id.model, tr, ff_id)
+        guarded(
+            table, "augmented_from_identification", diag_id.model, nominal, traj, closed_loop, dt, id_info
+        )
     except ValueError as exc:
-        aug_info["identification"]["refused"] = str(exc)
+        id_info["refused"] = str(exc)
     # ILC on A from Procedure 2's model, its learnt signal on B
     t0 = time.perf_counter()
     res = learn(
@@ -216,6 +228,30 @@ def bench_rig(name: str, out: Path, duration: float = 4.0, iterations: int = 10)
         "augmented": aug_info,
         "seconds": timing,
     }
+
+
+def said(diag) -> dict:
+    """What the diagnosis said of its correction on its report data."""
+    return {
+        "transfers": diag.transfers,
+        "report_shrink": diag.how_far["shrink"],
+        "worse_than_nominal": worse_problem(diag.model) is not None,
+    }
+
+
+def guarded(table: dict, case: str, model, nominal, traj: dict, closed_loop, dt: float, info: dict) -> None:
+    """Case ``case`` as a user gets it: the augmented feedforward of ``model``, or, where its
+    diagnosis did worse on its report data than ``nominal`` (``hil run`` refuses that model),
+    ``nominal``'s; the refused model's own figures beside it (``info["unguarded"]``)."""
+    worse = worse_problem(model) is not None
+    if worse:
+        info["unguarded"] = {
+            k: closed_loop(model, tr, AugmentedFeedforward(model, dt)) for k, tr in traj.items()
+        }
+    use = nominal if worse else model
+    for k, tr in traj.items():
+        table[case][k] = closed_loop(use, tr, make_feedforward(use, dt=dt))
+    info["ran"] = "nominal (the diagnosis's model did worse on its report data)" if worse else "augmented"
 
 
 def goal(name: str) -> float:

@@ -430,12 +430,18 @@ def test_a_second_node_answering_is_named_at_start_up_before_anything_is_driven(
 def test_a_second_node_appearing_mid_run_stops_it(tmp_path):
     from hil.errors import SecondNode
 
-    exp = _exp(tmp_path, 3.0, "late-node", realtime=True, node_thread=True, stale_ticks=100)
-    other, close = _second_node(exp.bus.channel, delay=1.5)  # the handshake is long over
-    try:
-        res = run(exp, raise_errors=False)
-    finally:
-        close()
+    # real time, three threads in one process: where the VM stalls the process for longer than the
+    # stale limit (seen here: 334 ms), the run stops first as LoopStalled, a true stop of another
+    # cause; then the claim is tried once more on a new run
+    for attempt in range(2):
+        exp = _exp(tmp_path, 3.0, f"late-node-{attempt}", realtime=True, node_thread=True, stale_ticks=100)
+        other, close = _second_node(exp.bus.channel, delay=1.5)  # the handshake is long over
+        try:
+            res = run(exp, raise_errors=False)
+        finally:
+            close()
+        if not isinstance(res.error, LoopStalled):
+            break
     assert isinstance(res.error, SecondNode), res.error
     assert res.stats.ticks > 100 and res.stats.rejected.get("second_answer", 0) > 20
     _assert_safe(exp, res)

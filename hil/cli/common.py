@@ -120,6 +120,23 @@ def invertible_model(path: str | None, option: str = "--model"):
     return model
 
 
+WORSE_HELP = (
+    "run a model hil diagnose wrote although its correction did worse than the model it was "
+    "diagnosed against on the report data ([diagnosis] report_shrink < 0; refused without this)"
+)
+
+
+def check_worse_model(model, allowed: bool, option: str = "--model") -> None:
+    """Refuse, before anything is driven, a model whose diagnosis did worse on its report data than
+    the model it was diagnosed against (``hil.model.worse_problem``), unless ``allowed``."""
+    from hil.errors import BadInput
+    from hil.model import worse_problem
+
+    problem = worse_problem(model)
+    if problem is not None and not allowed:
+        raise BadInput(f"{option} {problem}; --allow-worse-model runs it anyway")
+
+
 def read_recording(path, fmt: str | None, model=None):
     """A recording of any format (``hil.recording.choose_format``). A CAN log holds encoder counts:
     without ``model`` the default model's resolution scales them, and a note says so."""

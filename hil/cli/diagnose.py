@@ -176,8 +176,9 @@ def worse_notes(how_far: dict, validated: bool) -> list[str]:
     where = "the --validate recording" if validated else "the held-out final block"
     return [
         f"note: on {where} the augmented model is worse than the model given ({after:.3g} m against "
-        f"{before:.3g} m): what the fit recording chose does not hold there; do not use it as it is "
-        "(fit on a recording that moves through the whole loop, from a known start state)"
+        f"{before:.3g} m): what the fit recording chose does not hold there; hil run and hil learn "
+        "refuse it unless --allow-worse-model (fit on a recording that passes the input's range more "
+        "than once, from a known start state)"
     ]
 
 

@@ -6,7 +6,16 @@ import json
 import sys
 
 from hil import validate as V
-from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, rt_args, warn
+from hil.cli.common import (
+    WORSE_HELP,
+    announce,
+    bus_args,
+    bus_config,
+    check_worse_model,
+    expected_load_warning,
+    rt_args,
+    warn,
+)
 from hil.model import load_model
 
 
@@ -33,6 +42,7 @@ def add_parser(sub) -> None:
         help="folder for the recordings, tuning.json and the figure ilc_rms.png (created; its parent must "
         "exist; an existing one only when empty)",
     )
+    t.add_argument("--allow-worse-model", action="store_true", help=WORSE_HELP)
     t.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
     t.add_argument("--no-progress", action="store_true", help="no progress lines")
     t.add_argument("--json", action="store_true", help="print the figures per iteration as JSON")
@@ -47,6 +57,7 @@ def main(a) -> int:
     from hil.files import check_outputs
 
     model = load_model(a.model)
+    check_worse_model(model, a.allow_worse_model)
     sim_model = load_model(a.sim_model) if a.sim_model else model
     rate = a.rate if a.rate is not None else model.controller.rate
     check_settings(a.iterations, a.gain, a.lead or 0, a.q_hz, rate, a.kind)

@@ -8,7 +8,16 @@ import sys
 from pathlib import Path
 
 from hil import validate as V
-from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, rt_args, warn
+from hil.cli.common import (
+    WORSE_HELP,
+    announce,
+    bus_args,
+    bus_config,
+    check_worse_model,
+    expected_load_warning,
+    rt_args,
+    warn,
+)
 from hil.model import load_model
 
 DEMAG_PERIOD = 0.05  # s: one cycle of the demagnetising sine (20 Hz), as ``hil tune`` uses at least
@@ -33,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="run a reference that needs more than the model's input range (checked before tick 0; "
         "refused without this)",
     )
+    r.add_argument("--allow-worse-model", action="store_true", help=WORSE_HELP)
     r.add_argument(
         "--ff-off",
         type=_parts_arg,
@@ -115,6 +125,8 @@ def main(a: argparse.Namespace) -> int:
 
         check_log_path(a.log)  # before anything is opened
     model = load_model(a.model)
+    if not a.no_ff:
+        check_worse_model(model, a.allow_worse_model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     rate = a.rate if a.rate is not None else model.controller.rate
     if a.demag < 0:

@@ -102,14 +102,30 @@ class Diagnosis:
         return self.model.save(p)  # atomic
 
 
-def augmented(model: Model, fit: Fit) -> Model:
+def augmented(
+    model: Model,
+    fit: Fit,
+    how_far: dict | None = None,
+    verdict: str | None = None,
+    transfers: bool | None = None,
+) -> Model:
     """The model with the fitted weights (on the ``thresholds`` candidate's grid, when chosen),
-    effects and amplifier bandwidth."""
+    effects and amplifier bandwidth; its ``[diagnosis]`` section says what the correction did on
+    the report data (``how_far``; read by ``hil.model.worse_problem``)."""
     effects = dict(model.effects)
     for eff in fit.effects:
         effects[eff.name] = jsonable(eff.params)
     notes = dict(model.notes)
     notes["meta"] = {**notes.get("meta", {}), "diagnosis_sensor_offset_m": fit.offset}
+    if how_far is not None:  # replaces the section of a model diagnosed before
+        notes["diagnosis"] = {
+            "verdict": verdict,
+            "transfers": transfers,  # None (no correction chosen): not written
+            "report_shrink": float(how_far["shrink"]),
+            "report_rms_before_m": float(how_far["rms_before"]),
+            "report_rms_after_m": float(how_far["rms_after"]),
+            "held_out": str(how_far["held_out"]),
+        }
     amp = model.amplifier
     if fit.bandwidth is not None:  # the amplifier's low-pass, as the diagnosis fitted it
         amp = replace(amp, bandwidth=float(fit.bandwidth[0]), damping=float(fit.bandwidth[1]))
