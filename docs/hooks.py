@@ -227,6 +227,32 @@ def _rig_tables(rigs: dict[str, Any]) -> list[str]:
             + " | ".join(_fmt(ratios.get(k)) for k in keys)
             + " |"
         )
+    diagnoses = [
+        (name, label, info)
+        for name, r in rigs.items()
+        for label, info in (
+            ("Procedure 2's run on A", r.get("augmented")),
+            ("the identification run", (r.get("augmented") or {}).get("identification")),
+        )
+        if isinstance(info, dict) and "effects_found" in info
+    ]
+    if diagnoses:  # what each diagnosis found, said of its report data, and whether its model ran
+        out += [
+            "",
+            "**Diagnoses** (the model that ran: `augmented`, or the nominal where the diagnosis "
+            "did worse on its report data)",
+            "",
+            "| rig | diagnosis of | effects found | transfers | report shrink | ran |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, label, info in diagnoses:
+            found = ", ".join(info.get("effects_found") or []) or "none"
+            ran = str(info.get("ran", "-")).split(" (")[0]
+            shrink = info.get("report_shrink")
+            out.append(
+                f"| {name} | {label} | {found} | {_fmt(info.get('transfers'))} | "
+                f"{_fmt(shrink) if shrink is not None else '-'} | {ran} |"
+            )
     return out
 
 

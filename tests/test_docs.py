@@ -167,6 +167,18 @@ def test_a_comparison_per_rig_renders_as_a_table_of_rigs_and_cases(tmp_path, mon
         },
         "ratios": {"ilc_B_over_A": 6.1},
         "goal_ratio": 0.5,
+        "augmented": {
+            "effects_found": ["creep", "weights"],
+            "transfers": True,
+            "report_shrink": 0.98,
+            "ran": "augmented",
+            "identification": {
+                "effects_found": ["thresholds", "drift"],
+                "transfers": False,
+                "report_shrink": -34.5,
+                "ran": "nominal (the diagnosis's model did worse on its report data)",
+            },
+        },
     }
     doc = {"command": "python c.py --json", "result": {"rigs": {"creep": rig}, "step": {"step_us_best": 5.3}}}
     (tmp_path / "c.json").write_text(json.dumps(doc))
@@ -175,6 +187,8 @@ def test_a_comparison_per_rig_renders_as_a_table_of_rigs_and_cases(tmp_path, mon
     assert "| creep | 1 | 210.00 / 280.00 | 1.08 / - |" in text
     assert "| creep | 0.5 | 6.1 |" in text
     assert "| `step_us_best` | 5.3 |" in text  # the rest as figures
+    assert "| creep | Procedure 2's run on A | creep, weights | yes | 0.98 | augmented |" in text
+    assert "| creep | the identification run | thresholds, drift | no | -34.5 | nominal |" in text
 
 
 def test_an_unknown_generated_part_fails_the_build():
