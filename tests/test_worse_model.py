@@ -117,3 +117,34 @@ def test_a_worse_section_written_by_hand_is_read_the_same_way(tmp_path, capsys):
     assert worse_problem(load_model(p)) is not None
     p.write_text(HOST.to_toml() + '\n[diagnosis]\nreport_shrink = "bad"\n')  # not a figure: no claim
     assert worse_problem(load_model(p)) is None
+
+
+def test_a_drift_fitted_on_one_pass_is_said_to_be_unidentifiable(one_pass):
+    from hil.cli.diagnose import one_pass_notes
+
+    rec = load_recording(one_pass["rec"])
+    diag = one_pass["diag"]
+    assert "drift" in diag.effects
+    (note,) = one_pass_notes(rec.u, diag.effects)
+    assert "1 time(s) up and 1 down" in note and "two cycles or more" in note
+    assert one_pass_notes(rec.u, ["creep", "weights"]) == []  # only a drift is at stake
+    two = triangle(1.0, 2.0, 4.0).sample(1e-3, 4.0)  # two cycles: the same level passed twice each way
+    assert one_pass_notes(two, diag.effects) == []
+
+
+@pytest.mark.parametrize(
+    "u, expected",
+    [
+        (triangle(1.0, 4.0, 4.0).sample(1e-3, 4.0), (1, 1)),
+        (triangle(1.0, 1.0, 4.0).sample(1e-3, 4.0), (4, 4)),
+        (np.linspace(0.0, 1.0, 100), (1, 0)),
+        (np.linspace(1.0, 0.0, 100), (0, 1)),
+        (np.zeros(50), (0, 0)),
+        # a ripple of a tenth of the range on a ramp: no reversal
+        (np.linspace(0.0, 1.0, 1000) + 0.05 * np.sin(np.linspace(0.0, 60.0, 1000)), (1, 0)),
+    ],
+)
+def test_sweeps_count_the_passes_over_half_the_range(u, expected):
+    from hil.diagnose.where import sweeps
+
+    assert sweeps(u) == expected

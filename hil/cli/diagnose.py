@@ -150,6 +150,8 @@ def main(a) -> int:
             print(line)
         for line in worse_notes(hf, val is not None):
             print(line)
+        for line in one_pass_notes(rec.u, res.effects):
+            print(line)
         print(transfer_line(res.transfers, hf))
     return 0
 
@@ -179,6 +181,22 @@ def worse_notes(how_far: dict, validated: bool) -> list[str]:
         f"{before:.3g} m): what the fit recording chose does not hold there; hil run and hil learn "
         "refuse it unless --allow-worse-model (fit on a recording that passes the input's range more "
         "than once, from a known start state)"
+    ]
+
+
+def one_pass_notes(u, effects: list[str]) -> list[str]:
+    """A drift fitted on a recording whose input passes its range once each way
+    (``hil.diagnose.where.sweeps``): time and input go together along one pass, so a curve in time
+    and the loop cannot be told apart on it."""
+    from hil.diagnose.where import sweeps
+
+    up, down = sweeps(u)
+    if "drift" not in effects or min(up, down) >= 2:
+        return []
+    return [
+        f"note: the recording's input sweeps its range {up} time(s) up and {down} down: a drift in time "
+        "cannot be told from the hysteresis on it (time and input go together along one pass); record "
+        "two cycles or more"
     ]
 
 

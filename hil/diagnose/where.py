@@ -175,6 +175,49 @@ class AtRest:
         return float(np.mean([b for b, _ in s])), float(np.sqrt(sum(e * e for _, e in s)) / len(s))
 
 
+def sweeps(u: np.ndarray, share: float = 0.5) -> tuple[int, int]:
+    """The rising and falling sweeps of ``u`` that cover at least ``share`` of its range, each
+    counted from one reversal to the next (a move back of less than that is no reversal).
+
+    A drift in time can be told from the hysteresis only where the input passes the same level
+    the same way at two times: with one rising sweep (one triangle) time and input go together,
+    and a curve in time can copy any function along the pass."""
+    u = np.asarray(u, float)
+    u = u[np.isfinite(u)]
+    if u.size < 2:
+        return 0, 0
+    h = share * float(np.ptp(u))
+    if not h > 0:
+        return 0, 0
+    up = down = 0
+    lo = hi = float(u[0])
+    direction = 0  # +1 rising from lo, -1 falling from hi, 0 not yet known
+    for x in u:
+        if direction >= 0:
+            if x > hi:
+                hi = x
+            if direction == 0 and x < lo:
+                lo = x
+            if hi - lo >= h and direction == 0:
+                direction = 1 if x == hi else -1
+            if direction == 1 and hi - x >= h:  # a reversal at hi: the rise from lo counted
+                up += 1
+                direction, lo = -1, x
+                continue
+        if direction == -1:
+            if x < lo:
+                lo = x
+            if x - lo >= h:  # a reversal at lo: the fall from hi counted
+                down += 1
+                direction, hi = 1, x
+    # the sweep under way at the end counts when it covers the share
+    if direction == 1 and hi - lo >= h:
+        up += 1
+    elif direction == -1 and hi - lo >= h:
+        down += 1
+    return up, down
+
+
 def regimes(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, str]]]:
     """Label each sample's regime and cut the record into segments of one regime each.
 
