@@ -172,7 +172,12 @@ def main() -> dict:
         score(r)
     s = summary(rows)
     out = {
-        "first_seed": a.first_seed,
+        # a folder given: its cases' own seeds (``s<seed>_...``), not the option's default
+        "first_seed": a.first_seed if not a.cases else None,
+        "seeds": sorted(
+            {int(f.name[1:].split("_")[0]) for f in folders if f.name[1:].split("_")[0].isdigit()}
+        ),
+        "cases_folder": str(a.cases) if a.cases else None,
         "untouched": a.first_seed not in DESIGN_SEEDS and not a.cases,
         "short": a.short,
         **s,
