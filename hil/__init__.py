@@ -29,7 +29,7 @@ _EXPORTS = {
     "run": "hil.experiment",
     "Recording": "hil.recording",
     "RecordingWriter": "hil.recording",
-    "load_recording": "hil.recording",
+    "load_recording": "hil.formats",
     "Trajectory": "hil.trajectories",
     "Runner": "hil.tuning",
     "tune_hysteresis": "hil.tuning",

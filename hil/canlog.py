@@ -13,15 +13,13 @@ import heapq
 import itertools
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import can
 import numpy as np
 
 from hil.errors import RecordingError
-
-if TYPE_CHECKING:  # hil.recording imports this module for its suffixes
-    from hil.recording import Recording
+from hil.recording import Recording
 
 # what python-can writes and reads back (``.txt`` is write-only)
 LOG_SUFFIXES: tuple[str, ...] = tuple(
@@ -181,7 +179,6 @@ def read_can_log(path: str | Path, model=None) -> Recording:
     traffic). ``model`` is required: the log holds counts, and only the model says their size.
     """
     from hil.protocol import Codec
-    from hil.recording import Recording
 
     p = Path(path)
     if model is None:

@@ -16,9 +16,9 @@ from hil import plots
 from hil.bus import BusConfig
 from hil.control import HysteresisFeedforward
 from hil.experiment import Experiment, make_feedforward, run
+from hil.formats import load_recording
 from hil.identify import identify
 from hil.model import Model, load_model, worse_problem
-from hil.recording import load_recording
 from hil.trajectories import triangle
 from hil.tuning import Runner, equidistant_thresholds, tune_hysteresis
 

@@ -12,16 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.recording import Recording, RecordingError, load_recording
+from hil.recording import Recording, RecordingError
 from hil.validate import one_line
 
 FORMATS = ("smarthysteresis", "dbo")
-
-
-def load_dataset(path: str | Path, fmt: str | None = None) -> Recording:
-    """Read one of the real data sets (or any recording) into a recording; the format is chosen
-    where every recording's is, ``hil.recording.choose_format``."""
-    return load_recording(path, fmt)
 
 
 def read_smarthysteresis(p: Path) -> Recording:
@@ -97,41 +91,3 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-# what a sidecar says of its own file, rewritten by whoever writes the file; every other key
-# describes the data (y_lag_samples: the pairing of y with u; start_timestamp; the run) and is kept
-FILE_KEYS = ("columns", "units", "versions", "finished", "rows", "converted_from")
-
-
-def write_recording(rec: Recording, path: str | Path) -> Path:
-    """Write a recording as CSV (header, SI units) with a JSON sidecar, each through a temporary
-    file and a rename: every column, in its order, ``t`` as it is (a window keeps its times), and
-    the source's sidecar at the top level (``y_lag_samples`` above all: a converted recording is
-    read as the original is), what it said of its own file under ``converted_from``."""
-    import json
-
-    from hil.files import atomic_write_text
-    from hil.recording import _units, package_versions, sidecar_path, strict_json
-
-    cols = list(rec.columns)
-    data = np.column_stack([rec.columns[c] for c in cols])
-    rows = "\n".join(",".join(repr(float(x)) for x in row) for row in data)
-    atomic_write_text(path, ",".join(cols) + "\n" + rows + "\n")
-    units = _units(cols)
-    given = rec.meta.get("units")
-    for c in cols:  # a column of the user's own keeps the unit its source named (not converted)
-        if not units[c] and isinstance(given, dict) and isinstance(given.get(c), str):
-            units[c] = given[c]
-    source = {"file": rec.source, **{k: rec.meta[k] for k in FILE_KEYS if k in rec.meta}}
-    meta = {
-        "columns": cols,
-        "units": units,
-        "versions": package_versions(),
-        **{k: v for k, v in rec.meta.items() if k not in FILE_KEYS},
-        "converted_from": source,
-        "finished": True,
-        "rows": int(data.shape[0]),
-    }
-    atomic_write_text(sidecar_path(path), json.dumps(strict_json(meta), indent=2))
-    return Path(path)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from hil.errors import BadInput, RecordingError
-from hil.recording import Recording, _units, strict_json, to_si
+from hil.recording import Recording, _units, strict_json, to_si, write_recording
 
 LOG = logging.getLogger(__name__)
 
@@ -202,8 +202,6 @@ def read_mdf(path: str | Path) -> Recording:
 
 
 def _write_csv(rec: Recording, path: str | Path) -> Path:
-    from hil.datasets import write_recording
-
     return write_recording(rec, path)
 
 

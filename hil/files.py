@@ -28,6 +28,11 @@ from pathlib import Path
 from hil.errors import BadInput
 
 
+def sidecar_path(path: str | Path) -> Path:
+    """A recording's JSON sidecar: ``NAME.json`` beside ``NAME.csv``."""
+    return Path(path).with_suffix(".json")
+
+
 def _key(p: Path) -> Path:
     return Path(os.path.abspath(p.expanduser())).resolve()
 
@@ -96,8 +101,6 @@ def check_outputs(
     non-empty output folder needs ``force``; one named in ``scratch`` not when it carries the mark
     of ``owner`` (a tuning folder is not the demo's scratch folder).
     """
-    from hil.recording import sidecar_path
-
     ins = {k: Path(v) for k, v in (inputs or {}).items() if v is not None}
     for k, v in list(ins.items()):  # a recording's sidecar is part of it (its y_lag_samples, rows)
         if v.suffix.lower() == ".csv" and not any(same(sidecar_path(v), p) for p in ins.values()):

@@ -1,7 +1,8 @@
-"""Recordings: CSV with a header row in SI units (``t`` [s], ``u`` [V], ``y`` [m], and optionally
-``y_ref``, ``e``, ``u_ff``, ``u_fb``), a JSON sidecar ``NAME.json``; and the one place that
-chooses a recording's format by its suffix (``FORMATS``, as python-can's ``MESSAGE_READERS``):
-CSV recordings, CAN logs (``hil.canlog``), the real data sets (``hil.datasets``).
+"""Recordings: the data object (``Recording``, SI units: ``t`` [s], ``u`` [V], ``y`` [m], and
+optionally ``y_ref``, ``e``, ``u_ff``, ``u_fb``), and the CSV recording with its JSON sidecar
+``NAME.json``, written (``RecordingWriter`` row by row, ``write_recording`` whole) and read
+(``read_csv``). The other formats read into a ``Recording`` in their own modules; the one place that
+chooses a format is ``hil.formats``.
 
 The writer flushes every row, so an interrupted run leaves a valid file.
 """
@@ -10,11 +11,10 @@ from __future__ import annotations
 
 import csv
 import functools
-import importlib
 import json
 import math
 import platform
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.canlog import LOG_SUFFIXES, log_suffix
 from hil.errors import RecordingError
+from hil.files import sidecar_path
 
 COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb", "fresh")  # fresh: 1 measured, 0 held
 REQUIRED = ("t", "u", "y")
@@ -43,10 +43,6 @@ def _package_versions() -> dict:
         except metadata.PackageNotFoundError:
             out[name] = None
     return out
-
-
-def sidecar_path(path: str | Path) -> Path:
-    return Path(path).with_suffix(".json")
 
 
 class RecordingWriter:
@@ -241,134 +237,6 @@ class Recording:
         return out
 
 
-# ------------------------------------------------------------------ formats, chosen by suffix
-
-
-@dataclass(frozen=True)
-class Format:
-    """A recording format: the suffixes it reads, its reader ``"module:function"`` (imported on
-    use, as python-can loads its back ends), and, where suffixes are shared, a test of the file's
-    first line (``sniff``) or a word in its name (``name_hint``)."""
-
-    name: str
-    suffixes: tuple[str, ...]
-    reader: str
-    sniff: Callable[[str], bool] | None = None
-    probe: Callable[[Path], bool] | None = None  # a test of the file itself (binary formats)
-    name_hint: str | None = None
-    needs_model: bool = False  # the reader needs the model (a CAN log's encoder resolution)
-
-    def read(self, path: Path, model=None) -> Recording:
-        module, func = self.reader.split(":")
-        fn = getattr(importlib.import_module(module), func)
-        return fn(path, model) if self.needs_model else fn(path)
-
-
-def _exported_mdf(p: Path) -> bool:
-    from hil.export import is_recording_mdf
-
-    return is_recording_mdf(p)
-
-
-def _csv_header(line: str) -> list[str]:
-    return [h.strip() for h in line.split(",")]
-
-
-FORMATS: dict[str, Format] = {
-    f.name: f
-    for f in (
-        Format("csv", (".csv",), "hil.recording:read_csv", sniff=lambda line: _csv_header(line)[0] == "t"),
-        Format(
-            "can_log",
-            LOG_SUFFIXES,
-            "hil.canlog:read_can_log",
-            # python-can's CSV log starts with its header row
-            sniff=lambda line: _csv_header(line)[:2] == ["timestamp", "arbitration_id"],
-            needs_model=True,
-        ),
-        Format("dbo", (".dat",), "hil.datasets:read_dbo"),
-        # hil convert's own exports, read back
-        Format("mdf", (".mf4", ".mdf"), "hil.export:read_mdf", probe=_exported_mdf),
-        Format("mat", (".mat",), "hil.export:read_mat"),
-        Format(
-            "smarthysteresis",
-            (".csv",),
-            "hil.datasets:read_smarthysteresis",
-            sniff=lambda line: line.startswith(","),  # no header, the first column empty
-            name_hint="smarthysteresis",
-        ),
-    )
-}
-
-
-def choose_format(path: str | Path, fmt: str | None = None) -> Format:
-    """The format of ``path``: ``fmt`` by name, else by suffix, where several formats share the
-    suffix by the file's first line, then by a word in its name."""
-    p = Path(path)
-    if fmt is not None:
-        try:
-            return FORMATS[fmt]
-        except KeyError:
-            raise RecordingError(f"--format {fmt!r}: unknown; known: {', '.join(FORMATS)}") from None
-    suffix = log_suffix(p)
-    found = [f for f in FORMATS.values() if suffix in f.suffixes]
-    if len(found) > 1:
-        line = _first_line(p)
-        sniffed = [
-            f
-            for f in found
-            if (f.sniff is not None and line is not None and f.sniff(line))
-            or (f.probe is not None and f.probe(p))
-        ]
-        hinted = [f for f in found if f.name_hint and f.name_hint in p.name.lower()]
-        found = sniffed or hinted or found[:1]
-    if not found:
-        known = sorted({s for f in FORMATS.values() for s in f.suffixes})
-        raise RecordingError(
-            f"{p}: unknown recording format {suffix or '(no suffix)'!r}; known: {', '.join(known)} "
-            f"(or give --format {' or '.join(FORMATS)})"
-        )
-    return found[0]
-
-
-def _first_line(p: Path) -> str | None:
-    try:
-        with p.open("rb") as f:
-            return f.readline(4096).decode("utf-8", "replace").removeprefix("\ufeff").strip()
-    except OSError:
-        return None
-
-
-def load_recording(
-    path: str | Path, fmt: str | None = None, *, model=None, require: tuple[str, ...] = REQUIRED
-) -> Recording:
-    """Read any recording, the format chosen by ``choose_format``: a CSV recording, a python-can
-    log (decoded with the DBC, the counts scaled with ``model``'s encoder), or one of the real data
-    sets; validate its columns, time and values."""
-    p = Path(path)
-    form = choose_format(p, fmt)
-    if not p.is_file():
-        raise RecordingError(f"{p}: no such file")
-    rec = form.read(p, model)
-    for c in require:
-        if c not in rec.columns:
-            raise RecordingError(f"{p}: missing column '{c}' (have: {', '.join(rec.columns)})")
-    t = rec.columns.get("t")
-    if t is not None:
-        if t.size < 2:
-            raise RecordingError(f"{p}: fewer than two samples")
-        if np.any(np.diff(t) <= 0):
-            i = int(np.argmax(np.diff(t) <= 0))
-            raise RecordingError(f"{p}: time is not strictly increasing at row {i + 2}")
-    for c in require:
-        bad = ~np.isfinite(rec.columns[c])
-        if bad.any():
-            raise RecordingError(
-                f"{p}: NaN or infinite value in column '{c}' at row {int(np.argmax(bad)) + 2}"
-            )
-    return rec
-
-
 def _bad_row(rows: list[list[str]], lines: list[int], width: int) -> str:
     """The first row that is not ``width`` numbers, in words: its line and what is wrong."""
     for r, line in zip(rows, lines, strict=True):
@@ -491,3 +359,38 @@ def _csv_recording(p: Path, header: list[str], data: np.ndarray, notes: list[str
         )
     cols, scaled = to_si({h: data[:, i] for i, h in enumerate(header)}, meta.get("units"), str(side))
     return Recording(cols, meta, str(p), notes + scaled)
+
+
+# what a sidecar says of its own file, rewritten by whoever writes the file; every other key
+# describes the data (y_lag_samples: the pairing of y with u; start_timestamp; the run) and is kept
+FILE_KEYS = ("columns", "units", "versions", "finished", "rows", "converted_from")
+
+
+def write_recording(rec: Recording, path: str | Path) -> Path:
+    """Write a recording as CSV (header, SI units) with a JSON sidecar, each through a temporary
+    file and a rename: every column, in its order, ``t`` as it is (a window keeps its times), and
+    the source's sidecar at the top level (``y_lag_samples`` above all: a converted recording is
+    read as the original is), what it said of its own file under ``converted_from``."""
+    from hil.files import atomic_write_text
+
+    cols = list(rec.columns)
+    data = np.column_stack([rec.columns[c] for c in cols])
+    rows = "\n".join(",".join(repr(float(x)) for x in row) for row in data)
+    atomic_write_text(path, ",".join(cols) + "\n" + rows + "\n")
+    units = _units(cols)
+    given = rec.meta.get("units")
+    for c in cols:  # a column of the user's own keeps the unit its source named (not converted)
+        if not units[c] and isinstance(given, dict) and isinstance(given.get(c), str):
+            units[c] = given[c]
+    source = {"file": rec.source, **{k: rec.meta[k] for k in FILE_KEYS if k in rec.meta}}
+    meta = {
+        "columns": cols,
+        "units": units,
+        "versions": package_versions(),
+        **{k: v for k, v in rec.meta.items() if k not in FILE_KEYS},
+        "converted_from": source,
+        "finished": True,
+        "rows": int(data.shape[0]),
+    }
+    atomic_write_text(sidecar_path(path), json.dumps(strict_json(meta), indent=2))
+    return Path(path)

@@ -13,9 +13,10 @@ from hil.bus import BusConfig, open_bus
 from hil.canlog import LOG_SUFFIXES, REORDER_S, CanLog
 from hil.cli import main
 from hil.experiment import Experiment, run
+from hil.formats import choose_format, load_recording
 from hil.model import load_model
 from hil.protocol import Codec
-from hil.recording import RecordingError, choose_format, load_recording
+from hil.recording import RecordingError
 
 MODEL = load_model()
 CODEC = Codec()

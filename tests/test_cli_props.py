@@ -19,8 +19,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil.cli import main
+from hil.formats import load_recording
 from hil.model import DEFAULT_MODEL, load_model
-from hil.recording import load_recording
 from hil.safety import stroke
 
 TALLY: Counter = Counter()

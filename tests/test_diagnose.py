@@ -16,8 +16,9 @@ from hil.diagnose.fit import CONTRAST_EDGE, F_MAX, RATE_CONTRAST, ZIGZAG_SHARE, 
 from hil.diagnose.roles import balanced_starts, make_roles
 from hil.diagnose.search import AT_FLOOR, OWN_SHARE, REFIT_SHARE
 from hil.experiment import Experiment, run
+from hil.formats import load_recording
 from hil.model import DEFAULT_MODEL, load_model
-from hil.recording import Recording, load_recording
+from hil.recording import Recording
 
 MODEL = load_model()
 

@@ -15,8 +15,8 @@ from scipy.io import savemat
 
 from hil.cli import main
 from hil.errors import RecordingError
+from hil.formats import load_recording
 from hil.model import DEFAULT_MODEL, load_model
-from hil.recording import load_recording
 
 BOM = "\ufeff"
 

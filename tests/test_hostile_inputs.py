@@ -21,9 +21,9 @@ from hil import protocol as P
 from hil.bus import BusConfig, open_bus
 from hil.cli import main
 from hil.errors import BadInput, BusError, RecordingError
+from hil.formats import load_recording
 from hil.model import DEFAULT_MODEL
 from hil.monitor import Monitor
-from hil.recording import load_recording
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"  # where the documentation states each figure once
 PNG = b"\x89PNG\r\n\x1a\n" + bytes(range(256))

@@ -12,9 +12,9 @@ import pytest
 
 from hil import trajectories as T
 from hil.cli import main
+from hil.formats import load_recording
 from hil.hysteresis import PrandtlIshlinskii
 from hil.model import load_model
-from hil.recording import load_recording
 from hil.safety import SCALE_BAND, reach_problem, stroke
 
 MODEL = load_model()

@@ -15,6 +15,7 @@ from hil import trajectories as T
 from hil.bus import BusConfig, BusError
 from hil.cli import main
 from hil.experiment import Experiment, run
+from hil.formats import load_recording
 from hil.loop import (
     AmplifierFault,
     Interrupted,
@@ -26,7 +27,6 @@ from hil.loop import (
 )
 from hil.model import load_model
 from hil.protocol import STATE_ENABLED
-from hil.recording import load_recording
 
 MODEL = load_model()
 RES = MODEL.encoder.resolution

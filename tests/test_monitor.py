@@ -12,9 +12,9 @@ from hil import trajectories as T
 from hil.bus import BusConfig, drain, open_bus
 from hil.cli import main
 from hil.experiment import Experiment, run
+from hil.formats import load_recording
 from hil.model import load_model
 from hil.monitor import Monitor, one_line, render
-from hil.recording import load_recording
 
 MODEL = load_model()
 RES = MODEL.encoder.resolution

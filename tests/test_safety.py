@@ -20,9 +20,9 @@ from hil.cli import main
 from hil.errors import BadInput, ErrorBound, UnexpectedStop, Unstable
 from hil.experiment import Experiment, run
 from hil.files import atomic_write_text, check_outputs
+from hil.formats import load_recording
 from hil.model import load_model, model_from_dict
 from hil.protocol import STATE_ENABLED, Codec
-from hil.recording import load_recording
 
 MODEL = load_model()
 DEFAULT_TOML = Path(load_model().source).read_text()

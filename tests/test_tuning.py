@@ -10,8 +10,8 @@ import pytest
 from firmware_sim.faults import FaultConfig
 from hil.bus import BusConfig
 from hil.cli import main
-from hil.datasets import load_dataset
 from hil.errors import BadInput
+from hil.formats import load_recording as load_dataset
 from hil.identify import identify
 from hil.model import load_model
 from hil.physics import simulate_chain

@@ -12,8 +12,8 @@ from hil.bus import BusConfig
 from hil.cli import main
 from hil.experiment import Experiment, run
 from hil.export import read_mat
+from hil.formats import load_recording
 from hil.model import load_model
-from hil.recording import load_recording
 
 MODEL = load_model()
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -102,7 +102,7 @@ def test_convert_to_mdf_reads_back_equal(recorded, tmp_path):
 
 
 def test_exports_are_read_back_by_suffix_and_a_can_log_mf4_stays_a_can_log(recorded, tmp_path):
-    from hil.recording import choose_format
+    from hil.formats import choose_format
 
     assert main(["convert", str(recorded[0]), str(tmp_path / "run.mat")]) == 0
     np.testing.assert_array_equal(load_recording(tmp_path / "run.mat").y, load_recording(recorded[0]).y)

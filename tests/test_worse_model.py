@@ -17,9 +17,9 @@ from hil.bus import BusConfig
 from hil.cli import main
 from hil.diagnose import diagnose
 from hil.experiment import Experiment, run
+from hil.formats import load_recording
 from hil.identify import identify
 from hil.model import load_model, worse_problem
-from hil.recording import load_recording
 from hil.trajectories import triangle
 from hil.tuning import equidistant_thresholds
 

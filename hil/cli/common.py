@@ -138,10 +138,10 @@ def check_worse_model(model, allowed: bool, option: str = "--model") -> None:
 
 
 def read_recording(path, fmt: str | None, model=None):
-    """A recording of any format (``hil.recording.choose_format``). A CAN log holds encoder counts:
+    """A recording of any format (``hil.formats.choose_format``). A CAN log holds encoder counts:
     without ``model`` the default model's resolution scales them, and a note says so."""
+    from hil.formats import choose_format, load_recording
     from hil.model import load_model
-    from hil.recording import choose_format, load_recording
 
     default = model is None and choose_format(path, fmt).needs_model
     rec = load_recording(path, fmt, model=load_model() if default else model)

@@ -203,8 +203,8 @@ def main(a: argparse.Namespace) -> int:
     plot = None
     plot_path = _plot_path(a)
     if plot_path is not None and res.record is not None and res.stats.ticks >= 2:
+        from hil.formats import load_recording
         from hil.plots import plot_recordings
-        from hil.recording import load_recording
 
         plot = str(plot_recordings({Path(res.record).name: load_recording(res.record)}, plot_path))
     if a.json:

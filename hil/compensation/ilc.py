@@ -182,8 +182,8 @@ def learn(
     du = np.zeros(n)
     traj = runner.with_demag(trajectory, 0.0)
     prefix = traj.sample(dt).size - n  # the demagnetising prefix's ticks (a real rig): no learning there
+    from hil.formats import load_recording
     from hil.hysteresis import PrandtlIshlinskii
-    from hil.recording import load_recording
 
     reach = 0.8 * model.amplifier.v_max
     slope = (
