@@ -123,7 +123,11 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     realtime = exp.is_realtime()
     try:
         if virtual:
-            node_bus = open_bus(cfg, preserve_timestamps=True)
+            # lock-step: the node's frames carry its simulated time; in real time the bus stamps
+            # them as they are sent, on the host's wall clock (a node stepped once per tick keeps
+            # a simulated clock that starts at its creation: a CAN log's two directions 0.1 s
+            # apart, read back as a clock that jumps back)
+            node_bus = open_bus(cfg, preserve_timestamps=not realtime)
             node = PiezoNode(
                 exp.sim_model or model,
                 node_bus,

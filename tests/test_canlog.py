@@ -268,3 +268,27 @@ def test_every_format_logs_every_command_of_a_run(tmp_path, suffix, realtime):
     assert res.node is not None
     assert realtime or res.node.commands > 600  # lock-step: more than one batch of the .db writer
     assert n_cmd == res.node.commands  # every command the node received is in the log
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_a_real_time_runs_log_reads_back_in_time_order(tmp_path, suffix):
+    # the in-process node, stepped once per tick, stamped its frames with its own simulated clock
+    # (begun at its creation, 0.1 s before the loop's first command): a real-time run's log read
+    # back as a clock jumping back at every answer, and kept 4 samples of 999 (hostile test 3)
+    log = tmp_path / f"rt{suffix}"
+    exp = Experiment(
+        MODEL,
+        T.by_name("triangle", MODEL, 1.0),
+        duration=1.0,
+        realtime=True,
+        bus=BusConfig("virtual", f"canlog-rt{suffix}"),
+        log=log,
+    )
+    res = run(exp, raise_errors=False)  # a loaded machine may stop it: the log holds what ran
+    frames = list(can.LogReader(str(log)))
+    stamps = [m.timestamp for m in frames]
+    assert stamps == sorted(stamps)  # both directions on one clock
+    rec = load_recording(log, model=MODEL)
+    assert not any("jumps back" in n for n in rec.notes), rec.notes
+    answers = sum(m.arbitration_id == ENC for m in frames)
+    assert res.stats.ticks > 100 and rec.t.size >= answers - 2
