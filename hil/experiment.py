@@ -23,7 +23,7 @@ from hil.loop import Clock, HilLoop, LockStepClock, LoopStats, RealTimeClock, no
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import RecordingWriter
-from hil.safety import ScaleCheck, Watchdog, error_bound, stroke
+from hil.safety import ScaleCheck, Watchdog, error_bound
 from hil.seams import Feedforward, Recorder
 from hil.trajectories import Trajectory
 
@@ -93,9 +93,12 @@ def make_feedforward(
     the augmented feedforward of ``parts`` (``hil.compensation``), unless ``parts`` is the PI alone."""
     a = model.amplifier
     if model.effects and dt is not None and method == "exact" and tuple(parts or ()) != ("hysteresis",):
-        from hil.compensation import AugmentedFeedforward
+        from hil.compensation import AugmentedFeedforward, NotInvertible
 
-        return AugmentedFeedforward(model, dt, parts=parts)
+        try:
+            return AugmentedFeedforward(model, dt, parts=parts)
+        except NotInvertible as exc:  # name the model file, as every other model error does
+            raise NotInvertible(f"{model.source}: {exc}") from None
     try:
         return HysteresisFeedforward(model.thresholds, model.weights, a.v_min, a.v_max, method)
     except ValueError as exc:  # Theorem 6 cannot invert it: name the model file
@@ -195,15 +198,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
             watchdog=Watchdog(dt, error_bound(model, ref)),
-            scale_check=ScaleCheck(
-                model.thresholds,
-                model.weights,
-                model.encoder.resolution,
-                stroke(model.thresholds, model.weights, model.amplifier.v_min, model.amplifier.v_max),
-                dt,
-            )
-            if exp.check_scale and exp.use_feedforward
-            else None,
+            scale_check=ScaleCheck.for_model(model, dt) if exp.check_scale and exp.use_feedforward else None,
             preview=1 + int(getattr(ff, "preview", 0)),  # a non-causal feedforward reads further ahead
         )
         error = None

@@ -20,6 +20,7 @@ error), so a normal tick pays two float comparisons.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -131,15 +132,37 @@ class ScaleCheck:
         dt: float,
         first: int = 16,
         last: int = 1024,
+        predict: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         from hil.hysteresis import PrandtlIshlinskii
 
         self.pi = PrandtlIshlinskii(thresholds, weights)
+        # the positions [m] for commands [V] from rest: the PI alone, or the model's whole chain
+        self.predict = self.pi.simulate if predict is None else predict
         self.res, self.dt = float(resolution), float(dt)
         self.need = max(SCALE_SHARE * float(reach), SCALE_COUNTS * self.res)
         self.first, self.last = int(first), int(last)
         self.factor: float | None = None  # measured / predicted, once judged
         self.suspect: float | None = None  # a factor out of the band, to be seen again
+
+    @classmethod
+    def for_model(cls, model, dt: float, **kw) -> ScaleCheck:
+        """The check of ``model``'s encoder scale at period ``dt`` [s]: its prediction is the
+        model's own chain (amplifier, PI, ``[effects.*]``: ``hil.physics``) where the model has
+        more than the PI, so a creep, a resonance or an amplifier's lag is not taken for a scale."""
+        a = model.amplifier
+        plain = not model.effects and not a.bandwidth and a.slew_rate == float("inf")
+        predict = None
+        if not plain:
+            from hil.physics import simulate_chain
+
+            def predict(u: np.ndarray) -> np.ndarray:
+                return simulate_chain(model, np.arange(u.size) * dt, u, noise=False)
+
+        reach = stroke(model.thresholds, model.weights, a.v_min, a.v_max)
+        return cls(
+            model.thresholds, model.weights, model.encoder.resolution, reach, dt, predict=predict, **kw
+        )
 
     def at(
         self, k: int, u: np.ndarray, y: np.ndarray, fresh: np.ndarray, executed: np.ndarray | None = None
@@ -155,7 +178,7 @@ class ScaleCheck:
         if executed is not None and not executed[:k].all():  # real time: a missed tick held
             idx = np.maximum.accumulate(np.where(executed[:k], np.arange(k), 0))
             u = u[idx]
-        pred = self.pi.simulate(np.r_[0.0, u])[1:]  # y[j + 1] answers u[j], from rest at 0 V
+        pred = self.predict(np.r_[0.0, u])[1:]  # y[j + 1] answers u[j], from rest at 0 V
         ok = fresh[1 : k + 1]
         sent = k if executed is None else int(executed[:k].sum())  # a missed tick asks no answer
         if ok.sum() < SCALE_FRESH * sent:  # a link that answers late: a held position is no response
@@ -221,6 +244,45 @@ def reach_problem(model, reference, dt: float) -> str | None:
     return (
         f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs {u[kp]:.4g} V (the model's inverse), "
         f"outside [{lo:g}, {hi:g}] V ({where}) in {out.size} of {ref.size} ticks from t={k * dt:.4g} s"
+    )
+
+
+def feedforward_problem(model, reference, dt: float, parts: tuple[str, ...] | None = None) -> str | None:
+    """Why the augmented feedforward of ``model`` (``[effects.*]``: ``hil.compensation``, the parts
+    ``parts``) cannot make the reference ``y_ref`` [m] per tick of ``dt`` [s] within the amplifier's
+    range and slew rate, or ``None``: run once offline on the whole reference (it is a function of
+    the reference alone), a command it had to clip means the run would drive the rail. A model
+    without effects is ``reach_problem``'s."""
+    if not model.effects:
+        return None
+    from hil.compensation import AugmentedFeedforward
+    from hil.experiment import make_feedforward
+
+    ff = make_feedforward(model, dt=dt, parts=parts)
+    if not isinstance(ff, AugmentedFeedforward):  # the PI inverse alone (every part switched off)
+        return None
+    ref = np.asarray(reference, float)
+    if not ref.size:
+        return None
+    u = ff.run(ref)
+    sat = ff.saturation
+    if not sat["ticks"]:
+        return None
+    a = model.amplifier
+    lo, hi = float(a.v_min), float(a.v_max)
+    tol = 1e-9 * (hi - lo)
+    at = np.flatnonzero((u <= lo + tol) | (u >= hi - tol))
+    first = f" from t={int(at[0]) * dt:.4g} s" if at.size else ""
+    d = ff.describe()
+    causes = {
+        "the range": sat["range"],
+        "the slew rate": sat["slew"],
+        "the PI inverse's range": sat["pi_range"],
+    }
+    cause = max(causes, key=lambda k: causes[k])
+    return (
+        f"its augmented feedforward ({', '.join(d['ran'])}) would clip {sat['ticks']} of {ref.size} "
+        f"commands{first}, most at {cause} (dynamics inverse gain up to {d['dynamics_inverse_gain_max']:.3g})"
     )
 
 

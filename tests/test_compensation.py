@@ -167,3 +167,28 @@ def test_over_can_the_interpolation_error_is_taken_off_before_the_feedback(tmp_p
     on = one(None, "on")
     off = one(("hysteresis",), "off")
     assert on < 0.3 * off
+
+
+def test_an_augmented_feedforward_that_would_clip_is_refused_before_tick_0(tmp_path, capsys):
+    # hostile test 3: a resonance at 0.01 Hz (its inverse's gain 1.8e9) ran 529 of 1,000 ticks at
+    # the rail, exit 0, with a warning after the run; the check of the reference's reach saw only
+    # the PI inverse. Now the feedforward the run will use is run on the reference before tick 0
+    m = copy.deepcopy(BASE)
+    m.effects = {"dynamics": {"f_n": 0.01, "zeta": 0.01, "tau": 0.0}}
+    path = tmp_path / "dyn.toml"
+    m.save(path)
+    rec = tmp_path / "r.csv"
+    args = ["--model", str(path), "--duration", "1", "--record", str(rec)]
+    assert main(["run", *args]) == 2
+    err = capsys.readouterr().err
+    assert "dyn.toml" in err and "would clip 529 of 1000 commands" in err and "--allow-saturation" in err
+    assert not rec.exists()  # nothing driven, nothing written
+    assert main(["learn", "--model", str(path), "--duration", "1", "--out", str(tmp_path / "ilc")]) == 2
+    assert "would clip" in capsys.readouterr().err and not (tmp_path / "ilc").exists()
+    # the user's explicit choice runs it, at the rail, and says so
+    assert main(["run", *args, "--allow-saturation", "--channel", "clip-ok"]) == 0
+    assert "saturated" in capsys.readouterr().err
+    # a sound augmented model runs as before; feedback alone does not use the feedforward
+    m.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}}
+    m.save(path)
+    assert main(["run", *args, "--force", "--channel", "clip-creep"]) == 0

@@ -79,11 +79,15 @@ def main(a) -> int:
     check_rt_priority(a.rt_priority)
     traj = trajectories.by_name(a.trajectory, model, a.duration)
     from hil.errors import BadInput
-    from hil.safety import reach_problem
+    from hil.safety import feedforward_problem, reach_problem
 
-    problem = reach_problem(model, traj.sample(1.0 / rate, a.duration), 1.0 / rate)
+    sampled = traj.sample(1.0 / rate, a.duration)
+    problem = reach_problem(model, sampled, 1.0 / rate)
     if problem is not None:  # as hil run: known before the first iteration, nothing is driven
         raise BadInput(f"--trajectory {a.trajectory}: {problem}")
+    problem = feedforward_problem(model, sampled, 1.0 / rate)
+    if problem is not None:
+        raise BadInput(f"--model {a.model}: {problem} on --trajectory {a.trajectory}")
     announce("learn", bus)
     warn("learn", expected_load_warning(rate, bus, status=not bus.is_virtual))
 

@@ -170,13 +170,24 @@ def main(a: argparse.Namespace) -> int:
         bare = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
         duration = plain + (traj.duration - bare)
-    if not a.allow_saturation:
-        from hil.safety import reach_problem
+    if not a.no_ff and model.effects:  # an effect without a stable inverse: refused before the bus
+        from hil.experiment import make_feedforward
 
-        problem = reach_problem(model, traj.sample(1.0 / rate, duration), 1.0 / rate)
+        make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
+    if not a.allow_saturation:
+        from hil.safety import feedforward_problem, reach_problem
+
+        sampled = traj.sample(1.0 / rate, duration)
+        problem = reach_problem(model, sampled, 1.0 / rate)
         if problem is not None:  # known before tick 0: nothing is driven
             raise BadInput(
                 f"--trajectory {traj_file or traj.name}: {problem}; --allow-saturation runs it anyway"
+            )
+        problem = None if a.no_ff else feedforward_problem(model, sampled, 1.0 / rate, _ff_parts(a.ff_off))
+        if problem is not None:
+            raise BadInput(
+                f"--model {a.model}: {problem} on --trajectory {traj_file or traj.name}; "
+                "--allow-saturation runs it anyway"
             )
     exp = Experiment(
         model,
