@@ -218,10 +218,6 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             if raise_errors:
                 raise
         finally:
-            inv = getattr(ff, "inverse", ff)  # the PI inverse's, or the augmented feedforward's own
-            saturated = getattr(inv, "saturated", None)
-            if saturated is not None:
-                loop.stats.ff_saturated = int(saturated)
             LOG.info("stopped: %s after %d ticks", loop.stats.stop_reason, loop.stats.ticks)
         return Result(
             loop.stats,

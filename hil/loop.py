@@ -602,6 +602,12 @@ class HilLoop:
             if self.stats.stop_reason == "completed":
                 self.stats.stop_reason = f"could not command 0 V: {exc}"
         finally:
+            # the feedforward's saturated ticks (the PI inverse's, or the augmented feedforward's
+            # own), counted before the statistics go to the sidecar
+            inv = getattr(self.ff, "inverse", self.ff)
+            saturated = getattr(inv, "saturated", None)
+            if saturated is not None:
+                self.stats.ff_saturated = int(saturated)
             try:
                 if self.recorder is not None:
                     self.recorder.close(statistics=self.stats.as_dict())

@@ -46,8 +46,14 @@ def test_a_reference_beyond_the_stroke_is_refused_before_anything_is_driven(tmp_
 def test_allow_saturation_runs_it_and_warns(tmp_path, capsys):
     top = stroke(MODEL.thresholds, MODEL.weights, MODEL.amplifier.v_min, MODEL.amplifier.v_max)
     traj = _csv(tmp_path / "far.csv", [0.0, 0.1, 0.2], [0.0, 1.5 * top, 1.5 * top])
-    assert _run(tmp_path, "--trajectory", str(traj), "--allow-saturation") == 0
-    assert "beyond the amplifier's" in capsys.readouterr().err
+    assert _run(tmp_path, "--trajectory", str(traj), "--allow-saturation", "--json") == 0
+    out, err = capsys.readouterr()
+    assert "beyond the amplifier's" in err
+    # the sidecar counts the saturated ticks as the run's own figures do (it said 0: the count
+    # was taken after the recording had been closed; hostile test 2)
+    said = json.loads(out)["ff_saturated"]
+    assert said > 0
+    assert json.loads((tmp_path / "r.json").read_text())["statistics"]["ff_saturated"] == said
 
 
 def test_the_check_follows_the_inverse_not_only_the_peak():
