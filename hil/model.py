@@ -9,6 +9,8 @@ period). Optional: more amplifier and encoder fields, ``[controller]`` and ``[ef
 
 from __future__ import annotations
 
+import datetime
+import json
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -131,15 +133,21 @@ class Model:
 
 
 def _toml_value(v: Any) -> str:
+    """A TOML value for what a model file may hold (a note's inline table and date too)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return json.dumps(v)  # JSON's string escapes are TOML's basic string's
     if isinstance(v, list | tuple | np.ndarray):
         return _toml_list(v)
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, datetime.date | datetime.time):
+        return v.isoformat()
     if isinstance(v, int | np.integer):
         return str(int(v))
-    return repr(float(v))
+    x = float(v)
+    return "nan" if x != x else ("inf" if x == math.inf else "-inf" if x == -math.inf else repr(x))
 
 
 def _toml_list(values) -> str:
@@ -271,9 +279,46 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         controller=ctl,
         effects={k: dict(v) for k, v in effects.items()},
         source=src,
-        notes={k: dict(doc[k]) for k in NOTES if isinstance(doc.get(k), dict)},
+        notes={k: dict(_section(doc, k, src, False)) for k in NOTES if k in doc} | _diagnosis(doc, src),
         identified_span=span,
     )
+
+
+# what ``hil diagnose`` writes in [diagnosis] (``hil.diagnose.result.augmented``), by type
+DIAGNOSIS_KEYS: dict[str, tuple[type, ...]] = {
+    "verdict": (str,),
+    "transfers": (bool,),
+    "report_shrink": (int, float),
+    "report_rms_before_m": (int, float),
+    "report_rms_after_m": (int, float),
+    "held_out": (str,),
+}
+
+
+def _diagnosis(doc: dict, src: str) -> dict:
+    """``[diagnosis]``, checked: the tools read it (``worse_problem``), so a value they cannot read
+    is refused rather than taken for 'no claim'."""
+    sec = _section(doc, "diagnosis", src, False)
+    if not sec:
+        return {}
+    unknown = set(sec) - set(DIAGNOSIS_KEYS)
+    if unknown:
+        raise ModelFileError(
+            f"{src}: [diagnosis] unknown key(s) {', '.join(sorted(unknown))}; "
+            f"known: {', '.join(DIAGNOSIS_KEYS)}"
+        )
+    for k, v in sec.items():
+        types = DIAGNOSIS_KEYS[k]
+        if not isinstance(v, types) or (bool not in types and isinstance(v, bool)):
+            kind = {str: "string", bool: "boolean", int: "number"}[types[0]]
+            raise ModelFileError(f"{src}: [diagnosis] {k} must be a {kind}, got {v!r}")
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            continue
+        if not (math.isfinite(v) or (k == "report_shrink" and v == -math.inf)):
+            raise ModelFileError(f"{src}: [diagnosis] {k} must be a finite number, got {v!r}")
+        if k.endswith("_m") and v < 0:
+            raise ModelFileError(f"{src}: [diagnosis] {k} is an RMS [m], >= 0, got {v!r}")
+    return {"diagnosis": dict(sec)}
 
 
 def _span(value: Any, src: str) -> tuple[float, float] | None:

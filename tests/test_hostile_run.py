@@ -235,8 +235,8 @@ def test_a_model_roughly_off_is_run_not_called_a_scale(tmp_path, capsys, w1):
 EFFECTS_RIGS = {
     # hostile test 4: a strong fast creep (5.5e-8 m/V at 20 ms), host and node alike, stopped at
     # tick 129 as "moved 2.44 times what the model predicts": the prediction was the PI alone
-    "creep": '[effects.creep]\ngains = [5.5e-8]\ntaus = [0.02]\n',
-    "resonance": '[effects.dynamics]\nf_n = 300.0\nzeta = 0.1\ntau = 0.0\n',
+    "creep": "[effects.creep]\ngains = [5.5e-8]\ntaus = [0.02]\n",
+    "resonance": "[effects.dynamics]\nf_n = 300.0\nzeta = 0.1\ntau = 0.0\n",
     "amplifier": "",  # a 30 Hz amplifier pole, set below
 }
 
@@ -253,9 +253,13 @@ def test_the_scale_check_predicts_with_the_models_own_effects(tmp_path, capsys, 
     assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
     # ... and a wrong scale is still one: the node's encoder 4 times finer than the host's
     node = tmp_path / "node.toml"
-    node.write_text((text + "\n" + EFFECTS_RIGS[rig]).replace("interpolation = 4096", "interpolation = 16384"))
+    node.write_text(
+        (text + "\n" + EFFECTS_RIGS[rig]).replace("interpolation = 4096", "interpolation = 16384")
+    )
     assert _run(tmp_path, "--model", str(model), "--sim-model", str(node), "--json", "--force") == 1
-    assert json.loads(capsys.readouterr().out)["stop_reason"].startswith("EncoderScale: the position moved 4 ")
+    assert json.loads(capsys.readouterr().out)["stop_reason"].startswith(
+        "EncoderScale: the position moved 4 "
+    )
 
 
 # ----------------------------------------------------------- items 18 (in test_monitor), 19, 20, 23

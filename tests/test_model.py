@@ -136,3 +136,23 @@ def test_the_resonance_is_scipys_bilinear_transform(f_n, zeta, tau):
         np.testing.assert_allclose(h_d, h_c, rtol=1e-9)
     _, h_unwarped = freqz(*bilinear([wn * wn], den, fs=1 / dt), worN=[wn * dt])
     assert abs(h_d[0] - h_c[0]) <= abs(h_unwarped[0] - h_c[0]) + 1e-12
+
+
+def test_free_notes_of_any_toml_kind_are_kept_and_written_back(tmp_path, capsys):
+    # hostile test 7: a sub-table in [meta] (or [identification]) made every command fail with
+    # "internal error: TypeError" once the model was written into a recording's sidecar
+    from hil.cli import main
+
+    base = load_model().to_toml()
+    p = tmp_path / "m.toml"
+    p.write_text(
+        base + '\n[meta]\nwhen = 2026-12-25T04:00:00Z\nday = 2026-12-25\nnote = "a\\nb \\"q\\""\n'
+        "sub = {a = 1, b = [1, 2]}\n[meta.deep]\nx = 1\n[identification.fit]\nrms = 1e-9\n"
+    )
+    m = load_model(p)
+    m.save(tmp_path / "back.toml")
+    assert load_model(tmp_path / "back.toml").notes == m.notes
+    assert m.notes["meta"]["deep"] == {"x": 1} and m.notes["meta"]["note"] == 'a\nb "q"'
+    rec, log = tmp_path / "r.csv", tmp_path / "r.blf"
+    assert main(["run", "--model", str(p), "--duration", "0.2", "--record", str(rec), "--log", str(log)]) == 0
+    assert rec.exists() and log.stat().st_size > 0

@@ -115,8 +115,40 @@ def test_a_worse_section_written_by_hand_is_read_the_same_way(tmp_path, capsys):
     p = tmp_path / "m.toml"
     p.write_text(text)
     assert worse_problem(load_model(p)) is not None
-    p.write_text(HOST.to_toml() + '\n[diagnosis]\nreport_shrink = "bad"\n')  # not a figure: no claim
+    p.write_text(HOST.to_toml() + "\n[diagnosis]\nreport_shrink = 0.25\n")
     assert worse_problem(load_model(p)) is None
+
+
+@pytest.mark.parametrize(
+    "line, says",
+    [
+        # hostile test 6: each of these ran as "no claim", exit 0
+        ("report_shrink = nan", "report_shrink must be a finite number"),
+        ('report_shrink = "-0.5"', "report_shrink must be a number"),
+        ("report_shrink = [-1.0]", "report_shrink must be a number"),
+        ("report_shrink = true", "report_shrink must be a number"),
+        ("verdict = 5", "verdict must be a string"),
+        ("report_rms_after_m = -1.0", "report_rms_after_m is an RMS"),
+        ("shrink = -1.0", "unknown key(s) shrink"),
+        ("report_shrink = {a = 1}", "report_shrink must be a number"),
+    ],
+)
+def test_a_diagnosis_section_the_tools_cannot_read_is_refused(tmp_path, capsys, line, says):
+    p = tmp_path / "m.toml"
+    p.write_text(HOST.to_toml() + f"\n[diagnosis]\n{line}\n")
+    rc = main(["run", "--model", str(p), "--duration", "0.2", "--record", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "m.toml: [diagnosis] " in err and says in err, err
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_diagnosis_key_that_is_no_table_is_refused(tmp_path):
+    from hil.errors import ModelFileError
+
+    p = tmp_path / "m.toml"
+    p.write_text("diagnosis = 3\n" + HOST.to_toml())
+    with pytest.raises(ModelFileError, match=r"\[diagnosis\] must be a table"):
+        load_model(p)
 
 
 def test_a_drift_fitted_on_one_pass_is_said_to_be_unidentifiable(one_pass):

@@ -26,6 +26,7 @@ The JSON document (``Diagnosis.to_json``, ``hil diagnose --json``) has these fie
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -118,12 +119,15 @@ def augmented(
     notes = dict(model.notes)
     notes["meta"] = {**notes.get("meta", {}), "diagnosis_sensor_offset_m": fit.offset}
     if how_far is not None:  # replaces the section of a model diagnosed before
-        notes["diagnosis"] = {
-            "verdict": verdict,
-            "transfers": transfers,  # None (no correction chosen): not written
+        figures = {
             "report_shrink": float(how_far["shrink"]),
             "report_rms_before_m": float(how_far["rms_before"]),
             "report_rms_after_m": float(how_far["rms_after"]),
+        }
+        notes["diagnosis"] = {
+            "verdict": verdict,
+            "transfers": transfers,  # None (no correction chosen): not written
+            **{k: v for k, v in figures.items() if math.isfinite(v)},  # a NaN is no figure
             "held_out": str(how_far["held_out"]),
         }
     amp = model.amplifier
