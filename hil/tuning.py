@@ -66,6 +66,8 @@ class TuningResult:
     weights: list[float] | None = None
     model_file: str | None = None
     plot: str | None = None
+    # the starting model's [effects.*], left out of the tuned model (``_finish``)
+    dropped_effects: list[str] = field(default_factory=list)
 
     def summary(self) -> dict:
         """The result as ``tuning.json`` and ``hil tune --json`` give it."""
@@ -77,6 +79,8 @@ class TuningResult:
             out["thresholds"] = self.thresholds
         out["model_file"] = self.model_file
         out["plot"] = self.plot
+        if self.dropped_effects:
+            out["dropped_effects"] = self.dropped_effects
         return out
 
 
@@ -337,6 +341,15 @@ def _check_reach(model: Model, volts: float, what: str) -> None:
 def _finish(runner: Runner, res: TuningResult, tuned: Model | None, title: str) -> TuningResult:
     runner.close()
     if tuned is not None:
+        # the tuning experiments run the PI inverse alone: the weights tuned take up what the
+        # starting model's [effects.*] described (a creep, a lag), so those effects, and what a
+        # diagnosis said of the old weights ([diagnosis]), do not go into the tuned model (kept,
+        # an augmented model's creep was inverted twice: 15.6 nm where it tracked 1.1 nm)
+        res.dropped_effects = sorted(tuned.effects)
+        notes = {k: v for k, v in tuned.notes.items() if k != "diagnosis"}
+        if res.dropped_effects:
+            notes["meta"] = {**notes.get("meta", {}), "tuning_dropped_effects": res.dropped_effects}
+        tuned = replace(tuned, effects={}, notes=notes)
         res.model_file = str(tuned.save(runner.out / "tuned_model.toml"))
     path = runner.out / "tuning_errors.png"
     res.plot = str(plots.tuning_errors(path, runner.steps, runner.traces, 1.0 / runner.rate, title))

@@ -248,3 +248,26 @@ def test_demagnetising_prefix_keeps_the_result(tmp_path):
     assert np.all(np.abs(np.array(res.weights) / TRUE_W - 1) < 0.02)
     rec = np.loadtxt(next((tmp_path / "demag" / "experiments").glob("*.csv")), delimiter=",", skiprows=1)
     assert rec[:, 3].min() < 0  # the prefix drives the reference negative
+
+
+@pytest.mark.slow
+def test_a_tuning_from_an_augmented_model_leaves_its_effects_out_of_the_tuned_model(tmp_path, capsys):
+    # hostile test 5: the tuned model kept the starting model's [effects.creep] and [diagnosis];
+    # the tuning's PI inverse had taken up the creep already, so it was inverted twice (15.6 nm
+    # against 1.1 nm) and the old diagnosis's figures described weights that were gone
+    import copy
+
+    aug = copy.deepcopy(MODEL)
+    aug.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}}
+    aug.notes["diagnosis"] = {"verdict": "creep", "report_shrink": 0.9}
+    path = tmp_path / "aug.toml"
+    aug.save(path)
+    argv = ["tune", "hysteresis", "--mode", "auto", "--json", "--no-progress", "--model", str(path)]
+    code = main([*argv, "--out", str(tmp_path / "t"), "--sim-model", str(path), "--channel", "tune-aug"])
+    out, err = capsys.readouterr()
+    doc = json.loads(out)
+    assert code == 0 and doc["dropped_effects"] == ["creep"]
+    assert "note: the tuned model has no [effects.*]: creep" in err
+    tuned = load_model(doc["model_file"])
+    assert tuned.effects == {} and "diagnosis" not in tuned.notes
+    assert tuned.notes["meta"]["tuning_dropped_effects"] == ["creep"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from hil import validate as V
 from hil.cli.common import announce, bus_args, bus_config, expected_load_warning, rt_args, warn
@@ -158,8 +159,17 @@ def main(a) -> int:
     finally:
         runner.close()
     out.update({"mode": res.mode, "model_file": res.model_file, "plot": res.plot, "out": str(a.out)})
+    if res.dropped_effects:
+        out["dropped_effects"] = res.dropped_effects
     if a.json:
         print(json.dumps(out, indent=2))
     else:
         print(", ".join(f"{k}: {v}" for k, v in out.items()))
+    if res.dropped_effects:
+        print(
+            f"note: the tuned model has no [effects.*]: {', '.join(res.dropped_effects)} of {a.model} "
+            "were fitted with the old weights, and the tuning's PI inverse alone took up what they "
+            "described; diagnose a run of the tuned model to add them again",
+            file=sys.stderr,
+        )
     return 0
