@@ -53,13 +53,42 @@ def test_cli_learn_json(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "bad",
-    [["--iterations", "0"], ["--gain", "3"], ["--q-hz", "600"], ["--kind", "x"], ["--model", "no.toml"]],
+    [
+        ["--iterations", "0"],
+        ["--gain", "3"],
+        ["--q-hz", "600"],
+        ["--q-hz", "1e-9"],  # hostile test 14: "error: Singular matrix", naming nothing
+        ["--kind", "x"],
+        ["--model", "no.toml"],
+    ],
 )
 def test_cli_learn_bad_input_exit_2(tmp_path, capsys, bad):
     assert main(["learn", "--out", str(tmp_path / "l"), *bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "error" in err[0]
+    assert len(err) == 1 and "error" in err[0] and (bad[0] in err[0] or bad[1] in err[0]), err
     assert not (tmp_path / "l").exists()
+
+
+def test_a_stopped_learning_keeps_what_it_learnt_in_its_result_file(tmp_path):
+    # hostile test 13: interrupted after 15 iterations, tuning.json said learnt_rms_v 0.0 while
+    # the last iteration's sidecar said 7.97 V
+    def stop_after_two(j, rms, mx):
+        if j == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        learn(
+            HOST,
+            T.by_name("triangle", HOST, 0.5),
+            tmp_path / "l",
+            iterations=5,
+            bus=BusConfig("virtual", f"ilc-stop-{os.getpid()}"),
+            sim_model=default_rig(),
+            progress=False,
+            callback=stop_after_two,
+        )
+    doc = json.loads((tmp_path / "l" / "tuning.json").read_text())
+    assert doc["ilc"]["iterations"] == 2 and doc["ilc"]["learnt_rms_v"] > 0
 
 
 @pytest.mark.parametrize("delay", [0, 2, 5])

@@ -60,7 +60,7 @@ def main(a) -> int:
     check_worse_model(model, a.allow_worse_model)
     sim_model = load_model(a.sim_model) if a.sim_model else model
     rate = a.rate if a.rate is not None else model.controller.rate
-    check_settings(a.iterations, a.gain, a.lead or 0, a.q_hz, rate, a.kind)
+    check_settings(a.iterations, a.gain, a.lead or 0, a.q_hz, rate, a.kind, a.duration)
     bus = bus_config(a)
     V.check_run(rate, a.duration, realtime=not bus.is_virtual, bitrate=bus.nominal_bitrate)
     traj_file = a.trajectory if a.trajectory not in ("triangle", "staircase", "step") else None

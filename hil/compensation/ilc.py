@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, filtfilt
+from scipy.signal import butter, sosfiltfilt
 
 from hil.errors import BadInput
 from hil.model import Model
@@ -105,8 +105,17 @@ class ILCResult:
         }
 
 
-def check_settings(iterations: int, gain: float, lead: int, q_hz: float, rate: float, kind: str) -> None:
-    """Refuse settings that cannot learn: ``BadInput`` naming the value."""
+def check_settings(
+    iterations: int,
+    gain: float,
+    lead: int,
+    q_hz: float,
+    rate: float,
+    kind: str,
+    duration: float | None = None,
+) -> None:
+    """Refuse settings that cannot learn: ``BadInput`` naming the value. ``duration`` [s]: one
+    iteration's, which the Q filter's cut-off period must fit in (below, Q keeps the mean alone)."""
     if not isinstance(iterations, int) or iterations < 1 or iterations > 1000:
         raise BadInput(f"--iterations must be 1 to 1000, got {iterations!r}")
     if not 0 < gain <= 2:
@@ -115,6 +124,12 @@ def check_settings(iterations: int, gain: float, lead: int, q_hz: float, rate: f
         raise BadInput(f"--lead must be 0 to {rate:g} ticks, got {lead!r}")
     if not 0 < q_hz < rate / 2:
         raise BadInput(f"--q-hz must be in (0, {rate / 2:g}) Hz (below the loop's Nyquist), got {q_hz!r}")
+    if duration is not None and q_hz * duration < 1.0:
+        raise BadInput(
+            f"--q-hz must be at least 1 / the iteration's duration ({1.0 / duration:.3g} Hz for "
+            f"{duration:g} s): a cut-off whose period does not fit in one iteration learns nothing "
+            f"but the mean, got {q_hz!r}"
+        )
     if kind not in KINDS:
         raise BadInput(f"--kind must be one of {', '.join(KINDS)}, got {kind!r}")
 
@@ -123,8 +138,8 @@ def q_filter(x: np.ndarray, q_hz: float, rate: float) -> np.ndarray:
     """The zero-phase low-pass ``Q`` (a second-order Butterworth forwards and backwards)."""
     if x.size < 16:
         return x.copy()
-    b, a = butter(2, q_hz / (rate / 2))
-    out: np.ndarray = filtfilt(b, a, x, padlen=min(3 * max(len(a), len(b)), x.size - 1))
+    sos = butter(2, q_hz / (rate / 2), output="sos")  # second-order sections: sound at low cut-offs
+    out: np.ndarray = sosfiltfilt(sos, x, padlen=min(3 * 3, x.size - 1))
     return out
 
 
@@ -153,9 +168,9 @@ def learn(
     from hil.tuning_runner import Runner, TuningStep
 
     rate = float(rate if rate is not None else model.controller.rate)
-    check_settings(iterations, gain, 0 if lead is None else lead, q_hz, rate, kind)
     dt = 1.0 / rate
     n = trajectory.sample(dt).size
+    check_settings(iterations, gain, 0 if lead is None else lead, q_hz, rate, kind, n * dt)
     inverse = LinearInverse.identity()
     if kind == "model":  # the model's linear part is the learning's; its feedforward, the PI alone
         from hil.compensation import AugmentedFeedforward
@@ -219,9 +234,9 @@ def learn(
                 le = inverse.apply(le)
             du = q_filter(du + u_fb + gain * le / slope, q_hz, rate)
     finally:
+        res.correction = du  # what was learnt so far, also when the run is stopped
         runner.save(ilc=res.as_dict())
         runner.close()
-    res.correction = du
     res.plot = str(plot_rms(Path(out) / "ilc_rms.png", res.rms))
     runner.save(ilc=res.as_dict())
     return res
