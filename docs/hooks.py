@@ -121,6 +121,30 @@ def stops() -> str:
     return "\n".join(rows) + "\n"
 
 
+# --------------------------------------------------------------------------- effects
+
+
+def effects() -> str:
+    """Markdown: every ``[effects.NAME]`` with its parameters, the ones a model file must give, the
+    defaults of the others, and its module's first two paragraphs (units)."""
+    import importlib
+
+    from hil.effects import EFFECTS
+
+    rows = ["| `[effects.NAME]` | must give | may give (default) | what (units) |", "|---|---|---|---|"]
+    for name in sorted(EFFECTS):
+        cls = EFFECTS[name]
+        need = ", ".join(f"`{k}`" for k in cls.required) or "-"
+        rest = ", ".join(
+            f"`{k}` ({_fmt(v) or '[]'})" for k, v in cls.defaults.items() if k not in cls.required
+        )
+        # the module's first two paragraphs: the effect, its formula and units
+        paragraphs = (importlib.import_module(cls.__module__).__doc__ or "").strip().split("\n\n")
+        doc = " ".join(paragraphs[:2])
+        rows.append(f"| `{name}` | {need} | {rest or '-'} | {_cell(' '.join(doc.split()))} |")
+    return "\n".join(rows) + "\n"
+
+
 # --------------------------------------------------------------------------- the Python API
 
 
@@ -268,6 +292,8 @@ def render(markdown: str) -> str:
             return cli_reference()
         if kind == "stops":
             return stops()
+        if kind == "effects":
+            return effects()
         if kind == "api":
             return api()
         if kind == "bench" and arg:

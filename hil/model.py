@@ -262,26 +262,52 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
             f"[{c_lo:.0f}, {c_hi:.0f}]"
         )
     effects = _section(doc, "effects", src, False)
+    filled: dict[str, dict[str, Any]] = {}
     for name, params in effects.items():
         if name not in EFFECTS:
             raise ModelFileError(
                 f"{src}: unknown effect [effects.{name}]; known: {', '.join(sorted(EFFECTS))}"
             )
+        cls = EFFECTS[name]
+        missing = [k for k in cls.required if isinstance(params, dict) and k not in params]
+        if missing:  # a default taken silently ran a 1 ms delay where none was meant
+            raise ModelFileError(
+                f"{src}: [effects.{name}] needs {', '.join(missing)} (no neutral value to default to)"
+            )
         try:
-            EFFECTS[name].from_params(params)
+            filled[name] = dict(cls.from_params(params).params)  # every value used, recorded
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"{src}: [effects.{name}] {exc}") from None
+    _check_position_range(src, metres, filled)
     return Model(
         thresholds=r.tolist(),
         weights=w.tolist(),
         amplifier=amp,
         encoder=enc,
         controller=ctl,
-        effects={k: dict(v) for k, v in effects.items()},
+        effects=filled,
         source=src,
         notes={k: dict(_section(doc, k, src, False)) for k in NOTES if k in doc} | _diagnosis(doc, src),
         identified_span=span,
     )
+
+
+def _check_position_range(src: str, stroke_m: float, effects: dict[str, dict[str, Any]]) -> None:
+    """The largest position the model gives, through its static output maps (``asymmetry``) and a
+    drift's offset, must fit the ``EncoderPosition`` counts (``MAX_STROKE_M``), as its stroke must."""
+    from hil.effects import EFFECTS
+
+    top = stroke_m
+    if "asymmetry" in effects:
+        asym = EFFECTS["asymmetry"].from_params(effects["asymmetry"])
+        top = float(abs(asym.apply(np.zeros(1), np.zeros(1), np.array([stroke_m]))[0]))
+    top += abs(float(effects.get("drift", {}).get("offset", 0.0)))
+    if top > MAX_STROKE_M:
+        names = [k for k in ("asymmetry", "drift") if k in effects]
+        raise ModelFileError(
+            f"{src}: [effects.{'/'.join(names)}] take the position to {top:.3g} m, beyond the "
+            f"{MAX_STROKE_M:.3g} m the EncoderPosition counts carry (gains and offsets in SI units?)"
+        )
 
 
 # what ``hil diagnose`` writes in [diagnosis] (``hil.diagnose.result.augmented``), by type

@@ -194,3 +194,13 @@ def test_a_comparison_per_rig_renders_as_a_table_of_rigs_and_cases(tmp_path, mon
 def test_an_unknown_generated_part_fails_the_build():
     with pytest.raises(ValueError, match="unknown generated part"):
         _hooks().render("<!-- hil:nothing -->\n")
+
+
+def test_the_effects_table_is_generated_from_the_effects_themselves():
+    from hil.effects import EFFECTS
+
+    text = _hooks().render("<!-- hil:effects -->\n")
+    for name, cls in EFFECTS.items():
+        (row,) = [r for r in text.splitlines() if r.startswith(f"| `{name}` |")]
+        assert all(f"`{k}`" in row.split("|")[2] for k in cls.required), row
+    assert "| `dynamics` | `f_n`, `zeta` | `tau` (0) |" in text

@@ -67,8 +67,16 @@ def test_the_amplifiers_low_pass_round_trips(tmp_path):
         (GOOD.replace("[encoder]", "[encoder]\nresolutoin = 3"), "unknown key"),
         (GOOD + "[effects.gremlins]\nx = 1\n", "unknown effect"),
         (GOOD + "[effects.creep]\ngains = [1e-9]\ntaus = [-1.0]\n", "taus must be positive"),
-        (GOOD + "[effects.dynamics]\nf_n = 'fast'\n", "finite number"),
-        (GOOD + "[effects.dynamics]\nf_n = 60.0\ntau = -1e-4\n", "tau must be >= 0"),
+        (GOOD + "[effects.dynamics]\nf_n = 'fast'\nzeta = 0.1\n", "finite number"),
+        (GOOD + "[effects.dynamics]\nf_n = 60.0\nzeta = 0.1\ntau = -1e-4\n", "tau must be >= 0"),
+        # hostile tests 8 and 9: a default taken silently, values no rig has
+        (GOOD + "[effects.delay]\n", r"\[effects.delay\] needs T"),
+        (GOOD + "[effects.creep]\ngains = [1e-9]\n", r"\[effects.creep\] needs taus"),
+        (GOOD + "[effects.dynamics]\nf_n = 300.0\n", r"\[effects.dynamics\] needs zeta"),
+        (GOOD + "[effects.encoder_error]\nperiod = 5e-7\n", r"\[effects.encoder_error\] needs amplitude"),
+        (GOOD + "[effects.encoder_error]\namplitude = 1e-3\nperiod = 5e-7\n", "no longer rises"),
+        (GOOD + "[effects.asymmetry]\nlevels = [1e-6]\ngains = [1e6]\n", "beyond the 1 m"),
+        (GOOD + "[effects.drift]\nrate = 0.0\noffset = 2.0\n", "beyond the 1 m"),
         (GOOD + "[controller]\nkind = 'bangbang'\n", "kind"),
     ],
 )
@@ -156,3 +164,12 @@ def test_free_notes_of_any_toml_kind_are_kept_and_written_back(tmp_path, capsys)
     rec, log = tmp_path / "r.csv", tmp_path / "r.blf"
     assert main(["run", "--model", str(p), "--duration", "0.2", "--record", str(rec), "--log", str(log)]) == 0
     assert rec.exists() and log.stat().st_size > 0
+
+
+def test_every_parameter_an_effect_runs_with_is_in_the_model_and_its_sidecar(tmp_path):
+    # hostile test 8: parameters left out took defaults that nothing recorded
+    p = tmp_path / "m.toml"
+    p.write_text(GOOD + "[effects.dynamics]\nf_n = 300.0\nzeta = 0.2\n")
+    m = load_model(p)
+    assert m.effects["dynamics"] == {"f_n": 300.0, "zeta": 0.2, "tau": 0.0}
+    assert "tau = 0.0" in m.to_toml().split("[effects.dynamics]")[1]

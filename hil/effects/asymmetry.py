@@ -18,6 +18,7 @@ class Asymmetry(Effect):
     stage = "input"
     rank = 1  # after the additive input terms, on the hysteretic output
     defaults = {"levels": [3.0e-6, 6.0e-6], "gains": [0.02, 0.02]}
+    required = ("levels", "gains")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         lv, g = self.params["levels"], self.params["gains"]

@@ -15,6 +15,8 @@ class Effect:
     stage: ClassVar[str] = "output"
     rank: ClassVar[int] = 0  # order within the stage
     defaults: ClassVar[dict[str, Any]] = {}
+    # the parameters a model file must give: those whose default is no neutral value
+    required: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, **params: Any):
         unknown = set(params) - set(self.defaults)

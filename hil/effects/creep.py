@@ -16,6 +16,7 @@ class Creep(Effect):
     name = "creep"
     stage = "input"
     defaults = {"gains": [2.0e-9], "taus": [0.5]}
+    required = ("gains", "taus")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         g, tau = self.params["gains"], self.params["taus"]

@@ -13,6 +13,7 @@ class Delay(Effect):
     name = "delay"
     stage = "output"
     defaults = {"T": 1.0e-3}
+    required = ("T",)  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         if self.params["T"] < 0:

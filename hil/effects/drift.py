@@ -36,6 +36,7 @@ class Drift(Effect):
     name = "drift"
     stage = "output"
     defaults = {"rate": 1.0e-8, "offset": 0.0, "shape": [], "span": 0.0}
+    required = ("rate",)  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         if self.params["shape"] and not self.params["span"] > 0:

@@ -20,6 +20,7 @@ class Dynamics(Effect):
     name = "dynamics"
     stage = "output"
     defaults = {"f_n": 150.0, "zeta": 0.1, "tau": 0.0}
+    required = ("f_n", "zeta")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         if self.params["f_n"] <= 0 or self.params["zeta"] <= 0:

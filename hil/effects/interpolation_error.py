@@ -28,12 +28,21 @@ class InterpolationError(Effect):
         "amplitudes": [],
         "phases": [],
     }
+    required = ("amplitude", "period")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         if self.params["period"] <= 0:
             raise ValueError("period must be positive")
         if len(self.params["amplitudes"]) != len(self.params["phases"]):
             raise ValueError("[effects.encoder_error] amplitudes and phases must be of one length")
+        # the measured position must rise with the position, or no position can be read from it:
+        # the error's slope, at most 2 pi / period times sum k |a_k|, stays below 1
+        slope = 2 * math.pi / self.params["period"] * sum(k * abs(a) for k, a, _ in self._terms())
+        if slope >= 1.0:
+            raise ValueError(
+                f"the error's slope reaches {slope:.3g} (2 pi / period x sum k |a_k|): at 1 or more the "
+                "measured position no longer rises with the position (amplitudes in m, period in m?)"
+            )
 
     def _terms(self) -> list[tuple[int, float, float]]:
         p = self.params

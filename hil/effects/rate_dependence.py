@@ -86,6 +86,7 @@ class RateDependence(Effect):
     name = "rate_dependence"
     stage = "input"
     defaults = {"widen_max": 2.0, "rate_scale": 500.0, "exponent": 1.0, "rate_tau": 0.0}
+    required = ("widen_max", "rate_scale")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
         p = self.params
