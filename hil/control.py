@@ -118,6 +118,7 @@ class HysteresisFeedforward:
         inv = self.inverse
         return {
             "kind": "hysteresis",
+            "ran": ["hysteresis"],  # as the augmented feedforward's: the parts that ran
             "method": inv.method,
             "thresholds": inv.thresholds.tolist(),
             "weights": inv.weights.tolist(),

@@ -9,6 +9,7 @@ The writer flushes every row, so an interrupted run leaves a valid file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import json
@@ -23,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from hil.errors import RecordingError
-from hil.files import sidecar_path
+from hil.files import named, sidecar_path
 
 COLUMNS = ("t", "u", "y", "y_ref", "e", "u_ff", "u_fb", "fresh")  # fresh: 1 measured, 0 held
 REQUIRED = ("t", "u", "y")
@@ -56,8 +57,13 @@ class RecordingWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = tuple(columns)
         self._f = self.path.open("w", newline="")
-        self._f.write(",".join(self.columns) + "\n")
-        self._f.flush()
+        try:
+            self._f.write(",".join(self.columns) + "\n")
+            self._f.flush()
+        except OSError as exc:  # a full disk at the header: say which file, as for any row
+            with contextlib.suppress(OSError):  # closing flushes the same bytes again
+                self._f.close()
+            raise named(exc, self.path) from None
         self.meta = {
             "columns": list(self.columns),
             "units": _units(self.columns),

@@ -192,3 +192,42 @@ def test_an_augmented_feedforward_that_would_clip_is_refused_before_tick_0(tmp_p
     m.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}}
     m.save(path)
     assert main(["run", *args, "--force", "--channel", "clip-creep"]) == 0
+
+
+def test_ff_off_that_switches_off_nothing_is_refused(tmp_path, capsys):
+    # hostile test 15: --ff-off on a model without effects, or beside --no-ff, was taken silently
+    rec = str(tmp_path / "r.csv")
+    assert main(["run", "--ff-off", "creep", "--duration", "0.2", "--record", rec]) == 2
+    assert "has no [effects.*]" in capsys.readouterr().err
+    m = copy.deepcopy(BASE)
+    m.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}}
+    m.save(tmp_path / "aug.toml")
+    argv = ["run", "--model", str(tmp_path / "aug.toml"), "--no-ff", "--ff-off", "creep", "--record", rec]
+    assert main(argv) == 2
+    assert "--no-ff runs no feedforward" in capsys.readouterr().err
+    # every part off: the PI inverse alone ran, and the sidecar says so as for any other run
+    argv = ["run", "--model", str(tmp_path / "aug.toml"), "--ff-off", "creep", "--duration", "0.2"]
+    assert main([*argv, "--record", rec, "--channel", "ffoff-all"]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["feedforward"]["ran"] == ["hysteresis"]
+
+
+def test_model_based_learning_keeps_the_other_parts_in_its_feedforward(tmp_path):
+    # hostile test 15: --kind model ran the PI alone as its base, the creep's inverse dropped
+    from hil.compensation.ilc import learn
+
+    m = copy.deepcopy(BASE)
+    m.effects = {"creep": {"gains": [1.5e-9], "taus": [0.4]}, "dynamics": {"f_n": 300.0, "zeta": 0.3}}
+    res = learn(
+        m,
+        T.by_name("triangle", m, 0.5),
+        tmp_path / "l",
+        iterations=1,
+        kind="model",
+        bus=BusConfig("virtual", "ilc-model-parts"),
+        sim_model=m,
+        progress=False,
+    )
+    side = json.loads((tmp_path / "l" / "experiments").glob("*.json").__next__().read_text())
+    ran = side["feedforward"]["base"]["ran"]
+    assert "creep" in ran and "hysteresis" in ran and "dynamics" not in ran, ran
+    assert res.rms[-1] < res.rms[0]

@@ -6,6 +6,7 @@ stop."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -376,3 +377,10 @@ def test_one_side_asked_for_is_granted_the_other_keeps_to_the_data(tmp_path):
     out = tmp_path / "m.toml"
     assert main(["identify", str(rec), "--n", "3", "--v-max", "10", "--out", str(out)]) == 0
     assert load_model(out).identified_span == pytest.approx((0.0, 10.0), abs=1e-6)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_full_disk_at_the_recordings_header_names_the_file(tmp_path, capsys):
+    # hostile test 15: "error: No space left on device", naming no file
+    assert main(["run", "--duration", "0.2", "--record", "/dev/full", "--force"]) == 2
+    assert "/dev/full: No space left on device" in capsys.readouterr().err

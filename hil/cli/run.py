@@ -170,6 +170,9 @@ def main(a: argparse.Namespace) -> int:
         bare = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
         duration = plain + (traj.duration - bare)
+    if a.ff_off and (a.no_ff or not model.effects):  # switched off what would not run anyway
+        why = "--no-ff runs no feedforward" if a.no_ff else f"{model.source} has no [effects.*]"
+        raise BadInput(f"--ff-off {','.join(a.ff_off)}: {why}, so there is nothing to switch off")
     if not a.no_ff and model.effects:  # an effect without a stable inverse: refused before the bus
         from hil.experiment import make_feedforward
 

@@ -172,13 +172,15 @@ def learn(
     n = trajectory.sample(dt).size
     check_settings(iterations, gain, 0 if lead is None else lead, q_hz, rate, kind, n * dt)
     inverse = LinearInverse.identity()
-    if kind == "model":  # the model's linear part is the learning's; its feedforward, the PI alone
-        from hil.compensation import AugmentedFeedforward
+    if kind == "model":  # the model's linear part is the learning's; the rest stays in the feedforward
+        from hil.compensation import PARTS, AugmentedFeedforward
 
         parts = tuple(p for p in ("dynamics", "delay") if p in model.effects)
         if parts:
             inverse = AugmentedFeedforward(model, dt, parts=parts).out_inverse
-        base_parts: tuple[str, ...] | None = ("hysteresis",)
+        # the base keeps every other part of an augmented model (creep, asymmetry, the amplifier's
+        # inverse, the encoder's correction): only the linear part the learning inverts leaves it
+        base_parts: tuple[str, ...] | None = tuple(p for p in PARTS if p not in parts) if parts else None
     else:
         base_parts = None
     runner = Runner(
