@@ -246,6 +246,19 @@ def test_a_fresh_simulator_recording_is_fitted_from_the_virgin_state(run_rec, ca
     assert "not in the virgin state" not in capsys.readouterr().out
 
 
+def test_a_fit_that_does_not_hold_beyond_its_training_part_is_said_so(tmp_path, capsys):
+    # hostile test 12: the first 1.17 s of a fresh 4 s run (less than a cycle) was said to "start
+    # where an earlier run left the actuator", its held-out rms 381 times the fit's, without a word
+    rec = tmp_path / "fresh.csv"
+    assert main(["run", "--duration", "4", "--record", str(rec), "--channel", "i32-overfit"]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(rec), "--t-end", "1.169"]) == 0
+    out = capsys.readouterr().out
+    assert "note: the held-out rms is" in out and "do not hold beyond it" in out, out
+    assert main(["identify", str(rec)]) == 0  # the whole run: the fit holds
+    assert "do not hold beyond it" not in capsys.readouterr().out
+
+
 def test_the_loop_grid_is_kept_where_the_loops_fit_better(capsys):
     from hil.identify import default_thresholds, identify, loop_thresholds
 

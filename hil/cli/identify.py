@@ -148,8 +148,28 @@ def main(a) -> int:
             print(f"note: {a.recording}: {note}")
         if ident.start_state is not None:
             print(
-                "note: the recording starts where an earlier run left the actuator, not in the virgin "
-                "state: the play state at its start was estimated and the weights fitted from it "
-                f"({', '.join(f'{z:.4g}' for z in ident.start_state)} V; start_state in --json)"
+                "note: the recording seems to start where an earlier run left the actuator, not in the "
+                "virgin state: a play state estimated at its start fitted the training part better, "
+                f"and the weights were fitted from it ({', '.join(f'{z:.4g}' for z in ident.start_state)} "
+                "V; start_state in --json)"
             )
+        for line in overfit_notes(ident):
+            print(line)
     return 0
+
+
+# a held-out RMS this many times the fit's: what was fitted does not hold beyond the training part
+OVERFIT = 10.0
+
+
+def overfit_notes(ident) -> list[str]:
+    """The held-out part (which chose nothing) far worse than the fit: say so, with what to do."""
+    held, fit = ident.heldout_rms, ident.fit_rms
+    if held is None or not held > OVERFIT * max(fit, 1e-15):
+        return []
+    state = " and the start state estimated from it" if ident.start_state is not None else ""
+    return [
+        f"note: the held-out rms is {held / max(fit, 1e-15):.0f} times the fit's ({held:.3g} m against "
+        f"{fit:.3g} m): the weights{state} fit the training part but do not hold beyond it; a "
+        "recording that covers the input's range more than once (two cycles or more) identifies them"
+    ]
