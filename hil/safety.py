@@ -146,22 +146,32 @@ class ScaleCheck:
         self.suspect: float | None = None  # a factor out of the band, to be seen again
 
     @classmethod
-    def for_model(cls, model, dt: float, **kw) -> ScaleCheck:
+    def for_model(cls, model, dt: float, last: int = 1024, **kw) -> ScaleCheck:
         """The check of ``model``'s encoder scale at period ``dt`` [s]: its prediction is the
         model's own chain (amplifier, PI, ``[effects.*]``: ``hil.physics``) where the model has
         more than the PI, so a creep, a resonance or an amplifier's lag is not taken for a scale."""
         a = model.amplifier
         plain = not model.effects and not a.bandwidth and a.slew_rate == float("inf")
         predict = None
-        if not plain:
-            from hil.physics import simulate_chain
+        if not plain:  # the chain's parts built once: a check runs inside a tick of the loop
+            from hil.physics import Actuator, AmplifierModel
+
+            amp, act = AmplifierModel(a, dt), Actuator(model)
+            t = np.arange(last + 2) * dt
 
             def predict(u: np.ndarray) -> np.ndarray:
-                return simulate_chain(model, np.arange(u.size) * dt, u, noise=False)
+                return act.simulate(t[: u.size], amp.apply(u))
 
         reach = stroke(model.thresholds, model.weights, a.v_min, a.v_max)
         return cls(
-            model.thresholds, model.weights, model.encoder.resolution, reach, dt, predict=predict, **kw
+            model.thresholds,
+            model.weights,
+            model.encoder.resolution,
+            reach,
+            dt,
+            last=last,
+            predict=predict,
+            **kw,
         )
 
     def at(
