@@ -257,19 +257,15 @@ def reach_problem(model, reference, dt: float) -> str | None:
     )
 
 
-def feedforward_problem(model, reference, dt: float, parts: tuple[str, ...] | None = None) -> str | None:
-    """Why the augmented feedforward of ``model`` (``[effects.*]``: ``hil.compensation``, the parts
-    ``parts``) cannot make the reference ``y_ref`` [m] per tick of ``dt`` [s] within the amplifier's
-    range and slew rate, or ``None``: run once offline on the whole reference (it is a function of
-    the reference alone), a command it had to clip means the run would drive the rail. A model
-    without effects is ``reach_problem``'s."""
-    if not model.effects:
-        return None
+def feedforward_problem(ff, reference, dt: float) -> str | None:
+    """Why the feedforward ``ff`` cannot make the reference ``y_ref`` [m] per tick of ``dt`` [s]
+    within the amplifier's range and slew rate, or ``None``: an augmented feedforward
+    (``hil.compensation``) run once offline on the whole reference (it is a function of the
+    reference alone), a command it had to clip means the run would drive the rail. The PI inverse
+    alone is ``reach_problem``'s."""
     from hil.compensation import AugmentedFeedforward
-    from hil.experiment import make_feedforward
 
-    ff = make_feedforward(model, dt=dt, parts=parts)
-    if not isinstance(ff, AugmentedFeedforward):  # the PI inverse alone (every part switched off)
+    if not isinstance(ff, AugmentedFeedforward):
         return None
     ref = np.asarray(reference, float)
     if not ref.size:
@@ -278,8 +274,7 @@ def feedforward_problem(model, reference, dt: float, parts: tuple[str, ...] | No
     sat = ff.saturation
     if not sat["ticks"]:
         return None
-    a = model.amplifier
-    lo, hi = float(a.v_min), float(a.v_max)
+    lo, hi = ff.v_min, ff.v_max
     tol = 1e-9 * (hi - lo)
     at = np.flatnonzero((u <= lo + tol) | (u >= hi - tol))
     first = f" from t={int(at[0]) * dt:.4g} s" if at.size else ""

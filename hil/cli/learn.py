@@ -85,7 +85,10 @@ def main(a) -> int:
     problem = reach_problem(model, sampled, 1.0 / rate)
     if problem is not None:  # as hil run: known before the first iteration, nothing is driven
         raise BadInput(f"--trajectory {a.trajectory}: {problem}")
-    problem = feedforward_problem(model, sampled, 1.0 / rate)
+    from hil.experiment import make_feedforward
+
+    base = make_feedforward(model, dt=1.0 / rate) if model.effects else None
+    problem = feedforward_problem(base, sampled, 1.0 / rate)
     if problem is not None:
         raise BadInput(f"--model {a.model}: {problem} on --trajectory {a.trajectory}")
     announce("learn", bus)

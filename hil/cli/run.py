@@ -173,10 +173,11 @@ def main(a: argparse.Namespace) -> int:
     if a.ff_off and (a.no_ff or not model.effects):  # switched off what would not run anyway
         why = "--no-ff runs no feedforward" if a.no_ff else f"{model.source} has no [effects.*]"
         raise BadInput(f"--ff-off {','.join(a.ff_off)}: {why}, so there is nothing to switch off")
+    ff = None
     if not a.no_ff and model.effects:  # an effect without a stable inverse: refused before the bus
         from hil.experiment import make_feedforward
 
-        make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
+        ff = make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
     if not a.allow_saturation:
         from hil.safety import feedforward_problem, reach_problem
 
@@ -186,7 +187,7 @@ def main(a: argparse.Namespace) -> int:
             raise BadInput(
                 f"--trajectory {traj_file or traj.name}: {problem}; --allow-saturation runs it anyway"
             )
-        problem = None if a.no_ff else feedforward_problem(model, sampled, 1.0 / rate, _ff_parts(a.ff_off))
+        problem = feedforward_problem(ff, sampled, 1.0 / rate)
         if problem is not None:
             raise BadInput(
                 f"--model {a.model}: {problem} on --trajectory {traj_file or traj.name}; "

@@ -139,7 +139,8 @@ def q_filter(x: np.ndarray, q_hz: float, rate: float) -> np.ndarray:
     if x.size < 16:
         return x.copy()
     sos = butter(2, q_hz / (rate / 2), output="sos")  # second-order sections: sound at low cut-offs
-    out: np.ndarray = sosfiltfilt(sos, x, padlen=min(3 * 3, x.size - 1))
+    # the padding of the transfer-function form it replaced (3 x its 3 coefficients), kept
+    out: np.ndarray = sosfiltfilt(sos, x, padlen=min(9, x.size - 1))
     return out
 
 
