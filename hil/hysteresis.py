@@ -370,6 +370,8 @@ class PrandtlIshlinskii:
         else:
             if x is None:
                 x = virgin_state(a[0], self.thresholds)
+            elif x.shape != self.thresholds.shape:  # the kernel writes it in place, unchecked
+                raise ValueError(f"a state of {x.size} play operators for {self.n_operators}")
             out = np.empty(a.size)
             _pi_kernel(a, self.thresholds, self.weights, x, out)
         return (out, x) if return_state else out
@@ -380,6 +382,8 @@ class PrandtlIshlinskii:
         out: FloatArray = np.empty((a.size, self.n_operators))
         if a.size:
             x = virgin_state(a[0], self.thresholds) if state is None else np.array(state, float)
+            if x.shape != self.thresholds.shape:  # the kernel writes it in place, unchecked
+                raise ValueError(f"a start state of {x.size} play operators for {self.n_operators}")
             _play_kernel(a, self.thresholds, x, out)
         return out
 

@@ -92,6 +92,46 @@ def test_a_rate_law_starts_from_the_state_too():
     )
 
 
+def test_a_rate_law_on_a_denser_grid_starts_from_the_state_on_that_grid():
+    """The diagnosis tries a rate law beside ``thresholds`` (the PI on a denser grid) on a
+    recording that starts in a remanent state: the rate law's plays run on the dense grid, from
+    the state interpolated onto it. (The model-length state was handed to the compiled kernel,
+    which wrote past its end: a corrupted heap that killed a benchmark's worker.)"""
+    from hil.diagnose.fit import Chain
+    from hil.effects.rate_dependence import RateDependence
+
+    u = _input(1)
+    t = np.arange(u.size) * 1e-3
+    z = _plays_after([200.0, 0.0], R)
+    chain = Chain(MODEL, t, u, state=z)
+    dense = chain.dense_grid(16)
+    assert dense.size > R.size
+    w = np.full(dense.size, float(W.mean()))
+    still = RateDependence(widen_max=0.0, rate_scale=100.0)  # widens nothing: no change
+    np.testing.assert_allclose(
+        chain.run(w, [still], thresholds=dense), chain.run(w, [], thresholds=dense), atol=1e-15
+    )
+    fast = RateDependence(widen_max=5.0, rate_scale=100.0)
+    y = chain.run(w, [fast], thresholds=dense)
+    zd = np.interp(dense, R, z)
+    expect = chain.run(w, [], thresholds=dense) + (
+        rate_plays(t, chain.v, dense, 5.0, 100.0, state=zd) - PrandtlIshlinskii(dense, w).plays(chain.v, zd)
+    ) @ w
+    np.testing.assert_allclose(y, expect, atol=1e-15)
+
+
+def test_a_start_state_of_another_length_is_refused_not_written_past():
+    u = _input(1)
+    t = np.arange(u.size) * 1e-3
+    short = np.zeros(R.size - 1)
+    with pytest.raises(ValueError, match="start state of"):
+        rate_plays(t, u, R, 1.0, 100.0, state=short)
+    with pytest.raises(ValueError, match="start state of"):
+        PrandtlIshlinskii(R, W).plays(u, short)
+    with pytest.raises(ValueError, match="state of"):
+        PrandtlIshlinskii(R, W).simulate(u, state=short)
+
+
 def _rec(effects, seed, traj, before, duration=8.0):
     t, u, y = truth_record(MODEL, effects, duration=duration, seed=seed, traj_seed=traj, before=before)
     return Recording({"t": t, "u": u, "y": y}, {}, "truth rig")

@@ -214,11 +214,15 @@ class Chain:
         model's thresholds or on ``thresholds`` [V] (the ``thresholds`` candidate's grid)."""
         ch = self.with_bandwidth(bandwidth)
         w = np.asarray(weights, float)
-        extra = [e.at_state(ch.state) for e in effects]
         if thresholds is None:
+            extra = [e.at_state(ch.state) for e in effects]
             y = ch.actuator.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays @ w, weights=w)
         else:
             r = np.asarray(thresholds, float)
+            # the start state on this grid, as ``plays_for`` has it: an effect that runs plays of
+            # its own (a rate law) runs them on this grid
+            z0 = None if ch.state is None else np.interp(r, self.r, ch.state)
+            extra = [e.at_state(z0) for e in effects]
             act = Actuator(replace(self.model, thresholds=r.tolist(), weights=w.tolist()))
             y = act.simulate(ch.t, ch.v, extra=extra, y_pi=ch.plays_for(r) @ w, weights=w)
         return ch.shift(y)

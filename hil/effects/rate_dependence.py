@@ -64,10 +64,19 @@ def rate_plays(
     r = np.asarray(r, float)
     out = np.empty((u.size, r.size))
     if u.size:
-        x = virgin_state(float(u[0]), r) if state is None else np.array(state, float)
+        x = virgin_state(float(u[0]), r) if state is None else _state_for(state, r)
         rate = _rate(t, u, rate_tau)
         _rate_play_matrix(u, rate, r, float(widen_max), float(rate_scale), float(exponent), x, out)
     return out
+
+
+def _state_for(state, r: np.ndarray) -> np.ndarray:
+    """A copy of the plays' start ``state`` [V], one value per threshold of ``r``: the compiled
+    kernels write the state in place, one entry per operator, and do not check its length."""
+    x = np.array(state, float)
+    if x.shape != r.shape:
+        raise ValueError(f"a start state of {x.size} play operators for {r.size} thresholds")
+    return x
 
 
 def _rate(t, u, rate_tau: float = 0.0):
@@ -109,7 +118,7 @@ class RateDependence(Effect):
 
     def _pi(self, t, u, widen_max):
         out = np.empty(u.size)
-        x = virgin_state(float(u[0]), self.r) if self.state is None else self.state.copy()
+        x = virgin_state(float(u[0]), self.r) if self.state is None else _state_for(self.state, self.r)
         _rate_plays(
             np.ascontiguousarray(u, float),
             _rate(t, u, float(self.params["rate_tau"])),
