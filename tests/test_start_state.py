@@ -114,9 +114,14 @@ def test_a_rate_law_on_a_denser_grid_starts_from_the_state_on_that_grid():
     fast = RateDependence(widen_max=5.0, rate_scale=100.0)
     y = chain.run(w, [fast], thresholds=dense)
     zd = np.interp(dense, R, z)
-    expect = chain.run(w, [], thresholds=dense) + (
-        rate_plays(t, chain.v, dense, 5.0, 100.0, state=zd) - PrandtlIshlinskii(dense, w).plays(chain.v, zd)
-    ) @ w
+    expect = (
+        chain.run(w, [], thresholds=dense)
+        + (
+            rate_plays(t, chain.v, dense, 5.0, 100.0, state=zd)
+            - PrandtlIshlinskii(dense, w).plays(chain.v, zd)
+        )
+        @ w
+    )
     np.testing.assert_allclose(y, expect, atol=1e-15)
 
 
