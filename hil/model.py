@@ -279,6 +279,7 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"{src}: [effects.{name}] {exc}") from None
     _check_position_range(src, metres, filled)
+    _check_effects_at_rate(src, filled, ctl.rate)
     return Model(
         thresholds=r.tolist(),
         weights=w.tolist(),
@@ -307,6 +308,38 @@ def _check_position_range(src: str, stroke_m: float, effects: dict[str, dict[str
         raise ModelFileError(
             f"{src}: [effects.{'/'.join(names)}] take the position to {top:.3g} m, beyond the "
             f"{MAX_STROKE_M:.3g} m the EncoderPosition counts carry (gains and offsets in SI units?)"
+        )
+
+
+# the longest delay a model may hold [s]: a transport or sensor delay of a piezo stage is micro- to
+# milliseconds; a tenth of a second is already a hundred ticks at 1 kHz, which the feedforward's
+# preview and the node's history would have to hold (a 10 s delay was taken as given)
+MAX_DELAY_S = 0.1
+
+
+def _check_effects_at_rate(src: str, effects: dict[str, dict[str, Any]], rate: float) -> None:
+    """What the loop rate ``rate`` [Hz] cannot run: a resonance at or above the Nyquist frequency
+    (sampled there it is not seen at all: the simulator ran the model without it, silently), a
+    delay beyond ``MAX_DELAY_S``, and creep gains below zero (a creep follows the move: the
+    diagnosis fits them >= 0, and the feedforward's creep inverse is written for them)."""
+    nyquist = 0.5 * rate
+    dyn = effects.get("dynamics")
+    if dyn is not None and dyn["f_n"] >= nyquist:
+        raise ModelFileError(
+            f"{src}: [effects.dynamics] f_n = {dyn['f_n']:g} Hz is at or above the Nyquist frequency "
+            f"of the loop rate ([controller] rate {rate:g} Hz: {nyquist:g} Hz): a loop at this rate "
+            "cannot see or run it (f_n in Hz?)"
+        )
+    delay = effects.get("delay")
+    if delay is not None and delay["T"] > MAX_DELAY_S:
+        raise ModelFileError(
+            f"{src}: [effects.delay] T = {delay['T']:g} s is beyond {MAX_DELAY_S:g} s, no piezo "
+            "stage's transport or sensor delay (T in seconds?)"
+        )
+    creep = effects.get("creep")
+    if creep is not None and any(g < 0 for g in creep["gains"]):
+        raise ModelFileError(
+            f"{src}: [effects.creep] gains must be >= 0 m/V (a creep follows the move), got {creep['gains']}"
         )
 
 

@@ -78,6 +78,11 @@ def test_the_amplifiers_low_pass_round_trips(tmp_path):
         (GOOD + "[effects.asymmetry]\nlevels = [1e-6]\ngains = [1e6]\n", "beyond the 1 m"),
         (GOOD + "[effects.drift]\nrate = 0.0\noffset = 2.0\n", "beyond the 1 m"),
         (GOOD + "[controller]\nkind = 'bangbang'\n", "kind"),
+        # what the loop rate cannot run: silently dropped, or absurd
+        (GOOD + "[effects.dynamics]\nf_n = 600.0\nzeta = 0.1\n", "at or above the Nyquist frequency"),
+        (GOOD + "[controller]\nrate = 2000.0\n[effects.dynamics]\nf_n = 1000.0\nzeta = 0.1\n", "1000 Hz"),
+        (GOOD + "[effects.delay]\nT = 10.0\n", "beyond 0.1 s"),
+        (GOOD + "[effects.creep]\ngains = [1e-9, -2e-9]\ntaus = [0.1, 1.0]\n", "gains must be >= 0"),
     ],
 )
 def test_bad_model_files_are_refused(tmp_path, text, msg):
@@ -173,3 +178,24 @@ def test_every_parameter_an_effect_runs_with_is_in_the_model_and_its_sidecar(tmp
     m = load_model(p)
     assert m.effects["dynamics"] == {"f_n": 300.0, "zeta": 0.2, "tau": 0.0}
     assert "tau = 0.0" in m.to_toml().split("[effects.dynamics]")[1]
+
+
+def test_a_resonance_diagnosed_above_the_models_nyquist_takes_the_recordings_rate(tmp_path):
+    """A mode fitted on a 2 kHz recording at 700 Hz, for a model whose loop rate is 1 kHz: the
+    augmented model says the rate it was seen at (a 1 kHz loop cannot run it; the model file
+    refuses it there), and loads."""
+    from hil.diagnose.fit import Fit
+    from hil.diagnose.result import augmented
+    from hil.effects.dynamics import Dynamics
+
+    p = tmp_path / "m.toml"
+    p.write_text(GOOD)
+    m = load_model(p)
+    fit = Fit(frozenset({"dynamics"}), np.asarray(m.weights), [Dynamics(f_n=700.0, zeta=0.05)], 0.0, {}, 2)
+    aug = augmented(m, fit, sample_rate=2000.0)
+    assert aug.controller.rate == 2000.0
+    assert aug.notes["meta"]["diagnosis_controller_rate_was_hz"] == 1000.0
+    assert load_model(aug.save(tmp_path / "aug.toml")).effects["dynamics"]["f_n"] == 700.0
+    # below the model's Nyquist frequency the model's rate stays
+    low = Fit(frozenset({"dynamics"}), np.asarray(m.weights), [Dynamics(f_n=300.0, zeta=0.05)], 0.0, {}, 2)
+    assert augmented(m, low, sample_rate=2000.0).controller.rate == 1000.0

@@ -400,7 +400,7 @@ def _diagnose(
         offset_m=final.offset,
         lag_samples=lag,
         effective_samples=n_eff,
-        model=augmented(model, final, how_far, verdict, transfers),
+        model=augmented(model, final, how_far, verdict, transfers, sample_rate=1.0 / chain.dt),
         arrays={
             "t": rec.t,
             "u": rec.u,

@@ -109,15 +109,24 @@ def augmented(
     how_far: dict | None = None,
     verdict: str | None = None,
     transfers: bool | None = None,
+    sample_rate: float | None = None,
 ) -> Model:
     """The model with the fitted weights (on the ``thresholds`` candidate's grid, when chosen),
     effects and amplifier bandwidth; its ``[diagnosis]`` section says what the correction did on
-    the report data (``how_far``; read by ``hil.model.worse_problem``)."""
+    the report data (``how_far``; read by ``hil.model.worse_problem``). A resonance fitted on a
+    recording sampled at ``sample_rate`` [Hz] that the model's loop rate cannot run (at or above
+    its Nyquist frequency) takes the recording's rate as the model's ``[controller] rate``: that is
+    the rate it was seen at (and a loop at the model's rate would not run the mode at all)."""
     effects = dict(model.effects)
     for eff in fit.effects:
         effects[eff.name] = jsonable(eff.params)
     notes = dict(model.notes)
     notes["meta"] = {**notes.get("meta", {}), "diagnosis_sensor_offset_m": fit.offset}
+    ctl = model.controller
+    f_n = effects.get("dynamics", {}).get("f_n")
+    if f_n is not None and sample_rate is not None and f_n >= 0.5 * ctl.rate and sample_rate > ctl.rate:
+        notes["meta"]["diagnosis_controller_rate_was_hz"] = ctl.rate
+        ctl = replace(ctl, rate=float(sample_rate))
     if how_far is not None:  # replaces the section of a model diagnosed before
         figures = {
             "report_shrink": float(how_far["shrink"]),
@@ -139,6 +148,7 @@ def augmented(
         weights=[float(w) for w in fit.weights],
         effects=effects,
         amplifier=amp,
+        controller=ctl,
         notes=notes,
         source=f"{model.source} (augmented by hil diagnose)",
     )
