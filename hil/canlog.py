@@ -9,6 +9,7 @@ later command was sent) and marks the frames sent from this end as sent (``is_rx
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import itertools
 import time
@@ -82,6 +83,7 @@ class CanLog:
         self._written = -float("inf")
         self.late = 0
         self.frames = 0
+        self.failed: OSError | None = None  # the write that failed (a full disk), named
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             try:
@@ -90,7 +92,7 @@ class CanLog:
                 raise RecordingError(f"{self.path}: cannot write the CAN log ({exc})") from None
 
     def __call__(self, msg: can.Message, sent: bool | None = None) -> None:
-        if self.logger is None:
+        if self.logger is None or self.failed is not None:  # raised once: the rest is not logged
             return
         if sent is not None:
             msg.is_rx = not sent
@@ -110,15 +112,37 @@ class CanLog:
             self.late += 1
         else:
             self._written = msg.timestamp
-        self.logger.on_message_received(msg)  # type: ignore[union-attr]  # open while frames come
+        try:
+            self.logger.on_message_received(msg)  # type: ignore[union-attr]  # open while frames come
+        except OSError as exc:  # a full disk: python-can's writers do not name the file
+            from hil.files import named
+
+            self.failed = named(exc, self.path or "the CAN log")
+            raise self.failed from None
         self.frames += 1
 
     def close(self) -> None:
-        if self.logger is not None:
+        """Write the frames held and close the log. After a failed write (a full disk) what is
+        held is dropped and closing is tried once, quietly: the error was raised already."""
+        if self.logger is None:
+            return
+        logger, self.logger = self.logger, None
+        if self.failed is not None:
+            self._heap.clear()
+            with contextlib.suppress(Exception):
+                logger.stop()
+            return
+        self.logger = logger
+        try:
             while self._heap:
                 self._write(heapq.heappop(self._heap)[2])
-            _flush_buffered(self.logger, self.path)
-            self.logger.stop()
+            _flush_buffered(logger, self.path)
+            logger.stop()
+        except OSError as exc:
+            from hil.files import named
+
+            raise named(exc, self.path or "the CAN log") from None
+        finally:
             self.logger = None
 
 

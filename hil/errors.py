@@ -111,6 +111,11 @@ class ErrorBound(LoopError):
     """The tracking error exceeds what the actuator's stroke allows: the loop is not tracking."""
 
 
+class RecordingFailed(LoopError):
+    """A row of the recording could not be written (a full disk): the loop stops; the rows before
+    it stay readable and the sidecar says ``finished: false``."""
+
+
 class UnexpectedStop(LoopError):
     """The loop stopped on an error nobody planned for; the message names it."""
 

@@ -59,6 +59,9 @@ class Experiment:
     # the augmented feedforward's parts (hil.compensation.PARTS) for a model with [effects.*];
     # None: all of them; ("hysteresis",): the PI inverse alone, as for a model without effects
     ff_parts: tuple[str, ...] | None = None
+    # [s]: the tracking-error figures start here (``hil run --demag``: the prefix's decaying sine
+    # is no part of the trajectory the run is judged on; it is recorded all the same)
+    score_from: float = 0.0
     meta: dict = field(default_factory=dict)
 
     def is_realtime(self) -> bool:
@@ -200,6 +203,7 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             watchdog=Watchdog(dt, error_bound(model, ref)),
             scale_check=ScaleCheck.for_model(model, dt) if exp.check_scale and exp.use_feedforward else None,
             preview=1 + int(getattr(ff, "preview", 0)),  # a non-causal feedforward reads further ahead
+            scored_from=int(round(exp.score_from / dt)),
         )
         error = None
         LOG.info(

@@ -50,6 +50,7 @@ from hil.errors import (
     NodeTooSlow,
     NonFiniteValue,
     ProtocolMismatch,
+    RecordingFailed,
     SecondHost,
     SecondNode,
     StaleEncoder,
@@ -86,6 +87,7 @@ __all__ = [
     "Unstable",
     "ErrorBound",
     "EncoderScale",
+    "RecordingFailed",
     "UnexpectedStop",
     "node_filters",
 ]
@@ -170,6 +172,7 @@ class HilLoop:
         watchdog: Watchdog | None = None,
         bus_name: str | None = None,
         scale_check: ScaleCheck | None = None,
+        scored_from: int = 0,
     ) -> None:
         self.bus = bus
         self.clock = clock
@@ -188,6 +191,9 @@ class HilLoop:
         self.preview = int(preview)
         self.watchdog = watchdog or Watchdog(clock.dt)
         self.scale_check = scale_check  # None: the encoder scale is not checked
+        if scored_from < 0:
+            raise BadInput(f"scored_from must be a tick >= 0, got {scored_from}")
+        self.scored_from = int(scored_from)  # the tracking-error figures start at this tick
         self.bus_name = bus_name or str(getattr(bus, "channel_info", "the bus"))
         c = self.codec
         self._id_cmd = c.message("AmpCommand").frame_id
@@ -569,6 +575,12 @@ class HilLoop:
                 self.stats.stop_reason = f"{type(exc).__name__}: {exc}"
                 raise
             except Exception as exc:  # noqa: BLE001 - whatever it is, the output goes to 0 V first
+                failed = (getattr(self.recorder, "failed", None), getattr(self.canlog, "failed", None))
+                if any(exc is f for f in failed if f is not None):  # a row or frame not written: a full disk
+                    self.stats.stop_reason = f"RecordingFailed: {exc}"
+                    raise RecordingFailed(
+                        f"{exc}; what was written before it is kept; output at 0 V and disabled"
+                    ) from None
                 self.stats.stop_reason = f"UnexpectedStop: {type(exc).__name__}: {exc}"
                 raise UnexpectedStop(f"{type(exc).__name__}: {exc}; output at 0 V and disabled") from exc
             finally:
@@ -613,7 +625,12 @@ class HilLoop:
                     self.recorder.close(statistics=self.stats.as_dict())
             finally:  # the CAN log is closed (its last frames written) even if the recording failed
                 if self.canlog is not None:
-                    self.canlog.close()
+                    try:
+                        self.canlog.close()
+                    except OSError as exc:  # a full disk: the stop's own error, if any, stands
+                        if self.stats.stop_reason == "completed":
+                            self.stats.stop_reason = f"RecordingFailed: {exc}"
+                            raise RecordingFailed(f"{exc}; the frames before it are kept") from None
 
     def _run(self) -> None:
         ref = self.reference
@@ -803,8 +820,12 @@ class HilLoop:
         s.bus_load_base_bps = float(self.bitrate)
         s.bus_load_pct = 100.0 * s.frames_per_s * FRAME_BITS / self.bitrate
         s.bus_load_worst_pct = 100.0 * s.frames_per_s * FRAME_BITS_WORST / self.bitrate
-        # tracking error over the ticks with a fresh measurement (a held one is not a measurement)
-        e = err[executed & fresh]
+        # tracking error over the ticks with a fresh measurement (a held one is not a measurement),
+        # from ``scored_from`` on (a prefix such as ``--demag``'s sine is not the trajectory judged)
+        s.scored_from_tick = self.scored_from
+        scored = executed & fresh
+        scored[: self.scored_from] = False
+        e = err[scored]
         if e.size == 0:
             return
         s.max_abs_error_m = float(np.max(np.abs(e)))

@@ -107,7 +107,11 @@ class RecordingWriter:
                     self.write_meta(finished=False, write_error=str(self.failed), **extra)
                     raise self.failed from None
         if self.failed is not None:
-            self.write_meta(finished=False, write_error=str(self.failed), **extra)
+            # on a full disk the sidecar cannot be rewritten either: the one written at the start
+            # says ``finished: false`` (count the CSV), which holds, and the error that stopped
+            # the run is the row's (raised already), not a second one naming the sidecar
+            with contextlib.suppress(OSError):
+                self.write_meta(finished=False, write_error=str(self.failed), **extra)
         else:
             self.write_meta(finished=True, **extra)
 

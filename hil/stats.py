@@ -44,6 +44,7 @@ class LoopStats:
     ff_saturated: int = 0  # samples where the feedforward needed a voltage outside the amplifier
     max_abs_error_m: float = 0.0
     rms_error_m: float = 0.0
+    scored_from_tick: int = 0  # the error figures are over the ticks from this one (a prefix left out)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)

@@ -384,3 +384,24 @@ def test_a_full_disk_at_the_recordings_header_names_the_file(tmp_path, capsys):
     # hostile test 15: "error: No space left on device", naming no file
     assert main(["run", "--duration", "0.2", "--record", "/dev/full", "--force"]) == 2
     assert "/dev/full: No space left on device" in capsys.readouterr().err
+
+
+def test_the_error_figures_leave_the_demag_prefix_out(tmp_path, capsys):
+    """``--demag N`` runs a decaying sine before the trajectory: it is recorded, but the run's
+    max |e| and rms are the trajectory's (they were the sine's, feedback only: tens of nm), and
+    the summary says so."""
+    rec = tmp_path / "d.csv"
+    argv = ["run", "--duration", "0.5", "--no-ff", "--demag", "4", "--record", str(rec), "--json"]
+    assert main(argv) == 0
+    stats = json.loads(capsys.readouterr().out)
+    r = load_recording(rec)
+    e, fresh = r.columns["e"], r.columns["fresh"] > 0
+    k = stats["scored_from_tick"]
+    assert k == 200  # 4 cycles of 50 ms at 1 kHz
+    assert r.t.size == 700
+    after = e[k:][fresh[k:]]
+    assert stats["max_abs_error_m"] == pytest.approx(float(np.max(np.abs(after))))
+    assert stats["rms_error_m"] == pytest.approx(float(np.sqrt(np.mean(after**2))))
+    assert float(np.max(np.abs(e[:k]))) > 2 * stats["max_abs_error_m"]  # the prefix's is not it
+    assert main(argv[:-1] + ["--force"]) == 0
+    assert "after the --demag prefix (0.2 s)" in capsys.readouterr().out

@@ -471,3 +471,92 @@ def test_the_full_garbage_collection_before_tick_0_only_with_deadlines(monkeypat
     assert res.error is None and res.stats.ticks > 0, res.error  # real time may miss ticks under load
     assert (len(full) >= 1) == realtime, full
     assert gc.isenabled() and gc.get_freeze_count() == frozen
+
+
+class _FullAfter:
+    """A file on a disk that fills after ``n`` writes: every write then fails as a full disk's
+    does (``[Errno 28]``, no file named), and so do writes to any other file (``full``). A full
+    disk cannot be made here without mounting one; this is its behaviour as the OS shows it."""
+
+    def __init__(self, f, n, full):
+        self.f, self.n, self.full = f, n, full
+
+    def write(self, text):
+        if self.n <= 0:
+            self.full.append(True)
+            raise OSError(28, "No space left on device")
+        self.n -= 1
+        return self.f.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+
+
+def test_a_disk_that_fills_mid_run_stops_it_naming_the_recording(tmp_path, monkeypatch):
+    """The CSV fills the disk at row 300: the run stops as ``RecordingFailed`` naming the CSV (not
+    the sidecar, which cannot be rewritten either and was named instead), at 0 V and disabled;
+    the rows before stay readable and the sidecar written at the start says finished: false."""
+    import hil.files
+    from hil.errors import RecordingFailed
+    from hil.recording import RecordingWriter
+
+    full: list[bool] = []
+    real_init, real_atomic = RecordingWriter.__init__, hil.files.atomic_write_text
+
+    def init(self, *a, **kw):
+        real_init(self, *a, **kw)
+        self._f = _FullAfter(self._f, 300, full)
+
+    def atomic(path, text, *a, **kw):
+        if full:
+            raise OSError(28, "No space left on device", str(path) + ".tmp")
+        return real_atomic(path, text, *a, **kw)
+
+    monkeypatch.setattr(RecordingWriter, "__init__", init)
+    monkeypatch.setattr(hil.files, "atomic_write_text", atomic)
+    log = tmp_path / "full.log"
+    res = run(_exp(tmp_path, "fills", duration=1.0, log=log), raise_errors=False)
+    rec = tmp_path / "fills.csv"
+    assert isinstance(res.error, RecordingFailed), res.error
+    assert str(rec) in str(res.error) and "No space left on device" in str(res.error)
+    assert res.stats.stop_reason.startswith("RecordingFailed") and str(rec) in res.stats.stop_reason
+    assert res.node.v_out == 0.0 and res.node.state != STATE_ENABLED
+    last = _last_command(log)
+    assert last["VoltageSetpoint"] == 0.0 and last["OutputEnable"] == 0
+    side = json.loads(rec.with_suffix(".json").read_text())
+    assert side["finished"] is False and side["rows"] is None
+    assert load_recording(rec).t.size == 300
+
+
+def test_a_can_log_that_fills_the_disk_stops_the_run_naming_the_log(tmp_path, monkeypatch):
+    """python-can's writers raise a full disk's error without a file name: the run stops as
+    ``RecordingFailed`` naming the log, at 0 V and disabled, and the recording is finished."""
+    from hil.canlog import CanLog
+    from hil.errors import RecordingFailed
+
+    real_init = CanLog.__init__
+    full: list[bool] = []
+
+    def init(self, *a, **kw):
+        real_init(self, *a, **kw)
+        logger = self.logger
+        writes = {"n": 200}
+
+        def on_message_received(msg):
+            if writes["n"] <= 0:
+                full.append(True)
+                raise OSError(28, "No space left on device")
+            writes["n"] -= 1
+            type(logger).on_message_received(logger, msg)
+
+        logger.on_message_received = on_message_received
+
+    monkeypatch.setattr(CanLog, "__init__", init)
+    log = tmp_path / "filled.asc"
+    res = run(_exp(tmp_path, "logfills", duration=1.0, log=log), raise_errors=False)
+    assert isinstance(res.error, RecordingFailed), res.error
+    assert str(log) in str(res.error) and full
+    assert res.node.v_out == 0.0 and res.node.state != STATE_ENABLED
+    side = json.loads((tmp_path / "logfills.json").read_text())
+    assert side["finished"] is True and side["statistics"]["stop_reason"].startswith("RecordingFailed")
+    assert side["rows"] == load_recording(tmp_path / "logfills.csv").t.size == res.stats.ticks

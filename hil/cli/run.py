@@ -166,10 +166,12 @@ def main(a: argparse.Namespace) -> int:
     )
     V.check_demag(a.demag, DEMAG_PERIOD, rate, plain)  # the prefix is sampled: before it is built
     duration = plain
+    prefix = 0.0  # [s] of --demag's sine before the trajectory: recorded, not in the error figures
     if a.demag:
         bare = traj.duration
         traj = trajectories.demagnetised(traj, a.demag, DEMAG_PERIOD, 1.0 / rate)
-        duration = plain + (traj.duration - bare)
+        prefix = traj.duration - bare
+        duration = plain + prefix
     if a.ff_off and (a.no_ff or not model.effects):  # switched off what would not run anyway
         why = "--no-ff runs no feedforward" if a.no_ff else f"{model.source} has no [effects.*]"
         raise BadInput(f"--ff-off {','.join(a.ff_off)}: {why}, so there is nothing to switch off")
@@ -209,7 +211,8 @@ def main(a: argparse.Namespace) -> int:
         realtime=True if a.realtime else None,
         publish_status=False if a.no_status else None,
         rt_priority=a.rt_priority,
-        meta={"command": " ".join(sys.argv), "demag_cycles": a.demag},
+        score_from=prefix,
+        meta={"command": " ".join(sys.argv), "demag_cycles": a.demag, "demag_prefix_s": prefix},
     )
     announce("run", bus)
     warn("run", expected_load_warning(rate, bus, status=exp.publishes_status()))
@@ -234,6 +237,7 @@ def main(a: argparse.Namespace) -> int:
             f"max |e| {stats['max_abs_error_m'] * 1e9:.2f} nm, rms {stats['rms_error_m'] * 1e9:.2f} nm"
             # stale ticks measure nothing: their error is unknown, not small
             + (" over the fresh ticks" if stats["stale_ticks"] else "")
+            + (f" after the --demag prefix ({prefix:g} s)" if prefix else "")
             + _wrong(stats)
             + (f"; recording {res.record}" if res.record else "")
             + (f"; plot {plot}" if plot else "")
