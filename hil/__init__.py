@@ -23,6 +23,7 @@ _EXPORTS = {
     "open_bus": "hil.bus",
     "Codec": "hil.protocol",
     "HilLoop": "hil.loop",
+    "NodeLink": "hil.node_link",
     "LoopStats": "hil.stats",
     "Experiment": "hil.experiment",
     "Result": "hil.experiment",

@@ -496,24 +496,13 @@ def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_nod
 
     from hil.bus import open_bus
     from hil.clocks import LockStepClock
-    from hil.control import Feedback, NoFeedforward
-    from hil.loop import HilLoop
+    from hil.node_link import NodeLink
     from hil.protocol import Codec
 
     codec = Codec()
     bus = open_bus(BusConfig("virtual", "wrap-labels"))
     try:
-        loop = HilLoop(
-            bus,
-            LockStepClock(1e-3, lambda: None),
-            np.zeros(10),
-            NoFeedforward(),
-            Feedback.from_model(MODEL.controller, 1e-3),
-            v_min=MODEL.amplifier.v_min,
-            v_max=MODEL.amplifier.v_max,
-            resolution=MODEL.encoder.resolution,
-            codec=codec,
-        )
+        link = NodeLink(bus, LockStepClock(1e-3, lambda: None), codec)  # the exchange with one node
         enc = codec.fast_encoder("EncoderPosition")
         counter = iter(range(1000))
 
@@ -521,17 +510,17 @@ def test_a_late_answer_16_commands_old_is_stale_not_a_duplicate_nor_a_second_nod
             data = enc(
                 PositionCounts=0, SignalLost=0, Overspeed=0, SyncCounter=sync, Counter=next(counter) & 0xF
             )
-            return loop._handle(can.Message(arbitration_id=0x102, data=data, is_extended_id=False))
+            return link.handle(can.Message(arbitration_id=0x102, data=data, is_extended_id=False))
 
-        loop._send(0.0, 0)  # command 0
+        link.send(0.0, 0)  # command 0
         assert answer(0)  # taken
-        loop._send(0.0, 0)  # command 1
+        link.send(0.0, 0)  # command 1
         assert not answer(0)  # the same command answered again, at once: a duplicate
-        assert loop.e2e.rejected == {"duplicate": 1}
+        assert link.e2e.rejected == {"duplicate": 1}
         for _ in range(16):  # commands 2..17, none answered
-            loop._send(0.0, 0)
+            link.send(0.0, 0)
         assert not answer(0)  # command 16's answer, 2 commands late: its counter wrapped to 0
-        assert loop.e2e.rejected == {"duplicate": 1, "stale": 1} and loop.second_answers == 0
+        assert link.e2e.rejected == {"duplicate": 1, "stale": 1} and link.second_answers == 0
     finally:
         bus.shutdown()
 
