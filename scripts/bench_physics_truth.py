@@ -23,7 +23,10 @@ Scoring (counted wrong as well as right):
 Seeds: runs are named by ``--first-seed``. ``DESIGN_SEEDS`` lists the first seeds of runs that a
 change of the method was shaped on (none yet); a figure on those is not held out. The untouched runs
 are pre-committed here: 1000 and 2000 first, in that order; once a rule is shaped looking at a run,
-its first seed joins ``DESIGN_SEEDS`` and the next untouched run is the next thousand.
+its first seed joins ``DESIGN_SEEDS`` and the next untouched run is the next thousand. Runs 1000
+(2026-12-24) and 2000 (2026-12-25) ran untouched; no rule has been shaped on them. Design runs
+are taken from other first seeds (100, 300: looked at, never reported as held out); the next
+untouched run is 3000.
 """
 
 from __future__ import annotations
