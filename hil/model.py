@@ -339,7 +339,7 @@ def _check_effects_at_rate(src: str, effects: dict[str, dict[str, Any]], rate: f
     creep = effects.get("creep")
     if creep is not None and any(g < 0 for g in creep["gains"]):
         raise ModelFileError(
-            f"{src}: [effects.creep] gains must be >= 0 m/V (a creep follows the move), got {creep['gains']}"
+            f"{src}: [effects.creep] gains must be >= 0 (a creep follows the move), got {creep['gains']}"
         )
 
 

@@ -26,6 +26,8 @@ REF = 8e-6 * (1 - np.cos(2 * np.pi * TIME)) / 2 + 1e-6 * (1 - np.cos(2 * np.pi *
 
 PARTS = {
     "creep": ({"creep": {"gains": [1.5e-9, 1.0e-9], "taus": [0.4, 0.05]}}, {}),
+    # a creep of the position (gains a share of it): inverted from the past positions
+    "creep_of_position": ({"creep": {"gains": [0.02, 0.015], "taus": [0.4, 0.05], "by_position": 1.0}}, {}),
     "asymmetry": ({"asymmetry": {"levels": [3e-6, 6e-6], "gains": [0.05, 0.03]}}, {}),
     "delay": ({"delay": {"T": 2.7e-3}}, {}),
     "dynamics": ({"dynamics": {"f_n": 150.0, "zeta": 0.05, "tau": 2e-4}}, {}),

@@ -1378,3 +1378,43 @@ def test_an_interpolation_error_with_a_third_harmonic_takes_it():
     (c,) = [c for c in d.contributions if c["effect"] == "encoder_error"]
     assert c["params"]["amplitudes"] and c["params"]["amplitudes"][0] == pytest.approx(6e-9, rel=0.2)
     assert d.how_far["rms_after"] < 1.2 * d.how_far["noise_floor"] < d.how_far["rms_before"] / 3
+
+
+def _log_creep_rig(of_position: bool, seed: int) -> Recording:
+    """A rig whose creep follows the position (``of_position``: a log law on the PI output's
+    steps, the displacement's own step response creeping) or the voltage (the same law on the
+    voltage's steps), written here apart from ``hil.effects``: rests at random levels joined by
+    0.1 s ramps, 12 s at 1 kHz, 1 nm of sensor noise, the model's encoder resolution."""
+    rng = np.random.default_rng(seed)
+    dt, n = 1e-3, 12000
+    t = np.arange(n) * dt
+    knots_t, knots_u, at = [0.0], [0.0], 0.3
+    while at < t[-1]:
+        knots_t += [at, at + 0.1]
+        knots_u += [knots_u[-1], float(rng.uniform(0.0, 0.9 * MODEL.amplifier.v_max))]
+        at += 0.1 + float(rng.uniform(0.3, 1.0))
+    u = np.interp(t, knots_t, knots_u)
+    r, w = np.asarray(MODEL.thresholds, float), np.asarray(MODEL.weights, float)
+    h = _pi(u, r, w)
+    drive = h if of_position else u * float(np.sum(w))  # the same size in metres
+    kernel = np.log10(1.0 + t[1:] / 0.01)  # a step's creep 1, 2, ... samples after it
+    steps = np.diff(drive, prepend=drive[0])
+    creep = np.concatenate([[0.0], np.convolve(steps, kernel)[: n - 1]])
+    y = h + 0.01 * creep + rng.normal(0.0, 1e-9, n)
+    q = MODEL.encoder.resolution
+    return Recording({"t": t, "u": u, "y": np.round(y / q) * q}, {}, "log-creep rig")
+
+
+@pytest.mark.parametrize("of_position", [True, False])
+def test_what_the_creep_follows_is_chosen_by_the_data(of_position):
+    """A creep of the position (Jung and Gweon's measured step response) and one of the voltage
+    (Kuhnen's creep operators) are each found as ``creep``, with what it follows chosen on the
+    select rows. On the position's rig the voltage's form (all there was before) left 4.3 floors
+    of the other recording above the noise; the position's leaves 2.2."""
+    fit, val = _log_creep_rig(of_position, 1), _log_creep_rig(of_position, 2)
+    d = diagnose(fit, MODEL, val, candidates=("weights", "creep"))
+    assert d.verdict == "creep", (d.verdict, d.effects)
+    (c,) = [s for s in d.steps if s["effect"] == "creep" and s.get("chosen")]
+    assert c["params"]["by_position"] == (1.0 if of_position else 0.0)
+    assert d.how_far["shrink"] > 0.9
+    assert d.how_far["remaining_over_floor"] < 3.0

@@ -34,7 +34,7 @@ def test_round_trip_through_toml(tmp_path):
     q = m.save(tmp_path / "again.toml")
     m2 = load_model(q)
     assert m2.thresholds == m.thresholds and m2.weights == m.weights
-    assert m2.effects == {"creep": {"gains": [1e-9], "taus": [0.3]}}
+    assert m2.effects == {"creep": {"gains": [1e-9], "taus": [0.3], "by_position": 0.0}}
 
 
 def test_the_amplifiers_low_pass_round_trips(tmp_path):

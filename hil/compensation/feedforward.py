@@ -7,8 +7,9 @@ the end, one part each, all from the model file's own ``[effects.NAME]`` paramet
 - ``dynamics`` and ``delay``: a stable inverse of their sampled linear part (``hil.compensation.linear``:
   ZPETC at the bilinear transform's zeros, a preview of the known reference for the delay);
 - ``asymmetry``: the inverse of its static, monotone map (exact);
-- ``creep``: Kuhnen's inverse creep operator: the creep the past voltage causes now is known (the
-  modes lag the voltage by a sample), so the PI inverse is asked for the rest (exact);
+- ``creep``: Kuhnen's inverse creep operator: the creep the past voltage (or, for a creep of the
+  position, the past position) causes now is known (the modes lag it by a sample), so the PI
+  inverse is asked for the rest (exact);
 - ``hysteresis``: Theorem 6, the exact PI inverse (``hil.hysteresis``), within the amplifier's range;
 - ``amplifier``: a stable inverse of the amplifier's bandwidth (its sampled low-pass), then the
   command clipped to the range and the slew rate, counted in ``saturated``;
@@ -104,10 +105,10 @@ def _step_kernel(
     buf_out,
     counts,
 ):  # pragma: no cover - compiled
-    """One tick of the augmented feedforward; ``on`` = [started, out, asym, creep, amp]; ``last`` =
-    [u_prev, creep u0]; ``counts`` = [saturated ticks, PI clipped, range, slew]. ``mode``: 2 a
-    tick; 1 the chain without a command (priming); 0 the linear output inverse only; -1 only the
-    start at rest at ``x``."""
+    """One tick of the augmented feedforward; ``on`` = [started, out, asym, creep (2: driven by
+    the position), amp]; ``last`` = [u_prev, creep's start]; ``counts`` = [saturated ticks, PI
+    clipped, range, slew]. ``mode``: 2 a tick; 1 the chain without a command (priming); 0 the
+    linear output inverse only; -1 only the start at rest at ``x``."""
     if on[0] == 0.0:  # at rest: the reference held at its first value, 0 V, no creep yet
         _rest(x, out_num, out_den, out_x, out_y)
         _rest(0.0, amp_num, amp_den, amp_x, amp_y)
@@ -136,7 +137,13 @@ def _step_kernel(
     clipped = _inverse_kernel(buf_in, r, w, pi_state, v_min, v_max, buf_out)
     v = buf_out[0]
     if on[3] != 0.0:
-        du = v - last[1]
+        if on[3] == 2.0:  # a creep driven by the position: the PI output the inverse reached
+            h = 0.0
+            for j in range(w.size):
+                h += w[j] * pi_state[1 + j]
+            du = h - last[1]
+        else:
+            du = v - last[1]
         for i in range(creep_s.size):
             creep_s[i] = creep_a[i] * creep_s[i] + creep_b[i] * du
     u = _fir_iir(v, amp_num, amp_den, amp_x, amp_y) if on[4] != 0.0 else v
@@ -257,12 +264,14 @@ class AugmentedFeedforward:
 
         # creep: its modes at this period (the effect's own discretisation)
         cb, ca = np.empty(0), np.empty(0)
+        by_position = False
         if "creep" in effects:
             coeffs = effects["creep"]._coeffs(dt)  # type: ignore[attr-defined]
             cb = np.array([c[0] for c in coeffs])
             ca = np.array([c[1] for c in coeffs])
-            if "creep" in wanted:
-                _check_creep(cb, ca, w)
+            by_position = bool(effects["creep"].params["by_position"])
+            if "creep" in wanted:  # a creep of the position: gains [-], against a slope of 1
+                _check_creep(cb, ca, np.ones(1) if by_position else w)
         self.ran["creep"] = "creep" in effects and "creep" in wanted
         self.ran["hysteresis"] = True  # the core: always (switch it off with a NoFeedforward)
 
@@ -284,7 +293,7 @@ class AugmentedFeedforward:
         self._cb, self._ca = cb, ca
         self._on = np.array(
             [0.0, float(bool(out.parts)), float(self.ran["asymmetry"] and levels.size > 0)]
-            + [float(self.ran["creep"]), float(self.ran["amplifier"])]
+            + [(2.0 if by_position else 1.0) * float(self.ran["creep"]), float(self.ran["amplifier"])]
         )
         self.reset()
 

@@ -76,7 +76,7 @@ DRIFT_ORDER_MAX = 8
 # mismatch); the data choose it as the drift's degree
 ENCODER_ORDER_MAX = 5
 # forms whose order is a count of linear columns, not a parameter
-ORDERS = ("thresholds", "drift", "encoder_error")
+ORDERS = ("thresholds", "drift", "encoder_error", "creep")
 N_CREEP = 6  # relaxation times of the creep basis
 RIDGE = 1e-3  # pull of the weights towards the model's, relative to their columns' energy
 # a rate law must vary over the rates recorded: its widening at the slow quarter of the moves at
@@ -435,13 +435,20 @@ class Problem:
         self.floor: float | None = None
         self.min_shrink = 0.05
 
-    def _creep_columns(self, ch: Chain) -> np.ndarray:
-        key = ("creep", tuple(self.taus))
+    def _creep_columns(self, ch: Chain, by_position: bool = False) -> np.ndarray:
+        """The creep modes' responses to the voltage, or (``by_position``) to the model's PI output
+        (its weights: the gains are a share of the position, the weights refitted beside them)."""
+        key = ("creep", tuple(self.taus), by_position)
         if key not in ch.columns:
-            z = np.zeros_like(ch.v)
-            ch.columns[key] = np.column_stack(
-                [Creep(gains=[1.0], taus=[tau]).apply(ch.t, ch.v, z) for tau in self.taus]
-            )
+            if by_position:
+                x = ch.plays @ self.w0
+                modes = [Creep(gains=[1.0], taus=[tau], by_position=1.0) for tau in self.taus]
+                ch.columns[key] = np.column_stack([m.apply(ch.t, ch.v, x) - x for m in modes])
+            else:
+                z = np.zeros_like(ch.v)
+                ch.columns[key] = np.column_stack(
+                    [Creep(gains=[1.0], taus=[tau]).apply(ch.t, ch.v, z) for tau in self.taus]
+                )
         return ch.columns[key]
 
     def _lsq(
@@ -514,8 +521,9 @@ class Problem:
         groups: list[tuple[str, int]] = [("w", P.shape[1] if free_w else 0)]
         if not free_w:
             groups = [("w_fixed", 1)]
+        by_position = bool(theta.get("creep", {}).get("by_position", 0.0))
         if "creep" in names:
-            C = self._creep_columns(ch)
+            C = self._creep_columns(ch, by_position)
             cols_in.append(C)
             groups.append(("creep", C.shape[1]))
         levels: list[float] = []  # the dead zones' positions, when asymmetry is fitted
@@ -530,7 +538,7 @@ class Problem:
         elif "rate_dependence" in theta or levels:
             M = np.hstack(cols_in)
         else:  # the same columns for every grid point of a delay, resonance or bandwidth: built once
-            key = ("stack", free_w, "creep" in names, r_grid.tobytes())
+            key = ("stack", free_w, "creep" in names, by_position, r_grid.tobytes())
             if key not in ch.columns:
                 ch.columns[key] = np.hstack(cols_in)
             M = ch.columns[key]
@@ -598,7 +606,9 @@ class Problem:
             if g == "w":
                 weights = c.copy()
             elif g == "creep":
-                effects.append(Creep(gains=[float(x) for x in c], taus=list(self.taus)))
+                effects.append(
+                    Creep(gains=[float(x) for x in c], taus=list(self.taus), by_position=float(by_position))
+                )
             elif g == "asymmetry":
                 effects.append(Asymmetry(levels=list(levels), gains=[float(x) for x in c]))
             elif g == "drift":
@@ -669,6 +679,12 @@ class Problem:
             theta["encoder_error"] = self._order(
                 names, theta, "encoder_error", found, coarse0, needs_prev=True
             )
+        if "creep" in names and "creep" not in theta:
+            # what the creep follows, the voltage or the position: the data choose on the select
+            # rows (``_order``: the position's kept when it pays beyond the voltage's)
+            coarse0 = rows[:: max(1, rows.size // 8000)]
+            found = [{"by_position": 0.0}, {"by_position": 1.0}]
+            theta["creep"] = self._order(names, theta, "creep", found, coarse0)
         if "thresholds" in names and "thresholds" not in theta:
             # the denser grid's operator count: the data choose it on the select rows (``_order``)
             counts = [k for k in DENSE_COUNTS if k > self.chain.r.size] or [2 * self.chain.r.size]

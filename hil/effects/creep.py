@@ -1,7 +1,9 @@
 """Creep: slow relaxation of the displacement after a voltage change.
 
-A sum of first-order relaxation modes driven by the voltage:
-``y += sum_i gain_i / (tau_i s + 1) u``, gains [m/V], time constants [s].
+A sum of first-order relaxation modes, ``y += sum_i gain_i / (tau_i s + 1) x``, time constants
+[s], driven by ``x``: the voltage ``u`` (Kuhnen's linear creep operators on the input; gains
+[m/V]), or with ``by_position = 1`` the position the hysteresis gives (the displacement's own
+step response creeps, as Jung and Gweon measure it; gains [-], a share of that position).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from hil.effects.base import Effect, sample_time
 class Creep(Effect):
     name = "creep"
     stage = "input"
-    defaults = {"gains": [2.0e-9], "taus": [0.5]}
+    defaults = {"gains": [2.0e-9], "taus": [0.5], "by_position": 0.0}
     required = ("gains", "taus")  # no neutral value: a model file gives them
 
     def validate(self) -> None:
@@ -24,6 +26,9 @@ class Creep(Effect):
             raise ValueError("gains and taus must be lists of the same, non-zero length")
         if any(x <= 0 for x in tau):
             raise ValueError(f"taus must be positive, got {tau}")
+        if self.params["by_position"] not in (0, 1):
+            got = self.params["by_position"]
+            raise ValueError(f"by_position must be 0 (driven by the voltage) or 1, got {got!r}")
 
     def _coeffs(self, dt: float):
         # exact discretisation (ZOH) of gain / (tau s + 1)
@@ -36,27 +41,30 @@ class Creep(Effect):
     def apply(self, t, u, y):
         dt = sample_time(t)
         extra = np.zeros_like(y)
+        x = y if self.params["by_position"] else u
         for b, a in self._coeffs(dt):
-            # state starts at rest at u[0]'s creep equilibrium of zero: creep builds from 0
-            extra += lfilter([0.0, b], [1.0, -a], u - u[0]) if u.size else 0.0
+            # state starts at rest at x[0]'s creep equilibrium of zero: creep builds from 0
+            extra += lfilter([0.0, b], [1.0, -a], x - x[0]) if u.size else 0.0
         return y + extra
 
     def stepper(self, dt):
-        return _CreepStep(self._coeffs(dt))
+        return _CreepStep(self._coeffs(dt), bool(self.params["by_position"]))
 
 
 class _CreepStep:
-    def __init__(self, coeffs):
+    def __init__(self, coeffs, by_position: bool = False):
         self.b = [c[0] for c in coeffs]
         self.a = [c[1] for c in coeffs]
         self.s = [0.0] * len(coeffs)
         self.u0 = None
+        self.by_position = by_position
 
     def step(self, u, y, t):
+        x = y if self.by_position else u
         if self.u0 is None:
-            self.u0 = u
+            self.u0 = x
         extra = 0.0
-        du = u - self.u0
+        du = x - self.u0
         for i in range(len(self.s)):
             extra += self.s[i]
             self.s[i] = self.a[i] * self.s[i] + self.b[i] * du
