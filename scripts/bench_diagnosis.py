@@ -103,8 +103,10 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # 208-210 are design seeds. Seeds 116-131 ran untouched with it (four runs, pre-committed); then the
 # weights' refit from the nominal must beat its refit on rolls of the residual (``ROLLS``; shaped on
 # the coloured-noise null case of seed 230), so 128-131 are design seeds too. Seeds 132-147 ran
-# untouched with it (four runs, pre-committed: every goal met); the next untouched run is
-# ``--first-seed 148``
+# untouched with it (four runs, pre-committed: every goal met). Seeds 148-151 ran untouched
+# (2026-12-25) with the creep's drive chosen by the data (the voltage or the position; shaped on
+# the physics truth's design run 300, not on any seed here): every goal met (singles 98.1 %, pairs
+# 100 %, spurious 1.1 %, median report shrink 0.877); the next untouched run is ``--first-seed 152``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
