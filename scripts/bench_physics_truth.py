@@ -24,9 +24,10 @@ Seeds: runs are named by ``--first-seed``. ``DESIGN_SEEDS`` lists the first seed
 change of the method was shaped on (none yet); a figure on those is not held out. The untouched runs
 are pre-committed here: 1000 and 2000 first, in that order; once a rule is shaped looking at a run,
 its first seed joins ``DESIGN_SEEDS`` and the next untouched run is the next thousand. Runs 1000
-(2026-12-24) and 2000 (2026-12-25) ran untouched; no rule has been shaped on them. Design runs
-are taken from other first seeds (100, 300: looked at, never reported as held out); the next
-untouched run is 3000.
+(2026-12-24) and 2000 (2026-12-25) ran untouched; then the creep's drive (the voltage or the
+position) was chosen by the data, shaped on design run 300, and run 3000 ran untouched with it.
+No rule has been shaped on 1000-3000. Design runs are taken from other first seeds (100, 300:
+looked at, never reported as held out); the next untouched run is 4000.
 """
 
 from __future__ import annotations
