@@ -683,8 +683,8 @@ class Problem:
             # what the creep follows, the voltage or the position: the data choose on the select
             # rows (``_order``: the position's kept when it pays beyond the voltage's)
             coarse0 = rows[:: max(1, rows.size // 8000)]
-            found = [{"by_position": 0.0}, {"by_position": 1.0}]
-            theta["creep"] = self._order(names, theta, "creep", found, coarse0)
+            drives: list[dict] = [{"by_position": 0.0}, {"by_position": 1.0}]
+            theta["creep"] = self._order(names, theta, "creep", drives, coarse0)
         if "thresholds" in names and "thresholds" not in theta:
             # the denser grid's operator count: the data choose it on the select rows (``_order``)
             counts = [k for k in DENSE_COUNTS if k > self.chain.r.size] or [2 * self.chain.r.size]
