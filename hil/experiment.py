@@ -113,10 +113,14 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
     from firmware_sim.faults import FaultConfig
     from firmware_sim.node import PiezoNode
     from hil.loop import check_stale_ticks
+    from hil.model import check_effects_at_rate
 
     model = exp.model
     dt = 1.0 / exp.rate
     check_stale_ticks(exp.stale_ticks, dt)  # before a bus or a file is opened
+    for m in (model, exp.sim_model or model):  # a rate other than the model's own: what it cannot run
+        if m.controller.rate != exp.rate:
+            check_effects_at_rate(m.source, m.effects, exp.rate, "the run's")
     duration = exp.trajectory.duration if exp.duration is None else exp.duration
     ref = exp.trajectory.sample(dt, duration)
     cfg = exp.bus.resolved()

@@ -279,7 +279,7 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"{src}: [effects.{name}] {exc}") from None
     _check_position_range(src, metres, filled)
-    _check_effects_at_rate(src, filled, ctl.rate)
+    check_effects_at_rate(src, filled, ctl.rate)
     return Model(
         thresholds=r.tolist(),
         weights=w.tolist(),
@@ -317,17 +317,20 @@ def _check_position_range(src: str, stroke_m: float, effects: dict[str, dict[str
 MAX_DELAY_S = 0.1
 
 
-def _check_effects_at_rate(src: str, effects: dict[str, dict[str, Any]], rate: float) -> None:
+def check_effects_at_rate(
+    src: str, effects: dict[str, dict[str, Any]], rate: float, rate_from: str = "[controller] rate"
+) -> None:
     """What the loop rate ``rate`` [Hz] cannot run: a resonance at or above the Nyquist frequency
     (sampled there it is not seen at all: the simulator ran the model without it, silently), a
     delay beyond ``MAX_DELAY_S``, and creep gains below zero (a creep follows the move: the
-    diagnosis fits them >= 0, and the feedforward's creep inverse is written for them)."""
+    diagnosis fits them >= 0, and the feedforward's creep inverse is written for them). Checked
+    when a model file is read (at its own rate) and when a run is given another (``rate_from``)."""
     nyquist = 0.5 * rate
     dyn = effects.get("dynamics")
     if dyn is not None and dyn["f_n"] >= nyquist:
         raise ModelFileError(
             f"{src}: [effects.dynamics] f_n = {dyn['f_n']:g} Hz is at or above the Nyquist frequency "
-            f"of the loop rate ([controller] rate {rate:g} Hz: {nyquist:g} Hz): a loop at this rate "
+            f"of the loop rate ({rate_from} {rate:g} Hz: {nyquist:g} Hz): a loop at this rate "
             "cannot see or run it (f_n in Hz?)"
         )
     delay = effects.get("delay")

@@ -405,3 +405,16 @@ def test_the_error_figures_leave_the_demag_prefix_out(tmp_path, capsys):
     assert float(np.max(np.abs(e[:k]))) > 2 * stats["max_abs_error_m"]  # the prefix's is not it
     assert main(argv[:-1] + ["--force"]) == 0
     assert "after the --demag prefix (0.2 s)" in capsys.readouterr().out
+
+
+def test_a_loop_rate_that_cannot_run_the_models_resonance_is_refused(tmp_path, capsys):
+    """A 300 Hz mode is fine in a 1 kHz model file, but ``--rate 500`` puts it above the loop's
+    Nyquist frequency, where the simulator and the feedforward ran without it, silently."""
+    m = load_model()
+    m.effects = {"dynamics": {"f_n": 300.0, "zeta": 0.1}}
+    p = m.save(tmp_path / "mode.toml")
+    argv = ["run", "--model", str(p), "--duration", "0.2", "--record", str(tmp_path / "r.csv")]
+    assert main([*argv, "--rate", "500"]) == 2
+    err = capsys.readouterr().err
+    assert "f_n = 300 Hz" in err and "the run's 500 Hz" in err
+    assert main([*argv, "--rate", "2000", "--force"]) == 0
