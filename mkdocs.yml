@@ -60,6 +60,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Running on a rig: rig.md
+  - Several axes: stage.md
   - Exit codes and stop names: stops.md
   - Command line: cli.md
   - Model file and recordings: files.md

@@ -52,10 +52,21 @@ class PiezoNode:
         seed: int | None = 0,
         version: int | None = None,
         min_period: float = 1e-4,
+        node_id: int = 0,
+        axis: str | None = None,
+        coupling=None,
     ):
         self.model = model
         self.bus = bus
-        self.codec = codec or P.Codec()
+        codec = codec or P.Codec()
+        self.codec = codec if codec.node_id == node_id else codec.for_node(node_id)
+        self.node_id = node_id
+        if axis is not None and axis not in P.AXES:
+            raise ValueError(f"axis {axis!r}: one of {', '.join(P.AXES)}")
+        self.axis = axis
+        # the voltage the physics see: this node's output plus what the stage's other axes couple
+        # in (``firmware_sim.stage``); None: this node alone
+        self.coupling = coupling
         self.faults = FaultInjector(faults or FaultConfig())
         self.watchdog = watchdog
         self.min_period = float(min_period)
@@ -63,7 +74,8 @@ class PiezoNode:
         self._set_period(float(dt))
         self.dt_timer = float(dt)
         self.version = self.codec.version if version is None else version
-        self.layout_id = self.codec.layout_id
+        # a version-2 node (the contract before node ids) says version 2's layout
+        self.layout_id = P.V2_LAYOUT_ID if self.version == 2 else self.codec.layout_id
         c = self.codec
         self._cmd_id = c.message("AmpCommand").frame_id
         self._dec_cmd = c.fast_decoder("AmpCommand")
@@ -76,7 +88,9 @@ class PiezoNode:
         self._enc_pos = c.fast_encoder("EncoderPosition")
         self._enc_status = c.fast_encoder("AmpStatus")
         self._enc_hb = c.fast_encoder("Heartbeat")
-        self._ids = {n: c.message(n).frame_id for n in ("EncoderPosition", "AmpStatus", "Heartbeat")}
+        self._enc_info = c.fast_encoder("NodeInfo") if "NodeInfo" in c.messages else None
+        names = [n for n in ("EncoderPosition", "AmpStatus", "Heartbeat", "NodeInfo") if n in c.messages]
+        self._ids = {n: c.message(n).frame_id for n in names}
         self._status_period = P.cycle_time(c.db, "AmpStatus")
         self._hb_period = P.cycle_time(c.db, "Heartbeat")
         self.e2e = P.E2EReceiver()
@@ -192,7 +206,8 @@ class PiezoNode:
             self.v_out = 0.0
         self.t = t = t + self.dt
         self.ticks += 1
-        self.y = self.actuator.step(self.v_out, t)
+        v = self.v_out if self.coupling is None else self.coupling(self)
+        self.y = self.actuator.step(v, t)
         if faulty and self.faults.silent(t):
             return
         if faulty and self.faults.frozen(t):
@@ -291,6 +306,20 @@ class PiezoNode:
                 MinCyclePeriod=min(0.065535, round(self.min_period, 6)),
                 Uptime=min(25.5, round(self.now % 25.6, 1)),
                 Counter=self._counter("Heartbeat"),
+            ),
+        )
+        if self.version >= 3 and self._enc_info is not None:  # right after it: who this node is
+            self.send_info()
+
+    def send_info(self) -> None:
+        enc = self.model.encoder
+        self._queue(
+            "NodeInfo",
+            self._enc_info(  # type: ignore[misc]
+                NodeId=self.node_id,
+                Axis=P.AXES.index(self.axis) if self.axis is not None else 255,
+                MetresPerCount=min(4.294967295e-06, enc.resolution),
+                Counter=self._counter("NodeInfo"),
             ),
         )
 

@@ -13,6 +13,7 @@ delivers it to this machine's sockets only. A node on another machine needs ``ho
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import ipaddress
@@ -21,8 +22,9 @@ import logging
 import re
 import select
 import socket
+import time
 import traceback
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -442,3 +444,66 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, Mapping):
         return {str(k): _jsonable(x) for k, x in v.items()}
     return repr(v)
+
+
+class Demux:
+    """One bus shared by several nodes' exchanges, each through a ``Port`` that sees the frames of
+    its identifiers only (a stage's axes: one socket, or one virtual-bus object, for all of them,
+    so a frame is received once, not once per node). Single-threaded: the ports are read by the
+    thread that owns them; a frame of no port's identifiers goes to the first port (which counts
+    it among the other identifiers it saw)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.ports: list[Port] = []
+        self._by_id: dict[int, Port] = {}
+
+    def port(self, ids: Iterable[int]) -> Port:
+        """A port for the frames of ``ids`` (11-bit identifiers)."""
+        p = Port(self)
+        for i in ids:
+            if i in self._by_id:
+                raise ValueError(f"identifier 0x{i:X} has a port already")
+            self._by_id[i] = p
+        self.ports.append(p)
+        return p
+
+    def _route(self, msg: can.Message) -> Port:
+        return self._by_id.get(msg.arbitration_id) or self.ports[0]
+
+
+class Port:
+    """What a node's exchange needs of a bus (``send``, ``recv``), on a ``Demux``."""
+
+    _filters = None  # drain's question: no filter applied in Python here
+
+    def __init__(self, demux: Demux) -> None:
+        self.demux = demux
+        self.queue: collections.deque[can.Message] = collections.deque()
+        self.channel_info = getattr(demux.bus, "channel_info", "the bus")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.demux.bus.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.queue:
+            return self.queue.popleft()
+        bus = self.demux.bus
+        end = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            left = None if end is None else max(0.0, end - time.perf_counter())
+            msg = bus.recv(left)
+            if msg is None:
+                if left == 0.0 and _still_waiting(bus):  # a frame its Python filter dropped came first
+                    continue
+                return None
+            owner = self.demux._route(msg)
+            if owner is self:
+                return msg
+            owner.queue.append(msg)
+
+    def fileno(self) -> int:
+        raise NotImplementedError
+
+    def shutdown(self) -> None:
+        """The demux's bus is shut down by its owner."""

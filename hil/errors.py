@@ -70,6 +70,10 @@ class ProtocolMismatch(LoopError):
     """The node speaks another protocol version or frame layout."""
 
 
+class NodeMismatch(ProtocolMismatch):
+    """The node's ``NodeInfo`` says another node id, axis or encoder than the host's model file."""
+
+
 class NodeTooSlow(ProtocolMismatch):
     """The node's heartbeat says it cannot answer commands at the loop's rate."""
 

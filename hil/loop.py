@@ -129,7 +129,9 @@ def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` for the host: the node's frames, and commands (another host's
     are noticed; the host's own echo, on a bus that returns it, is told apart and dropped)."""
     c = codec or P.Codec()
-    names = ("AmpStatus", "EncoderPosition", "Heartbeat", "AmpCommand")
+    names = [
+        n for n in ("AmpStatus", "EncoderPosition", "Heartbeat", "NodeInfo", "AmpCommand") if n in c.messages
+    ]
     return [{"can_id": c.message(n).frame_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
 
@@ -187,7 +189,9 @@ class HilLoop:
             raise BadInput(f"scored_from must be a tick >= 0, got {scored_from}")
         self.scored_from = int(scored_from)  # the tracking-error figures start at this tick
         self.bus_name = bus_name or str(getattr(bus, "channel_info", "the bus"))
-        self.node = NodeLink(bus, clock, self.codec, canlog=canlog, bus_name=self.bus_name)
+        self.node = NodeLink(
+            bus, clock, self.codec, canlog=canlog, bus_name=self.bus_name, resolution=self.res
+        )
         self.stats = LoopStats()
         self.errors = np.empty(0)  # tracking error [m] per tick, after a run
         self.stopped_safely = False
@@ -228,7 +232,7 @@ class HilLoop:
                 self.stats.stop_reason = f"{type(exc).__name__}: {exc}"
                 raise
             except Exception as exc:  # noqa: BLE001 - whatever it is, the output goes to 0 V first
-                failed = (getattr(self.recorder, "failed", None), getattr(self.canlog, "failed", None))
+                failed = [getattr(out, "failed", None) for out in self._outputs()]
                 if any(exc is f for f in failed if f is not None):  # a row or frame not written: a full disk
                     self.stats.stop_reason = f"RecordingFailed: {exc}"
                     raise RecordingFailed(
@@ -249,6 +253,10 @@ class HilLoop:
                     finally:
                         self.clock.stop()  # e.g. the thread's real-time priority undone
         return self.stats
+
+    def _outputs(self) -> list[object]:
+        """What the run writes (a row or frame that failed there is a full disk, not a bug)."""
+        return [self.recorder, self.canlog]
 
     def safe_stop(self) -> None:
         """Command 0 V, disabled, and let it reach the node; never raises."""

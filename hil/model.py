@@ -401,6 +401,18 @@ def _span(value: Any, src: str) -> tuple[float, float] | None:
 def load_model(path: str | Path | None = None) -> Model:
     """Read a model file (default: the packaged default model)."""
     p = DEFAULT_MODEL if path is None else Path(path)
+    doc = read_model_document(p)
+    if "axis" in doc:  # a stage's file (``hil.stage``): not one actuator
+        names = ", ".join(doc["axis"]) if isinstance(doc["axis"], dict) else "?"
+        raise ModelFileError(
+            f"{p}: a model file of several axes ({names}): this command takes one axis's model file "
+            "(hil run and hil sim take the stage's)"
+        )
+    return model_from_dict(doc, str(p))
+
+
+def read_model_document(p: Path) -> dict:
+    """The TOML document of the model file ``p``; ``ModelFileError`` naming the problem."""
     try:
         text = p.read_text(encoding="utf-8-sig")  # a BOM (an editor's) is not TOML
     except OSError as exc:
@@ -411,7 +423,7 @@ def load_model(path: str | Path | None = None) -> Model:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{p}: not valid TOML ({exc})") from None
-    return model_from_dict(doc, str(p))
+    return doc
 
 
 def worse_problem(model: Model) -> str | None:

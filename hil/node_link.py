@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import math
 import time
+from collections.abc import Sequence
 
 import can
 
@@ -25,6 +26,7 @@ from hil.errors import (
     AmplifierFault,
     BusError,
     NodeDisabled,
+    NodeMismatch,
     NodeNotFound,
     NodeTooSlow,
     ProtocolMismatch,
@@ -54,8 +56,12 @@ class NodeLink:
         *,
         canlog: seams.CanLogger | None = None,
         bus_name: str = "the bus",
+        resolution: float | None = None,
+        axis: str | None = None,
     ) -> None:
         self.bus = bus
+        self.resolution = resolution  # the model file's metres per count (None: not checked)
+        self.axis = axis  # the axis the model file drives through this node (None: not checked)
         self.clock = clock
         self.codec = codec
         self.canlog = canlog
@@ -82,6 +88,15 @@ class NodeLink:
         self._i_ver, self._i_layout = names.index("ProtocolVersion"), names.index("LayoutId")
         self._i_minp = names.index("MinCyclePeriod")
         self._i_hb_ctr = names.index("Counter")
+        # NodeInfo (protocol version 3): the node's id, axis and encoder, checked before driving
+        self._id_info = c.message("NodeInfo").frame_id if "NodeInfo" in c.messages else -1
+        self._dec_info = c.fast_decoder("NodeInfo") if self._id_info >= 0 else None
+        names = c.signal_names("NodeInfo") if self._id_info >= 0 else ()
+        self._i_info = {
+            k: names.index(k) for k in ("NodeId", "Axis", "MetresPerCount", "Counter") if k in names
+        }
+        self.protocol: int | None = None  # the node's ProtocolVersion, once its heartbeat came
+        self.node_info: dict | None = None  # the node's NodeInfo, once it came
         self.e2e = P.E2EReceiver()
         self._counter = 0
         self._expect = -1  # SyncCounter of the answer this tick waits for (-1: none)
@@ -140,13 +155,15 @@ class NodeLink:
         if self.canlog is not None:
             self.canlog(msg)
 
-    def _receive(self) -> bool:
-        """Process waiting frames; True when the answer to the last command arrived (valid)."""
+    def _receive(self, until: float | None = None) -> bool:
+        """Process waiting frames; True when the answer to the last command arrived (valid).
+        Waits for it up to the clock's ``answer_wait``, or until ``until`` (``time.perf_counter``:
+        one deadline for the nodes of one tick)."""
         fresh = False
         handle = self._handle
         for msg in drain(self.bus):
             fresh = handle(msg) or fresh
-        wait = self.clock.answer_wait
+        wait = self.clock.answer_wait if until is None else until - time.perf_counter()
         if not fresh and wait > 0 and self._expect >= 0:
             fresh = self._await_answer(wait)
         return fresh
@@ -249,8 +266,44 @@ class NodeLink:
             self._check_heartbeat(f)
             self._heartbeat_at = self._sent
             return False
+        if fid == self._id_info:
+            self.seen["info"] = self.seen.get("info", 0) + 1
+            f = self._dec_info(msg.data) if self._dec_info is not None else None
+            if f is None:
+                self._reject("NodeInfo", "crc" if len(msg.data) == 8 else "dlc")
+            elif not e2e.check_counter(fid, f[self._i_info["Counter"]]):
+                self._tally("NodeInfo", "counter")
+            else:
+                self._check_info(f)
+            return False
         self.seen["other"] = self.seen.get("other", 0) + 1
         return False
+
+    def _check_info(self, f: tuple[float, ...]) -> None:
+        """The node's NodeInfo against this link's node id and the model file's axis and encoder:
+        a node that is not the one the model describes is refused before anything is driven."""
+        i = self._i_info
+        node, axis_code, mpc = int(f[i["NodeId"]]), int(f[i["Axis"]]), float(f[i["MetresPerCount"]])
+        axis = P.AXES[axis_code] if axis_code < len(P.AXES) else None
+        me = self.codec.node_id
+        where = f"the node on {self.bus_name} at the ids of node {me}"
+        if node != me:
+            raise NodeMismatch(f"{where} says it is node {node} (its NodeInfo): two nodes set to one id?")
+        if self.axis is not None and axis is not None and axis != self.axis:
+            raise NodeMismatch(
+                f"{where} drives axis {axis} (its NodeInfo), the model file's axis {self.axis}: "
+                "refusing to drive it (check the node ids against the model's axes)"
+            )
+        res = self.resolution
+        # the frame carries whole femtometres: a relative 1e-4, or one of its units on a finer encoder
+        if res is not None and (mpc <= 0 or abs(mpc - res) > max(1e-4 * res, 1e-15)):
+            raise NodeMismatch(
+                f"{where} has an encoder of {mpc:.6g} m per count (its NodeInfo), the model file's "
+                f"[encoder] {res:.6g} m per count: every position would be off by a factor "
+                f"{(mpc / res if res else math.inf):.4g}; refusing to drive it (fix the model file's "
+                "signal_period / interpolation)"
+            )
+        self.node_info = {"node_id": node, "axis": axis, "metres_per_count": mpc}
 
     def _supervision_lost(self) -> None:
         """No valid AmpStatus (or Heartbeat) for longer than its limit: the node's fault and enable
@@ -301,11 +354,13 @@ class NodeLink:
     def _check_heartbeat(self, f: tuple[float, ...]) -> None:
         ver, lid = int(f[self._i_ver]), int(f[self._i_layout])
         c = self.codec
-        if ver != c.version or lid != c.layout_id:
+        if not c.accepts(ver, lid):
+            also = f" or 2 (LayoutId {P.V2_LAYOUT_ID}) as node 0" if c.version == 3 and not c.node_id else ""
             raise ProtocolMismatch(
                 f"the piezo node on {self.bus_name} speaks protocol version {ver} (LayoutId {lid}), "
-                f"this host's DBC {c.version} (LayoutId {c.layout_id}): refusing to drive it"
+                f"this host's DBC {c.version} (LayoutId {c.layout_id}){also}: refusing to drive it"
             )
+        self.protocol = ver
         mp = float(f[self._i_minp])
         self.node_min_period = mp
         dt = self.clock.dt
@@ -318,36 +373,20 @@ class NodeLink:
         self.heartbeat_seen = True
 
     def _handshake(self) -> None:
-        clock = self.clock
-        clock.start()
-        budget = clock.handshake_budget()
-        # listen before talking: another host's commands are found before this one sends any
-        for _ in range(max(3, math.ceil(LISTEN_S / clock.dt))):
-            self._receive()
-            clock.wait()
-        streak = 0  # answers in a row: one stale answer matching by its counter's wrap is not enough
-        for _ in range(budget):
-            got = self._receive()
-            self.answers += got
-            streak = streak + 1 if got else 0
-            self._best_streak = max(self._best_streak, streak)
-            if self.heartbeat_seen and self._last_status is not None and streak >= HANDSHAKE_ANSWERS:
-                if self.second_answers:  # before anything is driven
-                    raise SecondNode(
-                        f"more than one node answers on {self.bus_name}: {self.second_answers} of "
-                        f"{self.answers} start-up commands were answered twice (two simulators or two "
-                        "amplifiers on one bus and port?)"
-                    )
-                self._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
-                return
-            self._send(0.0, 0)
-            clock.wait()
-        raise NodeNotFound(
-            f"{self._missing()} from the piezo node on {self.bus_name} after {budget} commands "
-            f"({budget * clock.dt:.1f} s); frames seen: {self._frames_seen()}"
-        )
+        handshake([self], self.clock)
 
-    def _missing(self) -> str:
+    def _ready(self, streak: int, need_info: bool) -> bool:
+        """The hand-shake's end for this node: a valid heartbeat and status, answers in a row and,
+        where asked (several nodes), its NodeInfo."""
+        if need_info and self.protocol == 2:
+            raise ProtocolMismatch(
+                f"the piezo node on {self.bus_name} speaks protocol version 2, which has no node ids: "
+                "several axes need version 3 nodes (dbc/README.md)"
+            )
+        done = self.heartbeat_seen and self._last_status is not None and streak >= HANDSHAKE_ANSWERS
+        return done and (self.node_info is not None or not need_info)
+
+    def _missing(self, need_info: bool = False) -> str:
         """What the handshake did not get: a valid heartbeat, a valid answer, or both."""
         missing = []
         if not self.heartbeat_seen:
@@ -361,6 +400,11 @@ class NodeLink:
             n = self.seen.get("status", 0)
             missing.append(
                 f"no valid AmpStatus ({n} seen: {self._failed('AmpStatus')})" if n else "no AmpStatus"
+            )
+        if need_info and self.node_info is None and self.heartbeat_seen:
+            n = self.seen.get("info", 0)
+            missing.append(
+                f"no valid NodeInfo ({n} seen: {self._failed('NodeInfo')})" if n else "no NodeInfo"
             )
         if self.counts is None:
             missing.append("no valid answer to a command (EncoderPosition)" + self._node_complaint())
@@ -453,6 +497,48 @@ class NodeLink:
             for msg in drain(self.bus):
                 if msg.arbitration_id != self._id_cmd:
                     self.canlog(msg)
+
+
+def handshake(links: Sequence[NodeLink], clock: Clock, *, need_info: bool = False) -> None:
+    """The start-up hand-shake of every node on the ticks of ``clock``, output disabled: listen
+    first (another host's commands are found before this one sends any), then commands to all
+    until each has a valid heartbeat and status and ``HANDSHAKE_ANSWERS`` answers in a row (and
+    its NodeInfo, ``need_info``); then the SYNC that tick 0 takes the answers to."""
+    clock.start()
+    budget = clock.handshake_budget()
+    for _ in range(max(3, math.ceil(LISTEN_S / clock.dt))):
+        for link in links:
+            link._receive()
+        clock.wait()
+    streaks = [0] * len(
+        links
+    )  # answers in a row: one stale answer matching by its counter's wrap is not enough
+    for _ in range(budget):
+        for i, link in enumerate(links):
+            got = link._receive()
+            link.answers += got
+            streaks[i] = streaks[i] + 1 if got else 0
+            link._best_streak = max(link._best_streak, streaks[i])
+        if all(link._ready(streaks[i], need_info) for i, link in enumerate(links)):
+            for link in links:
+                if link.second_answers:  # before anything is driven
+                    raise SecondNode(
+                        f"more than one node answers on {link.bus_name}: {link.second_answers} of "
+                        f"{link.answers} start-up commands were answered twice (two simulators or two "
+                        "amplifiers on one bus and port?)"
+                    )
+            for link in links:
+                link._send(0.0, 0)  # the SYNC that tick 0 takes the answer to
+            return
+        for link in links:
+            link._send(0.0, 0)
+        clock.wait()
+    for i, link in enumerate(links):
+        if not link._ready(streaks[i], need_info):
+            raise NodeNotFound(
+                f"{link._missing(need_info)} from the piezo node on {link.bus_name} after {budget} commands "
+                f"({budget * clock.dt:.1f} s); frames seen: {link._frames_seen()}"
+            )
 
 
 _REASONS = {

@@ -10,6 +10,7 @@ and the payload bytes other than the CRC byte.
 
 from __future__ import annotations
 
+import copy
 import os
 import zlib
 from collections import Counter as _Tally
@@ -39,6 +40,10 @@ def _shipped_dbc() -> Path:
 
 REPO_DBC = _shipped_dbc()
 LOOP_FRAMES = ("AmpCommand", "AmpStatus", "EncoderPosition", "Heartbeat")
+# protocol version 2 (one node, no NodeInfo): its frames are version 3's of node 0, bit for bit,
+# so a version-2 node is driven as node 0 (its encoder unchecked); never with other nodes
+V2_LAYOUT_ID = 39635
+AXES = ("x", "y", "z", "theta", "tip", "tilt")  # the DBC's Axis value table, lower case (255: none)
 
 # value tables of the DBC, mirrored as constants for readable code (checked against the DBC in tests)
 STATE_DISABLED, STATE_ENABLED, STATE_FAULT = 0, 1, 2
@@ -101,6 +106,18 @@ def protocol_version(db: Database) -> int:
     return int(attr.value) if attr is not None else 0
 
 
+def node_id_stride(db: Database) -> int:
+    """The ``NodeIdStride`` attribute: node n's frames have the DBC's ids plus n times it."""
+    attr = db.dbc.attributes.get("NodeIdStride") if db.dbc else None
+    return int(attr.value) if attr is not None else 0
+
+
+def max_nodes(db: Database) -> int:
+    """The ``MaxNodes`` attribute: the node ids are 0 to ``max_nodes - 1``."""
+    attr = db.dbc.attributes.get("MaxNodes") if db.dbc else None
+    return int(attr.value) if attr is not None else 1
+
+
 def cycle_time(db: Database, name: str) -> float:
     """``GenMsgCycleTime`` of a message [s]."""
     ms = db.get_message_by_name(name).cycle_time
@@ -136,20 +153,56 @@ def crc8(data: bytes | bytearray, init: int = 0xFF) -> int:
 
 
 class Codec:
-    """Encode and decode the DBC's messages by name, in physical units."""
+    """Encode and decode the DBC's messages by name, in physical units; ``node_id``: the frames
+    of that node (protocol version 3: the DBC's ids plus ``NodeIdStride`` times it, so the CRC,
+    which covers the id, tells every node's frames apart too)."""
 
-    def __init__(self, db: Database | None = None) -> None:
+    def __init__(self, db: Database | None = None, node_id: int = 0) -> None:
         self.path = dbc_path() if db is None else None  # where the database came from, if known
         self.db = load_database() if db is None else db
+        most = max_nodes(self.db)
+        if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id < most:
+            raise ProtocolError(f"node id {node_id!r}: this DBC has node ids 0 to {most - 1}")
+        self.node_id = node_id
+        if node_id:
+            self.db = copy.deepcopy(self.db)
+            step = node_id_stride(self.db) * node_id
+            for m in self.db.messages:
+                m.frame_id = m.frame_id + step
+            self.db.refresh()
         self.messages = {m.name: m for m in self.db.messages}
         self.by_id = {m.frame_id: m for m in self.db.messages}
         self.version = protocol_version(self.db)
         self.layout_id = layout_id(self.db)
 
     def __repr__(self) -> str:
+        node = f", node_id={self.node_id}" if self.node_id else ""
         if self.path is None:
-            return f"<Codec of a database with {len(self.messages)} messages>"
-        return f"Codec(load_database({str(self.path)!r}))"
+            return f"<Codec of a database with {len(self.messages)} messages{node}>"
+        return f"Codec(load_database({str(self.path)!r}){node})"
+
+    def for_node(self, node_id: int) -> Codec:
+        """The same DBC's codec for node ``node_id``."""
+        c = Codec(self._base_db(), node_id)
+        c.path = self.path
+        return c
+
+    def _base_db(self) -> Database:
+        if not self.node_id:
+            return self.db
+        db = copy.deepcopy(self.db)
+        step = node_id_stride(db) * self.node_id
+        for m in db.messages:
+            m.frame_id = m.frame_id - step
+        db.refresh()
+        return db
+
+    def accepts(self, version: int, layout: int) -> bool:
+        """Whether a node's heartbeat (``ProtocolVersion``, ``LayoutId``) speaks this contract:
+        this DBC's, or protocol version 2 as node 0 (its frames are this DBC's of node 0)."""
+        if version == self.version and layout == self.layout_id:
+            return True
+        return self.version == 3 and version == 2 and layout == V2_LAYOUT_ID and self.node_id == 0
 
     def message(self, name: str) -> Message:
         """The cantools message ``name``, or ``ProtocolError``."""

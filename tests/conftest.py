@@ -172,3 +172,18 @@ def cpu_alone_unless_parallel_safe(request, tmp_path_factory):
         return
     with _cpu_lock(tmp_path_factory.getbasetemp().parent, _rank(request.node) > 0):
         yield
+
+
+@pytest.fixture
+def version_2_node(monkeypatch):
+    """The simulated node speaks protocol version 2 (no NodeInfo): what the host knows of its
+    encoder is the model file alone, so the run-time checks (``EncoderScale``, ``ErrorBound``) are
+    what find a wrong one; a version-3 node is refused before driving (``NodeMismatch``)."""
+    import firmware_sim.node as node_mod
+
+    init = node_mod.PiezoNode.__init__
+
+    def version_2(self, *a, **k):
+        init(self, *a, **{**k, "version": 2})
+
+    monkeypatch.setattr(node_mod.PiezoNode, "__init__", version_2)

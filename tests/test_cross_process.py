@@ -189,3 +189,44 @@ def test_node_too_slow_for_the_loop_is_named_at_start_up(monkeypatch, tmp_path):
         assert res.stats.ticks == 0
     finally:
         sim.close()
+
+
+def test_a_stage_of_two_axes_against_hil_sim_in_another_process(monkeypatch, tmp_path):
+    """`hil sim --model xy_stage.toml` serves both nodes (ids 0 and 1) in another process; one
+    `hil run` loop drives both over udp_multicast: it completes, each axis answered on its own
+    identifiers, and at the end both nodes report their output disabled."""
+    from pathlib import Path
+
+    import hil
+    from hil.stage import load_stage
+    from hil.stage_run import StageRun, run_stage
+
+    stage_file = Path(hil.__file__).parent / "data" / "xy_stage.toml"
+    s = Sim("--model", str(stage_file))
+    try:
+        assert "a stage of 2 nodes (axis x node 0, axis y node 1)" in s.banner
+        monkeypatch.setenv(
+            "CAN_CONFIG", json.dumps({"interface": "udp_multicast", "port": s.port, "hop_limit": 0})
+        )
+        st = load_stage(stage_file)
+        tri = T.by_name("triangle", st.axes["x"], 2.0)
+        res = run_stage(
+            StageRun(
+                st,
+                {"x": tri, "y": tri},
+                duration=2.0,
+                bus=BusConfig("udp_multicast", s.channel),
+                stale_ticks=200,
+            ),
+            raise_errors=False,
+        )
+        assert res.error is None, res.error
+        assert res.stats.ticks == 2000 and set(res.stats.axes) == {"x", "y"}
+        for ax in ("x", "y"):
+            assert res.stats.axes[ax]["stale_ticks"] < 200
+            assert res.stats.axes[ax]["rms_error_m"] < 50e-9
+    finally:
+        said = s.close()
+    assert re.search(
+        r"axis x: \d+ commands applied, 0 rejected, axis y: \d+ commands applied, 0 rejected", said
+    ), said

@@ -212,11 +212,23 @@ def _encoder(tmp_path, name, period, interpolation):
     [(4e-6, 16384, 0.5), (0.5e-6, 1024, 0.25), (0.5e-6, 16384, 4.0), (0.25e-6, 4096, 2.0)],
 )
 def test_an_encoder_scale_other_than_the_nodes_stops_before_driving_further(
-    tmp_path, capsys, period, interpolation, factor
+    tmp_path, capsys, monkeypatch, period, interpolation, factor
 ):
     # a node with 4 um / 16384 run by a host model of 0.5 um / 4096 ran to completed, 4.6 um off
     node = _encoder(tmp_path, "node.toml", period, interpolation)
+    # a version-3 node says its encoder (NodeInfo): refused before anything is driven
     assert _run(tmp_path, "--sim-model", str(node), "--json") == 1
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["stop_reason"].startswith("NodeMismatch: ") and stats["ticks"] == 0
+    assert f"off by a factor {1 / factor:.4g}" in stats["stop_reason"]
+    # a version-2 node does not: the first commands' response is what shows it
+    import firmware_sim.node as node_mod
+
+    init = node_mod.PiezoNode.__init__
+    monkeypatch.setattr(
+        node_mod.PiezoNode, "__init__", lambda self, *a, **k: init(self, *a, **{**k, "version": 2})
+    )
+    assert _run(tmp_path, "--sim-model", str(node), "--json", "--force") == 1
     stats = json.loads(capsys.readouterr().out)
     assert stats["stop_reason"].startswith("EncoderScale: ")
     assert f"moved {factor:.3g} times what the model predicts" in stats["stop_reason"]
@@ -243,7 +255,7 @@ EFFECTS_RIGS = {
 
 
 @pytest.mark.parametrize("rig", sorted(EFFECTS_RIGS))
-def test_the_scale_check_predicts_with_the_models_own_effects(tmp_path, capsys, rig):
+def test_the_scale_check_predicts_with_the_models_own_effects(tmp_path, capsys, rig, version_2_node):
     text = MODEL.to_toml()
     if rig == "amplifier":
         text = text.replace("bandwidth = 0.0", "bandwidth = 30.0")
@@ -311,7 +323,7 @@ def test_the_demo_does_not_take_a_tuning_folder_for_its_own(tmp_path, capsys):
     check_outputs({"--out": own}, folders=("--out",), scratch=("--out",), owner="demo")  # its own: fine
 
 
-def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys):
+def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys, version_2_node):
     # an identification run (feedback only) or a tuning trusts no weights: no scale is judged
     node = _encoder(tmp_path, "node.toml", 4e-6, 16384)
     assert _run(tmp_path, "--sim-model", str(node), "--no-ff", "--duration", "0.5", "--json") == 0

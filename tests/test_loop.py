@@ -612,7 +612,7 @@ def test_a_node_reporting_disabled_while_driven_stops_the_run(tmp_path, monkeypa
 
 
 def test_the_recording_marks_held_samples_and_the_statistics_are_over_the_fresh_ones(tmp_path):
-    exp = _exp(tmp_path, 1.0, "fresh-col", faults=FaultConfig.parse("drop=0.2,seed=5"), stale_ticks=50)
+    exp = _exp(tmp_path, 1.0, "fresh-col", faults=FaultConfig.parse("drop=0.2,seed=6"), stale_ticks=50)
     res = run(exp)
     rec = load_recording(res.record)
     fresh = rec.columns["fresh"]
@@ -689,7 +689,7 @@ def test_rejections_and_bus_load_agree_with_the_can_log(tmp_path):
     crc = counter = 0
     last: dict[int, int] = {}
     for m in frames:
-        if not m.is_rx or m.arbitration_id not in (0x101, 0x102, 0x1F0) or m.timestamp > t_end:
+        if not m.is_rx or m.arbitration_id not in (0x101, 0x102, 0x1F0, 0x1F1) or m.timestamp > t_end:
             continue
         data = bytes(m.data)
         if data[7] != frame_crc(m.arbitration_id, data):

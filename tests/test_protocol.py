@@ -23,7 +23,7 @@ def test_dbc_loads_strictly_in_cantools_and_has_cycle_times():
             assert msg.send_type == "Event" and not msg.cycle_time
         else:
             assert msg.cycle_time and msg.cycle_time > 0
-    assert P.protocol_version(db) == 2
+    assert P.protocol_version(db) == 3
 
 
 def test_layout_id_attribute_follows_the_layout():
@@ -205,15 +205,48 @@ def _readme_vectors():
 
 def test_readme_test_vectors_match_the_codec_and_cover_every_frame():
     vectors = _readme_vectors()
-    assert {name for name, *_ in vectors} == set(P.LOOP_FRAMES)
+    assert {name for name, *_ in vectors} == set(P.LOOP_FRAMES) | {"NodeInfo"}
+    stride = P.node_id_stride(CODEC.db)
+    assert stride == 32 and P.max_nodes(CODEC.db) == 4
+    nodes = set()
     for name, fid, values, data in vectors:
-        msg = CODEC.message(name)
+        node, rest = divmod(fid - CODEC.message(name).frame_id, stride)
+        assert rest == 0 and 0 <= node < 4, (name, hex(fid))
+        nodes.add(node)
+        codec = CODEC.for_node(node)  # node n's frames: the DBC's ids plus 0x20 n
+        msg = codec.message(name)
         assert msg.frame_id == fid
         assert set(values) == set(CODEC.signal_names(name)) - {"CRC"}, name
-        assert CODEC.encode(name, values) == data, name
-        assert CODEC.fast_encoder(name)(**values) == data, name
+        assert codec.encode(name, values) == data, name
+        assert codec.fast_encoder(name)(**values) == data, name
         assert data[7] == P.crc8(fid.to_bytes(2, "little") + data[:7])  # the CRC as the text says
+    assert nodes == {0, 1}
     assert P.crc8(b"123456789") == 0x4B  # the CRC-8 SAE J1850 check value
+
+
+def test_node_ids_shift_every_frame_and_no_two_nodes_share_an_id():
+    """Node n's frames have the DBC's ids plus 0x20 n (``NodeIdStride``), for the four node ids
+    (``MaxNodes``), without a collision; the CRC covers the id, so node 1's command fails node 0's
+    CRC; a fifth node id is refused by name."""
+    ids = {}
+    for n in range(4):
+        c = CODEC.for_node(n)
+        for m in c.db.messages:
+            assert m.frame_id == CODEC.message(m.name).frame_id + 0x20 * n
+            assert m.frame_id not in ids, (m.name, n, ids.get(m.frame_id))
+            ids[m.frame_id] = (m.name, n)
+    one = CODEC.for_node(1)
+    data = one.fast_encoder("AmpCommand")(VoltageSetpoint=1.0, OutputEnable=1, CyclePeriod=1e-3, Counter=1)
+    assert one.fast_decoder("AmpCommand")(data) is not None
+    assert CODEC.fast_decoder("AmpCommand")(data) is None
+    with pytest.raises(P.ProtocolError, match="node ids 0 to 3"):
+        P.Codec(node_id=4)
+
+
+def test_a_version_2_node_is_accepted_as_node_0_only():
+    assert CODEC.accepts(3, CODEC.layout_id) and CODEC.accepts(2, P.V2_LAYOUT_ID)
+    assert not CODEC.accepts(2, CODEC.layout_id) and not CODEC.accepts(3, P.V2_LAYOUT_ID)
+    assert not CODEC.for_node(1).accepts(2, P.V2_LAYOUT_ID)
 
 
 def test_readme_states_the_dbc_attributes():

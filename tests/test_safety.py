@@ -193,7 +193,7 @@ def test_rail_to_rail_reference_beyond_reach_is_not_unstable(tmp_path):
     assert res.stats.stop_reason == "completed" and res.stats.clipped > 100
 
 
-def test_error_beyond_the_stroke_is_stopped(tmp_path):
+def test_error_beyond_the_stroke_is_stopped(tmp_path, version_2_node):
     # the host reads the encoder 100x coarser than it is: the measured error is beyond any stroke
     wrong = load_model(_toml(tmp_path, "enc.toml", "signal_period = 0.5e-6", "signal_period = 50e-6"))
     res = run(_exp(tmp_path, "enc", wrong, sim_model=MODEL), raise_errors=False)
@@ -274,8 +274,9 @@ def test_model_voltage_range_comes_from_the_dbc():
 
 def test_realtime_rate_limit_follows_the_bit_rate():
     full, slow = V.max_realtime_rate(1_000_000), V.max_realtime_rate(125_000)
-    # periodic frames: status 100/s, heartbeat 10/s, the host's LoopStatus 100/s (real time)
-    assert 3000 < full < 4300 and slow == pytest.approx((125_000 / 135 - 210) / 2)
+    # periodic frames: status 100/s, heartbeat and NodeInfo 10/s each, the host's LoopStatus
+    # 100/s (real time)
+    assert 3000 < full < 4300 and slow == pytest.approx((125_000 / 135 - 220) / 2)
     assert V.check_run(1000, 1.0, realtime=True) == 1000
     with pytest.raises(BadInput, match="more than the bus carries"):
         V.check_run(1000, 1.0, realtime=True, bitrate=125_000)

@@ -27,8 +27,17 @@ DEFAULT_DURATION = 4.0  # s: a built-in trajectory's, unless --duration (a CSV o
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
     r = sub.add_parser("run", help="run feedforward plus feedback over CAN")
-    r.add_argument("--model", help="host model file (TOML); default: the packaged default model")
-    r.add_argument("--trajectory", default="triangle", help="triangle (default), staircase, step or FILE.csv")
+    r.add_argument(
+        "--model",
+        help="host model file (TOML); default: the packaged default model; a file of axes ([axis.x], "
+        "[axis.y], ...) runs every axis in one loop",
+    )
+    r.add_argument(
+        "--trajectory",
+        default="triangle",
+        help="triangle (default), staircase, step or FILE.csv; for a stage also raster, lissajous, circle "
+        "(x and y)",
+    )
     r.add_argument(
         "--duration",
         type=V.positive,
@@ -124,6 +133,17 @@ def main(a: argparse.Namespace) -> int:
         from hil.canlog import check_log_path
 
         check_log_path(a.log)  # before anything is opened
+    from hil.stage import is_stage_file
+
+    if is_stage_file(a.model):  # a model file of several axes: one loop for all of them
+        from hil.cli import run_stage
+
+        return run_stage.main(a)
+    if a.trajectory in ("raster", "lissajous", "circle"):
+        raise BadInput(
+            f"--trajectory {a.trajectory}: a path of two axes; --model needs a stage's file "
+            "([axis.x], [axis.y])"
+        )
     model = load_model(a.model)
     if not a.no_ff:
         check_worse_model(model, a.allow_worse_model)

@@ -8,6 +8,7 @@ import sys
 from hil import validate as V
 from hil.cli.common import bus_args, bus_config, rt_args
 from hil.model import load_model
+from hil.protocol import AXES
 
 
 def add_parser(sub) -> None:
@@ -30,6 +31,17 @@ def add_parser(sub) -> None:
     )
     s.add_argument("--seed", type=V.nonnegative_int, default=0, help="encoder noise seed")
     s.add_argument(
+        "--node-id",
+        type=V.nonnegative_int,
+        help="the node id (0 to 3; its frames at the DBC's ids plus 0x20 per id; default 0); with a "
+        "stage's model file: run only the axis of that node",
+    )
+    s.add_argument("--axis", help="the axis this node says it drives in its NodeInfo (x, y, z, ...)")
+    s.add_argument(
+        "--axes",
+        help="with a stage's model file: the axes to simulate, e.g. x,y (default: all of its axes)",
+    )
+    s.add_argument(
         "--log", type=V.path, help="the node's CAN traffic, both ways, in any python-can format (.blf, ...)"
     )
     s.add_argument("--force", action="store_true", help="overwrite an existing --log file")
@@ -50,23 +62,40 @@ def main(a) -> int:
     from hil.errors import Interrupted
     from hil.files import check_outputs
     from hil.protocol import Codec
+    from hil.stage import is_stage_file
 
     if not a.rate > 0:
         raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
     if a.log:
         check_log_path(a.log)
+    if is_stage_file(a.model):
+        return _serve_stage(a)
+    if a.axes:
+        raise ValueError(f"--axes {a.axes}: needs a stage's model file ([axis.x], [axis.y], ...)")
+    if a.axis is not None and a.axis not in AXES:
+        raise ValueError(f"--axis {a.axis!r}: one of {', '.join(AXES)}")
+    if a.node_id is not None and not 0 <= a.node_id < 4:
+        raise ValueError(f"--node-id {a.node_id}: the contract's node ids are 0 to 3")
     model = load_model(a.model)
     faults = FaultConfig.parse(a.fault) if a.fault else None
     check_rt_priority(a.rt_priority)  # refused before the bus opens
     check_outputs({"--log": a.log}, {"--model": a.model}, force=a.force)  # as hil run: before the bus
     cfg = bus_config(a)
     log = CanLog(a.log, channel=cfg.resolved().channel) if a.log else None
-    codec = Codec()
+    codec = Codec().for_node(a.node_id or 0)
     bus = open_bus(cfg, can_filters=PiezoNode.receive_filters(codec))
     if log is not None:
         bus = LoggedBus(bus, log)  # type: ignore[assignment]  # a BusABC in all but name
     node = PiezoNode(
-        model, bus, codec=codec, faults=faults, seed=a.seed, min_period=1.0 / a.rate, watchdog=a.watchdog
+        model,
+        bus,
+        codec=codec,
+        faults=faults,
+        seed=a.seed,
+        min_period=1.0 / a.rate,
+        watchdog=a.watchdog,
+        node_id=a.node_id or 0,
+        axis=a.axis,
     )
     stop = threading.Event()
     why = ["completed --duration"] if a.duration is not None else ["stopped"]
@@ -78,7 +107,10 @@ def main(a) -> int:
     old = signal.signal(signal.SIGTERM, _stop)
     # printed once the bus is open: a script starting the node waits for this line
     print(
-        f"hil sim: bus {cfg.describe()}: piezo node simulator answering loops up to "
+        f"hil sim: bus {cfg.describe()}: piezo node simulator"
+        + (f" (node {a.node_id}" + (f", axis {a.axis})" if a.axis else ")") if a.node_id else "")
+        + (f" (axis {a.axis})" if a.axis and not a.node_id else "")
+        + " answering loops up to "
         f"{a.rate:g} Hz, watchdog {a.watchdog * 1e3:g} ms (Ctrl-C stops)",
         file=sys.stderr,
         flush=True,
@@ -99,6 +131,81 @@ def main(a) -> int:
     print(
         f"hil sim: {why[0]}: {node.commands} commands applied, {node.rejected} rejected, "
         f"{node.bus_errors} bus errors",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 0
+
+
+def _serve_stage(a) -> int:
+    """The nodes of a stage's model file (or those of ``--axes`` / ``--node-id``), coupled, on the
+    wall clock: each node on its own bus object and thread, until Ctrl-C, SIGTERM or --duration."""
+    import threading
+
+    import numpy as np
+
+    from firmware_sim.node import PiezoNode
+    from firmware_sim.stage import StageSim
+    from hil.bus import open_bus
+    from hil.errors import BadInput
+    from hil.protocol import Codec
+    from hil.stage import Stage, load_stage
+
+    if a.log or a.fault or a.axis:
+        flag = "--log" if a.log else "--fault" if a.fault else "--axis"
+        raise BadInput(f"{flag}: for one node; a stage's nodes take their axes from {a.model}")
+    stage = load_stage(a.model)
+    names = stage.names
+    if a.axes:
+        names = [x.strip() for x in a.axes.split(",") if x.strip()]
+        unknown = [x for x in names if x not in stage.axes]
+        if unknown or not names:
+            raise BadInput(f"--axes {a.axes}: {a.model} has axes {', '.join(stage.axes)}")
+    if a.node_id is not None:
+        by_id = {i: n for n, i in stage.node_ids.items()}
+        if a.node_id not in by_id:
+            raise BadInput(f"--node-id {a.node_id}: {a.model} has nodes {sorted(by_id)}")
+        names = [by_id[a.node_id]]
+    idx = [stage.names.index(n) for n in names]
+    sub = Stage(
+        {n: stage.axes[n] for n in names},
+        {n: stage.node_ids[n] for n in names},
+        stage.coupling[np.ix_(idx, idx)],
+        stage.source,
+    )
+    cfg = bus_config(a)
+    codec = Codec()
+    buses = [
+        open_bus(cfg, can_filters=PiezoNode.receive_filters(codec.for_node(sub.node_ids[n]))) for n in names
+    ]
+    sim = StageSim(sub, buses, codec=codec, seed=a.seed, min_period=1.0 / a.rate, watchdog=a.watchdog)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, _stop)
+    print(
+        f"hil sim: bus {cfg.describe()}: a stage of {len(names)} nodes ("
+        + ", ".join(f"axis {n} node {sub.node_ids[n]}" for n in names)
+        + f") answering loops up to {a.rate:g} Hz, watchdog {a.watchdog * 1e3:g} ms (Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        sim.serve(stop, duration=a.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        for b in buses:
+            b.shutdown()
+    print(
+        "hil sim: "
+        + ", ".join(
+            f"axis {n}: {nd.commands} commands applied, {nd.rejected} rejected"
+            for n, nd in zip(names, sim.nodes, strict=True)
+        ),
         file=sys.stderr,
         flush=True,
     )

@@ -1,0 +1,211 @@
+"""One closed-loop run of a stage of several axes, wired up (``hil.experiment`` for one axis).
+
+Each axis gets its bus object (filtered to its node's identifiers), its feedforward (the model's
+inverse, the stage's coupling inverted across the axes unless ``decouple`` is off), its feedback
+and its recording (``NAME_AXIS.csv``, each a recording of the one-axis format, so every tool reads
+it). On the virtual bus the stage is simulated in this process (``firmware_sim.stage``), lock-step
+by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import cast
+
+import can
+import numpy as np
+
+from hil.bus import BusConfig, Demux, open_bus
+from hil.canlog import CanLog
+from hil.clocks import Clock, LockStepClock, RealTimeClock
+from hil.control import Feedback, NoFeedforward
+from hil.errors import BadInput
+from hil.experiment import make_feedforward
+from hil.loop import check_stale_ticks, node_filters
+from hil.protocol import Codec
+from hil.recording import RecordingWriter
+from hil.safety import Watchdog, error_bound
+from hil.stage import Stage
+from hil.stage_loop import StageLoop, check_bus_load
+from hil.stats import LoopStats
+from hil.trajectories import Trajectory
+
+
+@dataclass
+class StageRun:
+    """What to run on a stage: ``trajectories`` per axis name (an axis without one holds 0)."""
+
+    stage: Stage
+    trajectories: dict[str, Trajectory]
+    rate: float | None = None  # default: the axes' [controller] rate
+    duration: float | None = None
+    bus: BusConfig = field(default_factory=BusConfig)
+    sim_stage: Stage | None = None  # the simulated stage (default: ``stage``), virtual bus only
+    realtime: bool | None = None  # default: lock-step on the virtual bus, real time otherwise
+    record: str | Path | None = None  # NAME.csv: one recording per axis, NAME_AXIS.csv
+    log: str | Path | None = None
+    seed: int = 0
+    stale_ticks: int | None = None
+    use_feedforward: bool = True
+    decouple: bool = True  # the coupling's inverse in the feedforward
+    faults: dict = field(default_factory=dict)  # axis -> firmware_sim.faults.FaultConfig (virtual bus)
+    sim_version: int | None = None  # the simulated nodes' ProtocolVersion (default: the DBC's)
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass
+class StageResult:
+    stats: LoopStats
+    records: dict[str, Path]
+    errors: dict[str, np.ndarray]
+    error: BaseException | None = None
+    nodes: list = field(default_factory=list)  # the simulated nodes (virtual bus), after the run
+
+
+def axis_record_path(record: str | Path, axis: str) -> Path:
+    """``NAME.csv`` -> ``NAME_AXIS.csv``: each axis's recording."""
+    p = Path(record)
+    return p.with_name(f"{p.stem}_{axis}{p.suffix or '.csv'}")
+
+
+def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
+    """Run every axis of ``sr.stage`` in one loop; every node ends at 0 V and disabled."""
+    from firmware_sim.stage import StageSim
+
+    stage = sr.stage
+    names = stage.names
+    models = [stage.axes[n] for n in names]
+    rate = sr.rate or models[0].controller.rate
+    dt = 1.0 / rate
+    check_stale_ticks(sr.stale_ticks, dt)
+    unknown = set(sr.trajectories) - set(names)
+    if unknown:
+        raise BadInput(
+            f"trajectories for axes the stage lacks: {', '.join(sorted(unknown))} (axes: {', '.join(names)})"
+        )
+    if not sr.trajectories:
+        raise BadInput("a stage run needs a trajectory for at least one axis")
+    duration = sr.duration if sr.duration is not None else max(t.duration for t in sr.trajectories.values())
+    n = max(1, int(round(duration / dt)))
+    refs = [sr.trajectories[a].sample(dt, duration) if a in sr.trajectories else np.zeros(n) for a in names]
+    cfg = sr.bus.resolved()
+    virtual = cfg.interface == "virtual"
+    realtime = (not virtual) if sr.realtime is None else sr.realtime
+    check_bus_load(len(names), rate, cfg.nominal_bitrate or 1e6, realtime)
+    base = Codec()
+    codecs = [base.for_node(stage.node_ids[a]) for a in names]
+    # one bus object for the host and one for the simulated nodes, each shared through a Demux: a
+    # frame is received once, whatever the number of axes
+    opened = []
+    sim = None
+    canlog: CanLog | None = None
+    recorders: list = []
+    try:
+        filters = [f for c in codecs for f in node_filters(c)]
+        host = open_bus(cfg, can_filters=None if virtual else filters)
+        opened.append(host)
+        demux = Demux(host)
+        # a Port is a bus in all but name (send, recv): what a node's exchange uses
+        buses = [cast(can.BusABC, demux.port(f["can_id"] for f in node_filters(c))) for c in codecs]
+        if virtual:
+            from firmware_sim.node import PiezoNode
+
+            node_bus = open_bus(cfg, preserve_timestamps=not realtime)
+            opened.append(node_bus)
+            nodes = Demux(node_bus)
+            ports = [
+                cast(can.BusABC, nodes.port(f["can_id"] for f in PiezoNode.receive_filters(c)))
+                for c in codecs
+            ]
+            sim = StageSim(
+                sr.sim_stage or stage,
+                ports,
+                dt,
+                codec=base,
+                seed=sr.seed,
+                min_period=min(1e-4, dt),
+                faults=sr.faults,
+                version=sr.sim_version,
+            )
+        clock: Clock
+        if realtime:
+            if sim is not None:
+                sim.start()
+            clock = RealTimeClock(dt)
+        else:
+            if sim is None:
+                raise BadInput(
+                    f"lock-step needs the simulated stage on the virtual bus, not {cfg.describe()}"
+                )
+            s = sim
+            clock = LockStepClock(dt, s.step, sim_time=lambda: s.wall0 + s.now)
+        ffs = [make_feedforward(m, dt=dt) if sr.use_feedforward else NoFeedforward() for m in models]
+        fbs = [Feedback.from_model(m.controller, dt, "tustin") for m in models]
+        coupled = bool(np.any(stage.coupling))
+        decoupling = stage.decoupling() if (sr.decouple and coupled and sr.use_feedforward) else None
+        canlog = CanLog(sr.log, channel=cfg.channel) if sr.log else None
+        records: dict[str, Path] = {}
+        for a, m, ff, c in zip(names, models, ffs, codecs, strict=True):
+            if sr.record is None:
+                recorders.append(None)
+                continue
+            path = axis_record_path(sr.record, a)
+            records[a] = path
+            recorders.append(
+                RecordingWriter(
+                    path,
+                    {
+                        "model": m.to_toml(),
+                        "model_file": stage.source,
+                        "axis": a,
+                        "node_id": c.node_id,
+                        "stage_axes": names,
+                        "coupling": stage.coupling.tolist(),
+                        "coupling_compensated": decoupling is not None,
+                        "controller": m.controller.__dict__,
+                        "feedforward": ff.describe(),
+                        "trajectory": sr.trajectories[a].describe() if a in sr.trajectories else "hold 0",
+                        "rate_hz": rate,
+                        "bus": cfg.as_dict(),
+                        "clock": "realtime" if realtime else "lockstep",
+                        "simulated": virtual,
+                        "y_lag_samples": 1,
+                        "exchange": "sync",
+                        **sr.meta,
+                    },
+                )
+            )
+        loop = StageLoop(
+            buses,
+            clock,
+            refs,
+            ffs,
+            fbs,
+            names=names,
+            codecs=codecs,
+            ranges=[(m.amplifier.v_min, m.amplifier.v_max) for m in models],
+            resolutions=[m.encoder.resolution for m in models],
+            recorders=recorders,
+            canlog=canlog,
+            stale_ticks=sr.stale_ticks,
+            bitrate=cfg.nominal_bitrate or 1e6,
+            watchdogs=[Watchdog(dt, error_bound(m, r)) for m, r in zip(models, refs, strict=True)],
+            bus_name=cfg.describe(),
+            decoupling=decoupling,
+        )
+        error = None
+        try:
+            loop.run()
+        except Exception as exc:  # noqa: BLE001 - reported with the stats
+            error = exc
+            if raise_errors:
+                raise
+        return StageResult(loop.stats, records, dict(loop.axis_errors), error, sim.nodes if sim else [])
+    finally:
+        if canlog is not None:
+            canlog.close()
+        if sim is not None and realtime:
+            sim.stop()
+        for bus in opened:
+            bus.shutdown()

@@ -1,0 +1,255 @@
+"""A stage of several axes on one bus (issue 35): the model file of axes, node ids, one loop for
+all axes, coupling and its compensation, any axis's stop stopping all, the NodeInfo checks."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+import hil
+from firmware_sim.faults import FaultConfig
+from hil.bus import Demux
+from hil.cli import main
+from hil.errors import BadInput, ModelFileError, NodeMismatch, ProtocolMismatch
+from hil.experiment import Experiment, run
+from hil.formats import load_recording
+from hil.model import load_model
+from hil.protocol import Codec, Frame
+from hil.scans import lissajous, raster
+from hil.stage import load_stage, stage_from_dict
+from hil.stage_loop import check_bus_load, stage_frames_per_s
+from hil.stage_run import StageRun, run_stage
+from hil.trajectories import by_name
+
+XY = load_stage(Path(hil.__file__).parent / "data" / "xy_stage.toml")
+
+
+def _axis_doc(**over):
+    m = load_model()
+    doc = {
+        "hysteresis": {"thresholds": m.thresholds, "weights": m.weights},
+        "amplifier": {"v_min": -250.0, "v_max": 250.0},
+        "encoder": {"signal_period": 0.5e-6, "interpolation": 4096},
+    }
+    doc.update(over)
+    return doc
+
+
+def _spans(stage, duration=2.0):
+    tri = by_name("triangle", stage.axes["x"], duration)
+    return (float(tri.y.min()), float(tri.y.max()))
+
+
+def test_a_file_of_axes_reads_as_a_stage_and_a_file_without_is_one_axis():
+    assert XY.names == ["x", "y"] and XY.node_ids == {"x": 0, "y": 1}
+    assert XY.coupling[0, 1] == 0.02 and XY.coupling[1, 0] == 0.02
+    assert np.allclose(XY.decoupling() @ (np.eye(2) + XY.coupling), np.eye(2))
+    one = stage_from_dict(_axis_doc(), "one.toml")
+    assert one.names == ["x"] and one.node_ids == {"x": 0} and not one.coupling.any()
+
+
+@pytest.mark.parametrize(
+    ("doc", "words"),
+    [
+        ({"axis": {"x": _axis_doc(), "w": _axis_doc()}}, "unknown axis [axis.w]"),
+        ({"axis": {"x": _axis_doc(), "y": {**_axis_doc(), "node_id": 0}}}, "node_id 0 is another axis's"),
+        ({"axis": {"x": {**_axis_doc(), "node_id": 7}}}, "node_id must be 0 to 3"),
+        ({"axis": {"x": _axis_doc(), "y": _axis_doc()}, "coupling": {"matrix": [[0, 0.02]]}}, "2 x 2"),
+        (
+            {"axis": {"x": _axis_doc(), "y": _axis_doc()}, "coupling": {"matrix": [[1, 0], [0, 1]]}},
+            "diagonal",
+        ),
+        ({"axis": {"x": _axis_doc(), "y": _axis_doc()}, "coupling": {"matrix": [[0, 0.5], [0, 0]]}}, "0.5"),
+        (
+            {"axis": {"x": _axis_doc(), "y": _axis_doc()}, "coupling": {"matrix": [[0, math.nan], [0, 0]]}},
+            "finite",
+        ),
+        ({"axis": {"x": _axis_doc()}, "hysteresis": {}}, "[axis.NAME] and [coupling] only"),
+        ({"coupling": {"matrix": [[0]]}, **_axis_doc()}, "needs axes"),
+        ({"axis": {"x": {**_axis_doc(), "amplifier": {"v_min": 1.0, "v_max": 0.0}}}}, "[axis.x]"),
+    ],
+)
+def test_a_wrong_file_of_axes_is_refused_naming_the_problem(doc, words):
+    with pytest.raises(ModelFileError) as info:
+        stage_from_dict(doc, "stage.toml")
+    assert words in str(info.value), str(info.value)
+
+
+def test_a_command_of_one_axis_refuses_a_file_of_axes_naming_them(tmp_path):
+    with pytest.raises(ModelFileError, match=r"several axes \(x, y\)"):
+        load_model(XY.source)
+
+
+def test_the_demux_hands_each_port_the_frames_of_its_ids_only():
+    bus = can.Bus(interface="virtual", channel="demux-test")
+    peer = can.Bus(interface="virtual", channel="demux-test")
+    try:
+        d = Demux(bus)
+        a, b = d.port([0x101, 0x102]), d.port([0x121, 0x122])
+        for fid in (0x122, 0x101, 0x121, 0x102):
+            peer.send(Frame(arbitration_id=fid, data=bytes(8), is_extended_id=False))
+        got_b = [m.arbitration_id for m in iter(lambda: b.recv(0.05), None)]
+        got_a = [m.arbitration_id for m in iter(lambda: a.recv(0.0), None)]
+        assert got_b == [0x122, 0x121] and got_a == [0x101, 0x102]
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+
+
+def test_coupling_compensated_in_the_feedforward_tracks_as_the_axes_alone():
+    """A raster on the XY stage with 2 % coupling: without its inverse in the feedforward each
+    axis's error is many times what the axes alone leave; with it, within 1.5x of that."""
+    span = _spans(XY)
+    tx, ty = raster(span, span, line_time=0.5, duration=2.0)
+    trajs = {"x": tx, "y": ty}
+    with_inv = run_stage(StageRun(XY, trajs, duration=2.0))
+    without = run_stage(StageRun(XY, trajs, duration=2.0, decouple=False))
+    free = XY.without_coupling()
+    alone = run_stage(StageRun(free, trajs, duration=2.0, sim_stage=free))
+    for ax in ("x", "y"):
+        r_in, r_out, r_alone = (r.stats.axes[ax]["rms_error_m"] for r in (with_inv, without, alone))
+        assert r_out > 5 * r_alone, (ax, r_out, r_alone)
+        assert r_in < 1.5 * r_alone + 0.05e-9, (ax, r_in, r_alone)
+    assert with_inv.stats.ticks == 2000 and with_inv.stats.stop_reason == "completed"
+
+
+def test_each_axis_is_recorded_in_the_one_axis_format(tmp_path):
+    span = _spans(XY)
+    tx, ty = lissajous(span, span, 1.0, 1.0, 1.0)
+    res = run_stage(StageRun(XY, {"x": tx, "y": ty}, duration=1.0, record=tmp_path / "c.csv"))
+    assert set(res.records) == {"x", "y"}
+    for ax, path in res.records.items():
+        assert path.name == f"c_{ax}.csv"
+        rec = load_recording(path)
+        assert rec.y.size == 1000 and np.all(np.isfinite(rec.u))
+        side = json.loads(path.with_suffix(".json").read_text())
+        assert side["axis"] == ax and side["node_id"] == XY.node_ids[ax] and side["coupling_compensated"]
+        assert side["statistics"]["stop_reason"] == "completed"
+        assert side["statistics"]["axes"][ax]["rms_error_m"] == res.stats.axes[ax]["rms_error_m"]
+
+
+def test_one_axis_stopping_stops_every_axis_at_0_V_and_names_it():
+    """The y node goes silent at 0.3 s: the run stops as StaleEncoder naming axis y, and both
+    nodes are left disabled at 0 V."""
+    span = _spans(XY)
+    tx, ty = raster(span, span, line_time=0.5, duration=1.0)
+    res = run_stage(
+        StageRun(XY, {"x": tx, "y": ty}, duration=1.0, faults={"y": FaultConfig(silent_at=0.3)}),
+        raise_errors=False,
+    )
+    assert type(res.error).__name__ == "StaleEncoder" and "axis y" in str(res.error)
+    assert res.stats.stop_reason.startswith("StaleEncoder: axis y")
+    assert 250 < res.stats.ticks < 400
+    for node in res.nodes:
+        assert node.state == 0 and node.v_out == 0.0, (node.axis, node.state, node.v_out)
+
+
+def test_a_node_whose_encoder_differs_from_the_model_is_refused_before_driving():
+    """The y node's encoder is 0.25 um / 4096 (its NodeInfo says so), the host's file 0.5 um: refused
+    as NodeMismatch naming the axis and both scales; no node was ever enabled."""
+    doc = {
+        "axis": {
+            "x": _axis_doc(),
+            "y": {**_axis_doc(), "encoder": {"signal_period": 0.25e-6, "interpolation": 4096}},
+        }
+    }
+    rig = stage_from_dict(doc, "rig.toml")
+    tri = by_name("triangle", XY.axes["x"], 0.5)
+    res = run_stage(StageRun(XY, {"x": tri, "y": tri}, duration=0.5, sim_stage=rig), raise_errors=False)
+    assert isinstance(res.error, NodeMismatch), res.error
+    msg = str(res.error)
+    assert "axis y (node 1)" in msg and "6.1035e-11" in msg and "1.2207e-10" in msg
+    assert res.stats.ticks == 0
+    assert all(n.state == 0 and n.v_out == 0.0 for n in res.nodes)
+
+
+def test_a_version_2_node_runs_one_axis_and_is_refused_in_a_stage(monkeypatch):
+    import firmware_sim.node as node_mod
+
+    tri = by_name("triangle", XY.axes["x"], 0.5)
+    res = run_stage(StageRun(XY, {"x": tri, "y": tri}, duration=0.5, sim_version=2), raise_errors=False)
+    assert isinstance(res.error, ProtocolMismatch) and "protocol version 2" in str(res.error)
+    assert res.stats.ticks == 0
+    init = node_mod.PiezoNode.__init__
+
+    def version_2(self, *a, **k):
+        init(self, *a, **{**k, "version": 2})
+
+    monkeypatch.setattr(node_mod.PiezoNode, "__init__", version_2)
+    one = run(Experiment(load_model(), tri, duration=0.5))
+    assert one.stats.stop_reason == "completed" and one.node.layout_id == 39635
+
+
+def test_a_single_axis_host_refuses_a_version_3_node_of_another_encoder():
+    """The single-axis loop too: the simulated node's NodeInfo says 0.25 um / 4096, the host's
+    model 0.5 um / 4096: refused before tick 0 (it would have driven the stage at half scale)."""
+    host = load_model()
+    rig = load_model()
+    rig.encoder.signal_period = 0.25e-6
+    tri = by_name("triangle", host, 0.5)
+    res = run(Experiment(host, tri, duration=0.5, sim_model=rig), raise_errors=False)
+    assert isinstance(res.error, NodeMismatch) and "m per count" in str(res.error)
+    assert res.stats.ticks == 0
+
+
+def test_the_bus_load_of_a_stage_is_checked_against_the_bit_rate():
+    assert stage_frames_per_s(3, 1000.0) == pytest.approx(3 * 2220.0)
+    check_bus_load(3, 1000.0, 1e6)  # 3 axes at 1 kHz fit a 1 Mbit/s bus (74 %)
+    with pytest.raises(BadInput, match="at most 1 axes fit"):
+        check_bus_load(3, 1000.0, 500e3)
+    with pytest.raises(BadInput, match="raise --bitrate"):
+        check_bus_load(4, 2000.0, 1e6)
+
+
+def test_hil_run_on_a_stage_file(tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    rc = main(
+        ["run", "--model", XY.source, "--trajectory", "raster", "--duration", "1", "--record", str(rec)]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0 and "of 2 axes" in out and "coupling compensated" in out
+    assert (tmp_path / "r_x.csv").exists() and (tmp_path / "r_y.csv").exists()
+    assert main(["run", "--model", XY.source, "--demag", "3", "--record", str(tmp_path / "d.csv")]) == 2
+    assert "--demag: not available for a stage" in capsys.readouterr().err
+    assert main(["run", "--trajectory", "raster", "--record", str(tmp_path / "e.csv")]) == 2
+    assert "a path of two axes" in capsys.readouterr().err
+    # an existing axis recording is not overwritten without --force
+    assert main(["run", "--model", XY.source, "--duration", "1", "--record", str(rec)]) == 2
+    assert "--force" in capsys.readouterr().err
+
+
+def test_node_ids_of_the_simulator_are_checked_by_the_host():
+    """A node set to id 1 answering on node 0's identifiers would be two nodes set to one id: its
+    NodeInfo says 1 where the identifiers say 0, refused by name."""
+    from hil.node_link import NodeLink
+
+    codec = Codec()
+    link = NodeLink(None, type("C", (), {"dt": 1e-3})(), codec, bus_name="test")  # type: ignore[arg-type]
+    enc = codec.fast_encoder("NodeInfo")
+    dec = codec.fast_decoder("NodeInfo")
+    with pytest.raises(NodeMismatch, match="says it is node 1"):
+        link._check_info(dec(enc(NodeId=1, Axis=0, MetresPerCount=1.2207e-10, Counter=0)))
+    link.axis = "y"
+    with pytest.raises(NodeMismatch, match="drives axis x"):
+        link._check_info(dec(enc(NodeId=0, Axis=0, MetresPerCount=1.2207e-10, Counter=0)))
+
+
+def test_a_raster_steps_y_between_lines_while_x_rests_and_a_circle_starts_without_a_jump():
+    tx, ty = raster((0.0, 1e-6), (0.0, 2e-6), line_time=0.5, duration=2.0)
+    dt = 1e-3
+    x, y = tx.sample(dt, 2.0), ty.sample(dt, 2.0)
+    moving_y = np.abs(np.diff(y)) > 1e-15
+    assert np.all(np.abs(np.diff(x))[moving_y] < 1e-12)  # y moves only while x rests at a line end
+    assert y.min() == 0.0 and np.isclose(y.max(), 2e-6) and np.isclose(x.max(), 1e-6)
+    assert len(np.unique(np.round(y[np.abs(np.gradient(y)) == 0], 12))) == 4  # 4 lines, 4 levels
+    cx, cy = lissajous((0.0, 1e-6), (0.0, 1e-6), 1.0, 1.0, 2.0)
+    px, py = cx.sample(dt, 2.0), cy.sample(dt, 2.0)
+    assert px[0] == 0.0 and py[0] == 0.0  # from rest at the spans' low ends
+    assert np.max(np.abs(np.diff(px))) < 1e-8 and np.max(np.abs(np.diff(py))) < 1e-8  # no jump
+    r = np.hypot(px[500:] - 0.5e-6, py[500:] - 0.5e-6)
+    assert np.allclose(r, 0.5e-6, rtol=1e-3)  # then a circle
