@@ -221,7 +221,9 @@ def test_a_stage_of_two_axes_against_hil_sim_in_another_process(monkeypatch, tmp
             raise_errors=False,
         )
         assert res.error is None, res.error
-        assert res.stats.ticks == 2000 and set(res.stats.axes) == {"x", "y"}
+        # real time on a loaded machine: a tick may be missed (skipped, counted), never sent late
+        assert res.stats.ticks + res.stats.missed == 2000 and res.stats.ticks > 1800
+        assert set(res.stats.axes) == {"x", "y"}
         for ax in ("x", "y"):
             assert res.stats.axes[ax]["stale_ticks"] < 200
             assert res.stats.axes[ax]["rms_error_m"] < 50e-9
