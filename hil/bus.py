@@ -98,6 +98,13 @@ class BusConfig:
                 + ", ".join(sorted(can.VALID_INTERFACES))
             )
         _check_channel(c, "--channel" if self.channel is not None else "the configured channel")
+        if c.interface == "udp_multicast":
+            hop = c.options.get("hop_limit")
+            if isinstance(hop, bool) or not isinstance(hop, int) or not 0 <= hop <= 255:
+                raise BusConfigError(
+                    f"hop_limit {hop!r}: udp_multicast's hop limit is a whole number of 0 to 255 "
+                    "(0: this machine only, the default)"
+                )
         return self
 
     @property

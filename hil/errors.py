@@ -70,6 +70,12 @@ class ProtocolMismatch(LoopError):
     """The node speaks another protocol version or frame layout."""
 
 
+class CommandsRejected(LoopError):
+    """The node rejects this host's set-points as out of its amplifier's range (its ``AmpStatus``:
+    ``FaultCode`` OUT_OF_RANGE, ``RejectedCount`` rising while driven): its range is narrower than
+    the model file's, and the actuator does not do what the loop commands."""
+
+
 class NodeMismatch(ProtocolMismatch):
     """The node's ``NodeInfo`` says another node id, axis or encoder than the host's model file."""
 

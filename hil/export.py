@@ -19,6 +19,7 @@ import numpy as np
 
 from hil.errors import BadInput, RecordingError
 from hil.recording import Recording, _units, strict_json, to_si, write_recording
+from hil.validate import one_line
 
 LOG = logging.getLogger(__name__)
 
@@ -175,9 +176,16 @@ def read_mdf(path: str | Path) -> Recording:
     """Read back an MDF file written by ``write_mdf``: each channel a column over ``t`` [s] in SI
     units (a channel's unit converted, as a ``.mat``'s, by ``hil.recording.to_si``), the sidecar
     from the channel group's comment."""
-    from asammdf import MDF
-
-    mdf = MDF(str(path))
+    try:
+        from asammdf import MDF
+    except ImportError:
+        raise BadInput(
+            f"{path}: reading MDF needs asammdf: pip install 'piezo-hil[mf4]' (or asammdf)"
+        ) from None
+    try:
+        mdf = MDF(str(path))
+    except Exception as exc:  # noqa: BLE001 - asammdf's errors are of several types
+        raise BadInput(f"{path}: not an MDF file asammdf can read ({one_line(str(exc), 160)})") from None
     try:
         group = mdf.groups[0]
         names = [c.name for c in group.channels if c.name in mdf.channels_db]

@@ -152,6 +152,12 @@ def identify(
         raise BadInput("the measured position y is constant: nothing to identify")
     if not 0 < train_fraction <= 1:
         raise BadInput(f"--train-fraction must be in (0, 1], got {train_fraction}")
+    if measured is not None and np.count_nonzero(np.asarray(measured, bool)) < 10:
+        n_fresh = int(np.count_nonzero(np.asarray(measured, bool)))
+        raise BadInput(
+            f"{n_fresh} of {np.size(u)} samples measured (fresh; the others held an old position): "
+            "fewer than 10, nothing to identify"
+        )
     if thresholds is None:
         r = _choose_grid(u, y, measured, n_thresholds, train_fraction)
     else:

@@ -374,7 +374,12 @@ class HilLoop:
                 y_ref = ref[k]
                 e = y_ref - y
                 if e > e_max or e < -e_max:
-                    wd.error(k, e)
+                    try:
+                        wd.error(k, e)
+                    except LoopError:  # the sample that stops the run is recorded, then 0 V follows
+                        if rec is not None:
+                            rec(k * dt, 0.0, y, y_ref, e, 0.0, 0.0, 1.0 if got else 0.0)
+                        raise
                 # without a fresh measurement the feedback holds its output; feedforward goes on
                 u_fb = fb_step(e) if got else fb.u_prev
                 fresh[k] = got

@@ -24,6 +24,9 @@ from hil.hysteresis import check_thresholds
 from hil.validate import MAX_RATE_HZ, MAX_STROKE_M, counts_range, voltage_range
 
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
+# an encoder that resolves the stroke in fewer counts than this measures no position a loop can
+# track to (the default resolves 8.3 um in 68,000 counts)
+MIN_STROKE_COUNTS = 100
 
 
 # [identification] and [meta] are free-form notes (fit figures, provenance), not read by the tools;
@@ -245,6 +248,11 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
         )
     if ctl.beta < 0 or ctl.kp < 0 or ctl.ki < 0:
         raise ModelFileError(f"{src}: [controller] beta, kp and ki must be >= 0 (negative feedback)")
+    if ctl.kind == "pi" and ctl.kp == 0 and ctl.ki == 0:
+        raise ModelFileError(
+            f"{src}: [controller] kind = 'pi' with kp = ki = 0 is no feedback at all: give kp [V/m] "
+            "and ki [V/(m s)] (alpha and beta are the low-pass's)"
+        )
     from hil.safety import stroke
 
     metres = stroke(r, w, amp.v_min, amp.v_max)
@@ -255,6 +263,12 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
             f"({MAX_STROKE_M:g} m): weights are in m/V"
         )
     reach = metres / enc.resolution
+    if reach < MIN_STROKE_COUNTS:
+        raise ModelFileError(
+            f"{src}: [encoder] a count is {enc.resolution:.3g} m, the stroke {metres:.3g} m: "
+            f"{reach:.3g} counts, fewer than {MIN_STROKE_COUNTS}: the position cannot be measured "
+            "(signal_period is in m, interpolation in counts per period)"
+        )
     c_lo, c_hi = counts_range()
     if reach > min(-c_lo, c_hi):
         raise ModelFileError(

@@ -25,6 +25,7 @@ from hil.clocks import Clock
 from hil.errors import (
     AmplifierFault,
     BusError,
+    CommandsRejected,
     NodeDisabled,
     NodeMismatch,
     NodeNotFound,
@@ -105,6 +106,7 @@ class NodeLink:
         self._dec_cmd = c.fast_decoder("AmpCommand")
         self._enabled_at = -1  # commands sent when the first enabled one went out
         self._disabled_seen = 0  # AmpStatus frames in a row saying DISABLED while driven
+        self._rejected_base: int | None = None  # the node's RejectedCount at the first status driven
         self._status_commands = max(2, round(2 * P.cycle_time(c.db, "AmpStatus") / clock.dt))
         # supervision: a valid AmpStatus within 10 of its cycles, a valid Heartbeat within 3 (in
         # commands sent, so lock-step and real time alike), else the node's state is unknown
@@ -236,6 +238,8 @@ class NodeLink:
             else:
                 self._status_at = self._sent  # supervised: the node's state is known
                 self._last_status = f
+                if self.enabled:
+                    self._check_rejections(f)
                 if f[self._i_state] == P.STATE_FAULT and self.enabled:
                     code = int(f[self._i_fault])
                     name = _fault_name(self.codec, code)
@@ -304,6 +308,24 @@ class NodeLink:
                 "signal_period / interpolation)"
             )
         self.node_info = {"node_id": node, "axis": axis, "metres_per_count": mpc}
+
+    def _check_rejections(self, f: tuple[float, ...]) -> None:
+        """While driven, a node that rejects set-points as OUT_OF_RANGE (its RejectedCount rising
+        since the enable, its FaultCode saying why) has a narrower range than the model file's: it
+        holds its last accepted voltage while the loop believes it drives another, and the
+        feedback winds up against it. Stopped, naming it, at the first status that shows it."""
+        rejected = int(f[self._i_rejected])
+        if self._rejected_base is None:
+            self._rejected_base = rejected
+            return
+        new = (rejected - self._rejected_base) & 0xFF
+        if new and int(f[self._i_fault]) == P.FAULT_OUT_OF_RANGE:
+            raise CommandsRejected(
+                f"the node on {self.bus_name} rejects this host's set-points as OUT_OF_RANGE ({new} "
+                "since the output was enabled; its AmpStatus): its amplifier's range is narrower than "
+                "the model file's [amplifier] v_min, v_max, so it holds its last accepted voltage "
+                "while the loop commands another; set the model's range to the node's"
+            )
 
     def _supervision_lost(self) -> None:
         """No valid AmpStatus (or Heartbeat) for longer than its limit: the node's fault and enable

@@ -21,7 +21,15 @@ import numpy as np
 from hil import protocol as P
 from hil import seams
 from hil.clocks import Clock
-from hil.errors import BadInput, Interrupted, LoopStalled, NonFiniteValue, RecordingFailed, StaleEncoder
+from hil.errors import (
+    BadInput,
+    Interrupted,
+    LoopError,
+    LoopStalled,
+    NonFiniteValue,
+    RecordingFailed,
+    StaleEncoder,
+)
 from hil.hysteresis import warm_up
 from hil.loop import HilLoop
 from hil.node_link import NodeLink, handshake
@@ -302,7 +310,13 @@ class StageLoop(HilLoop):
                     e = y_ref - y
                     wd = wds[axis]
                     if e > wd.error_bound or e < -wd.error_bound:
-                        wd.error(k, e)
+                        try:
+                            wd.error(k, e)
+                        except LoopError:  # the sample that stops the run is recorded, then 0 V
+                            rec = recs[axis]
+                            if rec is not None:
+                                rec(k * dt, 0.0, y, y_ref, e, 0.0, 0.0, 1.0 if got[axis] else 0.0)
+                            raise
                     fb = fbs[axis]
                     g = got[axis]
                     u_fb = fb.step(e) if g else fb.u_prev

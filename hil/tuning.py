@@ -34,6 +34,7 @@ from hil.model import Controller, Model
 from hil.searches import manual_search, secant_search
 from hil.trajectories import piecewise_constant, settle_time, staircase
 from hil.tuning_runner import Runner, TuningStep
+from hil.validate import MAX_TICKS
 
 LOG = logging.getLogger(__name__)
 
@@ -140,7 +141,7 @@ def tune_spring(
     ctl = tuning_controller(model, k_guess)
     min_hold = settle_time(ctl.alpha, ctl.beta, k_guess)
     hold = hold or min_hold
-    _check_hold(hold, min_hold)
+    _check_hold(hold, min_hold, model.controller.rate)
     _check_reach(model, amplitude / k_guess, "spring tuning amplitude")
     traj = piecewise_constant([0.0, amplitude, 0.0, -amplitude, 0.0], hold, name="procedure1")
     segs = [traj.segments[1], traj.segments[3]]
@@ -281,12 +282,21 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
     w = np.array(start, float) if start is not None else _start_weights(model, r)
     if w.size != r.size:
         raise ValueError(f"{w.size} start weights for {r.size} thresholds")
+    from hil.safety import stroke
+    from hil.validate import MAX_STROKE_M
+
+    reach = stroke(r, w, model.amplifier.v_min, model.amplifier.v_max)
+    if reach > MAX_STROKE_M:  # start weights in um/V: every experiment's reference beyond any stroke
+        raise ValueError(
+            f"the start weights (up to {float(np.max(w)):.3g} m/V) give a stroke of {reach:.3g} m, "
+            f"beyond any piezo actuator ({MAX_STROKE_M:g} m): weights are in m/V"
+        )
     check_inverse_model(r, w)
     k1 = float(w[0]) / 3.0  # the stiffness of the first band, as the start weights guess it
     ctl = tuning_controller(model, k1)
     min_hold = settle_time(ctl.alpha, ctl.beta, k1)
     hold = hold or min_hold
-    _check_hold(hold, min_hold)
+    _check_hold(hold, min_hold, model.controller.rate)
     a = model.amplifier
 
     def evaluate_factory(j: int):
@@ -322,7 +332,12 @@ def _tune_weights(runner, r, start, mode, step_fraction, hold, margin, max_per_w
 # --------------------------------------------------------------------------- helpers
 
 
-def _check_hold(hold: float, min_hold: float) -> None:
+def _check_hold(hold: float, min_hold: float, rate: float | None = None) -> None:
+    if rate is not None and hold * rate > MAX_TICKS:
+        raise ValueError(
+            f"tuning section of {hold:.4g} s is {hold * rate:.3g} ticks at {rate:g} Hz: more than one "
+            f"run may have ({MAX_TICKS:,})"
+        )
     if hold < min_hold:
         raise ValueError(
             f"tuning section of {hold:.4g} s is too short to settle: the feedback needs "

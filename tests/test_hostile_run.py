@@ -430,3 +430,107 @@ def test_a_loop_rate_that_cannot_run_the_models_resonance_is_refused(tmp_path, c
     err = capsys.readouterr().err
     assert "f_n = 300 Hz" in err and "the run's 500 Hz" in err
     assert main([*argv, "--rate", "2000", "--force"]) == 0
+
+
+# --------------------------------------------------------------------------- a hostile user, 2026-12-25
+
+
+def _model_file(tmp_path, name, old, new):
+    p = tmp_path / name
+    text = MODEL.to_toml()
+    assert old in text, old
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def test_a_node_of_a_narrower_range_rejecting_set_points_stops_the_run_naming_it(tmp_path, capsys):
+    # the node's amplifier goes to 100 V, the host's model to 250 V: the node rejected every set-point
+    # above 100 V (OUT_OF_RANGE, held its last voltage), the feedback wound up to 250 V, and the stop
+    # named its watchdog
+    node = _model_file(tmp_path, "node.toml", "v_max = 250.0", "v_max = 100.0")
+    assert _run(tmp_path, "--sim-model", str(node), "--duration", "1", "--json") == 1
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["stop_reason"].startswith("CommandsRejected: "), stats["stop_reason"]
+    assert "OUT_OF_RANGE" in stats["stop_reason"] and "v_min, v_max" in stats["stop_reason"]
+    rec = load_recording(tmp_path / "r.csv")
+    # stopped within a status cycle or two of the first set-point above the node's range
+    first = int(np.argmax(rec.u > 100.0))
+    assert rec.u.size - first <= 25, (rec.u.size, first)
+
+
+def test_an_encoder_too_coarse_for_the_stroke_is_refused(tmp_path, capsys):
+    # 0.5 m / 4096 is 122 um a count for a stroke of 8.3 um: y read 0 on every tick, the loop sat at
+    # +250 V for 877 of 1000 ticks, exit 0, the warning blaming the trajectory
+    model = _model_file(tmp_path, "m.toml", "signal_period = 5e-07", "signal_period = 0.5")
+    assert _run(tmp_path, "--model", str(model), "--duration", "1") == 2
+    err = capsys.readouterr().err
+    assert "[encoder] a count is 0.000122 m" in err and "fewer than 100" in err, err
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_pi_controller_without_gains_is_refused(tmp_path, capsys):
+    model = _model_file(tmp_path, "m.toml", "[controller]\n", '[controller]\nkind = "pi"\n')
+    model.write_text(model.read_text().replace('kind = "lowpass"\n', ""))
+    assert _run(tmp_path, "--model", str(model), "--duration", "0.2") == 2
+    assert "kp = ki = 0 is no feedback" in capsys.readouterr().err
+
+
+def test_tuning_from_start_weights_of_metres_per_volt_is_refused(tmp_path, capsys):
+    # --start 1,1,1,1 ran 472 experiments with references of 31 m and wrote weights of 1e-4 m/V
+    assert (
+        main(["tune", "hysteresis", "--no-progress", "--start", "1,1,1,1", "--out", str(tmp_path / "t")]) == 2
+    )
+    err = capsys.readouterr().err
+    assert "start weights" in err and "beyond any piezo actuator" in err, err
+    assert main(["tune", "hysteresis", "--no-progress", "--hold", "1e9", "--out", str(tmp_path / "u")]) == 2
+    assert "more than one run may have" in capsys.readouterr().err
+
+
+def test_learning_against_the_rail_says_so(tmp_path, capsys):
+    # a rig half as stiff as the model: the command sits at 250 V for a third of every iteration,
+    # and hil learn said only "rms 940.67 nm -> 928.89 nm"
+    weak = _model_file(
+        tmp_path,
+        "weak.toml",
+        "weights = [3e-08, 1.2e-08, 8e-09, 5e-09]",
+        "weights = [1.5e-08, 6e-09, 4e-09, 2.5e-09]",
+    )
+    args = ["learn", "--sim-model", str(weak), "--iterations", "2", "--duration", "1", "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "l")]) == 0
+    err = capsys.readouterr().err
+    assert "hil learn: warning: the command was clipped at the amplifier's [-250, 250] V" in err, err
+
+
+def test_the_sample_that_trips_the_error_bound_is_the_recordings_last_row(tmp_path, capsys, version_2_node):
+    # a host that reads the encoder 100 times coarser than the node's: ErrorBound, and the recording
+    # ended the tick before, normal to look at
+    model = _model_file(tmp_path, "m.toml", "signal_period = 5e-07", "signal_period = 5e-05")
+    assert (
+        _run(tmp_path, "--model", str(model), "--sim-model", MODEL.source, "--duration", "1", "--json") == 1
+    )
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["stop_reason"].startswith("ErrorBound: ")
+    rec = load_recording(tmp_path / "r.csv")
+    assert abs(rec["e"][-1]) > 1e-5 and rec.u[-1] == 0.0  # the tripping sample, then 0 V
+
+
+def test_a_recording_without_a_measured_sample_is_refused_by_name(tmp_path, capsys):
+    assert _run(tmp_path, "--duration", "1") == 0
+    capsys.readouterr()
+    src = tmp_path / "r.csv"
+    lines = src.read_text().splitlines()
+    i = lines[0].split(",").index("fresh")
+    rows = [",".join(c if j != i else "0.0" for j, c in enumerate(r.split(","))) for r in lines[1:]]
+    stale = tmp_path / "stale.csv"
+    stale.write_text("\n".join([lines[0], *rows]) + "\n")
+    assert main(["identify", str(stale)]) == 2
+    assert "0 of 1000 samples measured" in capsys.readouterr().err
+    assert main(["diagnose", str(stale), "--model", MODEL.source]) == 2
+    assert "samples measured (its fresh column" in capsys.readouterr().err
+
+
+def test_a_hop_limit_that_is_no_number_is_bad_input_naming_it(tmp_path, capsys):
+    args = ["--interface", "udp_multicast", "--channel", "239.74.9.9", "--bus-option", "hop_limit=-1"]
+    rc = _run(tmp_path, *args, "--duration", "0.2")
+    assert rc == 2
+    assert "hop_limit -1" in capsys.readouterr().err

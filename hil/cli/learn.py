@@ -124,4 +124,14 @@ def main(a) -> int:
             f"{a.iterations} iterations: rms {res.rms[0] * 1e9:.2f} nm -> {res.rms[-1] * 1e9:.2f} nm, "
             f"max |e| {res.max_abs[0] * 1e9:.2f} nm -> {res.max_abs[-1] * 1e9:.2f} nm; figure {res.plot}"
         )
+    if any(res.clipped):  # as hil run says it: the amplifier's range, not the learning, was the limit
+        amp = model.amplifier
+        print(
+            "hil learn: warning: the command was clipped at the amplifier's "
+            f"[{amp.v_min:g}, {amp.v_max:g}] V "
+            f"in {', '.join(map(str, res.clipped))} ticks of the iterations 0-{len(res.clipped) - 1}: "
+            "the trajectory asks for more than the amplifier gives (a model whose weights are too "
+            "small, or a reference beyond the stroke), and learning cannot go past the rail",
+            file=sys.stderr,
+        )
     return 0

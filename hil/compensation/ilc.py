@@ -88,6 +88,9 @@ class ILCResult:
     rms: list[float] = field(default_factory=list)
     max_abs: list[float] = field(default_factory=list)
     records: list[str] = field(default_factory=list)
+    # ticks whose command was clipped at the amplifier's range, per iteration (the learnt voltage
+    # asking for more than the amplifier gives)
+    clipped: list[int] = field(default_factory=list)
     correction: np.ndarray = field(default_factory=lambda: np.empty(0))
     settings: dict[str, Any] = field(default_factory=dict)
     plot: str | None = None
@@ -99,6 +102,7 @@ class ILCResult:
             "rms_error_m": self.rms,
             "max_abs_error_m": self.max_abs,
             "records": self.records,
+            "clipped": self.clipped,
             "learnt_rms_v": float(np.sqrt(np.mean(self.correction**2))) if self.correction.size else 0.0,
             "settings": self.settings,
             "plot": self.plot,
@@ -219,13 +223,14 @@ def learn(
             res.rms.append(rms)
             res.max_abs.append(mx)
             res.records.append(rec)
+            recording = load_recording(rec)
+            res.clipped.append(int(recording.meta.get("statistics", {}).get("clipped", 0) or 0))
             runner.record(TuningStep(j, "iteration", float(j), [rms, mx], rms, rec), e)
             if callback is not None:
                 callback(j, rms, mx)
             if j == iterations:
                 break
             e = np.where(good, e, 0.0)
-            recording = load_recording(rec)
             u_fb = np.nan_to_num(recording["u_fb"][prefix:][:n])
             if lead is None:  # from the first run: the rig's delay beyond the loop's tick
                 lead = estimate_lead(recording["u_ff"][prefix:], recording["y"][prefix:])

@@ -95,6 +95,12 @@ def check_recording(rec: Recording, model: Model, what: str = "recording") -> No
         raise DiagnosisError(f"{rec.source}: {t.size} samples are too few to diagnose (need {MIN_SAMPLES})")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
         raise DiagnosisError(f"{rec.source}: the {what} has NaN or infinite samples")
+    fresh = rec.columns.get("fresh")
+    if fresh is not None and np.count_nonzero(fresh > 0.5) < MIN_SAMPLES:
+        raise DiagnosisError(
+            f"{rec.source}: {np.count_nonzero(fresh > 0.5)} of {t.size} samples measured (its fresh "
+            f"column; the others held an old position): too few to diagnose (need {MIN_SAMPLES})"
+        )
     d = np.diff(t)
     dt = float(np.median(d))
     if not dt > 0:
