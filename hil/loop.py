@@ -376,7 +376,10 @@ class HilLoop:
                 if e > e_max or e < -e_max:
                     try:
                         wd.error(k, e)
-                    except LoopError:  # the sample that stops the run is recorded, then 0 V follows
+                    except LoopError:  # the sample that stops the run is recorded (its tick
+                        # counted, its error in the figures), then 0 V follows
+                        executed[k], fresh[k], err[k] = True, got, e
+                        t_start[k], t_begin[k], t_done[k] = clock.t_tick, t0, perf()
                         if rec is not None:
                             rec(k * dt, 0.0, y, y_ref, e, 0.0, 0.0, 1.0 if got else 0.0)
                         raise

@@ -21,7 +21,7 @@ import numpy as np
 
 from hil.errors import ModelFileError
 from hil.hysteresis import check_thresholds
-from hil.validate import MAX_RATE_HZ, MAX_STROKE_M, counts_range, voltage_range
+from hil.validate import MAX_RATE_HZ, MAX_STROKE_M, MIN_RATE_HZ, counts_range, voltage_range
 
 DEFAULT_MODEL = Path(__file__).parent / "data" / "default_model.toml"
 # an encoder that resolves the stroke in fewer counts than this measures no position a loop can
@@ -241,10 +241,11 @@ def model_from_dict(doc: dict, src: str = "<memory>") -> Model:
     ctl = _fill(Controller, _section(doc, "controller", src, False), "controller", src)
     if ctl.kind not in ("lowpass", "pi"):
         raise ModelFileError(f"{src}: [controller] kind must be 'lowpass' or 'pi', got {ctl.kind!r}")
-    if not 0 < ctl.rate <= MAX_RATE_HZ or ctl.alpha < 0:
+    if not MIN_RATE_HZ <= ctl.rate <= MAX_RATE_HZ or ctl.alpha < 0:
         raise ModelFileError(
-            f"{src}: [controller] needs 0 < rate <= {MAX_RATE_HZ:g} Hz and alpha >= 0, got rate "
-            f"{ctl.rate:g}, alpha {ctl.alpha:g}"
+            f"{src}: [controller] needs {MIN_RATE_HZ:g} <= rate <= {MAX_RATE_HZ:g} Hz (slower leaves "
+            f"the node's 50 ms watchdog without a command) and alpha >= 0, got rate {ctl.rate:g}, "
+            f"alpha {ctl.alpha:g}"
         )
     if ctl.beta < 0 or ctl.kp < 0 or ctl.ki < 0:
         raise ModelFileError(f"{src}: [controller] beta, kp and ki must be >= 0 (negative feedback)")

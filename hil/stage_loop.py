@@ -24,7 +24,6 @@ from hil.clocks import Clock
 from hil.errors import (
     BadInput,
     Interrupted,
-    LoopError,
     LoopStalled,
     NonFiniteValue,
     RecordingFailed,
@@ -310,13 +309,7 @@ class StageLoop(HilLoop):
                     e = y_ref - y
                     wd = wds[axis]
                     if e > wd.error_bound or e < -wd.error_bound:
-                        try:
-                            wd.error(k, e)
-                        except LoopError:  # the sample that stops the run is recorded, then 0 V
-                            rec = recs[axis]
-                            if rec is not None:
-                                rec(k * dt, 0.0, y, y_ref, e, 0.0, 0.0, 1.0 if got[axis] else 0.0)
-                            raise
+                        wd.error(k, e)
                     fb = fbs[axis]
                     g = got[axis]
                     u_fb = fb.step(e) if g else fb.u_prev

@@ -20,6 +20,10 @@ from functools import lru_cache
 from hil.errors import BadInput
 
 MAX_RATE_HZ = 20_000.0  # loop or node rate, any clock: 50 us a tick is the least a Python tick needs
+# the slowest loop: a period of half the contract's 50 ms watchdog, so one late tick does not
+# leave a node without a command for its watchdog time (it disables the output), and the
+# AmpCommand's CyclePeriod (at most 65.5 ms) carries the period
+MIN_RATE_HZ = 40.0
 MAX_TICKS = 10_000_000  # one run: about 0.7 GB of per-tick statistics; 2.8 h at 1 kHz
 MAX_SECONDS = 24 * 3600.0  # a simulated node or a demo run
 MAX_BITRATE = 1_000_000  # classic CAN
@@ -202,6 +206,11 @@ def check_run(
     and no answer to its command), at most ``MAX_TICKS``, and on the wall clock no faster than the
     bus carries. Returns the number of ticks."""
     r = number(rate_hz, rate_from, lo=0.0, lo_open=True, hi=MAX_RATE_HZ)
+    if r < MIN_RATE_HZ:
+        raise BadInput(
+            f"{rate_from} {r:g} Hz: at least {MIN_RATE_HZ:g} Hz; a slower loop leaves the node "
+            "without a command for its 50 ms watchdog (dbc/README.md), which disables the output"
+        )
     d = number(duration, duration_from, lo=0.0, lo_open=True)
     n = round(d * r)
     if n < 2:

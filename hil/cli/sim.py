@@ -63,9 +63,12 @@ def main(a) -> int:
     from hil.files import check_outputs
     from hil.protocol import Codec
     from hil.stage import is_stage_file
+    from hil.validate import MIN_RATE_HZ
 
-    if not a.rate > 0:
-        raise ValueError(f"--rate must be > 0 Hz, got {a.rate}")
+    if not a.rate >= MIN_RATE_HZ:
+        raise ValueError(
+            f"--rate must be at least {MIN_RATE_HZ:g} Hz (the slowest loop a host runs), got {a.rate}"
+        )
     if a.log:
         check_log_path(a.log)
     if is_stage_file(a.model):
