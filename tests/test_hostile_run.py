@@ -534,3 +534,16 @@ def test_a_hop_limit_that_is_no_number_is_bad_input_naming_it(tmp_path, capsys):
     rc = _run(tmp_path, *args, "--duration", "0.2")
     assert rc == 2
     assert "hop_limit -1" in capsys.readouterr().err
+
+
+def test_a_loop_slower_than_the_nodes_watchdog_allows_is_refused(tmp_path, capsys):
+    # --rate 10 ran on the in-process node and faulted (WATCHDOG) on a node in another process;
+    # CyclePeriod saturated at 65.5 ms for --rate 1
+    assert _run(tmp_path, "--rate", "10", "--duration", "1") == 2
+    assert "at least 40 Hz" in capsys.readouterr().err
+    assert main(["sim", "--rate", "10", "--duration", "0.1"]) == 2
+    assert "at least 40 Hz" in capsys.readouterr().err
+    slow = tmp_path / "slow.toml"
+    slow.write_text(MODEL.to_toml().replace("rate = 1000.0", "rate = 10.0"))
+    assert _run(tmp_path, "--model", str(slow), "--duration", "1", "--force") == 2
+    assert "40 <= rate" in capsys.readouterr().err
