@@ -6,7 +6,9 @@ share (each reads the others' present amplifier output when it steps its physics
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import can
@@ -16,6 +18,8 @@ from firmware_sim.faults import FaultConfig
 from firmware_sim.node import PiezoNode
 from hil import protocol as P
 from hil.stage import Stage
+
+LOG = logging.getLogger(__name__)
 
 
 class StageSim:
@@ -33,11 +37,16 @@ class StageSim:
         min_period: float = 1e-4,
         watchdog: float = 0.05,
         version: int | None = None,
+        pump: Callable[[], None] | None = None,
+        bus: can.BusABC | None = None,
     ) -> None:
         if len(buses) != len(stage.axes):
             raise ValueError(f"{len(stage.axes)} axes need {len(stage.axes)} buses, got {len(buses)}")
         codec = codec or P.Codec()
         self.stage = stage
+        self.pump = pump  # the nodes' shared bus read once a step (``hil.bus.Demux``), if shared
+        self.bus = bus  # the bus every node's frames go over, when one is shared (``serve``)
+        self.bus_errors = 0
         self.nodes: list[PiezoNode] = []
         c = np.asarray(stage.coupling, float)
         for i, (name, model) in enumerate(stage.axes.items()):
@@ -70,6 +79,8 @@ class StageSim:
 
     def step(self) -> None:
         """Lock-step: every node once."""
+        if self.pump is not None:
+            self.pump()
         for node in self.nodes:
             node.step()
 
@@ -82,7 +93,13 @@ class StageSim:
         return self.nodes[0].now
 
     def serve(self, stop: threading.Event, duration: float | None = None) -> None:
-        """On the wall clock: each node in a thread of its own until ``stop`` (or ``duration``)."""
+        """On the wall clock until ``stop`` (or ``duration``): nodes on one shared bus (``bus``
+        given) are served by one thread that reads it once and hands each command to its node
+        (no thread per node fighting for the interpreter, no frame parsed once per node); nodes on
+        buses of their own each in a thread."""
+        if self.bus is not None:
+            self._serve_shared(stop, duration)
+            return
         threads = [threading.Thread(target=n.serve, args=(stop, duration), daemon=True) for n in self.nodes]
         for th in threads:
             th.start()
@@ -94,6 +111,44 @@ class StageSim:
             stop.set()
             for th in threads:
                 th.join(2)
+
+    def _serve_shared(self, stop: threading.Event, duration: float | None) -> None:
+        bus = self.bus
+        assert bus is not None
+        by_cmd = {n.codec.message("AmpCommand").frame_id: n for n in self.nodes}
+        perf = time.perf_counter
+        t0 = perf()
+        wall0 = time.time()
+        for n in self.nodes:
+            n.wall0 = wall0
+        while not stop.is_set():
+            now = perf() - t0
+            if duration is not None and now >= duration:
+                return
+            due = now + 0.02
+            for n in self.nodes:
+                n.now = now
+                due = min(due, n._next_status, n._next_hb)
+                if n._pending:
+                    due = min(due, n._pending[0][0])
+                if n.state == P.STATE_ENABLED and n._last_valid is not None:
+                    due = min(due, n._last_valid + n.watchdog + 1e-4)
+            try:
+                msg = bus.recv(max(0.0, due - now))
+                while msg is not None:
+                    node = by_cmd.get(msg.arbitration_id)
+                    if node is not None and not (msg.is_error_frame or msg.is_remote_frame):
+                        node.now = perf() - t0
+                        node._handle_command(bytes(msg.data))
+                    msg = bus.recv(0.0)
+                now = perf() - t0
+                for n in self.nodes:
+                    n.now = now
+                    n._timers()
+            except can.CanError as exc:  # a real node counts a bus error and serves on
+                self.bus_errors += 1
+                if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+                    LOG.warning("stage: CAN error %d while serving: %s", self.bus_errors, exc)
 
     def start(self) -> None:
         for n in self.nodes:

@@ -478,6 +478,22 @@ class Demux:
     def _route(self, msg: can.Message) -> Port:
         return self._by_id.get(msg.arbitration_id) or self.ports[0]
 
+    def pump(self) -> None:
+        """Every frame waiting on the bus now into its port's queue, once for all ports: each
+        port's next receive without a wait then takes its queue alone (a lock-step tick reads the
+        bus once, not once per node)."""
+        bus = self.bus
+        by_id, first = self._by_id, self.ports[0]
+        while True:
+            msg = bus.recv(0.0)
+            if msg is None:
+                if _still_waiting(bus):
+                    continue
+                break
+            (by_id.get(msg.arbitration_id) or first).queue.append(msg)
+        for p in self.ports:
+            p.pumped = True
+
 
 class Port:
     """What a node's exchange needs of a bus (``send``, ``recv``), on a ``Demux``."""
@@ -487,6 +503,7 @@ class Port:
     def __init__(self, demux: Demux) -> None:
         self.demux = demux
         self.queue: collections.deque[can.Message] = collections.deque()
+        self.pumped = False  # the bus was read into the queues since this port last found it empty
         self.channel_info = getattr(demux.bus, "channel_info", "the bus")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -495,6 +512,9 @@ class Port:
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self.queue:
             return self.queue.popleft()
+        if self.pumped and not timeout:  # read just now for every port (``Demux.pump``)
+            self.pumped = False
+            return None
         bus = self.demux.bus
         end = None if timeout is None else time.perf_counter() + timeout
         while True:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import gc
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import can
 import numpy as np
@@ -90,6 +90,7 @@ class StageLoop(HilLoop):
         bus_name: str | None = None,
         decoupling: np.ndarray | None = None,
         scored_from: int = 0,
+        pump: Callable[[], None] | None = None,
     ) -> None:
         n = len(names)
         for what, seq in (
@@ -148,6 +149,7 @@ class StageLoop(HilLoop):
             for bus, codec, name, res in zip(buses, codecs, names, resolutions, strict=True)
         ]
         self.node = self.links[0]
+        self.pump = pump  # reads the shared bus into every link's queue once a tick (``hil.bus.Demux``)
         self.recorder = None  # the axes' recorders are closed by ``safe_stop``
         self.axis_errors: dict[str, np.ndarray] = {}
 
@@ -240,6 +242,7 @@ class StageLoop(HilLoop):
         stall_limit = max(stale_limit, math.ceil(0.05 / dt))
         watch_stall = getattr(clock, "on_tick", None) is None
         D = self.decoupling
+        pump = self.pump
         D_rows = None if D is None else [list(map(float, row)) for row in D]
         q = self.codec.message("AmpCommand").get_signal_by_name("VoltageSetpoint").scale
         recs = [r.write if r is not None else None for r in self.recorders]
@@ -285,6 +288,8 @@ class StageLoop(HilLoop):
                     )
                 k_prev = k
                 t0 = perf()
+                if pump is not None:
+                    pump()
                 wait = clock.answer_wait
                 until = t0 + wait if wait > 0 else None
                 for axis in range(na):

@@ -127,6 +127,7 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
                 min_period=min(1e-4, dt),
                 faults=sr.faults,
                 version=sr.sim_version,
+                pump=nodes.pump,
             )
         clock: Clock
         if realtime:
@@ -193,6 +194,7 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
             watchdogs=[Watchdog(dt, error_bound(m, r)) for m, r in zip(models, refs, strict=True)],
             bus_name=cfg.describe(),
             decoupling=decoupling,
+            pump=demux.pump,
         )
         error = None
         try:

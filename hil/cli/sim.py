@@ -178,10 +178,20 @@ def _serve_stage(a) -> int:
     )
     cfg = bus_config(a)
     codec = Codec()
-    buses = [
-        open_bus(cfg, can_filters=PiezoNode.receive_filters(codec.for_node(sub.node_ids[n]))) for n in names
-    ]
-    sim = StageSim(sub, buses, codec=codec, seed=a.seed, min_period=1.0 / a.rate, watchdog=a.watchdog)
+    # one bus for every node, its filters their commands: one thread reads it once and hands
+    # each command to its node (``StageSim.serve``)
+    filters = [f for n in names for f in PiezoNode.receive_filters(codec.for_node(sub.node_ids[n]))]
+    shared = open_bus(cfg, can_filters=filters)
+    buses = [shared]
+    sim = StageSim(
+        sub,
+        [shared] * len(names),
+        codec=codec,
+        seed=a.seed,
+        min_period=1.0 / a.rate,
+        watchdog=a.watchdog,
+        bus=shared,
+    )
     stop = threading.Event()
 
     def _stop(signum, frame):
