@@ -41,6 +41,23 @@ class Stage:
         n = len(self.axes)
         return np.linalg.inv(np.eye(n) + self.coupling)
 
+    def to_toml(self) -> str:
+        """The stage as a model file of axes."""
+        out = []
+        for name, m in self.axes.items():
+            out.append(f"[axis.{name}]\nnode_id = {self.node_ids[name]}")
+            for line in m.to_toml().splitlines():
+                out.append(line.replace("[", f"[axis.{name}.", 1) if line.startswith("[") else line)
+            out.append("")
+        rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in self.coupling)
+        out.append(f"[coupling]\nmatrix = [{rows}]")
+        return "\n".join(out) + "\n"
+
+    def save(self, path: str | Path) -> Path:
+        from hil.files import atomic_write_text
+
+        return atomic_write_text(path, self.to_toml())
+
     def without_coupling(self) -> Stage:
         return Stage(dict(self.axes), dict(self.node_ids), np.zeros_like(self.coupling), self.source)
 

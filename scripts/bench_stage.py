@@ -53,15 +53,7 @@ def stage_of(n: int, coupling: float = COUPLING) -> Stage:
 
 def stage_toml(n: int, coupling: float = COUPLING) -> str:
     """The stage of ``n`` axes as a model file (for ``hil sim`` in another process)."""
-    body = load_model().to_toml()
-    out = []
-    for i, a in enumerate(AXES3[:n]):
-        out.append(f"[axis.{a}]\nnode_id = {i}")
-        for line in body.splitlines():
-            out.append(line.replace("[", f"[axis.{a}.", 1) if line.startswith("[") else line)
-    rows = [[0.0 if i == j else coupling for j in range(n)] for i in range(n)]
-    out.append(f"[coupling]\nmatrix = {rows}")
-    return "\n".join(out) + "\n"
+    return stage_of(n, coupling).to_toml()
 
 
 def lockstep(seconds: float = 10.0, repeats: int = 3) -> dict:

@@ -253,3 +253,38 @@ def test_a_raster_steps_y_between_lines_while_x_rests_and_a_circle_starts_withou
     assert np.max(np.abs(np.diff(px))) < 1e-8 and np.max(np.abs(np.diff(py))) < 1e-8  # no jump
     r = np.hypot(px[500:] - 0.5e-6, py[500:] - 0.5e-6)
     assert np.allclose(r, 0.5e-6, rtol=1e-3)  # then a circle
+
+
+def test_the_coupling_is_identified_from_one_runs_recordings(tmp_path, capsys):
+    """A raster run on the XY stage (2 % each way), with and without the coupling's inverse in the
+    feedforward: row by row the fit finds 2 % within 5 %; an uncoupled stage gives 0 within 0.1 %;
+    the command writes the stage with the matrix found."""
+    from hil.coupling import identify_coupling
+
+    span = _spans(XY, 4.0)
+    tx, ty = raster(span, span, line_time=0.5, duration=4.0)
+    for dec in (False, True):
+        res = run_stage(
+            StageRun(XY, {"x": tx, "y": ty}, duration=4.0, record=tmp_path / f"r{dec}.csv", decouple=dec)
+        )
+        c = identify_coupling(XY, {a: load_recording(p) for a, p in res.records.items()})
+        assert np.allclose(c, XY.coupling, rtol=0.05, atol=0), (dec, c)
+    free = XY.without_coupling()
+    res = run_stage(
+        StageRun(free, {"x": tx, "y": ty}, duration=4.0, sim_stage=free, record=tmp_path / "f.csv")
+    )
+    c = identify_coupling(free, {a: load_recording(p) for a, p in res.records.items()})
+    assert np.max(np.abs(c)) < 1e-3, c
+    out = tmp_path / "found.toml"
+    assert main(["identify", "--stage", XY.source, str(tmp_path / "rFalse.csv"), "--out", str(out)]) == 0
+    assert "x: y +2.0" in capsys.readouterr().out
+    assert np.allclose(load_stage(out).coupling, XY.coupling, rtol=0.05)
+
+
+def test_axes_driven_alike_have_no_identifiable_coupling(tmp_path):
+    from hil.coupling import identify_coupling
+
+    tri = by_name("triangle", XY.axes["x"], 1.0)
+    res = run_stage(StageRun(XY, {"x": tri, "y": tri}, duration=1.0, record=tmp_path / "same.csv"))
+    with pytest.raises(BadInput, match="driven alike"):
+        identify_coupling(XY, {a: load_recording(p) for a, p in res.records.items()})

@@ -31,6 +31,12 @@ def add_parser(sub) -> None:
     i.add_argument("--v-min", type=float, help="the amplifier's lowest output [V] (overrides --model)")
     i.add_argument("--v-max", type=float, help="the amplifier's highest output [V] (overrides --model)")
     i.add_argument("--out", type=V.path, help="write the identified model file")
+    i.add_argument(
+        "--stage",
+        metavar="STAGE.toml",
+        help="identify the coupling of this stage's axes from one run's recordings NAME_AXIS.csv "
+        "(give NAME.csv, as hil run --record wrote them); --out writes the stage with it",
+    )
     i.add_argument("--force", action="store_true", help="replace an existing --out file")
     i.add_argument("--json", action="store_true")
     i.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -63,6 +69,8 @@ def amplifier_range(a, base, u) -> tuple[float, float]:
 
 
 def main(a) -> int:
+    if a.stage:
+        return _coupling(a)
     from hil.identify import identify
     from hil.model import Amplifier
 
@@ -173,3 +181,41 @@ def overfit_notes(ident) -> list[str]:
         f"{fit:.3g} m): the weights{state} fit the training part but do not hold beyond it; a "
         "recording that covers the input's range more than once (two cycles or more) identifies them"
     ]
+
+
+def _coupling(a) -> int:
+    """``--stage``: the coupling matrix of the stage's axes from one run's recordings."""
+    from hil.coupling import identify_coupling
+    from hil.files import check_outputs
+    from hil.formats import load_recording
+    from hil.stage import load_stage
+    from hil.stage_run import axis_record_path
+
+    stage = load_stage(a.stage)
+    if len(stage.axes) < 2:
+        raise BadInput(f"--stage {a.stage}: one axis, no coupling to identify")
+    paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
+    for ax, p in paths.items():
+        if not p.exists():
+            raise BadInput(
+                f"{a.recording}: no recording of axis {ax} ({p}; hil run --record {a.recording} writes it)"
+            )
+    if a.out:
+        check_outputs(
+            {"--out": Path(a.out)}, {"--stage": a.stage, **{str(p): p for p in paths.values()}}, force=a.force
+        )
+    c = identify_coupling(stage, {ax: load_recording(p) for ax, p in paths.items()})
+    found = stage.__class__(dict(stage.axes), dict(stage.node_ids), c, stage.source)
+    if a.out:
+        found.save(a.out)
+    if a.json:
+        print(json.dumps({"axes": stage.names, "coupling": c.tolist(), "out": a.out}, indent=2))
+    else:
+        rows = "; ".join(
+            f"{ax}: " + ", ".join(f"{stage.names[j]} {c[i, j] * 100:+.2f} %" for j in range(len(c)) if j != i)
+            for i, ax in enumerate(stage.names)
+        )
+        print(
+            f"coupling (share of each other axis's voltage): {rows}" + (f"; wrote {a.out}" if a.out else "")
+        )
+    return 0
