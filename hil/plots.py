@@ -203,3 +203,34 @@ def plot_recordings(recordings: dict[str, Recording], out: str | Path, title: st
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return Path(out)
+
+
+def plot_xy(x: Recording, y: Recording, out: str | Path, title: str = "") -> Path:
+    """The path of two axes of one run (``x``, ``y``: their recordings): the reference and the
+    measured position in the plane, and the distance between them over time [nm] (the path's
+    contour error as the two axes' errors make it)."""
+    n = min(x.t.size, y.t.size)
+    if n < 2:
+        raise ValueError("plot_xy needs two recordings of at least two samples each")
+    fig, (ax_p, ax_e) = plt.subplots(1, 2, figsize=(11, 5))
+    if "y_ref" in x.columns and "y_ref" in y.columns:
+        ax_p.plot(x["y_ref"][:n] * 1e6, y["y_ref"][:n] * 1e6, "k--", lw=0.8, label="reference")
+        dist = np.hypot(x["y_ref"][:n] - x.y[:n], y["y_ref"][:n] - y.y[:n])
+        ax_e.plot(x.t[:n], dist * 1e9, lw=0.8)
+        ax_e.set_title(f"distance to the reference (rms {np.sqrt(np.mean(dist**2)) * 1e9:.2f} nm)")
+    else:
+        ax_e.text(0.5, 0.5, "no y_ref: no distance", ha="center", va="center", transform=ax_e.transAxes)
+    ax_p.plot(x.y[:n] * 1e6, y.y[:n] * 1e6, lw=0.8, label="measured")
+    ax_p.set_xlabel("x [um]")
+    ax_p.set_ylabel("y [um]")
+    ax_p.set_aspect("equal", adjustable="datalim")
+    ax_p.legend(loc="best", fontsize=8)
+    ax_e.set_xlabel("t [s]")
+    ax_e.set_ylabel("[nm]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(out)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -288,3 +288,15 @@ def test_axes_driven_alike_have_no_identifiable_coupling(tmp_path):
     res = run_stage(StageRun(XY, {"x": tri, "y": tri}, duration=1.0, record=tmp_path / "same.csv"))
     with pytest.raises(BadInput, match="driven alike"):
         identify_coupling(XY, {a: load_recording(p) for a, p in res.records.items()})
+
+
+def test_hil_plot_draws_the_path_of_two_axes(tmp_path, capsys):
+    span = _spans(XY)
+    tx, ty = lissajous(span, span, 1.0, 1.0, 1.0)
+    res = run_stage(StageRun(XY, {"x": tx, "y": ty}, duration=1.0, record=tmp_path / "c.csv"))
+    png = tmp_path / "xy.png"
+    assert main(["plot", "--xy", str(res.records["x"]), str(res.records["y"]), "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    assert "the path of c_x.csv and c_y.csv" in capsys.readouterr().out
+    assert main(["plot", "--xy", str(res.records["x"]), "--out", str(tmp_path / "one.png")]) == 2
+    assert "two recordings of one run" in capsys.readouterr().err

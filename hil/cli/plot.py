@@ -16,6 +16,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=V.path, help="image file (default: the first recording's name with .png)")
     p.add_argument("--format", help="real data set format: smarthysteresis or dbo (default: guessed)")
     p.add_argument("--force", action="store_true", help="overwrite an existing image")
+    p.add_argument(
+        "--xy",
+        action="store_true",
+        help="two recordings of one run of a stage (x, then y): their path in the plane and its "
+        "distance to the reference",
+    )
     window_args(p)
     p.set_defaults(fn=main)
 
@@ -35,6 +41,21 @@ def main(a: argparse.Namespace) -> int:
         while label in recs:
             label += "'"
         recs[label] = trim(read_recording(path, a.format), a)
+    if a.xy:
+        from hil.errors import BadInput
+        from hil.plots import plot_xy
+
+        if len(recs) != 2:
+            raise BadInput(f"--xy: two recordings of one run (x, then y), got {len(recs)}")
+        rx, ry = recs.values()
+        if rx.t.size != ry.t.size:
+            raise BadInput(
+                f"--xy: the recordings differ in length ({rx.t.size} and {ry.t.size} samples): "
+                "not two axes of one run"
+            )
+        path = plot_xy(rx, ry, out, title=" / ".join(recs))
+        print(f"{path}: the path of {' and '.join(recs)}")
+        return 0
     path = plot_recordings(recs, out)
     print(f"{path}: {len(recs)} recording(s)")
     return 0
