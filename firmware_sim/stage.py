@@ -151,9 +151,20 @@ class StageSim:
                     LOG.warning("stage: CAN error %d while serving: %s", self.bus_errors, exc)
 
     def start(self) -> None:
-        for n in self.nodes:
-            n.start()
+        """Serve on the wall clock in the background (one thread for a shared bus); ``stop()``."""
+        if self.bus is None:
+            for n in self.nodes:
+                n.start()
+            return
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve_shared, args=(self._stop, None), daemon=True)
+        self._thread.start()
 
     def stop(self) -> None:
-        for n in self.nodes:
-            n.stop()
+        if self.bus is None:
+            for n in self.nodes:
+                n.stop()
+            return
+        if getattr(self, "_stop", None) is not None:
+            self._stop.set()
+            self._thread.join(timeout=2)

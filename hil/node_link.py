@@ -557,8 +557,12 @@ def handshake(links: Sequence[NodeLink], clock: Clock, *, need_info: bool = Fals
         clock.wait()
     for i, link in enumerate(links):
         if not link._ready(streaks[i], need_info):
+            missing = link._missing(need_info) or (
+                f"no {HANDSHAKE_ANSWERS} valid answers in a row at the same time as the other nodes' "
+                f"(EncoderPosition; {streaks[i]} in a row at the end)"
+            )
             raise NodeNotFound(
-                f"{link._missing(need_info)} from the piezo node on {link.bus_name} after {budget} commands "
+                f"{missing} from the piezo node on {link.bus_name} after {budget} commands "
                 f"({budget * clock.dt:.1f} s); frames seen: {link._frames_seen()}"
             )
 

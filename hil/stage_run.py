@@ -128,6 +128,7 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
                 faults=sr.faults,
                 version=sr.sim_version,
                 pump=nodes.pump,
+                bus=node_bus,  # served by one thread in real time: the ports are not thread-safe
             )
         clock: Clock
         if realtime:
@@ -177,6 +178,13 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
                     },
                 )
             )
+        if realtime:  # each axis's LoopStatus at its node's ids, for hil monitor --node-id N
+            from hil import loopstatus
+
+            recorders = [
+                loopstatus.LoopStatusPublisher(bus, c, dt, r, canlog) if loopstatus.available(c) else r
+                for bus, c, r in zip(buses, codecs, recorders, strict=True)
+            ]
         loop = StageLoop(
             buses,
             clock,

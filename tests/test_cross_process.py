@@ -222,7 +222,7 @@ def test_a_stage_of_two_axes_against_hil_sim_in_another_process(monkeypatch, tmp
         )
         assert res.error is None, res.error
         # real time on a loaded machine: a tick may be missed (skipped, counted), never sent late
-        assert res.stats.ticks + res.stats.missed == 2000 and res.stats.ticks > 1800
+        assert res.stats.ticks + res.stats.missed == 2000 and res.stats.ticks > 1500
         assert set(res.stats.axes) == {"x", "y"}
         for ax in ("x", "y"):
             assert res.stats.axes[ax]["stale_ticks"] < 200

@@ -300,3 +300,37 @@ def test_hil_plot_draws_the_path_of_two_axes(tmp_path, capsys):
     assert "the path of c_x.csv and c_y.csv" in capsys.readouterr().out
     assert main(["plot", "--xy", str(res.records["x"]), "--out", str(tmp_path / "one.png")]) == 2
     assert "two recordings of one run" in capsys.readouterr().err
+
+
+def test_hil_monitor_watches_one_axis_of_a_stage_by_its_node_id():
+    """A stage run in real time on the virtual bus publishes each axis's LoopStatus at its node's
+    ids; a monitor of node 1 sees node 1's frames and axis y's reference, node 0's as other ids."""
+    import threading
+
+    from hil.bus import BusConfig
+    from hil.monitor import Monitor, watch
+
+    span = _spans(XY)
+    tx, ty = raster(span, span, line_time=0.5, duration=1.0)
+    bus = can.Bus(interface="virtual", channel="stage-monitor")
+    mon = Monitor(codec=Codec().for_node(1), resolution=XY.axes["y"].encoder.resolution)
+    snaps: list = []
+    th = threading.Thread(
+        target=lambda: snaps.append(watch(bus, mon, lambda s: None, duration=2.5, once=True))
+    )
+    th.start()
+    try:
+        res = run_stage(
+            StageRun(
+                XY, {"x": tx, "y": ty}, duration=1.0, bus=BusConfig("virtual", "stage-monitor"), realtime=True
+            )
+        )
+    finally:
+        th.join(5)
+        bus.shutdown()
+    assert res.stats.stop_reason == "completed"
+    snap = snaps[0]
+    assert snap["node"]["protocol_version"] == 3 and snap["node"]["layout_id_ok"]
+    assert snap["unknown_frames"] > 1000  # node 0's frames and commands: another node's
+    ref = snap["loop"]["reference_m"]
+    assert ref is not None and 0.0 <= ref <= span[1] + 1e-9, snap["loop"]

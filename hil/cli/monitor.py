@@ -33,6 +33,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--once", action="store_true", help="listen for --duration (default 1 s), print one snapshot, exit"
     )
     m.add_argument("--json", action="store_true", help="snapshots as JSON (one per line), not the view")
+    m.add_argument(
+        "--node-id",
+        type=V.nonnegative_int,
+        default=0,
+        help="the node (and the axis of a stage) to watch: its frames at the DBC's ids plus 0x20 per id "
+        "(default 0); other nodes' frames count as other ids",
+    )
     bus_args(m)
     m.set_defaults(fn=main)
 
@@ -47,9 +54,12 @@ def main(a: argparse.Namespace) -> int:
         v = getattr(a, opt)
         if v is not None and not v > 0:
             raise ValueError(f"--{opt} must be positive, got {v}")
+    from hil.protocol import Codec
+
     model = load_model(a.model)
     cfg = bus_config(a)
-    mon = Monitor(resolution=model.encoder.resolution, window=a.window)
+    codec = Codec().for_node(a.node_id)  # a node id the contract lacks: refused by name
+    mon = Monitor(codec=codec, resolution=model.encoder.resolution, window=a.window)
     screen = sys.stdout.isatty() and not a.json and not a.once
     duration = a.duration if a.duration is not None else (1.0 if a.once else None)
 
