@@ -48,9 +48,10 @@ def manual_search(
             v = v_next
         best_v, best_e = min(seen, key=lambda p: abs(p[1]))
         if not grew and level == 0:
+            bound = f" or before the limit {lower:.4g}" if math.isfinite(lower) else ""
             warnings.warn(
-                f"the error did not grow again within {limit} experiments or before the limit "
-                f"{lower:.4g}: the best value seen is kept; start further away or take larger steps",
+                f"the error did not grow again within {limit} experiments{bound}: the best value "
+                "seen is kept; start further away or take larger steps",
                 stacklevel=3,
             )
         if level == refine or n >= limit or best_e == 0.0 or len(seen) < 2:

@@ -142,6 +142,12 @@ def tune_spring(
     min_hold = settle_time(ctl.alpha, ctl.beta, k_guess)
     hold = hold or min_hold
     _check_hold(hold, min_hold, model.controller.rate)
+    counts = amplitude / model.encoder.resolution
+    if counts < 10:  # a step the encoder hardly sees: every experiment's error is its quantisation
+        raise ValueError(
+            f"spring tuning amplitude {amplitude:.3g} m is {counts:.3g} encoder counts "
+            f"({model.encoder.resolution:.3g} m each): at least 10 are needed to see the step"
+        )
     _check_reach(model, amplitude / k_guess, "spring tuning amplitude")
     traj = piecewise_constant([0.0, amplitude, 0.0, -amplitude, 0.0], hold, name="procedure1")
     segs = [traj.segments[1], traj.segments[3]]

@@ -6,6 +6,7 @@ stop."""
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import numpy as np
@@ -547,3 +548,34 @@ def test_a_loop_slower_than_the_nodes_watchdog_allows_is_refused(tmp_path, capsy
     slow.write_text(MODEL.to_toml().replace("rate = 1000.0", "rate = 10.0"))
     assert _run(tmp_path, "--model", str(slow), "--duration", "1", "--force") == 2
     assert "40 <= rate" in capsys.readouterr().err
+
+
+def test_a_spring_step_the_encoder_hardly_sees_is_refused(tmp_path, capsys):
+    # --amplitude 1e-12: 400 experiments, then "c: 0.0", exit 0
+    assert (
+        main(["tune", "spring", "--no-progress", "--amplitude", "1e-12", "--out", str(tmp_path / "s")]) == 2
+    )
+    assert "0.00819 encoder counts" in capsys.readouterr().err
+
+
+def test_a_tuning_whose_search_did_not_converge_says_so_and_fails(tmp_path, capsys, monkeypatch):
+    """The search's own warning (the error never grew again: no best value was passed) was a
+    Python UserWarning with a source line, and the command exited 0 with the best value seen as a
+    tuned model. Here the tuning is a real search whose error falls at every step."""
+    import types
+
+    import hil.tuning as tuning
+    from hil.searches import manual_search
+
+    def never_grows(runner, **kw):
+        c = manual_search(lambda v: 1.0 / (1.0 + v), 1.0, 1.0, lower=-math.inf, limit=5)
+        return types.SimpleNamespace(
+            c=c, experiments=5, mode="manual", model_file=None, plot=None, dropped_effects=[]
+        )
+
+    monkeypatch.setattr(tuning, "tune_spring", never_grows)
+    assert main(["tune", "spring", "--no-progress", "--out", str(tmp_path / "s"), "--json"]) == 1
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)["converged"] is False
+    assert "hil tune: warning: the error did not grow again within 5 experiments" in cap.err
+    assert "hil tune: stopped: the search did not converge" in cap.err and "UserWarning" not in cap.err

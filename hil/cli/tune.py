@@ -99,7 +99,7 @@ def check_options(a) -> None:
 def main(a) -> int:
 
     from hil.files import check_outputs
-    from hil.tuning import Runner, tune_hysteresis, tune_spring
+    from hil.tuning import Runner
     from hil.tuning_runner import DEMAG_PERIOD
 
     V.check_operators(a.thresholds)
@@ -139,25 +139,18 @@ def main(a) -> int:
         demag_cycles=a.demag,
         rt_priority=a.rt_priority,
     )
+    import warnings
+
+    caught: list[warnings.WarningMessage] = []
     try:
-        if a.what == "spring":
-            res = tune_spring(runner, step=a.step, amplitude=a.amplitude, mode=a.mode, hold=a.hold)
-            out: dict[str, object] = {"c": res.c, "experiments": res.experiments}
-        else:
-            res = tune_hysteresis(
-                runner,
-                thresholds=a.thresholds,
-                n_operators=a.n,
-                start=a.start,
-                mode=a.mode,
-                step_fraction=a.step if a.step is not None else 0.01,
-                hold=a.hold,
-                grow_to=a.grow_to,
-                target_rms=a.target_rms,
-            )
-            out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
+        with warnings.catch_warnings(record=True) as caught:  # said below in one line each
+            warnings.simplefilter("always")
+            res, out = _tune(a, runner)
     finally:
         runner.close()
+    said = [str(w.message) for w in caught]
+    unconverged = [m for m in said if "did not grow again" in m]
+    out["converged"] = not unconverged
     out.update({"mode": res.mode, "model_file": res.model_file, "plot": res.plot, "out": str(a.out)})
     if res.dropped_effects:
         out["dropped_effects"] = res.dropped_effects
@@ -165,6 +158,8 @@ def main(a) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(", ".join(f"{k}: {v}" for k, v in out.items()))
+    for m in said:
+        print(f"hil tune: warning: {m}", file=sys.stderr)
     if res.dropped_effects:
         print(
             f"note: the tuned model has no [effects.*]: {', '.join(res.dropped_effects)} of {a.model} "
@@ -172,4 +167,36 @@ def main(a) -> int:
             "described; diagnose a run of the tuned model to add them again",
             file=sys.stderr,
         )
+    if unconverged:  # a search that never passed its best value found no value: not a tuned model
+        print(
+            f"hil tune: stopped: the search did not converge ({len(unconverged)} of its searches): "
+            f"{res.model_file or 'the result'} holds the best value seen, not a tuned one; do not run "
+            "it as tuned "
+            "(start closer with --start, or take larger steps with --step)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+def _tune(a, runner) -> tuple:
+    """The tuning ``a.what`` on ``runner``: its result and the figures it prints."""
+    from hil.tuning import tune_hysteresis, tune_spring
+
+    if a.what == "spring":
+        res = tune_spring(runner, step=a.step, amplitude=a.amplitude, mode=a.mode, hold=a.hold)
+        out: dict[str, object] = {"c": res.c, "experiments": res.experiments}
+    else:
+        res = tune_hysteresis(
+            runner,
+            thresholds=a.thresholds,
+            n_operators=a.n,
+            start=a.start,
+            mode=a.mode,
+            step_fraction=a.step if a.step is not None else 0.01,
+            hold=a.hold,
+            grow_to=a.grow_to,
+            target_rms=a.target_rms,
+        )
+        out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
+    return res, out
