@@ -272,6 +272,9 @@ def _load_csv(p: Path) -> Recording:
         if not header:
             raise RecordingError(f"{p}: empty file, expected a header row")
         header = [h.strip() for h in header]
+        twice = sorted({h for h in header if header.count(h) > 1})
+        if twice:  # which of the two would be read is a guess: say it, not take the last
+            raise RecordingError(f"{p}: the header names column {', '.join(twice)} twice: {','.join(header)}")
         with p.open("rb") as f:  # the writer ends every row with a line end, flushed with it
             size = f.seek(0, 2)
             if size:
@@ -296,7 +299,11 @@ def _load_csv(p: Path) -> Recording:
     if data is not None:
         unfinished = meta.get("finished") is False
         said = f"{p}: the run did not finish (its sidecar says finished: false); {data.shape[0]} rows read"
-        return _csv_recording(p, header, data, [said] if unfinished else [], meta)
+        notes = [said] if unfinished else []
+        blank = _line_ends(p) - 1 - data.shape[0]  # numpy's reader passes blank lines over
+        if blank > 0:
+            notes.append(f"{p}: {blank} blank line(s) skipped; {data.shape[0]} rows read")
+        return _csv_recording(p, header, data, notes, meta)
     notes = []
     cut = bool(rows) and (len(rows[-1]) != len(header) or (bool(meta) and not ended))
     if cut:
@@ -322,6 +329,15 @@ def _load_csv(p: Path) -> Recording:
     if data.ndim != 2 or data.shape[1] != len(header):
         raise RecordingError(f"{p}: rows do not match the header's {len(header)} columns")
     return _csv_recording(p, header, data, notes, meta)
+
+
+def _line_ends(p: Path) -> int:
+    """The line ends in ``p`` (read in blocks: a long recording is not held twice in memory)."""
+    n = 0
+    with p.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            n += block.count(b"\n")
+    return n
 
 
 def _numbers(p: Path, width: int) -> np.ndarray | None:

@@ -474,3 +474,18 @@ def test_a_can_log_whose_clock_jumps_back_is_read_in_its_longest_stretch(can_log
     assert np.all(np.diff(rec.t) > 0) and rec.t[-1] < 0.6  # one stretch, no 10 s gap
     full = load_recording(whole, model=load_model())
     assert 0.5 * full.t.size < rec.t.size < full.t.size
+
+
+def test_blank_lines_are_noted_and_a_column_named_twice_is_refused(tmp_path):
+    # every 100th line blank: 1980 of 2000 rows read, no word; t,u,y,y: the last y used, no word
+    rows = [f"{k * 1e-3!r},{float(k % 50)!r},{k * 1e-9!r}" for k in range(300)]
+    text = "t,u,y\n" + "".join(r + "\n" + ("\n" if k % 100 == 99 else "") for k, r in enumerate(rows))
+    p = tmp_path / "blank.csv"
+    p.write_text(text)
+    rec = load_recording(p)
+    assert rec.t.size == 300
+    assert any("3 blank line(s) skipped; 300 rows read" in n for n in rec.notes), rec.notes
+    d = tmp_path / "twice.csv"
+    d.write_text("t,u,y,y\n" + "".join(r + ",0.0\n" for r in rows))
+    with pytest.raises(RecordingError, match="names column y twice"):
+        load_recording(d)
