@@ -50,6 +50,11 @@ class StageRun:
     use_feedforward: bool = True
     decouple: bool = True  # the coupling's inverse in the feedforward
     faults: dict = field(default_factory=dict)  # axis -> firmware_sim.faults.FaultConfig (virtual bus)
+    # given per axis (a tuning's trial): the feedforward, the feedback's controller and the
+    # recording's path; an axis with a trajectory and no feedforward given gets its model's inverse
+    feedforwards: dict = field(default_factory=dict)
+    controllers: dict = field(default_factory=dict)
+    records: dict = field(default_factory=dict)
     sim_version: int | None = None  # the simulated nodes' ProtocolVersion (default: the DBC's)
     meta: dict = field(default_factory=dict)
 
@@ -71,11 +76,16 @@ def axis_record_path(record: str | Path, axis: str) -> Path:
 
 def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
     """Run every axis of ``sr.stage`` in one loop; every node ends at 0 V and disabled."""
+    from dataclasses import replace
+
     from firmware_sim.stage import StageSim
 
     stage = sr.stage
     names = stage.names
-    models = [stage.axes[n] for n in names]
+    models = [
+        replace(stage.axes[n], controller=sr.controllers[n]) if n in sr.controllers else stage.axes[n]
+        for n in names
+    ]
     rate = sr.rate or models[0].controller.rate
     dt = 1.0 / rate
     check_stale_ticks(sr.stale_ticks, dt)
@@ -142,17 +152,22 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
                 )
             s = sim
             clock = LockStepClock(dt, s.step, sim_time=lambda: s.wall0 + s.now)
-        ffs = [make_feedforward(m, dt=dt) if sr.use_feedforward else NoFeedforward() for m in models]
+        ffs = [
+            sr.feedforwards[a]
+            if a in sr.feedforwards
+            else (make_feedforward(m, dt=dt) if sr.use_feedforward else NoFeedforward())
+            for a, m in zip(names, models, strict=True)
+        ]
         fbs = [Feedback.from_model(m.controller, dt, "tustin") for m in models]
         coupled = bool(np.any(stage.coupling))
         decoupling = stage.decoupling() if (sr.decouple and coupled and sr.use_feedforward) else None
         canlog = CanLog(sr.log, channel=cfg.channel) if sr.log else None
         records: dict[str, Path] = {}
         for a, m, ff, c in zip(names, models, ffs, codecs, strict=True):
-            if sr.record is None:
+            if sr.record is None and a not in sr.records:
                 recorders.append(None)
                 continue
-            path = axis_record_path(sr.record, a)
+            path = Path(sr.records[a]) if a in sr.records else axis_record_path(sr.record, a)  # type: ignore[arg-type]
             records[a] = path
             recorders.append(
                 RecordingWriter(

@@ -160,10 +160,44 @@ def raster_case(seconds: float = 4.0) -> dict:
         "compensated": run_stage(StageRun(st, trajs, duration=seconds)),
         "uncompensated": run_stage(StageRun(st, trajs, duration=seconds, decouple=False)),
     }
+    # tuned: Procedure 2 on the coupled stage (every axis in the same experiments, from 3x the
+    # weights), against each axis tuned alone on an uncoupled stage; both then scan the raster
+    from hil.stage_tuning import tune_stage
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for key, rig, dec in (
+            ("tuned_alone", free, True),
+            ("tuned_compensated", st, True),
+            ("tuned_uncompensated", st, False),
+        ):
+            found = tune_stage(rig, Path(tmp) / key, mode="auto", decouple=dec)
+            tuned = Stage(
+                {a: _with_weights(rig.axes[a], found.results[a]) for a in rig.names},
+                dict(rig.node_ids),
+                rig.coupling.copy(),
+                key,
+            )
+            figs[key] = run_stage(StageRun(tuned, trajs, duration=seconds, sim_stage=rig, decouple=dec))
+            figs[key].experiments = found.experiments  # type: ignore[attr-defined]
     out: dict = {k: {a: v.stats.axes[a]["rms_error_m"] for a in st.names} for k, v in figs.items()}
     out["compensated_over_alone"] = max(out["compensated"][a] / out["alone"][a] for a in st.names)
     out["uncompensated_over_alone"] = max(out["uncompensated"][a] / out["alone"][a] for a in st.names)
+    out["tuned_compensated_over_tuned_alone"] = max(
+        out["tuned_compensated"][a] / out["tuned_alone"][a] for a in st.names
+    )
+    out["tuned_uncompensated_over_tuned_alone"] = max(
+        out["tuned_uncompensated"][a] / out["tuned_alone"][a] for a in st.names
+    )
+    out["tuning_stage_experiments"] = {
+        k: figs[k].experiments for k in ("tuned_alone", "tuned_compensated", "tuned_uncompensated")
+    }
     return out
+
+
+def _with_weights(model, result):
+    from dataclasses import replace
+
+    return replace(model, thresholds=list(result.thresholds), weights=list(result.weights))
 
 
 def main() -> dict:
@@ -179,6 +213,12 @@ def main() -> dict:
         "lockstep_3_axes>=0.5x_one_axis": result["lockstep"]["stage_3_over_one_axis_loop"] >= 0.5,
         "raster_compensated<=1.1x_alone": result["raster"]["compensated_over_alone"] <= 1.1,
         "raster_uncompensated<=1.5x_alone": result["raster"]["uncompensated_over_alone"] <= 1.5,
+        "raster_tuned_compensated<=1.1x_tuned_alone": result["raster"]["tuned_compensated_over_tuned_alone"]
+        <= 1.1,
+        "raster_tuned_uncompensated<=1.5x_tuned_alone": result["raster"][
+            "tuned_uncompensated_over_tuned_alone"
+        ]
+        <= 1.5,
     }
     if "process" in result:
         pr = result["process"]

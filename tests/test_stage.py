@@ -334,3 +334,37 @@ def test_hil_monitor_watches_one_axis_of_a_stage_by_its_node_id():
     assert snap["unknown_frames"] > 1000  # node 0's frames and commands: another node's
     ref = snap["loop"]["reference_m"]
     assert ref is not None and 0.0 <= ref <= span[1] + 1e-9, snap["loop"]
+
+
+def test_procedure_2_tunes_every_axis_in_the_same_experiments(tmp_path, capsys):
+    """The XY stage (2 % coupling, compensated in the feedforward) from 3x the weights: each axis
+    ends within 2 % of its actuator's weights, both axes' experiments are the same stage
+    experiments (as many as one axis needs, not two axes' worth), and the tuned stage runs."""
+    from hil.stage_tuning import tune_stage
+    from hil.tuning import Runner, tune_hysteresis
+
+    found = tune_stage(XY, tmp_path / "t", mode="auto")
+    truth = np.asarray(XY.axes["x"].weights)
+    for ax, r in found.results.items():
+        assert np.allclose(r.weights, truth, rtol=0.02), (ax, r.weights)
+        assert r.experiments == found.experiments
+    one = tune_hysteresis(Runner(XY.axes["x"], tmp_path / "one", progress=False), mode="auto")
+    assert found.experiments < 1.5 * one.experiments  # two axes tuned together, not one after the other
+    tuned = load_stage(found.stage_file)
+    assert np.allclose(tuned.coupling, XY.coupling) and tuned.node_ids == XY.node_ids
+    span = _spans(XY)
+    tx, ty = raster(span, span, line_time=0.5, duration=2.0)
+    res = run_stage(StageRun(tuned, {"x": tx, "y": ty}, duration=2.0, sim_stage=XY))
+    assert all(v["rms_error_m"] < 1e-9 for v in res.stats.axes.values()), res.stats.axes
+    # the command: the same, and a Procedure 1 of a stage refused by name
+    out = tmp_path / "cli"
+    assert (
+        main(
+            ["tune", "hysteresis", "--model", XY.source, "--mode", "auto", "--out", str(out), "--no-progress"]
+        )
+        == 0
+    )
+    assert "stage experiments for 2 axes" in capsys.readouterr().out
+    assert (out / "x" / "tuning.json").exists() and (out / "tuned_stage.toml").exists()
+    assert main(["tune", "spring", "--model", XY.source, "--out", str(tmp_path / "s")]) == 2
+    assert "Procedure 2" in capsys.readouterr().err

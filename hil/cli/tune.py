@@ -104,6 +104,10 @@ def main(a) -> int:
 
     V.check_operators(a.thresholds)
     check_options(a)
+    from hil.stage import is_stage_file
+
+    if is_stage_file(a.model):  # every axis of a stage in the same experiments
+        return _tune_stage(a)
     model = load_model(a.model)
     sim_model = load_model(a.sim_model) if a.sim_model else None
     if a.log:
@@ -200,3 +204,57 @@ def _tune(a, runner) -> tuple:
         )
         out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
     return res, out
+
+
+def _tune_stage(a) -> int:
+    """``hil tune hysteresis --model STAGE.toml``: Procedure 2 on every axis in the same experiments."""
+    from hil.errors import BadInput
+    from hil.files import check_outputs
+    from hil.stage import load_stage
+    from hil.stage_tuning import tune_stage
+
+    if a.what != "hysteresis":
+        raise BadInput(f"hil tune {a.what}: a stage's axes are tuned by Procedure 2 (hil tune hysteresis)")
+    for flag, value in (
+        ("--sim-model", a.sim_model),
+        ("--grow-to", a.grow_to),
+        ("--log", a.log),
+        ("--demag", a.demag),
+    ):
+        if value:
+            raise BadInput(f"{flag}: not available for a stage of several axes ({a.model})")
+    stage = load_stage(a.model)
+    check_outputs({"--out": a.out}, {"--model": a.model}, folders=("--out",), force=a.force)
+    bus = bus_config(a)
+    announce("tune", bus)
+    found = tune_stage(
+        stage,
+        a.out,
+        bus=bus,
+        thresholds=a.thresholds,
+        n_operators=a.n,
+        start=a.start,
+        mode=a.mode,
+        step_fraction=a.step if a.step is not None else 0.01,
+        hold=a.hold,
+    )
+    out = {
+        "axes": {
+            ax: {"weights": r.weights, "thresholds": r.thresholds, "experiments": r.experiments}
+            for ax, r in found.results.items()
+        },
+        "stage_experiments": found.experiments,
+        "model_file": found.stage_file,
+        "out": str(a.out),
+    }
+    if a.json:
+        print(json.dumps(out, indent=2))
+    else:
+        per = "; ".join(
+            f"{ax}: weights {', '.join(f'{w:.4g}' for w in r.weights or [])}"
+            for ax, r in found.results.items()
+        )
+        print(
+            f"{found.experiments} stage experiments for {len(found.results)} axes: {per}; {found.stage_file}"
+        )
+    return 0
