@@ -368,3 +368,30 @@ def test_procedure_2_tunes_every_axis_in_the_same_experiments(tmp_path, capsys):
     assert (out / "x" / "tuning.json").exists() and (out / "tuned_stage.toml").exists()
     assert main(["tune", "spring", "--model", XY.source, "--out", str(tmp_path / "s")]) == 2
     assert "Procedure 2" in capsys.readouterr().err
+
+
+def test_the_diagnosis_of_a_stage_names_the_coupling_then_each_axis(tmp_path, capsys):
+    """A raster on the XY stage without the compensation: the coupling is fitted on the first 70 %
+    of the run and closes the PI's residual on the rest (tens of nm to under a nanometre); then
+    each axis, diagnosed on the voltage it sees, is at its floor (verdict none). An uncoupled
+    stage's run finds no coupling and closes nothing."""
+    from hil.stage_diagnosis import diagnose_stage
+
+    span = _spans(XY, 4.0)
+    tx, ty = raster(span, span, line_time=0.5, duration=4.0)
+    res = run_stage(StageRun(XY, {"x": tx, "y": ty}, duration=4.0, record=tmp_path / "r.csv", decouple=False))
+    d = diagnose_stage(XY, {a: load_recording(p) for a, p in res.records.items()})
+    assert np.allclose(d.coupling, XY.coupling, rtol=0.05)
+    for ax in ("x", "y"):
+        rep = d.report[ax]
+        assert rep["rms_before_m"] > 20e-9 and rep["rms_after_m"] < 1e-9, rep
+        assert d.axes[ax].verdict == "none", (ax, d.axes[ax].verdict, d.axes[ax].effects)
+    assert main(["diagnose", "--model", XY.source, str(tmp_path / "r.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "axis x: coupling y +2.00 %" in out and "then on the voltage it sees: none" in out
+    free = XY.without_coupling()
+    res = run_stage(
+        StageRun(free, {"x": tx, "y": ty}, duration=4.0, sim_stage=free, record=tmp_path / "f.csv")
+    )
+    d = diagnose_stage(free, {a: load_recording(p) for a, p in res.records.items()}, candidates=("weights",))
+    assert np.max(np.abs(d.coupling)) < 1e-3 and all(abs(v["shrink"]) < 0.05 for v in d.report.values())

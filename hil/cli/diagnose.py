@@ -75,6 +75,10 @@ def _shared_samples(rec, val) -> bool:
 
 
 def main(a) -> int:
+    from hil.stage import is_stage_file
+
+    if is_stage_file(a.model):  # a stage: the coupling first, then each axis on the voltage it sees
+        return _diagnose_stage(a)
     from hil.diagnose import diagnose
     from hil.files import check_outputs, claim_folder
 
@@ -263,3 +267,52 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
             f"as much, and the verdict may carry that refit); if the rig was not demagnetised, {fix}"
         )
     return notes
+
+
+def _diagnose_stage(a) -> int:
+    """``hil diagnose --model STAGE.toml NAME.csv``: one run's recordings of every axis."""
+    from hil.formats import load_recording
+    from hil.stage import load_stage
+    from hil.stage_diagnosis import diagnose_stage
+    from hil.stage_run import axis_record_path
+
+    for flag, value in (("--validate", a.validate), ("--model-out", a.model_out), ("--report", a.report)):
+        if value:
+            raise BadInput(
+                f"{flag}: not available for a stage's diagnosis ({a.model}); diagnose an axis apart"
+            )
+    stage = load_stage(a.model)
+    if len(stage.axes) < 2:
+        raise BadInput(f"--model {a.model}: one axis; diagnose its recording with its model file")
+    paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
+    for ax, p in paths.items():
+        if not p.exists():
+            raise BadInput(
+                f"{a.recording}: no recording of axis {ax} ({p}; hil run --record {a.recording} writes it)"
+            )
+    json_file = a.json if a.json not in (None, "-") else None
+    if json_file:
+        from hil.files import check_outputs
+
+        check_outputs(
+            {"--json": json_file}, {"--model": a.model, **{str(p): p for p in paths.values()}}, force=a.force
+        )
+    found = diagnose_stage(stage, {ax: load_recording(p) for ax, p in paths.items()}, warmup=a.warmup)
+    doc = found.to_json()
+    if a.json == "-":
+        print(json.dumps(doc, indent=2))
+    elif json_file:
+        Path(json_file).write_text(json.dumps(doc, indent=2))
+    names = stage.names
+    for i, ax in enumerate(names):
+        shares = ", ".join(
+            f"{names[j]} {found.coupling[i, j] * 100:+.2f} %" for j in range(len(names)) if j != i
+        )
+        rep = found.report[ax]
+        d = found.axes[ax]
+        print(
+            f"axis {ax}: coupling {shares} (the PI's residual on the last 30 %: "
+            f"{rep['rms_before_m'] * 1e9:.2f} -> {rep['rms_after_m'] * 1e9:.2f} nm); "
+            f"then on the voltage it sees: {d.verdict}" + (f" ({', '.join(d.effects)})" if d.effects else "")
+        )
+    return 0
