@@ -35,6 +35,9 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
 
 
+MESSAGE_LIMIT = 1000  # characters of a one-line error the tool prints whole
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="hil", description="Hysteresis-compensated piezo actuators over CAN")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log what the library does (-vv: more)")
@@ -83,7 +86,8 @@ def _main(argv: list[str] | None) -> int:
     except BAD_INPUT as exc:
         if debug:
             raise
-        _say(f"hil {a.command}: error: {one_line(exc)}")
+        # the tool's own messages whole (a path in one can be long); a library's cut (``one_line``)
+        _say(f"hil {a.command}: error: {one_line(exc, MESSAGE_LIMIT)}")
         return 2
     except OSError as exc:  # an output that cannot be written, a disk that filled up
         if debug:
@@ -96,7 +100,7 @@ def _main(argv: list[str] | None) -> int:
     except RunError as exc:
         if debug:
             raise
-        _say(f"hil {a.command}: error: {one_line(exc)}")
+        _say(f"hil {a.command}: error: {one_line(exc, MESSAGE_LIMIT)}")
         return 1
     except KeyboardInterrupt:
         _say(f"hil {a.command}: interrupted")
