@@ -35,15 +35,17 @@ def identify_coupling(stage: Stage, recordings: dict[str, Recording]) -> np.ndar
     if k < 100:
         raise BadInput(f"{k} samples: too few to identify a coupling")
     U = np.column_stack([recordings[a].u for a in names])
-    c = np.corrcoef(U.T) if U.std(axis=0).min() > 0 else np.ones((len(names), len(names)))
+    moving = U.std(axis=0) > 0
     C = np.zeros((len(names), len(names)))
     for i, a in enumerate(names):
-        others = [j for j in range(len(names)) if j != i]
+        # an axis held still couples nothing in: its shares cannot be seen, and stay 0
+        others = [j for j in range(len(names)) if j != i and moving[j]]
         for j in others:
-            if abs(c[i, j]) > SAME_SHAPE:
+            c_ij = float(np.corrcoef(U[:, i], U[:, j])[0, 1]) if moving[i] else 0.0
+            if abs(c_ij) > SAME_SHAPE:
                 raise BadInput(
                     f"axes {a} and {names[j]} were driven alike (their voltages correlate at "
-                    f"{c[i, j]:.3f}): their coupling cannot be told from their weights; record a "
+                    f"{c_ij:.3f}): their coupling cannot be told from their weights; record a "
                     "run where they move apart (--trajectory raster or lissajous)"
                 )
         m = stage.axes[a]
@@ -59,6 +61,8 @@ def identify_coupling(stage: Stage, recordings: dict[str, Recording]) -> np.ndar
         def resid(x: np.ndarray, ui=ui, Uo=Uo, pi=pi, y=y, keep=keep) -> np.ndarray:
             return (pi.simulate(ui + Uo @ x) - y)[keep] * 1e9  # nm: a well-scaled residual
 
+        if not others:
+            continue
         sol = least_squares(resid, np.zeros(len(others)), diff_step=1e-4, x_scale=0.01)
         C[i, others] = sol.x
     worst = float(np.max(np.abs(C)))

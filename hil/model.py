@@ -421,7 +421,7 @@ def load_model(path: str | Path | None = None) -> Model:
         names = ", ".join(doc["axis"]) if isinstance(doc["axis"], dict) else "?"
         raise ModelFileError(
             f"{p}: a model file of several axes ({names}): this command takes one axis's model file "
-            "(hil run and hil sim take the stage's)"
+            "(hil run, sim, tune hysteresis, diagnose, identify --stage and monitor take the stage's)"
         )
     return model_from_dict(doc, str(p))
 

@@ -205,7 +205,9 @@ def plot_recordings(recordings: dict[str, Recording], out: str | Path, title: st
     return Path(out)
 
 
-def plot_xy(x: Recording, y: Recording, out: str | Path, title: str = "") -> Path:
+def plot_xy(
+    x: Recording, y: Recording, out: str | Path, title: str = "", names: tuple[str, str] = ("x", "y")
+) -> Path:
     """The path of two axes of one run (``x``, ``y``: their recordings): the reference and the
     measured position in the plane, and the distance between them over time [nm] (the path's
     contour error as the two axes' errors make it)."""
@@ -221,8 +223,8 @@ def plot_xy(x: Recording, y: Recording, out: str | Path, title: str = "") -> Pat
     else:
         ax_e.text(0.5, 0.5, "no y_ref: no distance", ha="center", va="center", transform=ax_e.transAxes)
     ax_p.plot(x.y[:n] * 1e6, y.y[:n] * 1e6, lw=0.8, label="measured")
-    ax_p.set_xlabel("x [um]")
-    ax_p.set_ylabel("y [um]")
+    ax_p.set_xlabel(f"{names[0]} [um]")
+    ax_p.set_ylabel(f"{names[1]} [um]")
     ax_p.set_aspect("equal", adjustable="datalim")
     ax_p.legend(loc="best", fontsize=8)
     ax_e.set_xlabel("t [s]")

@@ -109,23 +109,34 @@ def stage_from_dict(doc: dict, src: str = "<memory>", max_nodes: int = 4) -> Sta
         sec = doc["coupling"]
         if not isinstance(sec, dict) or set(sec) != {"matrix"}:
             raise ModelFileError(f"{src}: [coupling] holds one key, matrix (N x N, the axes' order)")
+        rows = sec["matrix"]
+        ok = isinstance(rows, list) and all(
+            isinstance(r, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in r)
+            for r in rows
+        )
+        if not ok:
+            raise ModelFileError(
+                f"{src}: [coupling] matrix must be a list of {n} lists of {n} numbers, got {rows!r}"
+            )
         try:
-            coupling = np.array(sec["matrix"], dtype=float)
+            coupling = np.array(rows, dtype=float)
         except (TypeError, ValueError):
             raise ModelFileError(
                 f"{src}: [coupling] matrix must be a list of {n} lists of {n} numbers"
             ) from None
-        if coupling.shape != (n, n) or not np.all(np.isfinite(coupling)):
+        if coupling.shape != (n, n):
             raise ModelFileError(
-                f"{src}: [coupling] matrix must be {n} x {n} finite numbers (axes {', '.join(axes)}), "
+                f"{src}: [coupling] matrix must be {n} x {n} (axes {', '.join(axes)}), "
                 f"got shape {coupling.shape}"
             )
+        if not np.all(np.isfinite(coupling)):
+            raise ModelFileError(f"{src}: [coupling] matrix must be finite numbers, got {rows!r}")
         if np.any(np.diag(coupling) != 0):
             raise ModelFileError(
                 f"{src}: [coupling] the diagonal must be 0 (an axis's own gain is its weights)"
             )
-        worst = float(np.max(np.abs(coupling)))
-        if worst > COUPLING_MAX:
+        worst = float(coupling.flat[int(np.argmax(np.abs(coupling)))])
+        if abs(worst) > COUPLING_MAX:
             raise ModelFileError(
                 f"{src}: [coupling] an entry of {worst:g}: cross-talk is a few per cent "
                 f"(at most {COUPLING_MAX:g})"

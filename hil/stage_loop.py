@@ -172,11 +172,12 @@ class StageLoop(HilLoop):
             return super().run()
         finally:
             s = self.stats
-            s.rejected = {}
-            for link in self.links:
-                for k, v in link.e2e.rejected.items():
-                    s.rejected[k] = s.rejected.get(k, 0) + v
-            s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
+            if not s.ticks:  # stopped before tick 0: what the start-up rejected, every node's
+                s.rejected = {}
+                for link in self.links:
+                    for k, v in link.e2e.rejected.items():
+                        s.rejected[k] = s.rejected.get(k, 0) + v
+                s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
 
     def _outputs(self) -> list[object]:
         return [*self.recorders, self.canlog]
@@ -206,11 +207,42 @@ class StageLoop(HilLoop):
             self.stats.ff_saturated = saturated
             failure: OSError | None = None
             stats = self.stats.as_dict()
-            for rec in self.recorders:
+            for name, rec in zip(self.names, self.recorders, strict=True):
                 if rec is None:
                     continue
+                # each axis's recording: its own figures where a one-axis reader looks for them,
+                # the whole run's beside them (``axes``, ``stage``)
+                own = stats.get("axes", {}).get(name, {})
+                mine = {
+                    **stats,
+                    "axis": name,
+                    "stage": {
+                        k: stats[k]
+                        for k in (
+                            "rms_error_m",
+                            "max_abs_error_m",
+                            "stale_ticks",
+                            "clipped",
+                            "rejected",
+                            "rejected_total",
+                        )
+                        if k in stats
+                    },
+                    **{
+                        k: own[k]
+                        for k in (
+                            "rms_error_m",
+                            "max_abs_error_m",
+                            "stale_ticks",
+                            "clipped",
+                            "rejected",
+                            "rejected_total",
+                        )
+                        if k in own
+                    },
+                }
                 try:
-                    rec.close(statistics=stats)
+                    rec.close(statistics=mine)
                 except OSError as exc:  # every recording closed; the first failure reported
                     failure = failure or exc
             if self.canlog is not None:
@@ -256,7 +288,7 @@ class StageLoop(HilLoop):
         err = np.zeros((na, n))
         t_start, t_begin, t_done, latency = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
         ages = [0] * na
-        clipped = 0
+        clipped = [0] * na  # per axis
         frames0 = sum(link.frames for link in links)
         perf = time.perf_counter
         stop = self._stop
@@ -329,12 +361,12 @@ class StageLoop(HilLoop):
                     if u > hi:
                         u = hi
                         fb.limit(u - uf)
-                        clipped += 1
+                        clipped[axis] += 1
                         wd.clipped(k, 1)
                     elif u < lo:
                         u = lo
                         fb.limit(u - uf)
-                        clipped += 1
+                        clipped[axis] += 1
                         wd.clipped(k, -1)
                     links[axis].drive(u)
                     u = round(u / q) * q
@@ -371,7 +403,7 @@ class StageLoop(HilLoop):
         fresh: np.ndarray,
         fresh_all: np.ndarray,
         err: np.ndarray,
-        clipped: int,
+        clipped: list[int],
         frames0: int,
     ) -> None:
         s = self.stats
@@ -380,7 +412,12 @@ class StageLoop(HilLoop):
         s.ticks = int(idx.size)
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh_all))  # ticks any axis was stale
         s.missed = min(int(self.clock.missed), executed.size - s.ticks)
-        s.clipped = clipped
+        s.clipped = sum(clipped)
+        s.rejected = {}
+        for link in self.links:
+            for key, v in link.e2e.rejected.items():
+                s.rejected[key] = s.rejected.get(key, 0) + v
+        s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
         if s.ticks + s.missed:
             s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         s.scored_from_tick = self.scored_from
@@ -396,6 +433,8 @@ class StageLoop(HilLoop):
                 "rms_error_m": float(np.sqrt(np.mean(e * e))) if e.size else 0.0,
                 "max_abs_error_m": float(np.max(np.abs(e))) if e.size else 0.0,
                 "rejected_total": self.links[i].e2e.total_rejected,
+                "rejected": dict(self.links[i].e2e.rejected),
+                "clipped": clipped[i],
             }
         s.axes = axes  # type: ignore[attr-defined]  # a stage's: per axis, beside the whole's
         self.errors = self.axis_errors[self.names[0]] if self.names else np.empty(0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -24,7 +24,7 @@ from hil.errors import BadInput
 from hil.experiment import make_feedforward
 from hil.loop import check_stale_ticks, node_filters
 from hil.protocol import Codec
-from hil.recording import RecordingWriter
+from hil.recording import Recording, RecordingWriter
 from hil.safety import Watchdog, error_bound
 from hil.stage import Stage
 from hil.stage_loop import StageLoop, check_bus_load
@@ -74,6 +74,79 @@ def axis_record_path(record: str | Path, axis: str) -> Path:
     return p.with_name(f"{p.stem}_{axis}{p.suffix or '.csv'}")
 
 
+def check_one_run(recordings: dict[str, Recording]) -> None:
+    """Refuse (``BadInput``) recordings that are not every axis of one run: a sidecar naming
+    another axis than the one it is read for, or runs that differ (their command, their ticks),
+    or recordings of different lengths (a coupling or a path from two runs would be made up)."""
+    seen: dict[str, tuple[str, Any]] = {}
+    for ax, rec in recordings.items():
+        said = rec.meta.get("axis")
+        if said is not None and said != ax:
+            raise BadInput(f"{rec.source}: the recording of axis {said}, read as axis {ax}")
+        for key in ("run_id", "command", "stage_experiment"):
+            v = rec.meta.get(key)
+            if v is None:
+                continue
+            if key in seen and seen[key][1] != v:
+                raise BadInput(
+                    f"{rec.source} and {seen[key][0]} are of different runs (their {key}s differ): "
+                    "a stage's recordings must be one run's"
+                )
+            seen.setdefault(key, (rec.source, v))
+    sizes = {rec.source: rec.u.size for rec in recordings.values()}
+    if len(set(sizes.values())) > 1:
+        raise BadInput(f"the recordings differ in length ({sizes}): not every axis of one run")
+
+
+def load_stage_recordings(record: str | Path, stage: Stage) -> dict[str, Recording]:
+    """The recordings ``NAME_AXIS.csv`` of every axis of ``stage`` that ``hil run --record NAME.csv``
+    wrote, checked to be one run's (``check_one_run``)."""
+    from hil.formats import load_recording
+
+    paths = {ax: axis_record_path(record, ax) for ax in stage.names}
+    for ax, p in paths.items():
+        if not p.exists():
+            raise BadInput(f"{record}: no recording of axis {ax} ({p}; hil run --record {record} writes it)")
+    recs = {ax: load_recording(p) for ax, p in paths.items()}
+    check_one_run(recs)
+    return recs
+
+
+def decoupled_reach_problem(stage: Stage, refs: dict[str, np.ndarray], dt: float) -> str | None:
+    """Why the stage's feedforward, decoupled (``(I + C)^-1`` of each axis's PI inverse of its
+    reference), would leave an axis's amplifier range, or ``None``: the coupling's inverse asks an
+    axis for the other axes' shares with the opposite sign (a unipolar axis below 0 V)."""
+    from hil.hysteresis import InverseFeedforward
+
+    names = stage.names
+    if not np.any(stage.coupling):
+        return None
+    n = max(r.size for r in refs.values())
+    U = np.zeros((n, len(names)))
+    for i, a in enumerate(names):
+        m = stage.axes[a]
+        r = refs.get(a)
+        if r is None or not r.size:
+            continue
+        try:
+            U[: r.size, i] = InverseFeedforward(m.thresholds, m.weights).run(r)
+        except ValueError:
+            return None  # no inverse: the one-axis reach check speaks for it
+    V = U @ stage.decoupling().T
+    for i, a in enumerate(names):
+        lo, hi = stage.axes[a].voltage_range()
+        tol = 1e-9 * (hi - lo)
+        out = np.flatnonzero((V[:, i] < lo - tol) | (V[:, i] > hi + tol))
+        if out.size:
+            k = int(out[0])
+            return (
+                f"axis {a}: with the coupling compensated its feedforward needs {V[k, i]:.4g} V at "
+                f"t={k * dt:.4g} s ({out.size} of {n} ticks outside [{lo:g}, {hi:g}] V): the other axes' "
+                "shares, inverted, take it beyond its range"
+            )
+    return None
+
+
 def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
     """Run every axis of ``sr.stage`` in one loop; every node ends at 0 V and disabled."""
     from dataclasses import replace
@@ -103,6 +176,9 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
     virtual = cfg.interface == "virtual"
     realtime = (not virtual) if sr.realtime is None else sr.realtime
     check_bus_load(len(names), rate, cfg.nominal_bitrate or 1e6, realtime)
+    import uuid
+
+    run_id = uuid.uuid4().hex  # in every axis's sidecar: the recordings of one run say so
     base = Codec()
     codecs = [base.for_node(stage.node_ids[a]) for a in names]
     # one bus object for the host and one for the simulated nodes, each shared through a Demux: a
@@ -189,6 +265,7 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
                         "simulated": virtual,
                         "y_lag_samples": 1,
                         "exchange": "sync",
+                        "run_id": run_id,
                         **sr.meta,
                     },
                 )

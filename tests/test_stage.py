@@ -395,3 +395,91 @@ def test_the_diagnosis_of_a_stage_names_the_coupling_then_each_axis(tmp_path, ca
     )
     d = diagnose_stage(free, {a: load_recording(p) for a, p in res.records.items()}, candidates=("weights",))
     assert np.max(np.abs(d.coupling)) < 1e-3 and all(abs(v["shrink"]) < 0.05 for v in d.report.values())
+
+
+# --------------------------------------------------------------------------- a tester's round on stages
+
+
+def _stage_file(tmp_path, name, y_amp=(-250.0, 250.0), c=0.02, extra_axes=()):
+    axes = {"x": _axis_doc(), "y": _axis_doc(amplifier={"v_min": y_amp[0], "v_max": y_amp[1]})}
+    for a in extra_axes:
+        axes[a] = _axis_doc()
+    n = len(axes)
+    m = [[0.0 if i == j else (c if {i, j} == {0, 1} else 0.0) for j in range(n)] for i in range(n)]
+    st = stage_from_dict({"axis": axes, "coupling": {"matrix": m}}, str(tmp_path / name))
+    path = tmp_path / name
+    st.save(path)
+    return path
+
+
+def test_a_raster_whose_compensation_leaves_an_axis_range_is_refused(tmp_path, capsys):
+    # y unipolar (0..100 V), coupling 0.2: the inverse asked y for -41.7 V, 964 ticks at its 0 V
+    # rail, exit 0, no word
+    path = _stage_file(tmp_path, "amp.toml", y_amp=(0.0, 100.0), c=0.2)
+    rc = main(["run", "--model", str(path), "--trajectory", "raster", "--record", str(tmp_path / "r.csv")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert (
+        "axis y: with the coupling compensated its feedforward needs" in err and "--allow-saturation" in err
+    )
+
+
+def test_recordings_of_two_runs_or_one_axis_twice_are_refused(tmp_path, capsys):
+    for name in ("scan", "liss"):
+        args = ["run", "--model", XY.source, "--trajectory", "raster" if name == "scan" else "lissajous"]
+        assert main([*args, "--duration", "2", "--record", str(tmp_path / f"{name}.csv")]) == 0
+    capsys.readouterr()
+    for ext in ("csv", "json"):  # x of one run, y of the other
+        (tmp_path / f"mix_x.{ext}").write_bytes((tmp_path / f"scan_x.{ext}").read_bytes())
+        (tmp_path / f"mix_y.{ext}").write_bytes((tmp_path / f"liss_y.{ext}").read_bytes())
+    assert main(["identify", "--stage", XY.source, str(tmp_path / "mix.csv")]) == 2
+    assert "of different runs" in capsys.readouterr().err
+    assert main(["diagnose", "--model", XY.source, str(tmp_path / "mix.csv")]) == 2
+    assert "of different runs" in capsys.readouterr().err
+    x = str(tmp_path / "scan_x.csv")
+    assert main(["plot", "--xy", x, x, "--out", str(tmp_path / "p.png")]) == 2
+    assert "both recordings are of axis x" in capsys.readouterr().err
+    # each axis's sidecar gives its own figures where a one-axis reader looks
+    side = json.loads((tmp_path / "scan_y.json").read_text())["statistics"]
+    assert side["rms_error_m"] == side["axes"]["y"]["rms_error_m"] != side["axes"]["x"]["rms_error_m"]
+    assert side["axis"] == "y" and "stage" in side
+
+
+def test_an_axis_held_still_is_no_reason_to_refuse_the_others_coupling(tmp_path, capsys):
+    path = _stage_file(tmp_path, "xyz.toml", extra_axes=("z",))
+    rec = tmp_path / "r.csv"
+    assert (
+        main(["run", "--model", str(path), "--trajectory", "raster", "--duration", "2", "--record", str(rec)])
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["identify", "--stage", str(path), str(rec), "--json"]) == 0
+    c = np.array(json.loads(capsys.readouterr().out)["coupling"])
+    assert np.allclose(c[:2, :2], [[0, 0.02], [0.02, 0]], atol=1e-3) and np.allclose(c[2], 0, atol=1e-3)
+
+
+def test_the_simulators_and_the_files_odd_options_are_refused(tmp_path, capsys):
+    for args, says in (
+        (["--axes", "x,x"], "at most once"),
+        (["--axes", ""], "at most once"),
+        (["--axes", "x", "--node-id", "1"], "give one"),
+    ):
+        assert main(["sim", "--model", XY.source, "--duration", "0.1", *args]) == 2, args
+        assert says in capsys.readouterr().err, args
+    doc = {"axis": {"x": _axis_doc(), "y": _axis_doc()}, "coupling": {"matrix": [[0.0, "0.02"], [0.02, 0.0]]}}
+    with pytest.raises(ModelFileError, match="lists of 2 numbers"):
+        stage_from_dict(doc, "s.toml")
+    doc["coupling"]["matrix"] = [[0.0, -0.3], [0.0, 0.0]]
+    with pytest.raises(ModelFileError, match="an entry of -0.3"):
+        stage_from_dict(doc, "s.toml")
+
+
+def test_a_csv_trajectory_on_a_stage_runs_its_own_length(tmp_path, capsys):
+    csv_traj = tmp_path / "tr.csv"
+    t = np.linspace(0.0, 2.0, 21)
+    csv_traj.write_text(
+        "t,y_ref\n" + "".join(f"{float(a)!r},{3e-6 * (1 - abs(float(a) - 1.0))!r}\n" for a in t)
+    )
+    rec = tmp_path / "r.csv"
+    assert main(["run", "--model", XY.source, "--trajectory", str(csv_traj), "--record", str(rec)]) == 0
+    assert "2000 ticks of 2 axes" in capsys.readouterr().out

@@ -271,10 +271,9 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
 
 def _diagnose_stage(a) -> int:
     """``hil diagnose --model STAGE.toml NAME.csv``: one run's recordings of every axis."""
-    from hil.formats import load_recording
     from hil.stage import load_stage
     from hil.stage_diagnosis import diagnose_stage
-    from hil.stage_run import axis_record_path
+    from hil.stage_run import axis_record_path, load_stage_recordings
 
     for flag, value in (("--validate", a.validate), ("--model-out", a.model_out), ("--report", a.report)):
         if value:
@@ -285,11 +284,7 @@ def _diagnose_stage(a) -> int:
     if len(stage.axes) < 2:
         raise BadInput(f"--model {a.model}: one axis; diagnose its recording with its model file")
     paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
-    for ax, p in paths.items():
-        if not p.exists():
-            raise BadInput(
-                f"{a.recording}: no recording of axis {ax} ({p}; hil run --record {a.recording} writes it)"
-            )
+    recs = load_stage_recordings(a.recording, stage)
     json_file = a.json if a.json not in (None, "-") else None
     if json_file:
         from hil.files import check_outputs
@@ -297,12 +292,14 @@ def _diagnose_stage(a) -> int:
         check_outputs(
             {"--json": json_file}, {"--model": a.model, **{str(p): p for p in paths.values()}}, force=a.force
         )
-    found = diagnose_stage(stage, {ax: load_recording(p) for ax, p in paths.items()}, warmup=a.warmup)
+    found = diagnose_stage(stage, recs, warmup=a.warmup)
     doc = found.to_json()
     if a.json == "-":
         print(json.dumps(doc, indent=2))
     elif json_file:
         Path(json_file).write_text(json.dumps(doc, indent=2))
+    if a.json == "-":  # the JSON alone on stdout, as for one axis
+        return 0
     names = stage.names
     for i, ax in enumerate(names):
         shares = ", ".join(
@@ -310,9 +307,15 @@ def _diagnose_stage(a) -> int:
         )
         rep = found.report[ax]
         d = found.axes[ax]
+        caveat = ""
+        if d.transfers is False:
+            why = "; ".join(d.how_far.get("transfer", {}).get("reasons", [])) or "see --json"
+            caveat = f"; transfers: no ({why})"
         print(
             f"axis {ax}: coupling {shares} (the PI's residual on the last 30 %: "
             f"{rep['rms_before_m'] * 1e9:.2f} -> {rep['rms_after_m'] * 1e9:.2f} nm); "
-            f"then on the voltage it sees: {d.verdict}" + (f" ({', '.join(d.effects)})" if d.effects else "")
+            f"then on the voltage it sees: {d.verdict}"
+            + (f" ({', '.join(d.effects)})" if d.effects else "")
+            + caveat
         )
     return 0

@@ -187,24 +187,19 @@ def _coupling(a) -> int:
     """``--stage``: the coupling matrix of the stage's axes from one run's recordings."""
     from hil.coupling import identify_coupling
     from hil.files import check_outputs
-    from hil.formats import load_recording
     from hil.stage import load_stage
-    from hil.stage_run import axis_record_path
+    from hil.stage_run import axis_record_path, load_stage_recordings
 
     stage = load_stage(a.stage)
     if len(stage.axes) < 2:
         raise BadInput(f"--stage {a.stage}: one axis, no coupling to identify")
     paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
-    for ax, p in paths.items():
-        if not p.exists():
-            raise BadInput(
-                f"{a.recording}: no recording of axis {ax} ({p}; hil run --record {a.recording} writes it)"
-            )
+    recs = load_stage_recordings(a.recording, stage)
     if a.out:
         check_outputs(
             {"--out": Path(a.out)}, {"--stage": a.stage, **{str(p): p for p in paths.values()}}, force=a.force
         )
-    c = identify_coupling(stage, {ax: load_recording(p) for ax, p in paths.items()})
+    c = identify_coupling(stage, recs)
     found = stage.__class__(dict(stage.axes), dict(stage.node_ids), c, stage.source)
     if a.out:
         found.save(a.out)

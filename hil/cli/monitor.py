@@ -22,7 +22,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "another process's loop use udp_multicast, a vcan or the rig's interface.",
     )
     m.add_argument(
-        "--model", help="model file for the encoder's metres per count (default: the default model)"
+        "--model",
+        help="model file for the encoder's metres per count (default: the default model); a stage's "
+        "file: the encoder of the axis of --node-id",
     )
     m.add_argument("--interval", type=V.positive, default=0.5, help="refresh period [s]")
     m.add_argument(
@@ -55,8 +57,16 @@ def main(a: argparse.Namespace) -> int:
         if v is not None and not v > 0:
             raise ValueError(f"--{opt} must be positive, got {v}")
     from hil.protocol import Codec
+    from hil.stage import is_stage_file, load_stage
 
-    model = load_model(a.model)
+    if is_stage_file(a.model):  # a stage's file: the encoder of the axis of --node-id
+        stage = load_stage(a.model)
+        by_id = {i: n for n, i in stage.node_ids.items()}
+        if a.node_id not in by_id:
+            raise ValueError(f"--node-id {a.node_id}: {a.model} has nodes {sorted(by_id)}")
+        model = stage.axes[by_id[a.node_id]]
+    else:
+        model = load_model(a.model)
     cfg = bus_config(a)
     codec = Codec().for_node(a.node_id)  # a node id the contract lacks: refused by name
     mon = Monitor(codec=codec, resolution=model.encoder.resolution, window=a.window)

@@ -48,14 +48,23 @@ def main(a: argparse.Namespace) -> int:
         if len(recs) != 2:
             raise BadInput(f"--xy: two recordings of one run (x, then y), got {len(recs)}")
         rx, ry = recs.values()
-        if rx.t.size != ry.t.size:
-            raise BadInput(
-                f"--xy: the recordings differ in length ({rx.t.size} and {ry.t.size} samples): "
-                "not two axes of one run"
-            )
-        path = plot_xy(rx, ry, out, title=" / ".join(recs))
+        ax_x, ax_y = rx.meta.get("axis"), ry.meta.get("axis")
+        if ax_x is not None and ax_x == ax_y:
+            raise BadInput(f"--xy: both recordings are of axis {ax_x}: give two axes of one run")
+        from hil.stage_run import check_one_run
+
+        check_one_run({"first": _unnamed(rx), "second": _unnamed(ry)})  # one run's, of one length
+        labels = [f"{lab} (axis {r.meta['axis']})" if "axis" in r.meta else lab for lab, r in recs.items()]
+        path = plot_xy(rx, ry, out, title=" / ".join(labels), names=(ax_x or "x", ax_y or "y"))
         print(f"{path}: the path of {' and '.join(recs)}")
         return 0
     path = plot_recordings(recs, out)
     print(f"{path}: {len(recs)} recording(s)")
     return 0
+
+
+def _unnamed(rec):
+    """``rec`` without its sidecar's axis (its axis is checked apart): for ``check_one_run``."""
+    from hil.recording import Recording
+
+    return Recording(rec.columns, {k: v for k, v in rec.meta.items() if k != "axis"}, rec.source)

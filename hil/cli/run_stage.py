@@ -39,7 +39,13 @@ def main(a: argparse.Namespace) -> int:
             )
     names = stage.names
     rate = a.rate if a.rate is not None else stage.axes[names[0]].controller.rate
-    duration = a.duration if a.duration is not None else 4.0
+    csv_traj = a.trajectory not in (*trajectories.BUILT_IN, *PLANAR)
+    if a.duration is not None:
+        duration = a.duration
+    elif csv_traj:  # a CSV trajectory runs its own length, as on one axis
+        duration = trajectories.from_csv(a.trajectory).duration
+    else:
+        duration = 4.0
     bus = bus_config(a)
     V.check_run(rate, duration, realtime=a.realtime or not bus.is_virtual, bitrate=bus.nominal_bitrate)
     records = {ax: axis_record_path(a.record, ax) for ax in names} if a.record else {}
@@ -59,6 +65,12 @@ def main(a: argparse.Namespace) -> int:
         for ax in names:  # the same shape on every axis, each within its own reach
             trajs[ax] = trajectories.by_name(a.trajectory, stage.axes[ax], duration)
     if not a.allow_saturation and not a.no_ff:
+        from hil.stage_run import decoupled_reach_problem
+
+        sampled = {ax: tr.sample(1.0 / rate, duration) for ax, tr in trajs.items()}
+        problem = decoupled_reach_problem(stage, sampled, 1.0 / rate)
+        if problem is not None:
+            raise BadInput(f"--trajectory {a.trajectory}: {problem}; --allow-saturation runs it anyway")
         for ax, tr in trajs.items():
             problem = reach_problem(stage.axes[ax], tr.sample(1.0 / rate, duration), 1.0 / rate)
             if problem is not None:
@@ -98,6 +110,13 @@ def main(a: argparse.Namespace) -> int:
             f"{stats['missed_pct']:.2f} %: {per}"
             + (f"; {coupled}" if coupled else "")
             + (f"; recordings {', '.join(str(p) for p in res.records.values())}" if res.records else "")
+        )
+    clipped = {ax: v.get("clipped", 0) for ax, v in stats.get("axes", {}).items() if v.get("clipped")}
+    if clipped:
+        print(
+            "hil run: warning: the command was clipped at the amplifier's range: "
+            + ", ".join(f"axis {ax} in {n} ticks" for ax, n in clipped.items()),
+            file=sys.stderr,
         )
     if res.error is not None:
         print(f"hil run: stopped: {type(res.error).__name__}: {res.error}", file=sys.stderr)

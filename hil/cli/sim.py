@@ -159,17 +159,25 @@ def _serve_stage(a) -> int:
         raise BadInput(f"{flag}: for one node; a stage's nodes take their axes from {a.model}")
     stage = load_stage(a.model)
     names = stage.names
-    if a.axes:
-        names = [x.strip() for x in a.axes.split(",") if x.strip()]
+    if a.axes is not None and a.node_id is not None:
+        raise BadInput("--axes and --node-id: give one (the axes to serve, or the node of one)")
+    if a.axes is not None:
+        names = [x.strip() for x in a.axes.split(",")]
         unknown = [x for x in names if x not in stage.axes]
-        if unknown or not names:
-            raise BadInput(f"--axes {a.axes}: {a.model} has axes {', '.join(stage.axes)}")
+        if unknown or not names or len(set(names)) != len(names):
+            raise BadInput(
+                f"--axes {a.axes!r}: each of {a.model}'s axes ({', '.join(stage.axes)}) at most once"
+            )
     if a.node_id is not None:
         by_id = {i: n for n, i in stage.node_ids.items()}
         if a.node_id not in by_id:
             raise BadInput(f"--node-id {a.node_id}: {a.model} has nodes {sorted(by_id)}")
         names = [by_id[a.node_id]]
     idx = [stage.names.index(n) for n in names]
+    rest = [j for j in range(len(stage.names)) if j not in idx]
+    lost = bool(rest) and bool(
+        np.any(stage.coupling[np.ix_(idx, rest)]) or np.any(stage.coupling[np.ix_(rest, idx)])
+    )
     sub = Stage(
         {n: stage.axes[n] for n in names},
         {n: stage.node_ids[n] for n in names},
@@ -201,7 +209,13 @@ def _serve_stage(a) -> int:
     print(
         f"hil sim: bus {cfg.describe()}: a stage of {len(names)} nodes ("
         + ", ".join(f"axis {n} node {sub.node_ids[n]}" for n in names)
-        + f") answering loops up to {a.rate:g} Hz, watchdog {a.watchdog * 1e3:g} ms (Ctrl-C stops)",
+        + f") answering loops up to {a.rate:g} Hz, watchdog {a.watchdog * 1e3:g} ms (Ctrl-C stops)"
+        + (
+            "; the coupling with the axes served elsewhere is NOT simulated (one process couples "
+            "only the axes it serves)"
+            if lost
+            else ""
+        ),
         file=sys.stderr,
         flush=True,
     )
