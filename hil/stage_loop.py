@@ -36,6 +36,8 @@ from hil.safety import Watchdog
 from hil.signals import signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, _pct
 
+# the figures of one axis that its own recording's sidecar gives where a one-axis reader looks
+AXIS_FIGURES = ("rms_error_m", "max_abs_error_m", "stale_ticks", "clipped", "rejected", "rejected_total")
 BUS_LOAD_REFUSE_PCT = 80.0  # a stage whose load is above this share of the bit rate is refused
 
 
@@ -173,14 +175,19 @@ class StageLoop(HilLoop):
         finally:
             s = self.stats
             if not s.ticks:  # stopped before tick 0: what the start-up rejected, every node's
-                s.rejected = {}
-                for link in self.links:
-                    for k, v in link.e2e.rejected.items():
-                        s.rejected[k] = s.rejected.get(k, 0) + v
-                s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
+                self._sum_rejected()
 
     def _outputs(self) -> list[object]:
         return [*self.recorders, self.canlog]
+
+    def _sum_rejected(self) -> None:
+        """The run's rejected frames: every node's, by reason."""
+        s = self.stats
+        s.rejected = {}
+        for link in self.links:
+            for k, v in link.e2e.rejected.items():
+                s.rejected[k] = s.rejected.get(k, 0) + v
+        s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
 
     def safe_stop(self) -> None:
         """Command every node 0 V, disabled, and let it reach them; then close every recording."""
@@ -216,30 +223,8 @@ class StageLoop(HilLoop):
                 mine = {
                     **stats,
                     "axis": name,
-                    "stage": {
-                        k: stats[k]
-                        for k in (
-                            "rms_error_m",
-                            "max_abs_error_m",
-                            "stale_ticks",
-                            "clipped",
-                            "rejected",
-                            "rejected_total",
-                        )
-                        if k in stats
-                    },
-                    **{
-                        k: own[k]
-                        for k in (
-                            "rms_error_m",
-                            "max_abs_error_m",
-                            "stale_ticks",
-                            "clipped",
-                            "rejected",
-                            "rejected_total",
-                        )
-                        if k in own
-                    },
+                    "stage": {k: stats[k] for k in AXIS_FIGURES if k in stats},
+                    **{k: own[k] for k in AXIS_FIGURES if k in own},
                 }
                 try:
                     rec.close(statistics=mine)
@@ -413,11 +398,7 @@ class StageLoop(HilLoop):
         s.stale_ticks = int(np.count_nonzero(executed & ~fresh_all))  # ticks any axis was stale
         s.missed = min(int(self.clock.missed), executed.size - s.ticks)
         s.clipped = sum(clipped)
-        s.rejected = {}
-        for link in self.links:
-            for key, v in link.e2e.rejected.items():
-                s.rejected[key] = s.rejected.get(key, 0) + v
-        s.rejected_total = sum(link.e2e.total_rejected for link in self.links)
+        self._sum_rejected()
         if s.ticks + s.missed:
             s.missed_pct = 100.0 * s.missed / (s.ticks + s.missed)
         s.scored_from_tick = self.scored_from

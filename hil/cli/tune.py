@@ -191,17 +191,7 @@ def _tune(a, runner) -> tuple:
         res = tune_spring(runner, step=a.step, amplitude=a.amplitude, mode=a.mode, hold=a.hold)
         out: dict[str, object] = {"c": res.c, "experiments": res.experiments}
     else:
-        res = tune_hysteresis(
-            runner,
-            thresholds=a.thresholds,
-            n_operators=a.n,
-            start=a.start,
-            mode=a.mode,
-            step_fraction=a.step if a.step is not None else 0.01,
-            hold=a.hold,
-            grow_to=a.grow_to,
-            target_rms=a.target_rms,
-        )
+        res = tune_hysteresis(runner, **_procedure2(a), grow_to=a.grow_to, target_rms=a.target_rms)
         out = {"weights": res.weights, "thresholds": res.thresholds, "experiments": res.experiments}
     return res, out
 
@@ -227,17 +217,7 @@ def _tune_stage(a) -> int:
     check_outputs({"--out": a.out}, {"--model": a.model}, folders=("--out",), force=a.force)
     bus = bus_config(a)
     announce("tune", bus)
-    found = tune_stage(
-        stage,
-        a.out,
-        bus=bus,
-        thresholds=a.thresholds,
-        n_operators=a.n,
-        start=a.start,
-        mode=a.mode,
-        step_fraction=a.step if a.step is not None else 0.01,
-        hold=a.hold,
-    )
+    found = tune_stage(stage, a.out, bus=bus, **_procedure2(a))
     out = {
         "axes": {
             ax: {"weights": r.weights, "thresholds": r.thresholds, "experiments": r.experiments}
@@ -258,3 +238,15 @@ def _tune_stage(a) -> int:
             f"{found.experiments} stage experiments for {len(found.results)} axes: {per}; {found.stage_file}"
         )
     return 0
+
+
+def _procedure2(a) -> dict:
+    """Procedure 2's options as the command line gives them (one axis and a stage alike)."""
+    return {
+        "thresholds": a.thresholds,
+        "n_operators": a.n,
+        "start": a.start,
+        "mode": a.mode,
+        "step_fraction": a.step if a.step is not None else 0.01,
+        "hold": a.hold,
+    }
