@@ -347,11 +347,7 @@ class PiezoNode:
             self.now = now = perf() - t0
             if duration is not None and now >= duration:
                 return
-            due = min(self._next_status, self._next_hb, self.now + 0.02)
-            if self._pending:
-                due = min(due, self._pending[0][0])
-            if self.state == P.STATE_ENABLED and self._last_valid is not None:
-                due = min(due, self._last_valid + self.watchdog + 1e-4)
+            due = self.next_due()
             try:
                 msg = recv(max(0.0, due - now))
                 self.now = perf() - t0
@@ -364,6 +360,16 @@ class PiezoNode:
                 self.bus_errors += 1
                 if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
                     LOG.warning("piezo node: CAN error %d while serving: %s", self.bus_errors, exc)
+
+    def next_due(self) -> float:
+        """The node's clock [s] at which its next timer is due (status, heartbeat, a delayed
+        frame, the watchdog), at most 20 ms ahead: how long serving may wait for a command."""
+        due = min(self._next_status, self._next_hb, self.now + 0.02)
+        if self._pending:
+            due = min(due, self._pending[0][0])
+        if self.state == P.STATE_ENABLED and self._last_valid is not None:
+            due = min(due, self._last_valid + self.watchdog + 1e-4)
+        return due
 
     run_realtime = serve
 

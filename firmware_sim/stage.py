@@ -125,14 +125,9 @@ class StageSim:
             now = perf() - t0
             if duration is not None and now >= duration:
                 return
-            due = now + 0.02
             for n in self.nodes:
                 n.now = now
-                due = min(due, n._next_status, n._next_hb)
-                if n._pending:
-                    due = min(due, n._pending[0][0])
-                if n.state == P.STATE_ENABLED and n._last_valid is not None:
-                    due = min(due, n._last_valid + n.watchdog + 1e-4)
+            due = min(n.next_due() for n in self.nodes)
             try:
                 msg = bus.recv(max(0.0, due - now))
                 while msg is not None:

@@ -125,6 +125,16 @@ def check_stale_ticks(stale_ticks: int | None, dt: float) -> None:
         )
 
 
+def stalled(ticks: int, limit: int, dt: float) -> LoopStalled:
+    """The stop of a loop whose process did not run for ``ticks`` ticks of ``dt`` [s], more than
+    ``limit``: nothing was commanded meanwhile."""
+    return LoopStalled(
+        f"the loop did not run for {ticks} ticks ({ticks * dt * 1e3:.1f} ms; its process stalled), "
+        f"more than the limit of {limit} ({limit * dt * 1e3:g} ms): the actuator was not commanded "
+        "meanwhile (a node keeping the contract's 50 ms watchdog has disabled it)"
+    )
+
+
 def node_filters(codec: P.Codec | None = None) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` for the host: the node's frames, and commands (another host's
     are noticed; the host's own echo, on a bus that returns it, is told apart and dropped)."""
@@ -355,12 +365,7 @@ class HilLoop:
                 if k >= n:
                     break
                 if k - k_prev > stall_limit + 1 and watch_stall:  # skipped: this process did not run
-                    raise LoopStalled(
-                        f"the loop did not run for {k - k_prev - 1} ticks "
-                        f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "
-                        f"limit of {stall_limit} ({stall_limit * dt * 1e3:g} ms): the actuator was not "
-                        "commanded meanwhile (a node keeping the contract's 50 ms watchdog has disabled it)"
-                    )
+                    raise stalled(k - k_prev - 1, stall_limit, dt)
                 k_prev = k
                 t0 = perf()
                 got = receive()

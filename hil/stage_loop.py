@@ -24,13 +24,12 @@ from hil.clocks import Clock
 from hil.errors import (
     BadInput,
     Interrupted,
-    LoopStalled,
     NonFiniteValue,
     RecordingFailed,
     StaleEncoder,
 )
 from hil.hysteresis import warm_up
-from hil.loop import HilLoop
+from hil.loop import HilLoop, stalled
 from hil.node_link import NodeLink, handshake
 from hil.safety import Watchdog
 from hil.signals import signal_name
@@ -298,11 +297,7 @@ class StageLoop(HilLoop):
                 if k >= n:
                     break
                 if k - k_prev > stall_limit + 1 and watch_stall:
-                    raise LoopStalled(
-                        f"the loop did not run for {k - k_prev - 1} ticks "
-                        f"({(k - k_prev - 1) * dt * 1e3:.1f} ms; its process stalled), more than the "
-                        f"limit of {stall_limit}: no axis was commanded meanwhile"
-                    )
+                    raise stalled(k - k_prev - 1, stall_limit, dt)
                 k_prev = k
                 t0 = perf()
                 if pump is not None:
