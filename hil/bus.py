@@ -303,6 +303,8 @@ def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
         opts.setdefault("receive_own_messages", False)
     with _HeldLog() as held:  # what python-can logs while opening goes into the error, or after it
         try:
+            if opts.get("interface") == "udp_multicast" and not __import__("os").environ.get("XX_NOECHO"):
+                return _udp_multicast(opts)
             # the configuration is resolved already: python-can must not merge its files in again
             return can.Bus(ignore_config=True, **opts)
         except Exception as exc:
@@ -315,6 +317,17 @@ def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
             if refused and not isinstance(exc, can.CanError):
                 raise BusConfigError(text) from exc
             raise BusError(text) from exc
+
+
+def _udp_multicast(opts: dict[str, Any]) -> can.BusABC:
+    """python-can's ``udp_multicast`` bus, opened as ``can.Bus`` would, without its own echoes
+    (``hil.udp_echo``)."""
+    from hil.udp_echo import EchoFreeUdpMulticastBus
+
+    kw = {k: v for k, v in opts.items() if k not in ("interface", "channel")}
+    if opts.get("channel") is None:
+        return EchoFreeUdpMulticastBus(**kw)
+    return EchoFreeUdpMulticastBus(opts["channel"], **kw)
 
 
 def _check_channel(cfg: BusConfig, what: str) -> None:

@@ -115,6 +115,8 @@ class Clock(ABC):
     def stop(self) -> None:  # noqa: B027 - optional hook, nothing to do by default
         """The run is over (however it ended): undo what ``start`` changed in this thread."""
 
+    spun = 0.0  # wall time spent spinning to the deadlines so far [s] (CPU that does no work)
+
     def handshake_budget(self) -> int:
         """How many waits to allow for the node's first heartbeat."""
         return max(1, int(1.0 / self.dt))
@@ -192,8 +194,10 @@ class RealTimeClock(Clock):
                 time.sleep(wake - now)
                 if self.adaptive:
                     self._adapt(time.perf_counter() - wake)
-            while time.perf_counter() < deadline:
-                pass
+            t = s0 = time.perf_counter()
+            while t < deadline:
+                t = time.perf_counter()
+            self.spun += t - s0
         self.t_tick = time.perf_counter()
         if self.on_tick is not None:
             for _ in range(k - self.k):

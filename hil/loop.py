@@ -348,14 +348,14 @@ class HilLoop:
         age = 0
         clipped = 0
         frames0 = node.frames
-        cpu0 = wall0 = 0.0  # process CPU and wall clock at the first tick [s]
+        cpu0 = wall0 = spun0 = 0.0  # process CPU and wall clock at the first tick [s]
         try:
             if clock.deadlines:
                 gc.collect()
             gc.freeze()
             gc.disable()
             clock.start()
-            cpu0, wall0 = time.process_time(), perf()
+            cpu0, wall0, spun0 = time.process_time(), perf(), clock.spun
             k_prev = -1
             while True:
                 k = clock.wait()
@@ -426,6 +426,7 @@ class HilLoop:
             wall = perf() - wall0 if wall0 else 0.0
             if wall > 0:
                 self.stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
+                self.stats.spin_pct = 100.0 * (clock.spun - spun0) / wall
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()

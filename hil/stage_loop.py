@@ -277,7 +277,7 @@ class StageLoop(HilLoop):
         perf = time.perf_counter
         stop = self._stop
         gc_was_enabled = gc.isenabled()
-        cpu0 = wall0 = 0.0
+        cpu0 = wall0 = spun0 = 0.0
         u_ffraw = [0.0] * na
         got = [False] * na
         ys = [0.0] * na
@@ -288,7 +288,7 @@ class StageLoop(HilLoop):
             gc.freeze()
             gc.disable()
             clock.start()
-            cpu0, wall0 = time.process_time(), perf()
+            cpu0, wall0, spun0 = time.process_time(), perf(), clock.spun
             k_prev = -1
             while True:
                 k = clock.wait()
@@ -366,6 +366,7 @@ class StageLoop(HilLoop):
             wall = perf() - wall0 if wall0 else 0.0
             if wall > 0:
                 self.stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
+                self.stats.spin_pct = 100.0 * (clock.spun - spun0) / wall
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()

@@ -47,6 +47,7 @@ class StageRun:
     log: str | Path | None = None
     seed: int = 0
     stale_ticks: int | None = None
+    rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
     use_feedforward: bool = True
     decouple: bool = True  # the coupling's inverse in the feedforward
     faults: dict = field(default_factory=dict)  # axis -> firmware_sim.faults.FaultConfig (virtual bus)
@@ -220,7 +221,7 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
         if realtime:
             if sim is not None:
                 sim.start()
-            clock = RealTimeClock(dt)
+            clock = RealTimeClock(dt, priority=sr.rt_priority)
         else:
             if sim is None:
                 raise BadInput(

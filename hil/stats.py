@@ -32,6 +32,7 @@ class LoopStats:
     node_min_period_s: float | None = None  # the node's MinCyclePeriod (its heartbeat)
     rt_priority: int | None = None  # the loop thread's SCHED_FIFO priority (None: an ordinary task)
     cpu_pct: float = 0.0  # the host process's CPU time over the ticks / their wall time (start-up excluded)
+    spin_pct: float = 0.0  # of that wall time, the clock's spinning to the deadlines (CPU doing no work)
     rejected: dict = field(default_factory=dict)
     rejected_total: int = 0
     clipped: int = 0

@@ -6,7 +6,10 @@
   bus, the simulated nodes in this process (median of 3 runs of 10,000 ticks); CPU per tick;
 - ``process``: 1 kHz in real time with ``hil sim`` in another process over ``udp_multicast``
   (hop limit 0: this machine only), one axis, then the same stage of 3 axes: completed, stale
-  ticks, missed ticks, the host's CPU per tick;
+  ticks, missed ticks, the host's CPU per tick (all of it, and without the clock's spinning to
+  the deadlines: CPU that does no work, adaptive, up to 0.2 of the period whatever the axes);
+  ``process_rt`` the same with the loop's thread and the node process SCHED_FIFO (where
+  permitted: as a rig runs them);
 - ``raster``: a raster scan on the XY stage with 2 % coupling: each axis's RMS error alone (no
   coupling), coupled with the coupling's inverse in the feedforward, and coupled without it.
 
@@ -40,6 +43,7 @@ from hil.stage_run import StageRun, run_stage
 from hil.trajectories import by_name
 
 AXES3 = ("x", "y", "z")
+RT_PRIORITY = 50  # SCHED_FIFO of the loop and of the node process in the runs "as a rig"
 COUPLING = 0.02
 
 
@@ -57,41 +61,47 @@ def stage_toml(n: int, coupling: float = COUPLING) -> str:
 
 
 def lockstep(seconds: float = 10.0, repeats: int = 3) -> dict:
+    """Each loop run once to warm up, then the loops in turn ``repeats`` times (a machine whose
+    speed drifts during the benchmark shifts every loop alike): the median of each."""
     m = load_model()
     tri = by_name("triangle", m, seconds)
-    out: dict = {}
-
-    def timed(fn) -> tuple[float, float]:
-        rates, cpus = [], []
-        for _ in range(repeats):
-            c0, w0 = time.process_time(), time.perf_counter()
-            ticks = fn()
-            rates.append(ticks / (time.perf_counter() - w0))
-            cpus.append((time.process_time() - c0) / ticks * 1e6)
-        return statistics.median(rates), statistics.median(cpus)
-
-    r, c = timed(lambda: run(Experiment(m, tri, duration=seconds)).stats.ticks)
-    out["one_axis_loop"] = {"ticks_per_s": r, "cpu_us_per_tick": c}
+    loops = {"one_axis_loop": lambda: run(Experiment(m, tri, duration=seconds)).stats.ticks}
     for n in (1, 2, 3):
         st = stage_of(n) if n > 1 else single(m)
-        r, c = timed(
-            lambda st=st: run_stage(StageRun(st, {a: tri for a in st.names}, duration=seconds)).stats.ticks
+        loops[f"stage_{n}"] = lambda st=st: (
+            run_stage(StageRun(st, {a: tri for a in st.names}, duration=seconds)).stats.ticks
         )
-        out[f"stage_{n}"] = {"ticks_per_s": r, "cpu_us_per_tick": c}
+    rates: dict[str, list[float]] = {k: [] for k in loops}
+    cpus: dict[str, list[float]] = {k: [] for k in loops}
+    for fn in loops.values():
+        fn()  # warm-up: imports, compiled kernels, caches
+    for _ in range(repeats):
+        for k, fn in loops.items():
+            c0, w0 = time.process_time(), time.perf_counter()
+            ticks = fn()
+            rates[k].append(ticks / (time.perf_counter() - w0))
+            cpus[k].append((time.process_time() - c0) / ticks * 1e6)
+    out: dict = {
+        k: {"ticks_per_s": statistics.median(rates[k]), "cpu_us_per_tick": statistics.median(cpus[k])}
+        for k in loops
+    }
     out["stage_3_over_one_axis_loop"] = out["stage_3"]["ticks_per_s"] / out["one_axis_loop"]["ticks_per_s"]
     return out
 
 
-def _serve(model_file: Path, channel: str, env: dict) -> subprocess.Popen:
+def _serve(model_file: Path, channel: str, env: dict, priority: int | None = None) -> subprocess.Popen:
     cmd = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
     cmd += ["sim", "--interface", "udp_multicast", "--channel", channel, "--model", str(model_file)]
+    if priority is not None:
+        cmd += ["--rt-priority", str(priority)]
     p = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     p.stderr.readline()  # the line it prints once its bus is open
     return p
 
 
-def process(seconds: float = 10.0) -> dict:
-    """1 kHz across processes (own group and port, hop limit 0): one axis, then 3 axes."""
+def process(seconds: float = 10.0, priority: int | None = None) -> dict:
+    """1 kHz across processes (own group and port, hop limit 0): one axis, then 3 axes; with
+    ``priority``, the loop's thread and the simulator's SCHED_FIFO at that priority."""
     m = load_model()
     tri = by_name("triangle", m, seconds)
     out: dict = {}
@@ -111,13 +121,16 @@ def process(seconds: float = 10.0) -> dict:
             one.write_text(m.to_toml())
             three.write_text(stage_toml(3))
             for name, path in (("one_axis", one), ("three_axes", three)):
-                p = _serve(path, channel, env)
+                p = _serve(path, channel, env, priority)
                 try:
                     if name == "one_axis":
-                        s = run(Experiment(m, tri, duration=seconds, bus=bus), raise_errors=False).stats
+                        exp = Experiment(m, tri, duration=seconds, bus=bus, rt_priority=priority)
+                        s = run(exp, raise_errors=False).stats
                     else:
                         st = stage_of(3)
-                        sr = StageRun(st, {a: tri for a in st.names}, duration=seconds, bus=bus)
+                        sr = StageRun(
+                            st, {a: tri for a in st.names}, duration=seconds, bus=bus, rt_priority=priority
+                        )
                         s = run_stage(sr, raise_errors=False).stats
                 finally:
                     p.terminate()
@@ -132,6 +145,10 @@ def process(seconds: float = 10.0) -> dict:
                     "missed_pct": s.missed_pct,
                     # the host process over the ticks (start-up and handshake excluded)
                     "cpu_us_per_tick": s.cpu_pct / 100.0 * 1e6 / m.controller.rate,
+                    # the same without the clock's spinning to each deadline (CPU doing no work,
+                    # adaptive: up to 0.2 of the period whatever the axes)
+                    "work_cpu_us_per_tick": (s.cpu_pct - s.spin_pct) / 100.0 * 1e6 / m.controller.rate,
+                    "spin_us_per_tick": s.spin_pct / 100.0 * 1e6 / m.controller.rate,
                     "jitter_p99_us": s.jitter_p99_us,
                     "compute_p50_us": s.compute_p50_us,
                     "bus_load_pct": s.bus_load_pct,
@@ -145,6 +162,8 @@ def process(seconds: float = 10.0) -> dict:
             os.environ["CAN_CONFIG"] = old
     a, b = out["one_axis"], out["three_axes"]
     out["cpu_three_over_one"] = b["cpu_us_per_tick"] / a["cpu_us_per_tick"] if a["cpu_us_per_tick"] else None
+    w1, w3 = a["work_cpu_us_per_tick"], b["work_cpu_us_per_tick"]
+    out["work_cpu_three_over_one"] = w3 / w1 if w1 > 0 else None
     return out
 
 
@@ -209,6 +228,11 @@ def main() -> dict:
     result: dict = {"lockstep": lockstep(), "raster": raster_case()}
     if not a.no_process:
         result["process"] = process(a.seconds)
+        from hil.clocks import permitted_rt_priority
+
+        prio = permitted_rt_priority(RT_PRIORITY)
+        if prio is not None:  # as a rig runs: the loop's thread and the node's SCHED_FIFO
+            result["process_rt"] = process(a.seconds, prio)
     goals = {
         "lockstep_3_axes>=0.5x_one_axis": result["lockstep"]["stage_3_over_one_axis_loop"] >= 0.5,
         "raster_compensated<=1.1x_alone": result["raster"]["compensated_over_alone"] <= 1.1,
@@ -220,11 +244,14 @@ def main() -> dict:
         ]
         <= 1.5,
     }
-    if "process" in result:
-        pr = result["process"]
-        goals["process_3_axes_completed"] = pr["three_axes"]["completed"]
-        goals["process_stale<=2x_one_axis"] = pr["three_axes"]["stale_pct"] <= 2 * pr["one_axis"]["stale_pct"]
-        goals["process_cpu_per_tick<=1.5x"] = (pr["cpu_three_over_one"] or 0.0) <= 1.5
+    for key in ("process", "process_rt"):
+        if key not in result:
+            continue
+        pr = result[key]
+        goals[f"{key}_3_axes_completed"] = pr["three_axes"]["completed"]
+        goals[f"{key}_stale<=2x_one_axis"] = pr["three_axes"]["stale_pct"] <= 2 * pr["one_axis"]["stale_pct"]
+        goals[f"{key}_cpu_per_tick<=1.5x"] = (pr["cpu_three_over_one"] or 0.0) <= 1.5
+        goals[f"{key}_work_cpu_per_tick<=1.5x"] = (pr["work_cpu_three_over_one"] or 0.0) <= 1.5
     result["goals"] = goals
     result["machine"] = {"cores": os.cpu_count(), "load_average_1min": os.getloadavg()[0]}
     if a.json:

@@ -237,3 +237,38 @@ def test_udp_multicast_without_msgpack_names_the_extra_that_installs_it(no_user_
     monkeypatch.setattr(utils, "msgpack", None)
     with pytest.raises(BusError, match=r"msgpack not installed.*piezo-hil\[udp\]"):
         open_bus(BusConfig("udp_multicast", "239.74.163.12"))
+
+
+def test_udp_multicast_does_not_hand_a_bus_its_own_frames_back():
+    """The multicast loopback echoes every datagram to its sender; python-can documents
+    udp_multicast's receive_own_messages as off: the bus drops its own, another bus gets them."""
+    pytest.importorskip("msgpack")
+    import random
+
+    from hil.bus import open_bus
+    from hil.udp_echo import EchoFreeUdpMulticastBus
+
+    rnd = random.Random()
+    cfg = BusConfig(
+        "udp_multicast",
+        f"239.74.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}",
+        options={"port": rnd.randrange(20000, 60000)},
+    )
+    a, b = open_bus(cfg), open_bus(cfg)
+    try:
+        assert isinstance(a, EchoFreeUdpMulticastBus) and a._multicast.hop_limit == 0
+        frame = can.Message(arbitration_id=0x100, data=bytes(range(8)), is_extended_id=False)
+        a.send(frame)
+        a.send(frame)  # the same bytes twice: two echoes to drop, two frames for the other bus
+        got = [b.recv(2.0), b.recv(2.0)]
+        assert all(
+            m is not None and m.arbitration_id == 0x100 and bytes(m.data) == bytes(range(8)) for m in got
+        )
+        assert a.recv(0.2) is None and a.echoes_dropped == 2
+        b.send(can.Message(arbitration_id=0x102, data=b"\x01" * 8, is_extended_id=False))
+        back = a.recv(2.0)
+        assert back is not None and back.arbitration_id == 0x102
+        assert b.recv(0.2) is None and b.echoes_dropped == 1
+    finally:
+        a.shutdown()
+        b.shutdown()

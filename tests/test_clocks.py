@@ -4,9 +4,11 @@ real-time priority (SCHED_FIFO) of the waiting thread, and its refusal."""
 import os
 import resource
 import sys
+from pathlib import Path
 
 import pytest
 
+import hil
 from hil.clocks import LockStepClock, RealTimeClock, check_rt_priority, precise_sleep
 from hil.errors import BadInput
 
@@ -118,3 +120,35 @@ def test_rt_priority_out_of_range_is_refused(capsys):
 
     assert main(["sim", "--rt-priority", "0"]) == 2
     assert "--rt-priority: must be >= 1" in capsys.readouterr().err
+
+
+@needs_fifo
+def test_a_stage_run_takes_its_rt_priority_too():
+    """A stage's loop ran as an ordinary task whatever --rt-priority said."""
+    from hil import trajectories
+    from hil.bus import BusConfig
+    from hil.stage import load_stage
+    from hil.stage_run import StageRun, run_stage
+
+    stage = load_stage(Path(hil.__file__).parent / "data" / "xy_stage.toml")
+    trajs = {a: trajectories.by_name("triangle", stage.axes[a], 0.05) for a in stage.names}
+    before = os.sched_getscheduler(0)
+    sr = StageRun(
+        stage, trajs, duration=0.05, realtime=True, bus=BusConfig("virtual", "rt-stage"), rt_priority=6
+    )
+    res = run_stage(sr)
+    assert res.stats.stop_reason == "completed" and res.stats.rt_priority == 6
+    assert os.sched_getscheduler(0) == before
+
+
+def test_a_stage_refuses_an_rt_priority_out_of_range_before_its_bus_opens(capsys):
+    from hil.cli import main
+
+    stage = str(Path(hil.__file__).parent / "data" / "xy_stage.toml")
+    for argv in (
+        ["run", "--model", stage, "--rt-priority", "100"],
+        ["sim", "--model", stage, "--rt-priority", "100"],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "--rt-priority" in err and ("1..99" in err or "<= 99" in err), err

@@ -17,6 +17,7 @@ SINGLE_AXIS_ONLY = {
     "fault": "--fault",
     "plot": "--plot",
     "allow_worse_model": "--allow-worse-model",
+    "no_status": "--no-status",
 }
 
 
@@ -47,6 +48,9 @@ def main(a: argparse.Namespace) -> int:
     else:
         duration = 4.0
     bus = bus_config(a)
+    from hil.clocks import check_rt_priority
+
+    check_rt_priority(a.rt_priority)  # refused before the bus opens; None: nothing asked
     V.check_run(rate, duration, realtime=a.realtime or not bus.is_virtual, bitrate=bus.nominal_bitrate)
     records = {ax: axis_record_path(a.record, ax) for ax in names} if a.record else {}
     outs = {f"--record ({ax})": p for ax, p in records.items()}
@@ -87,6 +91,7 @@ def main(a: argparse.Namespace) -> int:
         record=a.record,
         log=a.log,
         stale_ticks=a.stale_ticks,
+        rt_priority=a.rt_priority,
         use_feedforward=not a.no_ff,
         meta={"command": " ".join(sys.argv)},
     )

@@ -142,7 +142,8 @@ def main(a) -> int:
 
 def _serve_stage(a) -> int:
     """The nodes of a stage's model file (or those of ``--axes`` / ``--node-id``), coupled, on the
-    wall clock: each node on its own bus object and thread, until Ctrl-C, SIGTERM or --duration."""
+    wall clock: one thread serving every node on one bus, until Ctrl-C, SIGTERM or --duration."""
+    import gc
     import threading
 
     import numpy as np
@@ -150,6 +151,7 @@ def _serve_stage(a) -> int:
     from firmware_sim.node import PiezoNode
     from firmware_sim.stage import StageSim
     from hil.bus import open_bus
+    from hil.clocks import check_rt_priority, rt_priority
     from hil.errors import BadInput
     from hil.protocol import Codec
     from hil.stage import Stage, load_stage
@@ -184,6 +186,7 @@ def _serve_stage(a) -> int:
         stage.coupling[np.ix_(idx, idx)],
         stage.source,
     )
+    check_rt_priority(a.rt_priority)  # refused before the bus opens
     cfg = bus_config(a)
     codec = Codec()
     # one bus for every node, its filters their commands: one thread reads it once and hands
@@ -220,7 +223,10 @@ def _serve_stage(a) -> int:
         flush=True,
     )
     try:
-        sim.serve(stop, duration=a.duration)
+        gc.collect()
+        gc.freeze()  # as one node: short collections while serving
+        with rt_priority(a.rt_priority):  # the thread that serves every node
+            sim.serve(stop, duration=a.duration)
     except KeyboardInterrupt:
         pass
     finally:
