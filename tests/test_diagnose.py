@@ -411,6 +411,27 @@ def test_ride_along_weights_dropped_by_elimination():
     assert d.how_far["rms_after"] < d.how_far["rms_weights_only"]
 
 
+def test_a_chosen_asymmetry_takes_finer_dead_zones_when_they_pay(monkeypatch):
+    """The search judges the asymmetry on three dead zones; the chosen model's refit takes a finer
+    grid when its extra gains pay on the select samples (fitted without them): the truth rig's
+    quadratic output map, which three hinges follow coarsely, is then closer on the report
+    recording (on the compensation benchmark's rig, dead zones at 3 and 6 um, the augmented
+    feedforward's error on another trajectory went from 2.1x to 1.3x its own on the recorded one)."""
+    from hil.diagnose import fit as F
+
+    e = {"asymmetry": 1.0}
+    fit, val = _rec(e, seed=1, duration=6.0), _rec(e, seed=1, duration=6.0, traj=501)
+    d = diagnose(fit, MODEL, val)
+    assert d.verdict == "asymmetry"
+    (asym,) = [x for x in d.model.effects if x == "asymmetry"]
+    levels = d.model.effects[asym]["levels"]
+    assert len(levels) in F.ASYMMETRY_KNOTS[1:], levels
+    monkeypatch.setattr(F, "ASYMMETRY_KNOTS", (3,))
+    coarse = diagnose(fit, MODEL, val)
+    assert coarse.effects == d.effects and len(coarse.model.effects["asymmetry"]["levels"]) == 3
+    assert d.how_far["rms_after"] < coarse.how_far["rms_after"]
+
+
 def test_an_effect_beside_another_owns_three_quarters_of_the_floor():
     """A 120 Hz resonance beside a drift (seed 33 of the truth rig): beside the drift it takes the
     select RMS from 1.47 to 1.16 nm at a 1.03 nm floor, 27 standard errors, owning 0.87 of the

@@ -309,6 +309,8 @@ def _diagnose(
     effects = [c["effect"] for c in contributions]
 
     # the chosen model refitted on fit and select together; report still untouched
+    if "asymmetry" in names:  # its dead zones as fine as the data pay for (fitted without select)
+        theta = {**theta, "asymmetry": prob.asymmetry_knots(names, roles.fit, theta)}
     final = prob.fit(names, mrows, theta, hint, ridge=sr.final.ridge) if names else nominal0
     base_m = prob.fit(frozenset({"weights"}), mrows, {}, hint, ridge=sr.base.ridge)
     rms_before, rms_after, rms_weights = report_rms(nominal0), report_rms(final), report_rms(base_m)

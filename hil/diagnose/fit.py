@@ -75,6 +75,10 @@ DRIFT_ORDER_MAX = 8
 # the highest harmonic of the encoder's phase in its interpolation error (2: offsets and a gain
 # mismatch); the data choose it as the drift's degree
 ENCODER_ORDER_MAX = 5
+# the asymmetry's dead zones, evenly over the position's reach (each grid holding the one before):
+# the search and the selection judge the first, the chosen model's refit takes a finer one when it
+# pays on the select rows (``Problem.asymmetry_knots``)
+ASYMMETRY_KNOTS = (3, 7, 15)
 # forms whose order is a count of linear columns, not a parameter
 ORDERS = ("thresholds", "drift", "encoder_error", "creep")
 N_CREEP = 6  # relaxation times of the creep basis
@@ -529,10 +533,11 @@ class Problem:
         levels: list[float] = []  # the dead zones' positions, when asymmetry is fitted
         if "asymmetry" in names and prev is not None:
             lo, hi = float(np.min(prev)), float(np.max(prev))
-            levels = [lo + f * (hi - lo) for f in (0.25, 0.5, 0.75)]
+            knots = int((theta.get("asymmetry") or {}).get("knots", ASYMMETRY_KNOTS[0]))
+            levels = [lo + (i + 1) / (knots + 1) * (hi - lo) for i in range(knots)]
             ypi = prev  # the position before the output stage, approximately
             cols_in.append(np.column_stack([np.maximum(ypi - d, 0.0) for d in levels]))
-            groups.append(("asymmetry", 3))
+            groups.append(("asymmetry", knots))
         if len(cols_in) == 1:
             M = cols_in[0]
         elif "rate_dependence" in theta or levels:
@@ -776,6 +781,14 @@ class Problem:
         # None only when both select residuals are NaN (a fit that diverged)
         assert best_fit is not None, "no finite select residual for any ridge"
         return best_fit
+
+    def asymmetry_knots(self, names: frozenset, rows: np.ndarray, theta: dict) -> dict:
+        """The dead zones of a chosen asymmetry: of ``ASYMMETRY_KNOTS``, the finest whose extra
+        gains pay on the select rows fitted on ``rows`` (``_order``), at the chosen model's other
+        parameters ``theta``."""
+        th = {k: v for k, v in theta.items() if k in names and k != "asymmetry"}
+        found = [{"knots": k} for k in ASYMMETRY_KNOTS]
+        return self._order(names, th, "asymmetry", found, rows[:: max(1, rows.size // 8000)], needs_prev=True)
 
     def _order(
         self,
