@@ -154,7 +154,13 @@ def process(seconds: float = 10.0, priority: int | None = None) -> dict:
                     "bus_load_pct": s.bus_load_pct,
                 }
                 if name == "three_axes":
-                    out[name]["axes"] = getattr(s, "axes", {})
+                    axes = getattr(s, "axes", {})
+                    out[name]["axes"] = axes
+                    # the stage's stale ticks are those any axis was stale in; each axis's own
+                    # share, the worst of them, is the figure comparable with one axis's
+                    out[name]["worst_axis_stale_pct"] = max(
+                        (100.0 * v["stale_ticks"] / ticks for v in axes.values()), default=0.0
+                    )
     finally:
         if old is None:
             os.environ.pop("CAN_CONFIG", None)
@@ -250,6 +256,9 @@ def main() -> dict:
         pr = result[key]
         goals[f"{key}_3_axes_completed"] = pr["three_axes"]["completed"]
         goals[f"{key}_stale<=2x_one_axis"] = pr["three_axes"]["stale_pct"] <= 2 * pr["one_axis"]["stale_pct"]
+        goals[f"{key}_worst_axis_stale<=2x_one_axis"] = (
+            pr["three_axes"]["worst_axis_stale_pct"] <= 2 * pr["one_axis"]["stale_pct"]
+        )
         goals[f"{key}_cpu_per_tick<=1.5x"] = (pr["cpu_three_over_one"] or 0.0) <= 1.5
         goals[f"{key}_work_cpu_per_tick<=1.5x"] = (pr["work_cpu_three_over_one"] or 0.0) <= 1.5
     result["goals"] = goals
