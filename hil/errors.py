@@ -112,6 +112,12 @@ class Unstable(LoopError):
     """The command swings from one amplifier limit to the other: the closed loop is unstable."""
 
 
+class Saturated(LoopError):
+    """The command sat at the amplifier's limits in a large share of the ticks of a short window,
+    on a reference the model's inverse reaches: the loop is not in control (a delay, a slew rate
+    or a resonance the feedback cannot follow, or its gains too high)."""
+
+
 class EncoderScale(LoopError):
     """The position answers the first commands with a gain the model cannot have: the host's
     encoder scale (or the model's weights) is off by a factor, and driving on would drive the rail."""

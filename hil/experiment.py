@@ -23,7 +23,7 @@ from hil.loop import Clock, HilLoop, LockStepClock, LoopStats, RealTimeClock, no
 from hil.model import Model
 from hil.protocol import Codec
 from hil.recording import RecordingWriter
-from hil.safety import ScaleCheck, Watchdog, error_bound
+from hil.safety import RAIL_SHARE, ScaleCheck, Watchdog, error_bound, rail_share
 from hil.seams import Feedforward, Recorder
 from hil.trajectories import Trajectory
 
@@ -56,6 +56,9 @@ class Experiment:
     # stop on an encoder scale the first commands' response refutes (hil.safety.ScaleCheck); only
     # with the feedforward, whose weights are then trusted (feedback alone: e.g. identification)
     check_scale: bool = True
+    # stop when the command is at the amplifier's limits in more than this share of a short window
+    # (hil.safety.Watchdog, ``Saturated``); None: off (a reference beyond reach run on purpose)
+    rail_share: float | None = RAIL_SHARE
     # the augmented feedforward's parts (hil.compensation.PARTS) for a model with [effects.*];
     # None: all of them; ("hysteresis",): the PI inverse alone, as for a model without effects
     ff_parts: tuple[str, ...] | None = None
@@ -204,7 +207,9 @@ def run(exp: Experiment, raise_errors: bool = True) -> Result:
             stale_ticks=exp.stale_ticks,
             bitrate=cfg.nominal_bitrate or 1e6,
             bus_name=cfg.describe(),
-            watchdog=Watchdog(dt, error_bound(model, ref)),
+            watchdog=Watchdog(
+                dt, error_bound(model, ref), rail_share=rail_share(model, ref, dt, exp.rail_share)
+            ),
             scale_check=ScaleCheck.for_model(model, dt) if exp.check_scale and exp.use_feedforward else None,
             preview=1 + int(getattr(ff, "preview", 0)),  # a non-causal feedforward reads further ahead
             scored_from=int(round(exp.score_from / dt)),

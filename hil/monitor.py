@@ -219,6 +219,14 @@ class Monitor:
                     f"{name} at {hz:.0f} Hz, {hz / nominal:.1f}x its {nominal:.0f} Hz cycle: "
                     "more than one node on the bus?"
                 )
+        mpc = self._signals("NodeInfo").get("MetresPerCount") if "NodeInfo" in self._id else None
+        res = self.resolution
+        if mpc is not None and res is not None and P.other_encoder(float(mpc), res):
+            out.append(
+                f"the node's encoder is {float(mpc):.6g} m per count (its NodeInfo), the model's "
+                f"{res:.6g}: the positions shown are off by a factor {float(mpc) / res:.4g} (give the "
+                "node's model file)"
+            )
         enc = self.streams.get(self._id.get("EncoderPosition", -1))
         answers = enc.count if enc is not None else 0  # every frame, valid or not
         if self.commands >= 20 and answers > TWO_SOURCES * self.commands:

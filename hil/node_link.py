@@ -299,8 +299,7 @@ class NodeLink:
                 "refusing to drive it (check the node ids against the model's axes)"
             )
         res = self.resolution
-        # the frame carries whole femtometres: a relative 1e-4, or one of its units on a finer encoder
-        if res is not None and (mpc <= 0 or abs(mpc - res) > max(1e-4 * res, 1e-15)):
+        if res is not None and P.other_encoder(mpc, res):
             raise NodeMismatch(
                 f"{where} has an encoder of {mpc:.6g} m per count (its NodeInfo), the model file's "
                 f"[encoder] {res:.6g} m per count: every position would be off by a factor "

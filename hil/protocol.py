@@ -124,6 +124,13 @@ def cycle_time(db: Database, name: str) -> float:
     return (ms or 0) / 1000.0
 
 
+def other_encoder(said: float, model: float) -> bool:
+    """Whether a node's NodeInfo ``MetresPerCount`` ``said`` [m] is another encoder than the model
+    file's ``model`` [m per count]: the frame carries whole femtometres, so a relative 1e-4, or one
+    of its units on a finer encoder, is the same one."""
+    return said <= 0 or abs(said - model) > max(1e-4 * model, 1e-15)
+
+
 # --------------------------------------------------------------------------- CRC-8 SAE J1850
 
 

@@ -2,7 +2,11 @@
 
 - Saturation: the command swinging from one amplifier limit to the other, again and again, within a
   few ticks each time, is a limit cycle at the rails: the feedback is unstable (e.g. a far too high
-  ``beta``). A reference beyond the actuator's reach saturates at one limit and is not stopped.
+  ``beta``). A command at the limits in more than ``rail_share`` of the ticks of any ``rail_window``
+  (a slower limit cycle, or one limit held) on a reference the model's inverse reaches (the run
+  checks it before tick 0) is a loop out of control: a delay, a slew rate or a resonance the
+  feedback cannot follow. A reference beyond the actuator's reach, run on purpose
+  (``--allow-saturation``: ``rail_share`` off), saturates at one limit and is not stopped.
 - Encoder scale: the position's response to the first commands against the model's prediction for
   them (``ScaleCheck``): a response that is the prediction times a factor far from 1 is a host
   encoder scale (``[encoder]``) other than the node's, e.g. 4 um / 16384 read as 0.5 um / 4096;
@@ -19,12 +23,13 @@ error), so a normal tick pays two float comparisons.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable
 
 import numpy as np
 
-from hil.errors import EncoderScale, ErrorBound, Unstable
+from hil.errors import EncoderScale, ErrorBound, Saturated, Unstable
 
 
 def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
@@ -33,6 +38,13 @@ def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
     up = float(np.sum(w * np.clip(v_max - r, 0.0, None)))
     down = float(np.sum(w * np.clip(-v_min - r, 0.0, None)))
     return max(abs(up), abs(down))
+
+
+# a command at the limits in more than this share of the ticks of any window of RAIL_WINDOW [s]
+# (at least 10 ticks) stops the loop (``Saturated``): a limit held, or a limit cycle slower than
+# ``Unstable``'s; a transient clip of a few ticks (a step) is far below it
+RAIL_SHARE = 0.25
+RAIL_WINDOW = 0.1
 
 
 class Watchdog:
@@ -51,8 +63,13 @@ class Watchdog:
         swings: int = 20,
         within: int = 5,
         oscillation: float = 0.05,
+        rail_share: float | None = RAIL_SHARE,
+        rail_window: float = RAIL_WINDOW,
     ):
         self.dt = float(dt)
+        self.rail_share = rail_share
+        self.rail_window = max(10, int(math.ceil(rail_window / self.dt)))  # [ticks]
+        self._clips: collections.deque[int] = collections.deque()  # clipped ticks in the window
         self.error_bound = float(error_bound)
         self.swings, self.within = int(swings), int(within)
         self.slow = max(int(math.ceil(oscillation / self.dt)), self.within)
@@ -66,6 +83,19 @@ class Watchdog:
 
     def clipped(self, k: int, side: int) -> None:
         """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit."""
+        if self.rail_share is not None:
+            clips, w = self._clips, self.rail_window
+            clips.append(k)
+            while clips[0] <= k - w:
+                clips.popleft()
+            fast = self._count > 0 and k - self._k_swing <= self.within  # Unstable's limit cycle
+            if len(clips) > self.rail_share * w and not fast:
+                raise Saturated(
+                    f"the command was at the amplifier's limits in {len(clips)} of the {w} ticks up to "
+                    f"t={k * self.dt:.4f} s, on a reference the model's inverse reaches: the loop is not "
+                    "in control (a rig weaker than its model, a delay, a slew rate or a resonance the "
+                    "feedback cannot follow, or its gains too high); --allow-saturation runs on"
+                )
         if k - self._k_last > self.within:
             self._count = 0  # a pause: the swings so far were not a limit cycle
         if side != self._side:
@@ -197,6 +227,8 @@ class ScaleCheck:
         if dm.size < 2 or max(np.max(np.abs(dm)), np.max(np.abs(dy))) < self.need:
             return nxt
         mm, yy, my = float(dm @ dm), float(dy @ dy), float(dm @ dy)
+        if mm <= 0.0:  # the model predicts no motion yet (its delay): no factor to judge, later
+            return nxt
         factor = my / mm
         fit = my / np.sqrt(mm * yy) if yy > 0 else 1.0  # not moving at all: a factor 0, exactly
         self.factor = factor
@@ -248,12 +280,31 @@ def reach_problem(model, reference, dt: float) -> str | None:
     tol = 1e-9 * (hi - lo)
     out = np.flatnonzero((u < lo - tol) | (u > hi + tol))
     if not out.size:
-        return None
+        return _slew_problem(model, ref, u, dt)
     k = int(out[0])
     kp = int(np.argmax(u)) if u[k] > hi else int(np.argmin(u))  # the worst, on the side first left
     return (
         f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs {u[kp]:.4g} V (the model's inverse), "
         f"outside [{lo:g}, {hi:g}] V ({where}) in {out.size} of {ref.size} ticks from t={k * dt:.4g} s"
+    )
+
+
+def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | None:
+    """Why the inverse's voltage ``u`` [V] for ``ref`` [m] is faster than the amplifier's slew rate,
+    from rest at 0 V, or ``None``: the amplifier lags such a command, the error grows and the
+    feedback drives the rail."""
+    slew = model.amplifier.slew_rate
+    if not math.isfinite(slew):
+        return None
+    rate = np.abs(np.diff(u, prepend=0.0)) / dt
+    out = np.flatnonzero(rate > slew * (1 + 1e-9))
+    if not out.size:
+        return None
+    kp = int(np.argmax(rate))
+    return (
+        f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs the voltage to change at {rate[kp]:.4g} V/s "
+        f"(the model's inverse), beyond the amplifier's slew_rate {slew:g} V/s in {out.size} of "
+        f"{ref.size} ticks from t={int(out[0]) * dt:.4g} s"
     )
 
 
@@ -289,6 +340,15 @@ def feedforward_problem(ff, reference, dt: float) -> str | None:
         f"its augmented feedforward ({', '.join(d['ran'])}) would clip {sat['ticks']} of {ref.size} "
         f"commands{first}, most at {cause} (dynamics inverse gain up to {d['dynamics_inverse_gain_max']:.3g})"
     )
+
+
+def rail_share(model, reference, dt: float, share: float | None = RAIL_SHARE) -> float | None:
+    """The watchdog's ``rail_share`` for a run of ``reference`` [m] per tick of ``dt`` [s]:
+    ``share``, or ``None`` (off) when the reference is beyond the model's reach (``reach_problem``:
+    its range or slew rate), where the command saturating is what was asked for."""
+    if share is None or reach_problem(model, reference, dt) is not None:
+        return None
+    return share
 
 
 def error_bound(model, reference, margin: float = 3.0) -> float:

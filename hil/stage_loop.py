@@ -48,6 +48,9 @@ def stage_frames_per_s(n_axes: int, rate: float, realtime: bool = True) -> float
     return n_axes * per_axis
 
 
+CLASSIC_MAX_BITRATE = 1e6  # [bit/s] classic CAN's highest bit rate (ISO 11898)
+
+
 def check_bus_load(n_axes: int, rate: float, bitrate: float, realtime: bool = True) -> None:
     """Refuse (``BadInput``) a stage whose load (8-byte frames with typical stuffing) is above
     ``BUS_LOAD_REFUSE_PCT`` of ``bitrate`` [bit/s]: answers would queue and arrive late."""
@@ -59,7 +62,13 @@ def check_bus_load(n_axes: int, rate: float, bitrate: float, realtime: bool = Tr
         raise BadInput(
             f"{n_axes} axes at {rate:g} Hz take {fps:,.0f} frames/s, {load:.0f} % of a "
             f"{bitrate / 1e3:g} kbit/s bus ({worst:.0f} % at worst-case stuffing; more than "
-            f"{BUS_LOAD_REFUSE_PCT:g} %): at most {most} axes fit; lower the rate or raise --bitrate"
+            f"{BUS_LOAD_REFUSE_PCT:g} %): at most {most} {'axis fits' if most == 1 else 'axes fit'}; "
+            "lower the rate"
+            + (
+                " or raise --bitrate"
+                if bitrate < CLASSIC_MAX_BITRATE
+                else f" (classic CAN's {CLASSIC_MAX_BITRATE / 1e6:g} Mbit/s is the most there is)"
+            )
         )
 
 

@@ -25,7 +25,7 @@ from hil.experiment import make_feedforward
 from hil.loop import check_stale_ticks, node_filters
 from hil.protocol import Codec
 from hil.recording import Recording, RecordingWriter
-from hil.safety import Watchdog, error_bound
+from hil.safety import RAIL_SHARE, Watchdog, error_bound, rail_share
 from hil.stage import Stage
 from hil.stage_loop import StageLoop, check_bus_load
 from hil.stats import LoopStats
@@ -47,6 +47,7 @@ class StageRun:
     log: str | Path | None = None
     seed: int = 0
     stale_ticks: int | None = None
+    rail_share: float | None = RAIL_SHARE  # hil.safety.Watchdog's; None: off (saturation on purpose)
     rt_priority: int | None = None  # real time: the loop's thread runs SCHED_FIFO at this priority
     use_feedforward: bool = True
     decouple: bool = True  # the coupling's inverse in the feedforward
@@ -99,6 +100,10 @@ def check_one_run(recordings: dict[str, Recording]) -> None:
         raise BadInput(f"the recordings differ in length ({sizes}): not every axis of one run")
 
 
+# a killed run's axes' recordings may end this many rows apart (the tick being written)
+KILLED_ROWS_APART = 1
+
+
 def load_stage_recordings(record: str | Path, stage: Stage) -> dict[str, Recording]:
     """The recordings ``NAME_AXIS.csv`` of every axis of ``stage`` that ``hil run --record NAME.csv``
     wrote, checked to be one run's (``check_one_run``)."""
@@ -108,9 +113,32 @@ def load_stage_recordings(record: str | Path, stage: Stage) -> dict[str, Recordi
     for ax, p in paths.items():
         if not p.exists():
             raise BadInput(f"{record}: no recording of axis {ax} ({p}; hil run --record {record} writes it)")
-    recs = {ax: load_recording(p) for ax, p in paths.items()}
+    recs = trim_killed({ax: load_recording(p) for ax, p in paths.items()})
     check_one_run(recs)
     return recs
+
+
+def trim_killed(recordings: dict[str, Recording]) -> dict[str, Recording]:
+    """A run killed mid-tick (a sidecar says ``finished: false``) writes its axes' rows one after
+    the other, so the last tick's row of some axes may be missing: each read to the rows every
+    axis has, with a note. Anything else is returned as it is (``check_one_run`` judges it)."""
+    sizes = {k: rec.u.size for k, rec in recordings.items()}
+    n = min(sizes.values(), default=0)
+    killed = any(rec.meta.get("finished") is False for rec in recordings.values())
+    if not killed or max(sizes.values(), default=0) - n > KILLED_ROWS_APART:
+        return recordings
+    out = {}
+    for k, rec in recordings.items():
+        if rec.u.size > n:
+            cut = rec.slice(0, n)
+            cut.notes = [
+                *rec.notes,
+                f"{rec.source}: the run did not finish (killed?): read to the {n} rows every axis "
+                f"has ({rec.u.size - n} more here)",
+            ]
+            rec = cut
+        out[k] = rec
+    return out
 
 
 def decoupled_reach_problem(stage: Stage, refs: dict[str, np.ndarray], dt: float) -> str | None:
@@ -292,7 +320,10 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
             canlog=canlog,
             stale_ticks=sr.stale_ticks,
             bitrate=cfg.nominal_bitrate or 1e6,
-            watchdogs=[Watchdog(dt, error_bound(m, r)) for m, r in zip(models, refs, strict=True)],
+            watchdogs=[
+                Watchdog(dt, error_bound(m, r), rail_share=rail_share(m, r, dt, sr.rail_share))
+                for m, r in zip(models, refs, strict=True)
+            ],
             bus_name=cfg.describe(),
             decoupling=decoupling,
             pump=demux.pump,

@@ -16,6 +16,7 @@ import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -232,3 +233,25 @@ def test_a_stage_of_two_axes_against_hil_sim_in_another_process(monkeypatch, tmp
     assert re.search(
         r"axis x: \d+ commands applied, 0 rejected, axis y: \d+ commands applied, 0 rejected", said
     ), said
+
+
+def test_ctrl_c_stops_the_simulated_stage_as_it_stops_one_node():
+    """SIGINT to `hil sim --model STAGE.toml` said "error: stopped by SIGINT; nothing was driven",
+    exit 1, after it had served a run; one node prints what it saw and exits 0."""
+    import signal
+
+    import hil
+
+    stage = str(Path(hil.__file__).parent / "data" / "xy_stage.toml")
+    sim = Sim("--model", stage)
+    try:
+        assert "a stage of 2 nodes" in sim.banner, sim.banner
+        time.sleep(0.5)
+        sim.proc.send_signal(signal.SIGINT)
+        sim.proc.wait(10)
+        rest = sim.proc.stderr.read()
+    finally:
+        if sim.proc.poll() is None:
+            sim.close()
+    assert sim.proc.returncode == 0, rest
+    assert "axis x: 0 commands applied" in rest and "nothing was driven" not in rest, rest

@@ -327,7 +327,9 @@ def test_the_demo_does_not_take_a_tuning_folder_for_its_own(tmp_path, capsys):
 def test_feedback_alone_or_a_tuning_does_not_judge_the_scale(tmp_path, capsys, version_2_node):
     # an identification run (feedback only) or a tuning trusts no weights: no scale is judged
     node = _encoder(tmp_path, "node.toml", 4e-6, 16384)
-    assert _run(tmp_path, "--sim-model", str(node), "--no-ff", "--duration", "0.5", "--json") == 0
+    # (the rig's encoder reads half the motion, so feedback alone drives it to the rail: asked for)
+    argv = ["--sim-model", str(node), "--no-ff", "--duration", "0.5", "--allow-saturation", "--json"]
+    assert _run(tmp_path, *argv) == 0
     assert json.loads(capsys.readouterr().out)["stop_reason"] == "completed"
 
 
@@ -496,10 +498,14 @@ def test_learning_against_the_rail_says_so(tmp_path, capsys):
         "weights = [3e-08, 1.2e-08, 8e-09, 5e-09]",
         "weights = [1.5e-08, 6e-09, 4e-09, 2.5e-09]",
     )
+    # now the first iteration is stopped there: the command held at the rail, on a reference the
+    # model reaches, is a loop out of control (``Saturated``, at 0 V and disabled)
     args = ["learn", "--sim-model", str(weak), "--iterations", "2", "--duration", "1", "--no-progress"]
-    assert main([*args, "--out", str(tmp_path / "l")]) == 0
+    assert main([*args, "--out", str(tmp_path / "l")]) == 1
     err = capsys.readouterr().err
-    assert "hil learn: warning: the command was clipped at the amplifier's [-250, 250] V" in err, err
+    assert "Saturated: the command was at the amplifier's limits" in err and "weaker than its model" in err, (
+        err
+    )
 
 
 def test_the_sample_that_trips_the_error_bound_is_the_recordings_last_row(tmp_path, capsys, version_2_node):

@@ -269,3 +269,20 @@ def test_scaled_signals_are_shown_at_their_resolution():
     assert snap["signals"]["Heartbeat"]["MinCyclePeriod"] == 0.000999
     text = json.dumps(snap)
     assert '"uptime_s": 20.2' in text and "20.2000" not in text
+
+
+def test_a_model_of_another_encoder_than_the_nodes_is_warned_of(rig):
+    """The monitor scaled the counts with its --model's encoder while the node's NodeInfo said
+    another: positions off by a factor, shown without a word (hil run refuses the same)."""
+    host, node_bus, listen = rig
+    node = PiezoNode(MODEL, node_bus, 1e-3, codec=CODEC)
+    for k in range(300):  # a heartbeat and its NodeInfo come every 100 ms
+        _cmd(host, 10.0, k & 0xF)
+        node.step()
+    frames = drain(listen)
+    same, other = Monitor(resolution=RES), Monitor(resolution=2 * RES)
+    same.feed_all(frames)
+    other.feed_all(frames)
+    assert not [w for w in same.snapshot()["warnings"] if "NodeInfo" in w]
+    (w,) = [w for w in other.snapshot()["warnings"] if "NodeInfo" in w]
+    assert "off by a factor 0.5" in w, w

@@ -384,7 +384,8 @@ def test_atomic_write_keeps_the_file_mode(tmp_path):
 def test_square_wave_beyond_reach_clipped_at_each_rail_in_turn_is_not_unstable():
     from hil.safety import Watchdog
 
-    wd = Watchdog(1e-3)  # unstable: 20 swings in a row, each within 5 ticks of the last
+    # beyond reach, so the run's share of ticks at the limits is off (``safety.rail_share``)
+    wd = Watchdog(1e-3, rail_share=None)  # unstable: 20 swings in a row, each within 5 ticks of the last
     for k in range(2000):  # held at one limit for 50 ticks, then at the other: 39 swings, 50 apart
         wd.clipped(k, 1 if (k // 50) % 2 == 0 else -1)
     with pytest.raises(Unstable):  # a limit cycle at the rails after it is still stopped

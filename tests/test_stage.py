@@ -200,9 +200,10 @@ def test_a_single_axis_host_refuses_a_version_3_node_of_another_encoder():
 def test_the_bus_load_of_a_stage_is_checked_against_the_bit_rate():
     assert stage_frames_per_s(3, 1000.0) == pytest.approx(3 * 2220.0)
     check_bus_load(3, 1000.0, 1e6)  # 3 axes at 1 kHz fit a 1 Mbit/s bus (74 %)
-    with pytest.raises(BadInput, match="at most 1 axes fit"):
+    with pytest.raises(BadInput, match="at most 1 axis fits; lower the rate or raise --bitrate"):
         check_bus_load(3, 1000.0, 500e3)
-    with pytest.raises(BadInput, match="raise --bitrate"):
+    # at classic CAN's top bit rate there is none to raise to (the message said to)
+    with pytest.raises(BadInput, match="lower the rate .classic CAN's 1 Mbit/s is the most there is"):
         check_bus_load(4, 2000.0, 1e6)
 
 
@@ -483,3 +484,60 @@ def test_a_csv_trajectory_on_a_stage_runs_its_own_length(tmp_path, capsys):
     rec = tmp_path / "r.csv"
     assert main(["run", "--model", XY.source, "--trajectory", str(csv_traj), "--record", str(rec)]) == 0
     assert "2000 ticks of 2 axes" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["identify", "--stage", "{stage}", "{rec}", "--t-end", "0.5"], "--t-end"),
+        (["identify", "--stage", "{stage}", "{rec}", "--n", "2"], "--n"),
+        (["diagnose", "--model", "{stage}", "{rec}", "--lag", "3"], "--lag"),
+        (["diagnose", "--model", "{stage}", "{rec}", "--t-start", "1"], "--t-start"),
+        (["tune", "hysteresis", "--model", "{stage}", "--rate", "250", "--out", "{tmp}/T"], "--rate"),
+        (
+            ["tune", "hysteresis", "--model", "{stage}", "--rt-priority", "5", "--out", "{tmp}/T"],
+            "--rt-priority",
+        ),
+    ],
+)
+def test_an_option_a_stages_command_does_not_honour_is_refused_by_name(tmp_path, capsys, argv, flag):
+    """Each gave the same result as without it, exit 0: a wrong answer given silently."""
+    fill = {"stage": XY.source, "rec": str(tmp_path / "r.csv"), "tmp": str(tmp_path)}
+    assert main([x.format(**fill) for x in argv]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {flag}: not" in err, err
+    assert not (tmp_path / "T").exists()
+
+
+def test_a_killed_runs_axes_one_row_apart_are_read_to_the_rows_both_have(tmp_path, capsys):
+    """SIGKILL between two axes' rows of one tick: x one row longer than y; every stage tool
+    refused the run ("not every axis of one run")."""
+    span = _spans(XY, 2.0)
+    tx, ty = lissajous(span, span, 1.0, 1.5, 2.0)
+    res = run_stage(StageRun(XY, {"x": tx, "y": ty}, duration=2.0, record=tmp_path / "k.csv"))
+    for ax, p in res.records.items():  # as a kill leaves them: unfinished, y a row short
+        side = p.with_suffix(".json")
+        doc = json.loads(side.read_text())
+        doc["finished"], doc["rows"] = False, None
+        side.write_text(json.dumps(doc))
+        if ax == "y":
+            lines = p.read_text().splitlines(keepends=True)
+            p.write_text("".join(lines[:-1]))
+    assert main(["identify", "--stage", XY.source, str(tmp_path / "k.csv"), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "did not finish" in err and "read to the 1999 rows every axis has" in err, err
+    assert np.allclose(json.loads(out)["coupling"], XY.coupling, rtol=0.05)
+    png = tmp_path / "k.png"
+    assert main(["plot", "--xy", str(res.records["x"]), str(res.records["y"]), "--out", str(png)]) == 0
+    # two rows apart is no kill's doing: refused as before
+    p = res.records["y"]
+    p.write_text("".join(p.read_text().splitlines(keepends=True)[:-1]))
+    assert main(["identify", "--stage", XY.source, str(tmp_path / "k.csv")]) == 2
+    assert "differ in length" in capsys.readouterr().err
+
+
+def test_hil_sim_of_a_stage_names_what_it_cannot_do(capsys):
+    assert main(["sim", "--model", XY.source, "--log", "a.blf"]) == 2
+    assert "--log: the CAN log of one node's simulator" in capsys.readouterr().err
+    assert main(["sim", "--model", XY.source, "--fault", "drop=0.01"]) == 2
+    assert "--fault: faults are injected into one node's simulator" in capsys.readouterr().err

@@ -65,6 +65,24 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
 
+def _keep_defaults(parser: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """Each option's default and first flag of the subcommand run, on ``a`` (``_defaults``,
+    ``_flags``): what a path of a command that honours only some options refuses by name
+    (``common.refuse_unused``)."""
+    for act in parser._actions:  # noqa: SLF001 - argparse keeps its subparsers here only
+        if isinstance(act, argparse._SubParsersAction):  # noqa: SLF001
+            sub = act.choices.get(a.command)
+            if sub is None:
+                return
+            a._defaults = {x.dest: x.default for x in sub._actions if x.option_strings}  # noqa: SLF001
+            a._flags = {
+                x.dest: max(x.option_strings, key=len)
+                for x in sub._actions  # noqa: SLF001
+                if x.option_strings and x.dest != "help"
+            }
+            return
+
+
 def _main(argv: list[str] | None) -> int:
     from hil.validate import one_line
 
@@ -73,6 +91,7 @@ def _main(argv: list[str] | None) -> int:
         a = parser.parse_args(argv)
     except SystemExit as exc:  # --help, or a usage error already printed in one line
         return exc.code if isinstance(exc.code, int) else 2
+    _keep_defaults(parser, a)
     debug = bool(os.environ.get("HIL_DEBUG"))
     if a.verbose:
         logging.basicConfig(

@@ -171,3 +171,17 @@ def check_window(a) -> None:
 def window_args(p) -> None:
     p.add_argument("--t-start", type=V.nonnegative, help="use the recording from this time [s]")
     p.add_argument("--t-end", type=V.positive, help="use the recording up to this time [s]")
+
+
+def refuse_unused(a, used: set[str] | frozenset[str], why: str) -> None:
+    """Refuse (``BadInput``) the first option given on the command line that this path of the
+    command does not honour: an option differing from its default whose destination is not in
+    ``used`` (``_main`` keeps each option's default and flag on the namespace); ``why`` ends the
+    message (e.g. "not for a stage's coupling"). An option silently ignored gives a wrong answer."""
+    defaults: dict = getattr(a, "_defaults", {})
+    flags: dict = getattr(a, "_flags", {})
+    for dest, flag in flags.items():
+        if dest in used or dest not in defaults:
+            continue
+        if getattr(a, dest, None) != defaults[dest]:
+            raise V.BadInput(f"{flag}: {why}")

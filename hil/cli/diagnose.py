@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 from hil import validate as V
@@ -271,20 +272,24 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
 
 def _diagnose_stage(a) -> int:
     """``hil diagnose --model STAGE.toml NAME.csv``: one run's recordings of every axis."""
+    from hil.cli.common import refuse_unused
     from hil.stage import load_stage
     from hil.stage_diagnosis import diagnose_stage
     from hil.stage_run import axis_record_path, load_stage_recordings
 
-    for flag, value in (("--validate", a.validate), ("--model-out", a.model_out), ("--report", a.report)):
-        if value:
-            raise BadInput(
-                f"{flag}: not available for a stage's diagnosis ({a.model}); diagnose an axis apart"
-            )
+    refuse_unused(
+        a,
+        {"recording", "model", "json", "force", "warmup"},
+        f"not available for a stage's diagnosis ({a.model}); diagnose an axis apart",
+    )
     stage = load_stage(a.model)
     if len(stage.axes) < 2:
         raise BadInput(f"--model {a.model}: one axis; diagnose its recording with its model file")
     paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
     recs = load_stage_recordings(a.recording, stage)
+    for rec in recs.values():  # a killed run's: read to the rows every axis has, and said so
+        for note in rec.notes:
+            print(f"note: {note}", file=sys.stderr)
     json_file = a.json if a.json not in (None, "-") else None
     if json_file:
         from hil.files import check_outputs

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from hil import validate as V
@@ -51,8 +52,12 @@ def main(a: argparse.Namespace) -> int:
         ax_x, ax_y = rx.meta.get("axis"), ry.meta.get("axis")
         if ax_x is not None and ax_x == ax_y:
             raise BadInput(f"--xy: both recordings are of axis {ax_x}: give two axes of one run")
-        from hil.stage_run import check_one_run
+        from hil.stage_run import check_one_run, trim_killed
 
+        rx, ry = trim_killed({"x": rx, "y": ry}).values()  # a killed run: to the rows both have
+        for note in rx.notes[-1:] + ry.notes[-1:]:
+            if "did not finish" in note:
+                print(f"note: {note}", file=sys.stderr)
         check_one_run({"first": _unnamed(rx), "second": _unnamed(ry)})  # one run's, of one length
         labels = [f"{lab} (axis {r.meta['axis']})" if "axis" in r.meta else lab for lab, r in recs.items()]
         path = plot_xy(rx, ry, out, title=" / ".join(labels), names=(ax_x or "x", ax_y or "y"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -118,15 +119,18 @@ def main(a: argparse.Namespace) -> int:
         AmplifierFault,
         BadInput,
         NodeDisabled,
+        Saturated,
         SecondHost,
         SecondNode,
         StaleEncoder,
         StatusLost,
+        UnexpectedStop,
         Unstable,
     )
     from hil.experiment import Experiment, run
     from hil.files import check_outputs
     from hil.recording import sidecar_path
+    from hil.safety import RAIL_SHARE
     from hil.stats import bus_load_warning
 
     if a.log:
@@ -199,6 +203,14 @@ def main(a: argparse.Namespace) -> int:
     if not a.no_ff and model.effects:  # an effect without a stable inverse: refused before the bus
         from hil.experiment import make_feedforward
 
+        if a.ff_off:  # a part the model has not got: switched off, it would say it did something
+            has = make_feedforward(model, dt=1.0 / rate).describe()["ran"]
+            missing = [p for p in a.ff_off if p not in has]
+            if missing:
+                raise BadInput(
+                    f"--ff-off {','.join(missing)}: {model.source}'s feedforward has no such part "
+                    f"(its parts: {', '.join(has)})"
+                )
         ff = make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
     if not a.allow_saturation:
         from hil.safety import feedforward_problem, reach_problem
@@ -223,6 +235,7 @@ def main(a: argparse.Namespace) -> int:
         stale_ticks=a.stale_ticks,
         use_feedforward=not a.no_ff,
         ff_parts=_ff_parts(a.ff_off),
+        rail_share=None if a.allow_saturation else RAIL_SHARE,
         bus=bus,
         sim_model=sim_model,
         record=a.record,
@@ -265,11 +278,16 @@ def main(a: argparse.Namespace) -> int:
     if res.stats.ticks >= 100:  # a figure worth a warning: what the run counted, beside the estimate
         warn("run", bus_load_warning(res.stats.frames_per_s, bus.nominal_bitrate, "measured bus load"))
     node_stop = isinstance(res.error, AmplifierFault | NodeDisabled | StatusLost | SecondHost | SecondNode)
-    if (stats["ff_saturated"] or stats["clipped"]) and not (isinstance(res.error, Unstable) or node_stop):
+    if (stats["ff_saturated"] or stats["clipped"]) and not (
+        isinstance(res.error, Unstable | Saturated) or node_stop
+    ):
+        lim = f"[{model.amplifier.v_min}, {model.amplifier.v_max}] V"
         print(
-            f"hil run: warning: the trajectory is beyond the amplifier's [{model.amplifier.v_min}, "
-            f"{model.amplifier.v_max}] V: feedforward saturated in {stats['ff_saturated']} ticks, "
-            f"command clipped in {stats['clipped']}",
+            f"hil run: warning: the trajectory is beyond the amplifier's {lim}: feedforward saturated "
+            f"in {stats['ff_saturated']} ticks, command clipped in {stats['clipped']}"
+            if a.allow_saturation
+            else f"hil run: warning: the command was clipped at the amplifier's {lim} in "
+            f"{stats['clipped']} ticks, the feedforward saturated in {stats['ff_saturated']}",
             file=sys.stderr,
         )
     if res.error is not None:
@@ -280,6 +298,10 @@ def main(a: argparse.Namespace) -> int:
                 "(SCHED_FIFO, needs CAP_SYS_NICE) keeps the loop on time"
             )
         print(f"hil run: stopped: {stop_line(res.error)}{hint}", file=sys.stderr)
+        if os.environ.get("HIL_DEBUG") and isinstance(res.error, UnexpectedStop):
+            import traceback  # the stop's cause, as HIL_DEBUG=1 shows for any error
+
+            traceback.print_exception(res.error.__cause__ or res.error, file=sys.stderr)
         return 1
     return 0
 

@@ -26,7 +26,7 @@ def main(a: argparse.Namespace) -> int:
     from hil.errors import BadInput
     from hil.files import check_outputs
     from hil.recording import sidecar_path
-    from hil.safety import reach_problem
+    from hil.safety import RAIL_SHARE, reach_problem
     from hil.scans import PLANAR, planar
     from hil.stage import load_stage
     from hil.stage_run import StageRun, axis_record_path, run_stage
@@ -91,6 +91,7 @@ def main(a: argparse.Namespace) -> int:
         record=a.record,
         log=a.log,
         stale_ticks=a.stale_ticks,
+        rail_share=None if a.allow_saturation else RAIL_SHARE,
         rt_priority=a.rt_priority,
         use_feedforward=not a.no_ff,
         meta={"command": " ".join(sys.argv)},

@@ -152,13 +152,18 @@ def _serve_stage(a) -> int:
     from firmware_sim.stage import StageSim
     from hil.bus import open_bus
     from hil.clocks import check_rt_priority, rt_priority
-    from hil.errors import BadInput
+    from hil.errors import BadInput, Interrupted
     from hil.protocol import Codec
     from hil.stage import Stage, load_stage
 
-    if a.log or a.fault or a.axis:
-        flag = "--log" if a.log else "--fault" if a.fault else "--axis"
-        raise BadInput(f"{flag}: for one node; a stage's nodes take their axes from {a.model}")
+    if a.log:
+        raise BadInput(
+            f"--log: the CAN log of one node's simulator; {a.model} is a stage's (log with hil run --log)"
+        )
+    if a.fault:
+        raise BadInput(f"--fault: faults are injected into one node's simulator; {a.model} is a stage's")
+    if a.axis:
+        raise BadInput(f"--axis: for one node; a stage's nodes take their axes from {a.model}")
     stage = load_stage(a.model)
     names = stage.names
     if a.axes is not None and a.node_id is not None:
@@ -227,7 +232,7 @@ def _serve_stage(a) -> int:
         gc.freeze()  # as one node: short collections while serving
         with rt_priority(a.rt_priority):  # the thread that serves every node
             sim.serve(stop, duration=a.duration)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):  # Ctrl-C (or SIGHUP): the way to stop it, as one node
         pass
     finally:
         signal.signal(signal.SIGTERM, old)

@@ -205,14 +205,15 @@ def _tune_stage(a) -> int:
 
     if a.what != "hysteresis":
         raise BadInput(f"hil tune {a.what}: a stage's axes are tuned by Procedure 2 (hil tune hysteresis)")
-    for flag, value in (
-        ("--sim-model", a.sim_model),
-        ("--grow-to", a.grow_to),
-        ("--log", a.log),
-        ("--demag", a.demag),
-    ):
-        if value:
-            raise BadInput(f"{flag}: not available for a stage of several axes ({a.model})")
+    from hil.cli.common import refuse_unused
+
+    bus_opts = {"interface", "channel", "bitrate", "bus_context", "bus_option", "fd", "data_bitrate"}
+    procedure2 = {"thresholds", "n", "start", "mode", "step", "hold"}
+    refuse_unused(
+        a,
+        {"what", "model", "out", "force", "json", "no_progress", *bus_opts, *procedure2},
+        f"not available for a stage of several axes ({a.model}; it runs at its axes' [controller] rate)",
+    )
     stage = load_stage(a.model)
     check_outputs({"--out": a.out}, {"--model": a.model}, folders=("--out",), force=a.force)
     bus = bus_config(a)
