@@ -290,21 +290,36 @@ def reach_problem(model, reference, dt: float) -> str | None:
 
 
 def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | None:
-    """Why the inverse's voltage ``u`` [V] for ``ref`` [m] is faster than the amplifier's slew rate,
-    from rest at 0 V, or ``None``: the amplifier lags such a command, the error grows and the
-    feedback drives the rail."""
+    """Why the inverse's voltage ``u`` [V] for ``ref`` [m] outruns the amplifier's slew rate, from
+    rest at 0 V, or ``None``: where the amplifier, limited to ``slew_rate``, would still be behind
+    the command in more than ``RAIL_SHARE`` of the ticks of a ``RAIL_WINDOW`` (the share at which
+    the run stops as ``Saturated``), the error grows and the feedback drives the rail. A step's
+    short slew is not refused; a reference too fast throughout is."""
     slew = model.amplifier.slew_rate
-    if not math.isfinite(slew):
+    if not math.isfinite(slew) or not u.size:
         return None
-    rate = np.abs(np.diff(u, prepend=0.0)) / dt
-    out = np.flatnonzero(rate > slew * (1 + 1e-9))
-    if not out.size:
+    step = slew * dt * (1 + 1e-9)
+    behind = np.zeros(u.size, bool)
+    out, prev = np.empty(u.size), 0.0
+    for k, v in enumerate(u.tolist()):
+        d = v - prev
+        if d > step:
+            prev, behind[k] = prev + step, True
+        elif d < -step:
+            prev, behind[k] = prev - step, True
+        else:
+            prev = v
+        out[k] = prev
+    w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
+    count = np.convolve(behind, np.ones(w, int), "full")[: u.size]
+    if count.max() <= RAIL_SHARE * w:
         return None
-    kp = int(np.argmax(rate))
+    k = int(np.argmax(count > RAIL_SHARE * w))
+    rate = float(np.max(np.abs(np.diff(u, prepend=0.0)))) / dt
     return (
-        f"y_ref {ref[kp]:.4g} m at t={kp * dt:.4g} s needs the voltage to change at {rate[kp]:.4g} V/s "
-        f"(the model's inverse), beyond the amplifier's slew_rate {slew:g} V/s in {out.size} of "
-        f"{ref.size} ticks from t={int(out[0]) * dt:.4g} s"
+        f"y_ref needs the voltage to change at up to {rate:.4g} V/s (the model's inverse): the "
+        f"amplifier's slew_rate {slew:g} V/s would lag it in {int(count[k])} of the {w} ticks up to "
+        f"t={k * dt:.4g} s ({int(behind.sum())} of {ref.size} in all), the loop at its limits"
     )
 
 

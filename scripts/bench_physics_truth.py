@@ -26,8 +26,10 @@ are pre-committed here: 1000 and 2000 first, in that order; once a rule is shape
 its first seed joins ``DESIGN_SEEDS`` and the next untouched run is the next thousand. Runs 1000
 (2026-12-24) and 2000 (2026-12-25) ran untouched; then the creep's drive (the voltage or the
 position) was chosen by the data, shaped on design run 300, and run 3000 ran untouched with it.
-No rule has been shaped on 1000-3000. Design runs are taken from other first seeds (100, 300:
-looked at, never reported as held out); the next untouched run is 4000.
+Then a chosen asymmetry's refit on finer dead zones (shaped on design run 300's asymmetry cases and
+on ``bench_compensation``'s asymmetry rig), and run 4000 ran untouched with it (2026-12-25).
+No rule has been shaped on 1000-4000. Design runs are taken from other first seeds (100, 300:
+looked at, never reported as held out); the next untouched run is 5000.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 DESIGN_SEEDS: set[int] = set()
-UNTOUCHED_ORDER = (1000, 2000, 3000, 4000)
+UNTOUCHED_ORDER = (1000, 2000, 3000, 4000, 5000)
 
 
 def generate(out: Path, first_seed: int, short: bool) -> list[Path]:

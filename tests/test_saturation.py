@@ -42,6 +42,12 @@ def test_a_reference_faster_than_the_amplifier_slews_is_refused_before_tick_0(tm
     problem = reach_problem(slow, ref, 1e-3)
     assert problem is not None and "slew_rate 500 V/s" in problem, problem
     assert reach_problem(MODEL, ref, 1e-3) is None  # the same reference, no slew limit: runs
+    # a step's short slew on a real amplifier (20 V/ms: a few ticks behind) is no reason to refuse
+    quick = _with(slew_rate=2e4)
+    for name in ("step", "staircase", "triangle"):
+        assert reach_problem(quick, T.by_name(name, quick, 2.0).sample(1e-3, 2.0), 1e-3) is None, name
+    step = T.by_name("step", slow, 2.0).sample(1e-3, 2.0)  # 117 V at 500 V/s: 0.23 s behind
+    assert "would lag it in 26 of the 100 ticks" in reach_problem(slow, step, 1e-3)
     f = tmp_path / "slow.toml"
     f.write_text(slow.to_toml())
     code = main(["run", "--model", str(f), "--duration", "1", "--record", str(tmp_path / "r.csv")])
