@@ -106,7 +106,11 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # untouched with it (four runs, pre-committed: every goal met). Seeds 148-151 ran untouched
 # (2026-12-25) with the creep's drive chosen by the data (the voltage or the position; shaped on
 # the physics truth's design run 300, not on any seed here): every goal met (singles 98.1 %, pairs
-# 100 %, spurious 1.1 %, median report shrink 0.877); the next untouched run is ``--first-seed 152``
+# 100 %, spurious 1.1 %, median report shrink 0.877). Seeds 152-155 ran untouched (2026-12-25)
+# with a chosen asymmetry refitted on finer dead zones (its selection unchanged; shaped on the
+# physics truth's design run 300 and bench_compensation's asymmetry rig): singles 100 %, pairs
+# 83.3 %, spurious 1.1 %, nulls clean, median report shrink 0.898; the next untouched run is
+# ``--first-seed 156``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
