@@ -185,3 +185,15 @@ def refuse_unused(a, used: set[str] | frozenset[str], why: str) -> None:
             continue
         if getattr(a, dest, None) != defaults[dest]:
             raise V.BadInput(f"{flag}: {why}")
+
+
+def read_stage_recordings(record, stage) -> dict:
+    """One run's recordings of every axis of ``stage`` (``hil.stage_run.load_stage_recordings``),
+    with what the reader says of them on stderr (a killed run's, read to the rows every axis has)."""
+    from hil.stage_run import load_stage_recordings
+
+    recs = load_stage_recordings(record, stage)
+    for rec in recs.values():
+        for note in rec.notes:
+            print(f"note: {note}", file=sys.stderr)
+    return recs

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 from hil import validate as V
@@ -272,10 +271,10 @@ def start_state_notes(start_state: dict, bipolar: bool) -> list[str]:
 
 def _diagnose_stage(a) -> int:
     """``hil diagnose --model STAGE.toml NAME.csv``: one run's recordings of every axis."""
-    from hil.cli.common import refuse_unused
+    from hil.cli.common import read_stage_recordings, refuse_unused
     from hil.stage import load_stage
     from hil.stage_diagnosis import diagnose_stage
-    from hil.stage_run import axis_record_path, load_stage_recordings
+    from hil.stage_run import axis_record_path
 
     refuse_unused(
         a,
@@ -286,10 +285,7 @@ def _diagnose_stage(a) -> int:
     if len(stage.axes) < 2:
         raise BadInput(f"--model {a.model}: one axis; diagnose its recording with its model file")
     paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
-    recs = load_stage_recordings(a.recording, stage)
-    for rec in recs.values():  # a killed run's: read to the rows every axis has, and said so
-        for note in rec.notes:
-            print(f"note: {note}", file=sys.stderr)
+    recs = read_stage_recordings(a.recording, stage)
     json_file = a.json if a.json not in (None, "-") else None
     if json_file:
         from hil.files import check_outputs

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -186,11 +185,11 @@ def overfit_notes(ident) -> list[str]:
 
 def _coupling(a) -> int:
     """``--stage``: the coupling matrix of the stage's axes from one run's recordings."""
-    from hil.cli.common import refuse_unused
+    from hil.cli.common import read_stage_recordings, refuse_unused
     from hil.coupling import identify_coupling
     from hil.files import check_outputs
     from hil.stage import load_stage
-    from hil.stage_run import axis_record_path, load_stage_recordings
+    from hil.stage_run import axis_record_path
 
     refuse_unused(
         a,
@@ -201,10 +200,7 @@ def _coupling(a) -> int:
     if len(stage.axes) < 2:
         raise BadInput(f"--stage {a.stage}: one axis, no coupling to identify")
     paths = {ax: axis_record_path(a.recording, ax) for ax in stage.names}
-    recs = load_stage_recordings(a.recording, stage)
-    for rec in recs.values():  # a killed run's: read to the rows every axis has, and said so
-        for note in rec.notes:
-            print(f"note: {note}", file=sys.stderr)
+    recs = read_stage_recordings(a.recording, stage)
     if a.out:
         check_outputs(
             {"--out": Path(a.out)}, {"--stage": a.stage, **{str(p): p for p in paths.values()}}, force=a.force
