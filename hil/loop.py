@@ -127,6 +127,33 @@ def check_stale_ticks(stale_ticks: int | None, dt: float) -> None:
         )
 
 
+def start_ticks(clock: Clock) -> tuple[float, float, float]:
+    """Before a loop's first tick: the collector out of the way (collected first where ticks have
+    deadlines, the start-up's objects frozen, collection off) and the clock started; the process
+    CPU, the wall clock and the clock's spin at that moment [s] (``end_ticks``'s marks)."""
+    if clock.deadlines:
+        gc.collect()
+    gc.freeze()
+    gc.disable()
+    clock.start()
+    return time.process_time(), time.perf_counter(), clock.spun
+
+
+def end_ticks(stats: LoopStats, clock: Clock, marks: tuple[float, float, float] | None, gc_was: bool) -> None:
+    """After a loop's ticks, however they ended: its CPU and spin over their wall time into
+    ``stats`` (``cpu_pct``, ``spin_pct``; nothing when it never started) and the collector as it
+    was before ``start_ticks``."""
+    if marks is not None:
+        cpu0, wall0, spun0 = marks
+        wall = time.perf_counter() - wall0
+        if wall > 0:
+            stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
+            stats.spin_pct = 100.0 * (clock.spun - spun0) / wall
+    if gc_was:
+        gc.enable()
+    gc.unfreeze()
+
+
 def stalled(ticks: int, limit: int, dt: float) -> LoopStalled:
     """The stop of a loop whose process did not run for ``ticks`` ticks of ``dt`` [s], more than
     ``limit``: nothing was commanded meanwhile."""
@@ -350,14 +377,9 @@ class HilLoop:
         age = 0
         clipped = 0
         frames0 = node.frames
-        cpu0 = wall0 = spun0 = 0.0  # process CPU and wall clock at the first tick [s]
+        marks = None  # process CPU, wall clock and spin at the first tick [s]
         try:
-            if clock.deadlines:
-                gc.collect()
-            gc.freeze()
-            gc.disable()
-            clock.start()
-            cpu0, wall0, spun0 = time.process_time(), perf(), clock.spun
+            marks = start_ticks(clock)
             k_prev = -1
             while True:
                 k = clock.wait()
@@ -425,13 +447,7 @@ class HilLoop:
                     y_k = ref[: k + 1] - err[: k + 1]
                     check_at = scale.at(k, cmd, y_k, fresh, executed)  # type: ignore[union-attr]
         finally:
-            wall = perf() - wall0 if wall0 else 0.0
-            if wall > 0:
-                self.stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
-                self.stats.spin_pct = 100.0 * (clock.spun - spun0) / wall
-            if gc_was_enabled:
-                gc.enable()
-            gc.unfreeze()
+            end_ticks(self.stats, clock, marks, gc_was_enabled)
             self.errors = np.where(executed, err, np.nan)  # per tick; NaN where a tick was missed
             self._finish_stats(t_start, t_begin, t_done, latency, executed, fresh, err, clipped, frames0)
             ans = answer[executed & fresh & ~np.isnan(answer)] * 1e6

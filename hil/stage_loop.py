@@ -29,7 +29,7 @@ from hil.errors import (
     StaleEncoder,
 )
 from hil.hysteresis import warm_up
-from hil.loop import HilLoop, stalled
+from hil.loop import HilLoop, end_ticks, stalled, start_ticks
 from hil.node_link import NodeLink, handshake
 from hil.safety import Watchdog
 from hil.signals import signal_name
@@ -286,18 +286,13 @@ class StageLoop(HilLoop):
         perf = time.perf_counter
         stop = self._stop
         gc_was_enabled = gc.isenabled()
-        cpu0 = wall0 = spun0 = 0.0
+        marks = None
         u_ffraw = [0.0] * na
         got = [False] * na
         ys = [0.0] * na
         axis = 0
         try:
-            if clock.deadlines:
-                gc.collect()
-            gc.freeze()
-            gc.disable()
-            clock.start()
-            cpu0, wall0, spun0 = time.process_time(), perf(), clock.spun
+            marks = start_ticks(clock)
             k_prev = -1
             while True:
                 k = clock.wait()
@@ -372,13 +367,7 @@ class StageLoop(HilLoop):
                 executed[k] = True
                 fresh_all[k] = all(got)
         finally:
-            wall = perf() - wall0 if wall0 else 0.0
-            if wall > 0:
-                self.stats.cpu_pct = 100.0 * (time.process_time() - cpu0) / wall
-                self.stats.spin_pct = 100.0 * (clock.spun - spun0) / wall
-            if gc_was_enabled:
-                gc.enable()
-            gc.unfreeze()
+            end_ticks(self.stats, clock, marks, gc_was_enabled)
             self._finish_axes(
                 t_start, t_begin, t_done, latency, executed, fresh, fresh_all, err, clipped, frames0
             )
