@@ -59,7 +59,7 @@ from hil.errors import (
 )
 from hil.hysteresis import warm_up
 from hil.node_link import NodeLink
-from hil.safety import ScaleCheck, Watchdog
+from hil.safety import RAIL_ASKED, ScaleCheck, Watchdog
 from hil.signals import STOP, signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
@@ -371,6 +371,8 @@ class HilLoop:
         stop = self._stop
         wd = self.watchdog
         wd_clipped = wd.clipped
+        # a feedforward this near a limit asks for it (``safety.RAIL_ASKED``): no loss of control
+        ff_hi, ff_lo = v_max - RAIL_ASKED * (v_max - v_min), v_min + RAIL_ASKED * (v_max - v_min)
         e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()
@@ -425,12 +427,12 @@ class HilLoop:
                     u = v_max
                     fb.limit(u - u_ff)
                     clipped += 1
-                    wd_clipped(k, 1)
+                    wd_clipped(k, 1, u_ff >= ff_hi)
                 elif u < v_min:
                     u = v_min
                     fb.limit(u - u_ff)
                     clipped += 1
-                    wd_clipped(k, -1)
+                    wd_clipped(k, -1, u_ff <= ff_lo)
                 drive(u)
                 u = round(u / q) * q  # the voltage as the frame carries it: what is recorded
                 t1 = perf()

@@ -45,6 +45,12 @@ def stroke(thresholds, weights, v_min: float, v_max: float) -> float:
 # ``Unstable``'s; a transient clip of a few ticks (a step) is far below it
 RAIL_SHARE = 0.25
 RAIL_WINDOW = 0.1
+# a clip where the feedforward is within this share of the range of the limit is the reference's
+# own (at rest at a unipolar amplifier's 0 V, a dwell at the stroke's end): not counted
+RAIL_ASKED = 0.01
+# before tick 0 a reference is refused at this share of a window lagged by the slew rate: below the
+# stop's, as the closed loop's clipping runs a little past the amplifier's own lag
+SLEW_SHARE = 0.2
 
 
 class Watchdog:
@@ -65,8 +71,10 @@ class Watchdog:
         oscillation: float = 0.05,
         rail_share: float | None = RAIL_SHARE,
         rail_window: float = RAIL_WINDOW,
+        where: str = "",
     ):
         self.dt = float(dt)
+        self.where = where  # the start of every message (a stage's "axis x: ")
         self.rail_share = rail_share
         self.rail_window = max(10, int(math.ceil(rail_window / self.dt)))  # [ticks]
         self._clips: collections.deque[int] = collections.deque()  # clipped ticks in the window
@@ -81,9 +89,12 @@ class Watchdog:
         # series counts one: two swings are three)
         self._turns = 0
 
-    def clipped(self, k: int, side: int) -> None:
-        """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit."""
-        if self.rail_share is not None:
+    def clipped(self, k: int, side: int, asked: bool = False) -> None:
+        """Tick ``k`` clipped the command at the upper (``side`` = 1) or lower (-1) limit;
+        ``asked``: the feedforward itself was at that limit (within ``RAIL_ASKED`` of the range:
+        a unipolar amplifier at rest at 0 V, a reference at the stroke's end), so the clip is the
+        feedback's noise on a limit the reference asks for, not a loop out of control."""
+        if self.rail_share is not None and not asked:
             clips, w = self._clips, self.rail_window
             clips.append(k)
             while clips[0] <= k - w:
@@ -91,10 +102,11 @@ class Watchdog:
             fast = self._count > 0 and k - self._k_swing <= self.within  # Unstable's limit cycle
             if len(clips) > self.rail_share * w and not fast:
                 raise Saturated(
-                    f"the command was at the amplifier's limits in {len(clips)} of the {w} ticks up to "
-                    f"t={k * self.dt:.4f} s, on a reference the model's inverse reaches: the loop is not "
-                    "in control (a rig weaker than its model, a delay, a slew rate or a resonance the "
-                    "feedback cannot follow, or its gains too high); --allow-saturation runs on"
+                    f"{self.where}the command was at the amplifier's limits in {len(clips)} of the {w} "
+                    f"ticks up to t={k * self.dt:.4f} s, on a reference the model's inverse reaches: "
+                    "the loop is not in control (a rig weaker than its model, a delay, a slew rate or "
+                    "a resonance the feedback cannot follow, or its gains too high); hil run "
+                    "--allow-saturation runs on"
                 )
         if k - self._k_last > self.within:
             self._count = 0  # a pause: the swings so far were not a limit cycle
@@ -107,9 +119,9 @@ class Watchdog:
             self._k_swing = k
             if self._count >= self.swings:
                 raise Unstable(
-                    f"the command swung between the amplifier's limits {self._count} times in a row, "
-                    f"every {self.within} ticks or faster, up to t={k * self.dt:.4f} s: the loop is "
-                    "unstable (controller gain too high?)"
+                    f"{self.where}the command swung between the amplifier's limits {self._count} times "
+                    f"in a row, every {self.within} ticks or faster, up to t={k * self.dt:.4f} s: the "
+                    "loop is unstable (controller gain too high?)"
                 )
         self._side = side
         self._k_last = k
@@ -118,7 +130,7 @@ class Watchdog:
         """Tick ``k`` has ``|e|`` above the bound."""
         if self._turns >= 3 and k - self._k_last <= self.slow:
             raise Unstable(
-                f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound "
+                f"{self.where}tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound "
                 f"{self.error_bound:.3g} m (reference plus the actuator's whole stroke) while the command "
                 f"swings between the amplifier's limits ({self._turns - 1} swings, each within "
                 f"{self.slow * self.dt * 1e3:g} ms): "
@@ -126,8 +138,9 @@ class Watchdog:
                 "resonance the feedback excites? lower beta or kp)"
             )
         raise ErrorBound(
-            f"tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound {self.error_bound:.3g} m "
-            "(reference plus the actuator's whole stroke): the encoder or the loop is not working"
+            f"{self.where}tracking error {e:.3g} m at t={k * self.dt:.4f} s exceeds the bound "
+            f"{self.error_bound:.3g} m (reference plus the actuator's whole stroke): the encoder or the "
+            "loop is not working"
         )
 
 
@@ -292,8 +305,8 @@ def reach_problem(model, reference, dt: float) -> str | None:
 def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | None:
     """Why the inverse's voltage ``u`` [V] for ``ref`` [m] outruns the amplifier's slew rate, from
     rest at 0 V, or ``None``: where the amplifier, limited to ``slew_rate``, would still be behind
-    the command in more than ``RAIL_SHARE`` of the ticks of a ``RAIL_WINDOW`` (the share at which
-    the run stops as ``Saturated``), the error grows and the feedback drives the rail. A step's
+    the command in more than ``SLEW_SHARE`` of the ticks of a ``RAIL_WINDOW`` (below the share at
+    which the run stops as ``Saturated``), the error grows and the feedback drives the rail. A step's
     short slew is not refused; a reference too fast throughout is."""
     slew = model.amplifier.slew_rate
     if not math.isfinite(slew) or not u.size:
@@ -312,14 +325,15 @@ def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | Non
         out[k] = prev
     w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
     count = np.convolve(behind, np.ones(w, int), "full")[: u.size]
-    if count.max() <= RAIL_SHARE * w:
+    if count.max() <= SLEW_SHARE * w:
         return None
-    k = int(np.argmax(count > RAIL_SHARE * w))
+    k = int(np.argmax(count > SLEW_SHARE * w))
     rate = float(np.max(np.abs(np.diff(u, prepend=0.0)))) / dt
     return (
         f"y_ref needs the voltage to change at up to {rate:.4g} V/s (the model's inverse): the "
         f"amplifier's slew_rate {slew:g} V/s would lag it in {int(count[k])} of the {w} ticks up to "
-        f"t={k * dt:.4g} s ({int(behind.sum())} of {ref.size} in all), the loop at its limits"
+        f"t={k * dt:.4g} s ({int(behind.sum())} of {ref.size} in all): the feedback would be driven "
+        "to the limits"
     )
 
 
@@ -340,6 +354,13 @@ def feedforward_problem(ff, reference, dt: float) -> str | None:
     sat = ff.saturation
     if not sat["ticks"]:
         return None
+    if not sat["range"] and not sat["pi_range"] and math.isfinite(ff.max_step):
+        # at the slew rate only: refused as the PI inverse's reference is, when the amplifier would
+        # lag in more than ``SLEW_SHARE`` of a window (a step's few ticks of slew run)
+        at = np.abs(np.diff(u, prepend=0.0)) >= ff.max_step * (1 - 1e-9)
+        w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
+        if np.convolve(at, np.ones(w, int), "full")[: u.size].max() <= SLEW_SHARE * w:
+            return None
     lo, hi = ff.v_min, ff.v_max
     tol = 1e-9 * (hi - lo)
     at = np.flatnonzero((u <= lo + tol) | (u >= hi - tol))
@@ -351,9 +372,14 @@ def feedforward_problem(ff, reference, dt: float) -> str | None:
         "the PI inverse's range": sat["pi_range"],
     }
     cause = max(causes, key=lambda k: causes[k])
+    gain = (
+        f" (dynamics inverse gain up to {d['dynamics_inverse_gain_max']:.3g})"
+        if {"dynamics", "bandwidth"} & set(d["ran"])
+        else ""
+    )
     return (
         f"its augmented feedforward ({', '.join(d['ran'])}) would clip {sat['ticks']} of {ref.size} "
-        f"commands{first}, most at {cause} (dynamics inverse gain up to {d['dynamics_inverse_gain_max']:.3g})"
+        f"commands{first}, most at {cause}{gain}"
     )
 
 

@@ -65,6 +65,15 @@ def lissajous(
     return Trajectory(t, px, "lissajous"), Trajectory(t, py, "lissajous")
 
 
+def lead_in(tr: Trajectory, lead: float = 0.25, dt: float = 1e-3) -> Trajectory:
+    """``tr`` after a half-cosine of ``lead`` [s] from rest at 0 to where it starts (held at 0 when
+    it starts there: every axis of a path is led in alike): a path over a unipolar axis's reach
+    starts above 0, where the loop does not."""
+    t = np.arange(0.0, lead, dt)
+    ease = 0.5 * (1 - np.cos(np.pi * t / lead))
+    return Trajectory(np.r_[t, tr.t + lead], np.r_[tr.y[0] * ease, tr.y], tr.name)
+
+
 def planar(
     name: str, x: tuple[float, float], y: tuple[float, float], duration: float
 ) -> tuple[Trajectory, Trajectory]:

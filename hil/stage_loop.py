@@ -31,7 +31,7 @@ from hil.errors import (
 from hil.hysteresis import warm_up
 from hil.loop import HilLoop, end_ticks, stalled, start_ticks
 from hil.node_link import NodeLink, handshake
-from hil.safety import Watchdog
+from hil.safety import RAIL_ASKED, Watchdog
 from hil.signals import signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, _pct
 
@@ -346,12 +346,12 @@ class StageLoop(HilLoop):
                         u = hi
                         fb.limit(u - uf)
                         clipped[axis] += 1
-                        wd.clipped(k, 1)
+                        wd.clipped(k, 1, uf >= hi - RAIL_ASKED * (hi - lo))
                     elif u < lo:
                         u = lo
                         fb.limit(u - uf)
                         clipped[axis] += 1
-                        wd.clipped(k, -1)
+                        wd.clipped(k, -1, uf <= lo + RAIL_ASKED * (hi - lo))
                     links[axis].drive(u)
                     u = round(u / q) * q
                     fresh[axis, k] = g

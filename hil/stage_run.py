@@ -321,8 +321,10 @@ def run_stage(sr: StageRun, raise_errors: bool = True) -> StageResult:
             stale_ticks=sr.stale_ticks,
             bitrate=cfg.nominal_bitrate or 1e6,
             watchdogs=[
-                Watchdog(dt, error_bound(m, r), rail_share=rail_share(m, r, dt, sr.rail_share))
-                for m, r in zip(models, refs, strict=True)
+                Watchdog(
+                    dt, error_bound(m, r), rail_share=rail_share(m, r, dt, sr.rail_share), where=f"axis {a}: "
+                )
+                for a, m, r in zip(names, models, refs, strict=True)
             ],
             bus_name=cfg.describe(),
             decoupling=decoupling,

@@ -148,7 +148,10 @@ def tune_spring(
             f"spring tuning amplitude {amplitude:.3g} m is {counts:.3g} encoder counts "
             f"({model.encoder.resolution:.3g} m each): at least 10 are needed to see the step"
         )
-    _check_reach(model, amplitude / k_guess, "spring tuning amplitude")
+    # the steps go both ways from 0 V: a unipolar amplifier cannot make the negative one (it sat at
+    # 0 V for 40 % of the experiment and the spring converged 4x off)
+    for sign in (1.0, -1.0):
+        _check_reach(model, sign * amplitude / k_guess, "spring tuning amplitude (steps both ways from 0 V)")
     traj = piecewise_constant([0.0, amplitude, 0.0, -amplitude, 0.0], hold, name="procedure1")
     segs = [traj.segments[1], traj.segments[3]]
     levels = np.array([amplitude, -amplitude])

@@ -47,7 +47,7 @@ def test_a_reference_faster_than_the_amplifier_slews_is_refused_before_tick_0(tm
     for name in ("step", "staircase", "triangle"):
         assert reach_problem(quick, T.by_name(name, quick, 2.0).sample(1e-3, 2.0), 1e-3) is None, name
     step = T.by_name("step", slow, 2.0).sample(1e-3, 2.0)  # 117 V at 500 V/s: 0.23 s behind
-    assert "would lag it in 26 of the 100 ticks" in reach_problem(slow, step, 1e-3)
+    assert "would lag it in 21 of the 100 ticks" in reach_problem(slow, step, 1e-3)  # SLEW_SHARE
     f = tmp_path / "slow.toml"
     f.write_text(slow.to_toml())
     code = main(["run", "--model", str(f), "--duration", "1", "--record", str(tmp_path / "r.csv")])
@@ -102,3 +102,90 @@ def test_the_rail_share_window_ignores_a_short_clip():
         for k in range(20, 40):
             wd.clipped(100 + k, 1)
     assert not np.isfinite(wd.error_bound)  # no bound given: only the share stopped it
+
+
+def _unipolar(noise: float = 2e-9):
+    m = copy.deepcopy(MODEL)
+    m.amplifier.v_min, m.amplifier.v_max = 0.0, 150.0
+    m.thresholds = [0.0, 37.5, 75.0, 112.5]
+    m.weights = [5e-8, 2e-8, 1.33e-8, 0.83e-8]
+    m.encoder.noise = noise
+    return m
+
+
+@pytest.mark.parametrize("name", ["step", "staircase"])
+def test_a_unipolar_amplifier_at_rest_at_0_V_is_not_saturated(name):
+    """At rest a 0..150 V amplifier sits at its lower limit: the feedback's noise clipped there
+    stopped every step and staircase (and every tuning) as Saturated at t = 0.07 s. A clip where
+    the feedforward itself is at the limit is the reference's own."""
+    m = _unipolar()
+    res = run(Experiment(m, T.by_name(name, m, 2.0), duration=2.0))
+    assert res.stats.stop_reason == "completed" and res.stats.clipped > 0
+
+
+def test_a_unipolar_amplifier_refuses_procedure_1_steps_below_0_V(tmp_path, capsys):
+    """hil tune spring steps both ways from 0 V: on a unipolar amplifier the negative step sat at
+    0 V for 40 % of the experiment and the spring came out 4x off, converged, exit 0."""
+    f = tmp_path / "uni.toml"
+    f.write_text(_unipolar(0.0).to_toml())
+    code = main(["tune", "spring", "--model", str(f), "--out", str(tmp_path / "s"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert (
+        code == 2 and "steps both ways from 0 V" in err and "outside the amplifier's [0.0, 150.0] V" in err
+    ), err
+
+
+def test_an_augmented_feedforwards_short_slew_on_a_step_is_not_refused():
+    """The augmented feedforward refused a step on a 10 V/ms amplifier for 10 ticks at its slew
+    rate, where the PI inverse alone runs it: both now judge a window's share."""
+    from hil.experiment import make_feedforward
+    from hil.safety import feedforward_problem
+
+    m = _with(slew_rate=1e4)
+    m.effects = {"creep": {"gains": [1e-9], "taus": [0.1]}}
+    ref = T.by_name("step", m, 2.0).sample(1e-3, 2.0)
+    assert feedforward_problem(make_feedforward(m, dt=1e-3), ref, 1e-3) is None
+    slow = _with(slew_rate=300.0)
+    slow.effects = dict(m.effects)
+    tri = T.by_name("triangle", slow, 1.0).sample(1e-3, 1.0)
+    assert "most at the slew rate" in feedforward_problem(make_feedforward(slow, dt=1e-3), tri, 1e-3)
+
+
+def test_a_demag_too_fast_for_the_amplifier_is_named(tmp_path, capsys):
+    f = tmp_path / "m.toml"
+    f.write_text(_with(slew_rate=1e4).to_toml())
+    assert main(["run", "--model", str(f), "--demag", "3", "--record", str(tmp_path / "r.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "error: --demag 3 (its 20 Hz decaying sine before the trajectory): " in err, err
+
+
+def test_a_stages_watchdog_names_its_axis():
+    from hil.safety import Watchdog
+
+    wd = Watchdog(1e-3, where="axis y: ")
+    with pytest.raises(Saturated, match="^axis y: the command was at the amplifier's limits"):
+        for k in range(40):
+            wd.clipped(k, 1)
+
+
+def test_a_unipolar_stage_scans_within_its_reach(tmp_path, capsys):
+    """raster, circle and lissajous spanned from 0, which a unipolar axis does not come back to
+    once moved: always refused. They span where its triangle turns, led in from rest."""
+    import hil
+    from hil.stage import load_stage
+
+    xy = load_stage(__import__("pathlib").Path(hil.__file__).parent / "data" / "xy_stage.toml")
+    doc = xy.to_toml()
+    for ax in ("x", "y"):
+        doc = doc.replace(
+            f"[axis.{ax}.amplifier]\nv_min = -250.0\nv_max = 250.0",
+            f"[axis.{ax}.amplifier]\nv_min = 0.0\nv_max = 250.0",
+        )
+    f = tmp_path / "uni.toml"
+    f.write_text(doc)
+    assert load_stage(f).axes["x"].amplifier.v_min == 0.0
+    for name in ("raster", "circle"):
+        code = main(
+            ["run", "--model", str(f), "--trajectory", name, "--record", str(tmp_path / f"{name}.csv")]
+        )
+        assert code == 0, capsys.readouterr().err

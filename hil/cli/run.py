@@ -219,7 +219,8 @@ def main(a: argparse.Namespace) -> int:
         problem = reach_problem(model, sampled, 1.0 / rate)
         if problem is not None:  # known before tick 0: nothing is driven
             raise BadInput(
-                f"--trajectory {traj_file or traj.name}: {problem}; --allow-saturation runs it anyway"
+                f"{_reach_cause(a, model, sampled, rate, prefix, traj_file or traj.name)}: {problem}; "
+                "--allow-saturation runs it anyway"
             )
         problem = feedforward_problem(ff, sampled, 1.0 / rate)
         if problem is not None:
@@ -316,6 +317,16 @@ def _parts_arg(text: str) -> tuple[str, ...]:
     from hil.compensation.feedforward import parts_arg
 
     return parts_arg(text)
+
+
+def _reach_cause(a, model, sampled, rate: float, prefix: float, name: str) -> str:
+    """The option a reach refusal names: ``--demag`` when its decaying sine is what the trajectory
+    after it does not need (the reference from the end of the prefix on is reachable)."""
+    from hil.safety import reach_problem
+
+    if a.demag and reach_problem(model, sampled[int(round(prefix * rate)) :], 1.0 / rate) is None:
+        return f"--demag {a.demag:g} (its {1 / DEMAG_PERIOD:g} Hz decaying sine before the trajectory)"
+    return f"--trajectory {name}"
 
 
 def _ff_parts(off: tuple[str, ...]) -> tuple[str, ...] | None:

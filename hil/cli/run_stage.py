@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
 from hil import validate as V
 from hil.cli.common import announce, bus_config
 
@@ -27,7 +29,7 @@ def main(a: argparse.Namespace) -> int:
     from hil.files import check_outputs
     from hil.recording import sidecar_path
     from hil.safety import RAIL_SHARE, reach_problem
-    from hil.scans import PLANAR, planar
+    from hil.scans import PLANAR, lead_in, planar
     from hil.stage import load_stage
     from hil.stage_run import StageRun, axis_record_path, run_stage
 
@@ -63,8 +65,14 @@ def main(a: argparse.Namespace) -> int:
         spans = []
         for ax in names[:2]:
             tri = trajectories.by_name("triangle", stage.axes[ax], duration)
-            spans.append((float(tri.y.min()), float(tri.y.max())))
-        trajs[names[0]], trajs[names[1]] = planar(a.trajectory, spans[0], spans[1], duration)
+            # from its first peak on: a unipolar axis's triangle turns above 0 (0 needs a negative
+            # voltage once the actuator has moved), so the path keeps to where it turns
+            peak = int(np.argmax(tri.y))
+            spans.append((float(tri.y[peak:].min()), float(tri.y.max())))
+        px, py = planar(a.trajectory, spans[0], spans[1], duration)
+        if px.y[0] or py.y[0]:  # a path that starts away from rest: led in from it, both axes alike
+            px, py = lead_in(px), lead_in(py)
+        trajs[names[0]], trajs[names[1]] = px, py
     else:
         for ax in names:  # the same shape on every axis, each within its own reach
             trajs[ax] = trajectories.by_name(a.trajectory, stage.axes[ax], duration)
