@@ -357,9 +357,9 @@ def feedforward_problem(ff, reference, dt: float) -> str | None:
     if not sat["range"] and not sat["pi_range"] and math.isfinite(ff.max_step):
         # at the slew rate only: refused as the PI inverse's reference is, when the amplifier would
         # lag in more than ``SLEW_SHARE`` of a window (a step's few ticks of slew run)
-        at = np.abs(np.diff(u, prepend=0.0)) >= ff.max_step * (1 - 1e-9)
+        slewing = np.abs(np.diff(u, prepend=0.0)) >= ff.max_step * (1 - 1e-9)
         w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
-        if np.convolve(at, np.ones(w, int), "full")[: u.size].max() <= SLEW_SHARE * w:
+        if np.convolve(slewing, np.ones(w, int), "full")[: u.size].max() <= SLEW_SHARE * w:
             return None
     lo, hi = ff.v_min, ff.v_max
     tol = 1e-9 * (hi - lo)
