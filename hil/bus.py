@@ -303,7 +303,7 @@ def open_bus(config: BusConfig | None = None, **kwargs: Any) -> can.BusABC:
         opts.setdefault("receive_own_messages", False)
     with _HeldLog() as held:  # what python-can logs while opening goes into the error, or after it
         try:
-            if opts.get("interface") == "udp_multicast" and not __import__("os").environ.get("XX_NOECHO"):
+            if opts.get("interface") == "udp_multicast":
                 return _udp_multicast(opts)
             # the configuration is resolved already: python-can must not merge its files in again
             return can.Bus(ignore_config=True, **opts)

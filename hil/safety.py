@@ -53,6 +53,16 @@ RAIL_ASKED = 0.01
 SLEW_SHARE = 0.2
 
 
+def window_ticks(dt: float, window: float = RAIL_WINDOW) -> int:
+    """The ticks of ``dt`` [s] in a ``window`` [s] of the rail rules, at least 10."""
+    return max(10, int(math.ceil(window / dt)))
+
+
+def in_window(flags: np.ndarray, w: int) -> np.ndarray:
+    """Per tick, how many of the last ``w`` ticks (itself included) are flagged."""
+    return np.convolve(flags, np.ones(w, int), "full")[: flags.size]
+
+
 class Watchdog:
     """Rail-to-rail swings and the error bound, at the loop's period ``dt`` [s].
 
@@ -76,7 +86,7 @@ class Watchdog:
         self.dt = float(dt)
         self.where = where  # the start of every message (a stage's "axis x: ")
         self.rail_share = rail_share
-        self.rail_window = max(10, int(math.ceil(rail_window / self.dt)))  # [ticks]
+        self.rail_window = window_ticks(self.dt, rail_window)
         self._clips: collections.deque[int] = collections.deque()  # clipped ticks in the window
         self.error_bound = float(error_bound)
         self.swings, self.within = int(swings), int(within)
@@ -313,7 +323,7 @@ def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | Non
         return None
     step = slew * dt * (1 + 1e-9)
     behind = np.zeros(u.size, bool)
-    out, prev = np.empty(u.size), 0.0
+    prev = 0.0  # the amplifier's output, slewing after the command
     for k, v in enumerate(u.tolist()):
         d = v - prev
         if d > step:
@@ -322,9 +332,8 @@ def _slew_problem(model, ref: np.ndarray, u: np.ndarray, dt: float) -> str | Non
             prev, behind[k] = prev - step, True
         else:
             prev = v
-        out[k] = prev
-    w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
-    count = np.convolve(behind, np.ones(w, int), "full")[: u.size]
+    w = window_ticks(dt)
+    count = in_window(behind, w)
     if count.max() <= SLEW_SHARE * w:
         return None
     k = int(np.argmax(count > SLEW_SHARE * w))
@@ -358,8 +367,8 @@ def feedforward_problem(ff, reference, dt: float) -> str | None:
         # at the slew rate only: refused as the PI inverse's reference is, when the amplifier would
         # lag in more than ``SLEW_SHARE`` of a window (a step's few ticks of slew run)
         slewing = np.abs(np.diff(u, prepend=0.0)) >= ff.max_step * (1 - 1e-9)
-        w = max(10, int(math.ceil(RAIL_WINDOW / dt)))
-        if np.convolve(slewing, np.ones(w, int), "full")[: u.size].max() <= SLEW_SHARE * w:
+        w = window_ticks(dt)
+        if in_window(slewing, w).max() <= SLEW_SHARE * w:
             return None
     lo, hi = ff.v_min, ff.v_max
     tol = 1e-9 * (hi - lo)

@@ -203,15 +203,16 @@ def main(a: argparse.Namespace) -> int:
     if not a.no_ff and model.effects:  # an effect without a stable inverse: refused before the bus
         from hil.experiment import make_feedforward
 
+        ff = make_feedforward(model, dt=1.0 / rate)
         if a.ff_off:  # a part the model has not got: switched off, it would say it did something
-            has = make_feedforward(model, dt=1.0 / rate).describe()["ran"]
+            has = ff.describe()["ran"]
             missing = [p for p in a.ff_off if p not in has]
             if missing:
                 raise BadInput(
                     f"--ff-off {','.join(missing)}: {model.source}'s feedforward has no such part "
                     f"(its parts: {', '.join(has)})"
                 )
-        ff = make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
+            ff = make_feedforward(model, dt=1.0 / rate, parts=_ff_parts(a.ff_off))
     if not a.allow_saturation:
         from hil.safety import feedforward_problem, reach_problem
 
