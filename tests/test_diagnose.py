@@ -383,50 +383,6 @@ def test_a_select_improvement_must_beat_what_noise_could_do():
     assert max(zs) < 3 and np.mean(zs) < 0
 
 
-def test_the_noise_filter_whitens_coloured_noise_and_leaves_white_noise_alone():
-    """``noise_filter``: an AR(1) sensor noise gets its pole back (order chosen by the BIC, low);
-    white noise gets no filter at all."""
-    from scipy.signal import lfilter
-
-    from hil.diagnose.pays import noise_filter
-
-    rng = np.random.default_rng(1)
-    e = rng.standard_normal(20_000)
-    ar = lfilter([1.0], [1.0, -0.95], e)
-    h = noise_filter(ar)
-    assert h.size <= 4 and abs(h[1] + 0.95) < 0.02, h
-    assert noise_filter(e).size <= 2  # white: order 0 (or a negligible first coefficient)
-    assert np.array_equal(noise_filter(np.zeros(5000)), [1.0])
-
-
-def test_the_bic_counts_a_chance_fit_of_slow_noise_as_chance_and_a_misfit_as_real():
-    """``whitened_bic_delta``: a smooth correction fitted to slow coloured sensor noise (five
-    regressors, least squares on the very samples) does not improve the whitened BIC, where the
-    plain BIC of the raw samples takes it for real in most draws; a structured correction that is in
-    the data (a lag's misfit at each reversal) improves it however coloured the parent's residual."""
-    from scipy.signal import lfilter
-
-    from hil.diagnose.pays import noise_filter, whitened_bic_delta
-
-    n = 8000
-    t = np.linspace(-1, 1, n)
-    basis = np.stack([np.polynomial.legendre.Legendre.basis(k)(t) for k in range(1, 6)], axis=1)
-    whitened, plain = [], []
-    for seed in range(20):
-        noise = lfilter([1.0], [1.0, -0.995], np.random.default_rng(seed).standard_normal(n))
-        coef, *_ = np.linalg.lstsq(basis, noise, rcond=None)
-        child = noise - basis @ coef
-        whitened.append(whitened_bic_delta(noise, child, 5, noise_filter(child)))
-        plain.append(n * math.log(child @ child / (noise @ noise)) + 5 * math.log(n))
-    assert sum(d > 0 for d in whitened) >= 18 and sum(d < 0 for d in plain) >= 15
-    # a lag's misfit on a triangle (steps in the residual at each reversal) beside slow noise
-    tri = np.abs(((np.arange(n) / 500.0) % 2) - 1)
-    misfit = 1e-2 * (tri - np.roll(tri, 30))  # +-0.6e-3, smaller than the noise (about 0.7e-3)
-    noise = 1e-4 * lfilter([1.0], [1.0, -0.99], np.random.default_rng(0).standard_normal(n))
-    parent = misfit + noise
-    assert whitened_bic_delta(parent, noise, 1, noise_filter(noise)) < -20  # very strong evidence
-
-
 def test_pair_second_effect_found():
     """A drift under a resonance: beyond the weight refit neither pays alone (each one's fit is
     spoilt by the other), tried as a pair the two pay together. Both are found and the refit that
@@ -1335,11 +1291,10 @@ def test_a_resonance_the_steps_ring_is_seen_by_select_blocks_moved_onto_them():
 def test_slow_noise_is_no_weight_error_when_the_refit_closes_as_much_of_its_rolls(monkeypatch):
     """Coloured sensor noise three times the white floor (null case of seed 230 of the truth rig):
     the weights' refit from the nominal closes 35 % of the select gap in every block at 78 standard
-    errors, and the report recording of another trajectory gets 31 % worse. Two rules call it
-    chance: the BIC of the whitened residuals (the noise's colour is its likelihood's), and the
-    same refit on the nominal's residual rolled in time (its colour kept, its tie to the input cut),
-    which closes as much on one roll of ``ROLLS``. Each holds alone; without both the refits of the
-    loop take the noise. A weight error beats all of its rolls."""
+    errors and a better BIC, and the report recording of another trajectory gets 31 % worse. The
+    same refit on the nominal's residual rolled in time (its colour kept, its tie to the input cut)
+    closes as much on one roll of ``ROLLS``: chance, not a weight error. A weight error beats all of
+    its rolls."""
     import hil.diagnose.search as search_module
 
     opts = {"coloured": 3e-9}
@@ -1347,13 +1302,9 @@ def test_slow_noise_is_no_weight_error_when_the_refit_closes_as_much_of_its_roll
     d = diagnose(fit, MODEL, val)
     assert d.effects == [], d.effects
     w = d.candidates[0]
-    assert w["effect"] == "weights" and not w["accepted"]
-    assert w["z"] > 10 and w["delta_bic"] > 0 and w["gap_closed"] <= w["rolled_gap_closed_max"]
-    # a BIC that took it for real: the rolls alone refuse it
-    monkeypatch.setattr(search_module, "whitened_bic_delta", lambda *a: -1.0)
-    d = diagnose(fit, MODEL, val)
-    assert d.effects == [] and d.candidates[0]["not_beyond_its_rolls"], d.effects
-    monkeypatch.setattr(search_module, "ROLLS", 0)  # no rolls either: the case the rules are for
+    assert w["effect"] == "weights" and w["not_beyond_its_rolls"]
+    assert w["z"] > 10 and w["delta_bic"] < 0 and w["gap_closed"] <= w["rolled_gap_closed_max"]
+    monkeypatch.setattr(search_module, "ROLLS", 0)  # no rolls: the case the rule is for
     # a refit of the loop takes the noise (the weights', or the denser grid's, held to the rule too)
     loop_refits = ("weights", "thresholds")
     assert diagnose(fit, MODEL, val, candidates=loop_refits).effects in (["weights"], ["thresholds"])

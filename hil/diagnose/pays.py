@@ -7,17 +7,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 Z_MIN = 3.0  # standard errors a select improvement must reach to be real
 # a correction transfers to the report data when it keeps at least this share of the shrink it
 # showed on the select data (besides a report shrink >= 0 and no worse than the weight refit's):
 # a fit that closes 0.9 of the select RMS and 0.39 of the other recording's fits this trajectory
 TRANSFER_SHARE = 0.5
-# the highest order of the residual's autoregressive noise model behind the BIC (``noise_filter``;
-# the order itself is chosen by the BIC): 20 samples of memory whiten the slow sensor noise and a
-# misfit's smooth part alike
-AR_MAX = 20
 
 
 def rms(x: np.ndarray) -> float:
@@ -52,47 +47,6 @@ def mse_drop(r_parent: np.ndarray, r_child: np.ndarray, floor: float) -> tuple[f
     drop = float(np.mean(r_parent * r_parent - r_child * r_child))
     se = 2.0 * floor * math.sqrt(float(np.mean(delta * delta)) / n)
     return drop, se
-
-
-def noise_filter(r: np.ndarray, max_order: int = AR_MAX) -> np.ndarray:
-    """The prediction-error filter ``[1, -a_1, ..., -a_p]`` of an autoregressive model of the
-    residual ``r``: the Yule-Walker fit (Levinson-Durbin), its order ``p <= max_order`` chosen by
-    the BIC. Applied to a residual it leaves the innovations: white where ``r`` is coloured noise,
-    the unpredictable part of a misfit where ``r`` is a misfit."""
-    r = np.asarray(r, float) - float(np.mean(r)) if r.size else np.asarray(r, float)
-    n = r.size
-    if n < 10 * max_order or not np.any(r):
-        return np.array([1.0])
-    f = np.fft.rfft(r, 2 * n)
-    ac = np.fft.irfft(f * np.conj(f))[: max_order + 1] / n
-    a = np.zeros(0)
-    e = float(ac[0])
-    best_ic, best = n * math.log(e), np.array([1.0])
-    for k in range(1, max_order + 1):
-        kappa = (ac[k] - float(a @ ac[k - 1 : 0 : -1])) / e
-        a = np.concatenate([a - kappa * a[::-1], [kappa]])
-        e *= 1.0 - kappa * kappa
-        if not e > 0:
-            break
-        ic = n * math.log(e) + k * math.log(n)
-        if ic < best_ic:
-            best_ic, best = ic, np.concatenate([[1.0], -a])
-    return best
-
-
-def whitened_bic_delta(r_parent: np.ndarray, r_child: np.ndarray, extra_params: int, h: np.ndarray) -> float:
-    """The BIC of the child minus the parent's (same fit samples), both residuals whitened by the
-    parent's noise filter ``h`` (``noise_filter``): the Gaussian likelihood of an autoregressive
-    noise (generalised least squares), so a residual's colour, noise or misfit, is neither counted
-    as independent samples nor taken for few. ``extra_params``: the child's parameters beyond the
-    parent's."""
-    p = h.size - 1
-    ep = lfilter(h, [1.0], r_parent)[p:]
-    ec = lfilter(h, [1.0], r_child)[p:]
-    n = ec.size
-    if n < 2:
-        return 0.0
-    return n * math.log((float(ec @ ec) + 1e-300) / (float(ep @ ep) + 1e-300)) + extra_params * math.log(n)
 
 
 def real_and_matters(r_parent: np.ndarray, r_child: np.ndarray, floor: float, min_shrink: float) -> bool:

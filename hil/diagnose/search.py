@@ -43,11 +43,9 @@ tested at rest along its own curve (``AtRest.along``) where a ramp is tested by 
   approximations of the physics; what one effect's form leaves near the noise is its misfit, which
   another candidate (the weight refit above all: N free slopes) can always absorb in part. A first
   effect, alone beyond the weights, is held to the other rules only, so a weak single is found;
-- it is **worth its parameters**: it improves the BIC on the fit samples, both residuals
-  whitened by the autoregressive noise filter of the child's residual (``pays.noise_filter``: the
-  noise left once the effect is in; the Gaussian likelihood of coloured noise, so slow sensor noise
-  fitted by chance counts as chance, and a misfit of other effects left far above the floor does
-  not make every sample count for little, as an effective sample count of that residual did);
+- it is **worth its parameters**: it improves the BIC on the fit samples, counted with the
+  effective number of independent samples of the child's residual (its autocorrelation time: the
+  noise left once the effect is in, so slow coloured noise counts for few samples);
 - it is **inside its form**: no fitted parameter at the edge of the form (``fit.at_bound``: a
   frequency at the top the sample rate shows, a resonance at its flattest, a second-order bandwidth
   at its most peaked, a rate law at the least contrast between slow and fast moves it may have, an
@@ -69,15 +67,12 @@ Among those that pay in a round, the one chosen is the
 most parsimonious whose select error is within one standard error of the best (the one-standard-
 error rule of cross-validation) or whose gap above the floor the best closes less than
 ``min_shrink`` of (less than an effect must pay to count: the two explain the same thing), ties by
-BIC. Then a backward
+BIC. Last, a backward
 elimination: every name in the set (``weights`` too) must still pay against the set without it; the
 one that pays least is dropped until all pay and none can go with the rest still at the noise floor
 (a weight refit that a physical effect has made unnecessary goes), unless there it pays by
 ``Z_AT_FLOOR`` standard errors (a weak resonance whose absence leaves the select RMS within
-``AT_FLOOR`` of the floor is still the physics when it closes most of that gap). When the
-elimination dropped names, the greedy rounds go on from the set left with the names it did not
-drop (a pair taken as one step and then dropped otherwise keeps out the effect that paid beside it
-in that round), then the elimination again, until it drops none or a set comes back (stepwise).
+``AT_FLOOR`` of the floor is still the physics when it closes most of that gap).
 """
 
 from __future__ import annotations
@@ -89,7 +84,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.diagnose.fit import NONLINEAR, Fit, Problem, at_bound
-from hil.diagnose.pays import Z_MIN, gap, gap_closed, mse_drop, noise_filter, rms, whitened_bic_delta
+from hil.diagnose.pays import Z_MIN, gap, gap_closed, mse_drop, rms
 from hil.diagnose.roles import Roles
 from hil.diagnose.where import AtRest, integrated_time, rests
 
@@ -264,24 +259,10 @@ def search(
             neff_cache[id(f)] = (f, max(fitrows.size / integrated_time(r), 10.0))
         return neff_cache[id(f)][1]
 
-    filters: dict[int, tuple[Fit, np.ndarray]] = {}
-
-    def noise_of(f: Fit) -> np.ndarray:
-        """The whitening filter of ``f``'s fit residual (``noise_filter``)."""
-        if id(f) not in filters:
-            filters[id(f)] = (f, noise_filter(y[fitrows] - f.pred[fitrows]))
-        return filters[id(f)][1]
-
-    def d_bic(f: Fit, parent: Fit) -> float:
-        """The BIC of ``f`` beyond ``parent`` on the fit samples, both residuals whitened by the
-        noise filter of ``f``'s residual (``whitened_bic_delta``): the noise left once the effect is
-        in."""
-        return whitened_bic_delta(
-            y[fitrows] - parent.pred[fitrows],
-            y[fitrows] - f.pred[fitrows],
-            f.n_params - parent.n_params,
-            noise_of(f),
-        )
+    def bic(f: Fit, n: float) -> float:
+        r = y[fitrows] - f.pred[fitrows]
+        s2 = float(r @ r) / r.size + 1e-300
+        return n * math.log(s2) + (f.n_params + 1) * math.log(n)
 
     blocks = [b for b in roles.select_blocks if b.size] or [sel]
     # where the input rests (the PI's states frozen): in the fit recording's fit and select rows, the
@@ -358,7 +339,8 @@ def search(
         closed = gap_closed(before, after, floor)
         drop, se = mse_drop(y[sel] - parent.pred[sel], y[sel] - f.pred[sel], floor)
         z = drop / se if se > 0 else (math.inf if drop > 0 else 0.0)
-        delta_bic = d_bic(f, parent)
+        n = n_eff(f)  # the noise left once the effect is in
+        d_bic = bic(f, n) - bic(parent, n)
         paying, seen = blocks_paying(f, parent)
         # a trend must show everywhere (in every select block, or where the input rests, the same
         # way after rising and falling inputs); the weights' own refit in half of them (a model whose
@@ -390,14 +372,14 @@ def search(
         # real, matters, worth its parameters and its own, but not in enough blocks: another effect
         # the blocks it loses show may mask it (``masked`` in the search)
         everywhere = paying >= need or (rest is not None and rest["pays"])
-        short_of_blocks = z >= Z_MIN and closed >= min_shrink and delta_bic < 0 and owns and not everywhere
+        short_of_blocks = z >= Z_MIN and closed >= min_shrink and d_bic < 0 and owns and not everywhere
         return {
             "rms_before": before,
             "rms_after": after,
             "shrink": shrink,
             "gap_closed": closed,
             "z": min(z, 1e6),
-            "delta_bic": delta_bic,
+            "delta_bic": d_bic,
             "n_params": f.n_params - parent.n_params,
             "select_blocks_paying": f"{paying}/{seen}",
             "own_rms": own,
@@ -405,7 +387,7 @@ def search(
             **({"trend_at_rest": rest} if rest else {}),
             "accepted": bool(
                 (
-                    (z >= Z_MIN and closed >= min_shrink and delta_bic < 0 and everywhere and owns)
+                    (z >= Z_MIN and closed >= min_shrink and d_bic < 0 and everywhere and owns)
                     or (shown_at_rest and rest is not None and (rest["own_rms"] >= own_min or not moving))
                 )
                 and not (rest is not None and (rest["against"] or rest["split"]))
@@ -446,7 +428,7 @@ def search(
                 fits.pop(name)  # out of the search: what it closes, a refit closes of noise
         first_round.append(r)
 
-    def choose(paying: list[tuple[dict, Fit]], parent: Fit) -> tuple[dict, Fit]:
+    def choose(paying: list[tuple[dict, Fit]]) -> tuple[dict, Fit]:
         """The most parsimonious of those within one standard error of the best select error, or
         whose gap above the floor the best closes less than ``min_shrink`` of (less than an effect
         must pay: they explain the same)."""
@@ -457,7 +439,7 @@ def search(
             drop, se = mse_drop(y[sel] - f.pred[sel], y[sel] - best_f.pred[sel], floor)
             g = gap(r["rms_after"] ** 2, floor)
             if f is best_f or drop <= se or g_best >= (1 - min_shrink) * g:
-                near.append((f.n_params, d_bic(f, parent), r, f))
+                near.append((f.n_params, bic(f, n_eff(f)), r, f))
         near.sort(key=lambda x: (x[0], x[1]))
         # the others that explain the select data as well (the ``near`` above): this recording
         # cannot tell them from the one taken (a delay under a sample and a low-pass)
@@ -477,110 +459,81 @@ def search(
             out.append((row(f, parent, f"{a}+{b}"), f))
         return out
 
+    current = base
     steps: list[dict] = []
     tried: list[dict] = []  # every other row of each round
+    pool = dict(fits)
+    while pool:
+        rows = []
+        for name, f in pool.items():
+            if current is not base:
+                try:
+                    f = prob.fit(current.names | {name}, fitrows, current.theta, hint, start=fits[name].theta)
+                except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                    continue
+                pool[name] = f
+            rows.append((row(f, current, name), f))
+        paying = [(r, f) for r, f in rows if r["accepted"]]
 
-    def forward(current: Fit, pool: dict[str, Fit]) -> Fit:
-        """Names added greedily from ``pool`` to ``current`` while one pays (``steps``)."""
-        while pool:
-            rows = []
-            for name, f in pool.items():
-                if current is not base:
-                    try:
-                        f = prob.fit(
-                            current.names | {name}, fitrows, current.theta, hint, start=fits[name].theta
-                        )
-                    except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-                        continue
-                    pool[name] = f
-                rows.append((row(f, current, name), f))
+        short = [(r, f) for r, f in rows if r["short_of_blocks"]]
+        if paying and short and len(pool) > 1:
+            # the one that closes most but falls short of the blocks, when it closes more than any
+            # that pays: the blocks it loses may be another effect's, which masks it (a drift beside
+            # a resonance). Then it is tried with each other one, and those pairs compete too
+            masked = min(short, key=lambda x: x[0]["rms_after"])[0]["effect"]
+            if sel_rms(pool[masked]) < min(r["rms_after"] for r, _ in paying):
+                others = [o for o in sorted(pool) if o != masked]
+                extra = pairs(current, [(min(masked, o), max(masked, o)) for o in others])
+                rows += extra
+                paying += [(r, f) for r, f in extra if r["accepted"]]
+        if not paying and len(pool) > 1 and sel_rms(current) > AT_FLOOR * floor:
+            # no one effect pays but much is left: two that only pay together (one masks the
+            # other's fit, e.g. a drift under a resonance), the nonlinear one searched afresh
+            tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
+            rows = pairs(current, list(itertools.combinations(sorted(pool), 2)))
             paying = [(r, f) for r, f in rows if r["accepted"]]
+        if not paying:
+            tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
+            break
+        r, f = choose(paying)
+        tried.extend(dict(x, round=len(steps) + 1) for x, _ in rows if x["effect"] != r["effect"])
+        steps.append(dict(r, round=len(steps) + 1, chosen=True))
+        current = f
+        for name in r["effect"].split("+"):
+            pool.pop(name)
 
-            short = [(r, f) for r, f in rows if r["short_of_blocks"]]
-            if paying and short and len(pool) > 1:
-                # the one that closes most but falls short of the blocks, when it closes more than any
-                # that pays: the blocks it loses may be another effect's, which masks it (a drift beside
-                # a resonance). Then it is tried with each other one, and those pairs compete too
-                masked = min(short, key=lambda x: x[0]["rms_after"])[0]["effect"]
-                if sel_rms(pool[masked]) < min(r["rms_after"] for r, _ in paying):
-                    others = [o for o in sorted(pool) if o != masked]
-                    extra = pairs(current, [(min(masked, o), max(masked, o)) for o in others])
-                    rows += extra
-                    paying += [(r, f) for r, f in extra if r["accepted"]]
-            if not paying and len(pool) > 1 and sel_rms(current) > AT_FLOOR * floor:
-                # no one effect pays but much is left: two that only pay together (one masks the
-                # other's fit, e.g. a drift under a resonance), the nonlinear one searched afresh
-                tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
-                rows = pairs(current, list(itertools.combinations(sorted(pool), 2)))
-                paying = [(r, f) for r, f in rows if r["accepted"]]
-            if not paying:
-                tried.extend(dict(r, round=len(steps) + 1) for r, _ in rows)
-                break
-            r, f = choose(paying, current)
-            tried.extend(dict(x, round=len(steps) + 1) for x, _ in rows if x["effect"] != r["effect"])
-            steps.append(dict(r, round=len(steps) + 1, chosen=True))
-            current = f
-            for name in r["effect"].split("+"):
-                pool.pop(name)
-
-        return current
-
+    # backward elimination: every name must still pay against the set without it
     weights_row: dict | None = None
     eliminated: list[dict] = []
-
-    def eliminate(current: Fit) -> Fit:
-        """Backward elimination: every name must still pay against the set without it."""
-        nonlocal weights_row
-        while current.names:
-            tests = []
-            for name in sorted(current.names):
-                if current.names == {"weights"}:
-                    tests.append((first_round[0], nominal))
-                    break
-                without = refit(current.names - {name}, current)
-                tests.append((row(current, without, name), without))
-            for r, _ in tests:
-                if r["effect"] == "weights":
-                    weights_row = r
-            # a name the rest reaches the noise floor without is not needed either, unless it pays
-            # there far beyond what the noise could do (a weak resonance alone above a floor it
-            # closes 70 % of the gap to, at 25 standard errors, is the physics; a ride-along is not)
-            failing = [
-                (r, w)
-                for r, w in tests
-                if not r["accepted"] or (sel_rms(w) <= AT_FLOOR * floor and float(r["z"]) < Z_AT_FLOOR)
-            ]
-            if not failing:
-                break
-            r, without = min(failing, key=lambda x: x[0]["z"])
-            why = "no longer pays beyond the rest" if not r["accepted"] else "the rest is at the noise floor"
-            eliminated.append(dict(r, step=f"dropped: {why}"))
-            current = without
-        return current
-
-    # stepwise: forward, then backward; when the elimination dropped names, forward again from
-    # what is left with the others (a pair taken as one step and then dropped leaves the effect
-    # that paid beside it in that round out of the set otherwise), until no name is dropped
-    current = forward(base, dict(fits))
     if current is base:
         weights_row = first_round[0]
         if not weights_row["accepted"]:
             current = nominal
-    seen = {current.names}
-    while True:
-        before = len(eliminated)
-        current = eliminate(current)
-        dropped = {n for e in eliminated[before:] for n in e["effect"].split("+")}
-        if not dropped - {"weights"}:
-            # none dropped, or only the weights' refit (a ride-along): the names left out did not
-            # pay beside a set with every effect still in
+    while current.names:
+        tests = []
+        for name in sorted(current.names):
+            if current.names == {"weights"}:
+                tests.append((first_round[0], nominal))
+                break
+            without = refit(current.names - {name}, current)
+            tests.append((row(current, without, name), without))
+        for r, _ in tests:
+            if r["effect"] == "weights":
+                weights_row = r
+        # a name the rest reaches the noise floor without is not needed either, unless it pays
+        # there far beyond what the noise could do (a weak resonance alone above a floor it
+        # closes 70 % of the gap to, at 25 standard errors, is the physics; a ride-along is not)
+        failing = [
+            (r, w)
+            for r, w in tests
+            if not r["accepted"] or (sel_rms(w) <= AT_FLOOR * floor and float(r["z"]) < Z_AT_FLOOR)
+        ]
+        if not failing:
             break
-        pool = {n: f for n, f in fits.items() if n not in current.names and n not in dropped}
-        grown = forward(current, pool) if current.names else current
-        if grown is current or grown.names in seen:
-            break
-        seen.add(grown.names)
-        current = grown
+        r, without = min(failing, key=lambda x: x[0]["z"])
+        why = "no longer pays beyond the rest" if not r["accepted"] else "the rest is at the noise floor"
+        eliminated.append(dict(r, step=f"dropped: {why}"))
+        current = without
     return SearchResult(
         current,
         nominal,
