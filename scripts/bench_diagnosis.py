@@ -109,13 +109,17 @@ NULLS = [("white", {}), ("coloured", {"coloured": 3e-9}), ("weight error", {"wei
 # 100 %, spurious 1.1 %, median report shrink 0.877). Seeds 152-155 ran untouched (2026-12-25)
 # with a chosen asymmetry refitted on finer dead zones (its selection unchanged; shaped on the
 # physics truth's design run 300 and bench_compensation's asymmetry rig): singles 100 %, pairs
-# 83.3 %, spurious 1.1 %, nulls clean, median report shrink 0.898; the next untouched run is
-# ``--first-seed 156``
+# 83.3 %, spurious 1.1 %, nulls clean, median report shrink 0.898. Seeds 156-159 ran untouched
+# (2026-12-25) with a BIC of whitened residuals and stepwise selection (shaped on
+# bench_compensation's rig with every effect together and the physics truth's design run 300): a
+# coloured-noise null case took a drift, pairs 87.5 %, spurious 5.7 %; it was not adopted, and as
+# these seeds chose between the two methods they are design seeds; the next untouched run is
+# ``--first-seed 160``
 DESIGN_SEEDS = {
     # singles: two seeds of each of these runs
     "single": {
         s + k
-        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96, 108, 128)
+        for s in (0, 4, 8, 20, 28, 32, 36, 40, 44, 48, 52, 56, 60, 64, 68, 72, 76, 84, 96, 108, 128, 156)
         for k in (0, 1)
     },
     "pair": {
@@ -127,6 +131,7 @@ DESIGN_SEEDS = {
         *range(108, 112),
         115,
         *range(128, 132),
+        *range(156, 160),
     },
     "null": {
         100,
@@ -151,6 +156,7 @@ DESIGN_SEEDS = {
         *range(196, 199),
         *range(208, 211),
         *range(228, 231),
+        *range(256, 259),
     },
 }
 

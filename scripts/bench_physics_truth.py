@@ -21,15 +21,20 @@ Scoring (counted wrong as well as right):
 - shrink is the report recording's only (``how_far.shrink``).
 
 Seeds: runs are named by ``--first-seed``. ``DESIGN_SEEDS`` lists the first seeds of runs that a
-change of the method was shaped on (none yet); a figure on those is not held out. The untouched runs
-are pre-committed here: 1000 and 2000 first, in that order; once a rule is shaped looking at a run,
-its first seed joins ``DESIGN_SEEDS`` and the next untouched run is the next thousand. Runs 1000
+change of the method was shaped on, or that chose between two methods; a figure on those is not
+held out. The untouched runs are pre-committed here: 1000 and 2000 first, in that order; once a
+rule is shaped looking at a run, its first seed joins ``DESIGN_SEEDS`` and the next untouched run
+is the next thousand. Runs 1000
 (2026-12-24) and 2000 (2026-12-25) ran untouched; then the creep's drive (the voltage or the
 position) was chosen by the data, shaped on design run 300, and run 3000 ran untouched with it.
 Then a chosen asymmetry's refit on finer dead zones (shaped on design run 300's asymmetry cases and
 on ``bench_compensation``'s asymmetry rig), and run 4000 ran untouched with it (2026-12-25).
-No rule has been shaped on 1000-4000. Design runs are taken from other first seeds (100, 300:
-looked at, never reported as held out); the next untouched run is 5000.
+Then a BIC of whitened residuals with stepwise selection (shaped on ``bench_compensation``'s rig
+with every effect together and on design run 300) ran untouched on 5000, worse there than the
+method without it on the same seeds, and was not adopted: run 5000 chose between the two, so it is
+a design run (``DESIGN_SEEDS``), and 6000 is the next untouched run of the method kept. No rule has
+been shaped on 1000-4000. Design runs are taken from other first seeds (100, 300: looked at, never
+reported as held out).
 """
 
 from __future__ import annotations
@@ -47,8 +52,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-DESIGN_SEEDS: set[int] = set()
-UNTOUCHED_ORDER = (1000, 2000, 3000, 4000, 5000)
+DESIGN_SEEDS: set[int] = {5000}
+UNTOUCHED_ORDER = (1000, 2000, 3000, 4000, 6000, 7000)
 
 
 def generate(out: Path, first_seed: int, short: bool) -> list[Path]:
