@@ -32,9 +32,9 @@ on ``bench_compensation``'s asymmetry rig), and run 4000 ran untouched with it (
 Then a BIC of whitened residuals with stepwise selection (shaped on ``bench_compensation``'s rig
 with every effect together and on design run 300) ran untouched on 5000, worse there than the
 method without it on the same seeds, and was not adopted: run 5000 chose between the two, so it is
-a design run (``DESIGN_SEEDS``), and 6000 is the next untouched run of the method kept. No rule has
-been shaped on 1000-4000. Design runs are taken from other first seeds (100, 300: looked at, never
-reported as held out).
+a design run (``DESIGN_SEEDS``); run 6000 ran untouched with the method kept (2026-12-25). No rule
+has been shaped on 1000-4000 or 6000. Design runs are taken from other first seeds (100, 300:
+looked at, never reported as held out); the next untouched run is 7000.
 """
 
 from __future__ import annotations
