@@ -59,7 +59,7 @@ from hil.errors import (
 )
 from hil.hysteresis import warm_up
 from hil.node_link import NodeLink
-from hil.safety import RAIL_ASKED, ScaleCheck, Watchdog
+from hil.safety import ScaleCheck, Watchdog, asked_limits
 from hil.signals import STOP, signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, LoopStats, _pct
 
@@ -371,8 +371,8 @@ class HilLoop:
         stop = self._stop
         wd = self.watchdog
         wd_clipped = wd.clipped
-        # a feedforward this near a limit asks for it (``safety.RAIL_ASKED``): no loss of control
-        ff_hi, ff_lo = v_max - RAIL_ASKED * (v_max - v_min), v_min + RAIL_ASKED * (v_max - v_min)
+        # a feedforward this near a limit asks for it (``safety.asked_limits``): no loss of control
+        ff_lo, ff_hi = asked_limits(v_min, v_max)
         e_max = wd.error_bound
         # no garbage-collector pauses inside the loop: the tick allocates no reference cycles
         gc_was_enabled = gc.isenabled()

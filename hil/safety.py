@@ -53,6 +53,13 @@ RAIL_ASKED = 0.01
 SLEW_SHARE = 0.2
 
 
+def asked_limits(v_min: float, v_max: float) -> tuple[float, float]:
+    """The feedforward voltages [V] at or beyond which a clip at ``v_min`` or ``v_max`` is the
+    reference's own (``RAIL_ASKED`` of the range from each limit): the low one, the high one."""
+    band = RAIL_ASKED * (v_max - v_min)
+    return v_min + band, v_max - band
+
+
 def window_ticks(dt: float, window: float = RAIL_WINDOW) -> int:
     """The ticks of ``dt`` [s] in a ``window`` [s] of the rail rules, at least 10."""
     return max(10, int(math.ceil(window / dt)))

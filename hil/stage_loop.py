@@ -31,7 +31,7 @@ from hil.errors import (
 from hil.hysteresis import warm_up
 from hil.loop import HilLoop, end_ticks, stalled, start_ticks
 from hil.node_link import NodeLink, handshake
-from hil.safety import RAIL_ASKED, Watchdog
+from hil.safety import Watchdog, asked_limits
 from hil.signals import signal_name
 from hil.stats import FRAME_BITS, FRAME_BITS_WORST, _pct
 
@@ -274,6 +274,7 @@ class StageLoop(HilLoop):
         ff_steps = [ff.step for ff in self.ffs]
         fbs = self.fbs
         ranges, res = self.ranges, self.resolutions
+        asked = [asked_limits(lo, hi) for lo, hi in ranges]  # a clip the feedforward asks for
         wds = self.watchdogs
         executed = np.zeros(n, dtype=bool)
         fresh_all = np.zeros(n, dtype=bool)
@@ -346,12 +347,12 @@ class StageLoop(HilLoop):
                         u = hi
                         fb.limit(u - uf)
                         clipped[axis] += 1
-                        wd.clipped(k, 1, uf >= hi - RAIL_ASKED * (hi - lo))
+                        wd.clipped(k, 1, uf >= asked[axis][1])
                     elif u < lo:
                         u = lo
                         fb.limit(u - uf)
                         clipped[axis] += 1
-                        wd.clipped(k, -1, uf <= lo + RAIL_ASKED * (hi - lo))
+                        wd.clipped(k, -1, uf <= asked[axis][0])
                     links[axis].drive(u)
                     u = round(u / q) * q
                     fresh[axis, k] = g
